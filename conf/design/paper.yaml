@@ -1,0 +1,4 @@
+# Q = 1e3 I on the 12 physical states [p, v, attitude, omega], R = I_4 (paper).
+q_diag: [1000., 1000., 1000., 1000., 1000., 1000., 1000., 1000., 1000., 1000., 1000., 1000.]
+r_diag: [1., 1., 1., 1.]
+pbh_tol: 1.0e-9

@@ -1,0 +1,10 @@
+method: tls          # ls | tls | l1 | dmdc
+rtol: 1.0e-10        # relative singular-value cut-off for rank decisions
+rank: null           # fixed truncation rank of the regressor (null = by rtol)
+accumulate: qr       # qr (streaming R factor, accurate) | gram (normal equations, faster)
+chunk_size: 100000   # snapshots per streamed chunk
+device: cpu          # cpu | cuda
+l1:
+  alpha: 1.0e-4
+  max_iter: 5000
+  tol: 1.0e-10

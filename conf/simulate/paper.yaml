@@ -1,0 +1,20 @@
+# The paper's data protocol: five PD-tracked helices, 30 s at dt = 0.01 s, no input excitation.
+family: helix
+n_trajectories: 5        # training flights
+n_test_trajectories: 3   # held-out flights, drawn from a separate seed stream
+duration: 30.0           # s
+dt: 0.01                 # s
+yaw_mode: zero           # zero | tangent (paper does not say)
+helix:
+  radius: [1.0, 5.0]        # m, uniform
+  height: [1.0, 6.0]        # m climbed over the flight, uniform
+  angular_rate: [0.3, 0.8]  # rad/s, uniform (paper does not say)
+pd:
+  position_omega_n: 2.0   # rad/s
+  position_zeta: 1.0
+  attitude_omega_n: 25.0  # rad/s
+  attitude_zeta: 0.9
+excitation:
+  amplitude: 0.0          # N per motor; 0 = off (paper protocol)
+  hold_steps: 1
+  distribution: uniform   # uniform | gaussian

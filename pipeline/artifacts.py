@@ -1,0 +1,890 @@
+"""Artifact I/O: deterministic, atomic ``.npz`` and MCAP files that carry their provenance.
+
+Identical inputs give byte-identical files: nothing wall-clock is written (zip member dates are
+fixed, MCAP times come from simulation time) and members / messages are written in a fixed
+order. Every file is written through :func:`atomic_write`, so a crash or ``kill -9`` leaves the
+previous version intact.
+
+Any unreadable, truncated or corrupt artifact raises :class:`~pipeline.errors.ArtifactError`
+naming the file; one written under an unknown schema version raises its subclass
+:class:`~pipeline.provenance.UnknownSchemaVersion`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import re
+import struct
+import zipfile
+import zlib
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import zstandard
+from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema, Statistics
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, IndexType, Writer
+from numpy.typing import ArrayLike, NDArray
+
+from pipeline.errors import ArtifactError, DataError
+from pipeline.provenance import (
+    UnknownSchemaVersion,
+    canonical_json,
+    check_provenance,
+    os_error_reason,
+    parse_provenance,
+)
+
+PathLike = str | os.PathLike[str]
+
+# --------------------------------------------------------------------------------------------
+# Atomic writes
+# --------------------------------------------------------------------------------------------
+
+_TEMP_NAME = re.compile(r"\A\..+\.tmp-(\d+)\Z")
+
+
+def temp_path(path: PathLike) -> Path:
+    """The temporary file :func:`atomic_write` uses for ``path``: ``.{name}.tmp-{pid}`` beside it."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+@contextlib.contextmanager
+def atomic_write(path: PathLike) -> Iterator[IO[bytes]]:
+    """Write ``path`` all-or-nothing.
+
+    Yields a binary file object on a temporary file in the same folder (created if needed). On a
+    clean exit the data is flushed and fsync-ed, the temporary file atomically replaces ``path``
+    and the folder is fsync-ed, so the new file survives a power cut. On an exception the
+    temporary file is removed and ``path`` is left as it was; a ``kill -9`` leaves only a stray
+    temporary file, which :func:`cleanup_stale_temps` removes.
+
+    Raises
+    ------
+    ArtifactError
+        The folder cannot be created or written (``"cannot write: permission denied"``), or
+        writing fails (disk full, ...).
+    """
+    path = Path(path)
+    folder = path.parent
+    tmp = temp_path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fh = open(tmp, "wb")
+    except OSError as exc:
+        raise ArtifactError(folder, f"cannot write: {os_error_reason(exc)}") from None
+    try:
+        with fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise ArtifactError(path, f"cannot write: {os_error_reason(exc)}") from exc
+        raise
+    _fsync_folder(folder)
+
+
+def _fsync_folder(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        # Some file systems (network mounts) refuse to open folders; the rename is done anyway.
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # Same as above: fsync on a folder is unsupported there, not a failed write.
+    finally:
+        os.close(fd)
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        # This process has no write in flight while it cleans up, so its own temps are stale
+        # (left by an earlier process that had the same pid).
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def cleanup_stale_temps(folder: PathLike) -> list[Path]:
+    """Remove temporary files (``.*.tmp-{pid}``) left in ``folder`` by killed writers.
+
+    Files whose writer process is still running are kept, so concurrent writers in the same
+    folder are safe. Sub-folders are not searched.
+
+    Returns
+    -------
+    list of Path
+        The files removed, sorted.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    removed = []
+    for entry in sorted(folder.iterdir()):
+        match = _TEMP_NAME.match(entry.name)
+        if match and entry.is_file() and not _pid_alive(int(match.group(1))):
+            entry.unlink(missing_ok=True)
+            removed.append(entry)
+    return removed
+
+
+def _missing(path: Path, producer: str | None) -> ArtifactError:
+    if producer:
+        return ArtifactError(path, f"missing; run `python -m stages.{producer}` first")
+    return ArtifactError(path, "missing")
+
+
+def _read_bytes(path: Path, producer: str | None = None) -> bytes:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise _missing(path, producer) from None
+    except OSError as exc:
+        raise ArtifactError(path, f"cannot read: {os_error_reason(exc)}") from None
+
+
+# --------------------------------------------------------------------------------------------
+# npz
+# --------------------------------------------------------------------------------------------
+
+#: npz member holding the provenance record as a JSON string.
+PROVENANCE_KEY = "__provenance__"
+
+_KEY = re.compile(r"\A[A-Za-z0-9_][A-Za-z0-9_.\-]*\Z")
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+_ZIP_UNIX = 3
+_ZIP_MODE = 0o100644 << 16  # regular file, rw-r--r--
+
+#: Shape entry: an int (exact), ``None`` (any) or a name (any, but equal wherever it appears).
+Dim = int | str | None
+
+
+def _storable(key: str, value: NDArray[Any] | str) -> NDArray[Any]:
+    if isinstance(value, str):
+        return np.array(value)
+    array = np.asarray(value)
+    if array.dtype.hasobject:
+        raise TypeError(f"{key}: object arrays need pickle; store text as str")
+    # C order makes the bytes depend on the values only, not on the caller's memory layout.
+    return array if array.flags.c_contiguous else array.copy(order="C")
+
+
+def save_npz(path: PathLike, arrays: Mapping[str, NDArray[Any] | str], provenance: Mapping[str, Any]) -> None:
+    """Write ``arrays`` and ``provenance`` to an ``.npz`` file, atomically and byte-reproducibly.
+
+    Parameters
+    ----------
+    path
+        Destination; its folder is created if needed.
+    arrays
+        Member name -> array (any shape / non-object dtype, stored as given) or ``str`` (stored as
+        a 0-d unicode array). Names are ``[A-Za-z0-9_][A-Za-z0-9_.-]*``.
+    provenance
+        Record from :func:`pipeline.provenance.build_provenance`, stored as JSON in the member
+        ``__provenance__``.
+
+    Notes
+    -----
+    Members are uncompressed, in sorted order, dated 1980-01-01 with mode 0644, so equal inputs
+    give equal bytes. ``np.load(path)`` reads the file (no pickle needed).
+    """
+    members: dict[str, NDArray[Any]] = {}
+    for key, value in arrays.items():
+        if not isinstance(key, str) or not _KEY.match(key) or key == PROVENANCE_KEY:
+            raise ValueError(f"invalid npz member name {key!r}")
+        members[key] = _storable(key, value)
+    members[PROVENANCE_KEY] = np.array(canonical_json(check_provenance(dict(provenance), path)))
+    with atomic_write(path) as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for key in sorted(members):
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_DATE)
+            info.compress_type = zipfile.ZIP_STORED
+            info.create_system = _ZIP_UNIX
+            info.external_attr = _ZIP_MODE
+            with zf.open(info, "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, members[key], allow_pickle=False)
+
+
+def _read_npz_members(path: Path, producer: str | None, only: str | None = None) -> dict[str, Any]:
+    """Members of an npz file (0-d unicode arrays as ``str``), CRC-checked; just ``only`` if given."""
+    if path.is_dir():
+        raise ArtifactError(path, "is a folder, not an npz file")
+    try:
+        raw = open(path, "rb")
+    except FileNotFoundError:
+        raise _missing(path, producer) from None
+    except OSError as exc:
+        raise ArtifactError(path, f"cannot read: {os_error_reason(exc)}") from None
+    members: dict[str, Any] = {}
+    where = ""
+    # Once the file is open, any failure (including OSError from seeking to a damaged offset)
+    # means the bytes are bad.
+    try:
+        with raw, zipfile.ZipFile(raw) as zf:
+            for info in zf.infolist():
+                where = f"member {info.filename!r}: "
+                if not info.filename.endswith(".npy"):
+                    raise ArtifactError(path, f"corrupt npz: unexpected {where[:-2]}")
+                key = info.filename[: -len(".npy")]
+                if only is not None and key != only:
+                    continue
+                if key in members:
+                    raise ArtifactError(path, f"corrupt npz: duplicate {where[:-2]}")
+                with zf.open(info) as fh:
+                    array = np.lib.format.read_array(fh, allow_pickle=False)
+                    # Reading to the end makes zipfile check the member's CRC.
+                    if fh.read(1):
+                        raise ArtifactError(path, f"corrupt npz: {where}trailing bytes after the array")
+                members[key] = array.item() if array.ndim == 0 and array.dtype.kind == "U" else array
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, EOFError, OSError, zlib.error,
+            NotImplementedError, RuntimeError, MemoryError, struct.error) as exc:
+        raise ArtifactError(path, f"corrupt npz: {where}{_one_line(exc)}") from None
+    return members
+
+
+def _npz_provenance(path: Path, members: Mapping[str, Any]) -> dict[str, Any]:
+    if PROVENANCE_KEY not in members:
+        raise UnknownSchemaVersion(path, f"unknown schema version: no {PROVENANCE_KEY} member")
+    if not isinstance(members[PROVENANCE_KEY], str):
+        raise ArtifactError(path, f"corrupt npz: {PROVENANCE_KEY} is not a string")
+    return parse_provenance(members[PROVENANCE_KEY], path)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+def _format_shape(shape: Sequence[Dim]) -> str:
+    parts = ["*" if d is None else str(d) for d in shape]
+    return "(" + ", ".join(parts) + ("," if len(parts) == 1 else "") + ")"
+
+
+def check_schema(path: PathLike, arrays: Mapping[str, Any], schema: Mapping[str, Sequence[Dim]]) -> None:
+    """Check that ``arrays`` has every key of ``schema`` with a matching shape.
+
+    Parameters
+    ----------
+    path
+        File the arrays came from (named in errors).
+    arrays
+        Loaded members (``str`` values have shape ``()``).
+    schema
+        Key -> expected shape; each entry an int (exact), ``None`` (any) or a name such as
+        ``"N1"`` (any, but the same size wherever the name appears, across keys).
+
+    Raises
+    ------
+    ArtifactError
+        A key is missing, or a shape does not match (the message names key and shapes).
+    """
+    bound: dict[str, tuple[int, str]] = {}
+    for key, expected in schema.items():
+        if key not in arrays:
+            raise ArtifactError(path, f"missing key {key!r} (has: {', '.join(sorted(arrays)) or 'nothing'})")
+        shape = np.shape(arrays[key])
+        wrong = f"key {key!r} has shape {_format_shape(shape)}, expected {_format_shape(expected)}"
+        if len(shape) != len(expected):
+            raise ArtifactError(path, wrong)
+        for size, want in zip(shape, expected):
+            if isinstance(want, str):
+                size0, key0 = bound.setdefault(want, (size, key))
+                if size0 != size:
+                    raise ArtifactError(path, f"{wrong}, but {want} = {size0} in key {key0!r}")
+            elif want is not None and size != want:
+                raise ArtifactError(path, wrong)
+
+
+def load_npz(
+    path: PathLike,
+    schema: Mapping[str, Sequence[Dim]] | None = None,
+    *,
+    producer: str | None = None,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Read an ``.npz`` artifact written by :func:`save_npz`.
+
+    Parameters
+    ----------
+    path
+        The file.
+    schema
+        Optional key -> expected shape, see :func:`check_schema`.
+    producer
+        Stage that writes the file; a missing file then says ``run `python -m stages.<producer>` first``.
+
+    Returns
+    -------
+    arrays : dict
+        Member name -> ``np.ndarray`` (strings come back as ``str``), without the provenance.
+    provenance : dict
+        The embedded provenance record.
+
+    Raises
+    ------
+    ArtifactError
+        Missing, truncated or corrupt file, bad member, missing key or wrong shape.
+    UnknownSchemaVersion
+        No provenance, or one with a schema version this code does not know.
+    """
+    path = Path(path)
+    arrays = _read_npz_members(path, producer)
+    provenance = _npz_provenance(path, arrays)
+    del arrays[PROVENANCE_KEY]
+    if schema:
+        check_schema(path, arrays, schema)
+    return arrays, provenance
+
+
+# --------------------------------------------------------------------------------------------
+# MCAP
+# --------------------------------------------------------------------------------------------
+
+#: Metadata record holding the provenance JSON under key ``"json"``.
+PROVENANCE_RECORD = "provenance"
+JSON_SCHEMA_ENCODING = "jsonschema"
+JSON_MESSAGE_ENCODING = "json"
+FRAME_TRANSFORM_SCHEMA_NAME = "foxglove.FrameTransform"
+POSE_IN_FRAME_SCHEMA_NAME = "foxglove.PoseInFrame"
+
+_NS_PER_S = 1_000_000_000
+_FOOTER_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
+_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass(frozen=True)
+class McapChannel:
+    """A channel to write: topic, JSON schema (name + schema object) and channel metadata."""
+
+    topic: str
+    schema_name: str
+    schema: Mapping[str, Any]
+    metadata: Mapping[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class McapAttachment:
+    """A file embedded in an MCAP (e.g. a config YAML); ``log_time_ns`` is simulation time."""
+
+    name: str
+    media_type: str
+    data: bytes
+    log_time_ns: int = 0
+
+
+@dataclass(frozen=True)
+class McapChannelInfo:
+    """A channel as read back, with its message count and log-time range (ns, ``None`` if empty)."""
+
+    topic: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    message_encoding: str
+    metadata: dict[str, str]
+    message_count: int
+    start_ns: int | None
+    end_ns: int | None
+
+
+@dataclass(frozen=True)
+class McapContent:
+    """Everything in an MCAP file.
+
+    ``messages`` maps topic -> list of ``(log_time_ns, message)`` in time order, the message a
+    decoded JSON object (or its raw bytes when read with ``decode=False`` or not JSON-encoded).
+    ``provenance`` is the parsed ``"provenance"`` metadata record, ``None`` if there is none.
+    """
+
+    channels: tuple[McapChannelInfo, ...]
+    messages: dict[str, list[tuple[int, Any]]]
+    metadata: dict[str, dict[str, str]]
+    attachments: tuple[McapAttachment, ...]
+    provenance: dict[str, Any] | None
+
+    @property
+    def message_count(self) -> int:
+        """Total number of messages."""
+        return sum(ch.message_count for ch in self.channels)
+
+    @property
+    def time_range(self) -> tuple[int, int] | None:
+        """``(first, last)`` log time over all messages (ns), ``None`` if there are none."""
+        starts = [ch.start_ns for ch in self.channels if ch.start_ns is not None]
+        ends = [ch.end_ns for ch in self.channels if ch.end_ns is not None]
+        return (min(starts), max(ends)) if starts else None
+
+
+def seconds_to_ns(t: float | ArrayLike) -> int | NDArray[np.int64]:
+    """Simulation time (s, scalar or array) -> integer nanoseconds for MCAP log times.
+
+    Rounded to the nearest ns, so ``k * dt`` maps to the same integer on every run.
+
+    Raises
+    ------
+    ValueError
+        A time is negative or not finite.
+    """
+    seconds = np.asarray(t, dtype=np.float64)
+    if not np.all(np.isfinite(seconds)) or np.any(seconds < 0):
+        raise ValueError("times must be finite and >= 0 s")
+    ns = np.rint(seconds * _NS_PER_S).astype(np.int64)
+    return int(ns) if ns.ndim == 0 else ns
+
+
+def json_record(obj: Any) -> dict[str, str]:
+    """An MCAP metadata record (str -> str) holding ``obj`` as canonical JSON under ``"json"``."""
+    return {"json": canonical_json(obj)}
+
+
+def _time_schema() -> dict[str, Any]:
+    return {
+        "type": "object",
+        "title": "time",
+        "properties": {
+            "sec": {"type": "integer", "minimum": 0},
+            "nsec": {"type": "integer", "minimum": 0, "maximum": _NS_PER_S - 1},
+        },
+        "required": ["sec", "nsec"],
+    }
+
+
+def _numbers_schema(title: str, names: Sequence[str]) -> dict[str, Any]:
+    return {
+        "title": title,
+        "type": "object",
+        "properties": {name: {"type": "number"} for name in names},
+        "required": list(names),
+    }
+
+
+def frame_transform_schema() -> dict[str, Any]:
+    """JSON schema of ``foxglove.FrameTransform`` (a fresh dict).
+
+    Fields: ``timestamp`` {sec, nsec}, ``parent_frame_id``, ``child_frame_id``,
+    ``translation`` {x, y, z} (m), ``rotation`` {x, y, z, w} (child -> parent).
+    """
+    return {
+        "title": FRAME_TRANSFORM_SCHEMA_NAME,
+        "type": "object",
+        "properties": {
+            "timestamp": _time_schema(),
+            "parent_frame_id": {"type": "string"},
+            "child_frame_id": {"type": "string"},
+            "translation": _numbers_schema("foxglove.Vector3", ("x", "y", "z")),
+            "rotation": _numbers_schema("foxglove.Quaternion", ("x", "y", "z", "w")),
+        },
+        "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+    }
+
+
+def pose_in_frame_schema() -> dict[str, Any]:
+    """JSON schema of ``foxglove.PoseInFrame`` (a fresh dict).
+
+    Fields: ``timestamp`` {sec, nsec}, ``frame_id``, ``pose`` {``position`` {x, y, z} (m),
+    ``orientation`` {x, y, z, w}}.
+    """
+    pose = {
+        "title": "foxglove.Pose",
+        "type": "object",
+        "properties": {
+            "position": _numbers_schema("foxglove.Vector3", ("x", "y", "z")),
+            "orientation": _numbers_schema("foxglove.Quaternion", ("x", "y", "z", "w")),
+        },
+        "required": ["position", "orientation"],
+    }
+    return {
+        "title": POSE_IN_FRAME_SCHEMA_NAME,
+        "type": "object",
+        "properties": {"timestamp": _time_schema(), "frame_id": {"type": "string"}, "pose": pose},
+        "required": ["timestamp", "frame_id", "pose"],
+    }
+
+
+def number_fields_schema(title: str, names: Sequence[str]) -> dict[str, Any]:
+    """JSON schema of a flat message of named numbers (e.g. ``STATE_NAMES``), for Plot panels."""
+    return _numbers_schema(title, tuple(names))
+
+
+def foxglove_time(t_ns: int) -> dict[str, int]:
+    """Foxglove ``time`` {sec, nsec} of a non-negative log time in ns."""
+    sec, nsec = divmod(int(t_ns), _NS_PER_S)
+    if sec < 0:
+        raise ValueError(f"time must be >= 0 ns, got {t_ns}")
+    return {"sec": sec, "nsec": nsec}
+
+
+def _vector3(position: ArrayLike) -> dict[str, float]:
+    p = np.asarray(position, dtype=np.float64)
+    if p.shape != (3,):
+        raise ValueError(f"position must have shape (3,), got {p.shape}")
+    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+
+
+def _quaternion_xyzw(quaternion: ArrayLike) -> dict[str, float]:
+    q = np.asarray(quaternion, dtype=np.float64)
+    if q.shape != (4,):
+        raise ValueError(f"quaternion must have shape (4,), got {q.shape}")
+    # Our state is scalar-first (w, x, y, z); Foxglove names the components.
+    return {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}
+
+
+def frame_transform_message(
+    t_ns: int,
+    position: ArrayLike,
+    quaternion: ArrayLike,
+    parent_frame_id: str = "world",
+    child_frame_id: str = "body",
+) -> dict[str, Any]:
+    """A ``foxglove.FrameTransform`` placing the body frame in the world frame.
+
+    Parameters
+    ----------
+    t_ns
+        Log time (ns), also written as ``timestamp``.
+    position
+        (3,) body origin in the world frame (m).
+    quaternion
+        (4,) scalar-first (w, x, y, z) body -> world rotation, written as {x, y, z, w}.
+    """
+    return {
+        "timestamp": foxglove_time(t_ns),
+        "parent_frame_id": parent_frame_id,
+        "child_frame_id": child_frame_id,
+        "translation": _vector3(position),
+        "rotation": _quaternion_xyzw(quaternion),
+    }
+
+
+def pose_in_frame_message(
+    t_ns: int, position: ArrayLike, quaternion: ArrayLike, frame_id: str = "world"
+) -> dict[str, Any]:
+    """A ``foxglove.PoseInFrame``: position (3,) m and scalar-first quaternion (4,) in ``frame_id``."""
+    return {
+        "timestamp": foxglove_time(t_ns),
+        "frame_id": frame_id,
+        "pose": {"position": _vector3(position), "orientation": _quaternion_xyzw(quaternion)},
+    }
+
+
+def _log_time(topic: str, t: object) -> int:
+    if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= t < 2**64:
+        raise ValueError(f"log time on {topic!r} must be an integer number of ns >= 0, got {t!r}")
+    return int(t)
+
+
+def _str_map(what: str, mapping: Mapping[str, str]) -> dict[str, str]:
+    if not all(isinstance(k, str) and isinstance(v, str) for k, v in mapping.items()):
+        raise TypeError(f"{what}: keys and values must be str")
+    return dict(mapping)
+
+
+def write_mcap(
+    path: PathLike,
+    channels: Sequence[McapChannel],
+    messages: Iterable[tuple[str, int, Mapping[str, Any]]],
+    metadata: Mapping[str, Mapping[str, str]] | None = None,
+    attachments: Iterable[McapAttachment] = (),
+    *,
+    provenance: Mapping[str, Any],
+) -> None:
+    """Write a Foxglove-ready MCAP file, atomically and byte-reproducibly.
+
+    Parameters
+    ----------
+    path
+        Destination; its folder is created if needed.
+    channels
+        Channels in the order they are registered; topics must be unique.
+    messages
+        ``(topic, log_time_ns, message)`` with integer ns from simulation time (see
+        :func:`seconds_to_ns`) and a JSON-ready message. Written sorted by (log time, channel
+        order), ties in the given order; publish time = log time, sequence = per-channel index.
+    metadata
+        Record name -> {str: str}, e.g. ``{"config": json_record(cfg)}``; written sorted by name.
+    attachments
+        Embedded files, in the given order.
+    provenance
+        Record from :func:`pipeline.provenance.build_provenance`, stored as the metadata record
+        ``"provenance"`` = ``{"json": ...}``.
+
+    Notes
+    -----
+    JSON messages with ``jsonschema`` schemas, zstd-compressed chunks, chunk, data-section and
+    summary CRCs, full indexes and statistics.
+
+    Raises
+    ------
+    DataError
+        A message contains NaN/inf (not valid JSON).
+    ArtifactError
+        The file cannot be written.
+    """
+    records = {PROVENANCE_RECORD: json_record(check_provenance(dict(provenance), path))}
+    for name, record in (metadata or {}).items():
+        if name == PROVENANCE_RECORD:
+            raise ValueError(f"metadata record {PROVENANCE_RECORD!r} is written from `provenance`")
+        records[name] = _str_map(f"metadata {name!r}", record)
+    order: dict[str, int] = {}
+    for index, channel in enumerate(channels):
+        if channel.topic in order:
+            raise ValueError(f"duplicate MCAP topic {channel.topic!r}")
+        order[channel.topic] = index
+    encoded = []
+    for topic, log_time, message in messages:
+        if topic not in order:
+            raise ValueError(f"message on unregistered topic {topic!r}")
+        t = _log_time(topic, log_time)
+        try:
+            data = canonical_json(message).encode()
+        except ValueError:
+            raise DataError(f"{path}: message on {topic!r} at {t} ns has a non-finite value") from None
+        encoded.append((t, order[topic], data))
+    encoded.sort(key=lambda item: (item[0], item[1]))
+
+    with atomic_write(path) as fh:
+        writer = Writer(
+            fh,
+            compression=CompressionType.ZSTD,
+            index_types=IndexType.ALL,
+            enable_crcs=True,
+            enable_data_crcs=True,
+        )
+        writer.start()
+        for name in sorted(records):
+            writer.add_metadata(name, records[name])
+        for attachment in attachments:
+            writer.add_attachment(
+                create_time=0,
+                log_time=_log_time(attachment.name, attachment.log_time_ns),
+                name=attachment.name,
+                media_type=attachment.media_type,
+                data=bytes(attachment.data),
+            )
+        schema_ids: dict[tuple[str, bytes], int] = {}
+        channel_ids = []
+        for channel in channels:
+            schema = (channel.schema_name, canonical_json(channel.schema).encode())
+            if schema not in schema_ids:
+                schema_ids[schema] = writer.register_schema(schema[0], JSON_SCHEMA_ENCODING, schema[1])
+            channel_ids.append(
+                writer.register_channel(
+                    channel.topic, JSON_MESSAGE_ENCODING, schema_ids[schema],
+                    _str_map(f"channel {channel.topic!r} metadata", channel.metadata),
+                )
+            )
+        sequence = [0] * len(channel_ids)
+        for t, index, data in encoded:
+            writer.add_message(channel_ids[index], log_time=t, data=data, publish_time=t, sequence=sequence[index])
+            sequence[index] += 1
+        writer.finish()
+
+
+class _Corrupt(Exception):
+    """A structural inconsistency the mcap library itself does not check."""
+
+
+# Whatever the mcap library or the decompressors raise on damaged bytes.
+_MCAP_FAILURES = (
+    McapError, _Corrupt, struct.error, ValueError, EOFError, zstandard.ZstdError, KeyError,
+    IndexError, OverflowError, MemoryError, RuntimeError,
+)
+
+
+def _describe_mcap_failure(exc: BaseException) -> str:
+    if isinstance(exc, McapError) and not str(exc):
+        return "truncated (unexpected end of file)" if isinstance(exc, EndOfFile) else type(exc).__name__
+    return _one_line(exc)
+
+
+def _check_footer(data: bytes, footer: Footer | None) -> None:
+    """The footer must end the file, and the summary section must match its CRC."""
+    if footer is None or len(data) < _FOOTER_SIZE + len(_MAGIC):
+        raise _Corrupt("no footer")
+    at = len(data) - len(_MAGIC) - _FOOTER_SIZE
+    opcode, length, summary_start, offset_start, crc = struct.unpack("<BQQQI", data[at:-len(_MAGIC)])
+    if (opcode, length, summary_start, offset_start, crc) != (
+        Opcode.FOOTER, _FOOTER_SIZE - 9, footer.summary_start, footer.summary_offset_start, footer.summary_crc
+    ):
+        raise _Corrupt("bytes after the footer")
+    if crc != 0:
+        start = summary_start or at
+        if not 0 < start <= at:
+            raise _Corrupt(f"summary offset {summary_start} out of range")
+        actual = zlib.crc32(data[start:at + _FOOTER_SIZE - 4])
+        if actual != crc:
+            raise _Corrupt(f"summary CRC mismatch: expected {crc}, calculated {actual}")
+
+
+def _remember(table: dict[int, Any], record: Schema | Channel, what: str) -> None:
+    # The summary section repeats schemas and channels; a copy that differs means damage.
+    if table.setdefault(record.id, record) != record:
+        raise _Corrupt(f"conflicting {what} records for id {record.id}")
+
+
+def _parse_mcap(data: bytes, decode: bool) -> tuple[tuple[McapChannelInfo, ...], dict[str, list[tuple[int, Any]]],
+                                                   dict[str, dict[str, str]], tuple[McapAttachment, ...]]:
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    per_channel: dict[int, list[tuple[int, Any]]] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    attachments: list[McapAttachment] = []
+    statistics: Statistics | None = None
+    footer: Footer | None = None
+    data_end = False
+    reader = StreamReader(io.BytesIO(data), validate_crcs=True, record_size_limit=len(data))
+    for record in reader.records:
+        if isinstance(record, Schema):
+            _remember(schemas, record, "schema")
+        elif isinstance(record, Channel):
+            _remember(channels, record, "channel")
+        elif isinstance(record, Message):
+            channel = channels.get(record.channel_id)
+            if channel is None:
+                raise _Corrupt(f"message on unknown channel id {record.channel_id}")
+            payload: Any = bytes(record.data)
+            if decode and channel.message_encoding == JSON_MESSAGE_ENCODING:
+                payload = json.loads(payload)
+            per_channel.setdefault(record.channel_id, []).append((record.log_time, payload))
+        elif isinstance(record, Metadata):
+            if record.name in metadata:
+                raise _Corrupt(f"duplicate metadata record {record.name!r}")
+            metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, Attachment):
+            attachments.append(McapAttachment(record.name, record.media_type, bytes(record.data), record.log_time))
+        elif isinstance(record, Statistics):
+            statistics = record
+        elif isinstance(record, DataEnd):
+            data_end = True
+        elif isinstance(record, Footer):
+            footer = record
+    if not data_end:
+        # Without it the data-section CRC went unchecked (e.g. its opcode byte was damaged).
+        raise _Corrupt("no data end record")
+    _check_footer(data, footer)
+    counts = {cid: len(msgs) for cid, msgs in per_channel.items()}
+    if statistics is not None and (
+        statistics.message_count != sum(counts.values())
+        or {cid: n for cid, n in statistics.channel_message_counts.items() if n} != counts
+    ):
+        raise _Corrupt("statistics disagree with the messages found")
+
+    infos = []
+    messages: dict[str, list[tuple[int, Any]]] = {}
+    for cid in sorted(channels):
+        channel = channels[cid]
+        schema = schemas.get(channel.schema_id)
+        if channel.schema_id and schema is None:
+            raise _Corrupt(f"channel {channel.topic!r} refers to missing schema id {channel.schema_id}")
+        msgs = sorted(per_channel.get(cid, []), key=lambda m: m[0])
+        messages.setdefault(channel.topic, []).extend(msgs)
+        infos.append(
+            McapChannelInfo(
+                topic=channel.topic,
+                schema_name=schema.name if schema else "",
+                schema_encoding=schema.encoding if schema else "",
+                schema_data=bytes(schema.data) if schema else b"",
+                message_encoding=channel.message_encoding,
+                metadata=dict(channel.metadata),
+                message_count=len(msgs),
+                start_ns=msgs[0][0] if msgs else None,
+                end_ns=msgs[-1][0] if msgs else None,
+            )
+        )
+    return tuple(infos), messages, metadata, tuple(attachments)
+
+
+def _mcap_provenance(path: Path, metadata: Mapping[str, Mapping[str, str]]) -> dict[str, Any]:
+    record = metadata.get(PROVENANCE_RECORD)
+    if record is None:
+        raise UnknownSchemaVersion(path, f"unknown schema version: no {PROVENANCE_RECORD!r} metadata record")
+    if "json" not in record:
+        raise ArtifactError(path, f"corrupt MCAP: {PROVENANCE_RECORD!r} metadata record has no 'json' key")
+    return parse_provenance(record["json"], path)
+
+
+def read_mcap(
+    path: PathLike, *, decode: bool = True, require_provenance: bool = True, producer: str | None = None
+) -> McapContent:
+    """Read and fully validate an MCAP file.
+
+    Every record is parsed and the chunk, data-section and summary CRCs are checked, so any
+    flipped byte or truncation is reported.
+
+    Parameters
+    ----------
+    path
+        The file.
+    decode
+        Decode JSON messages into objects (``False`` keeps raw bytes; faster for listings).
+    require_provenance
+        Raise :class:`UnknownSchemaVersion` if there is no ``"provenance"`` metadata record
+        (``False`` to read MCAP files from elsewhere).
+    producer
+        Stage that writes the file, named in the error when it is missing.
+
+    Raises
+    ------
+    ArtifactError
+        Missing file, or ``"corrupt MCAP: <what>"`` for any damage.
+    UnknownSchemaVersion
+        The provenance is absent (when required) or of an unknown schema version.
+    """
+    path = Path(path)
+    data = _read_bytes(path, producer)
+    try:
+        channels, messages, metadata, attachments = _parse_mcap(data, decode)
+    except _MCAP_FAILURES as exc:
+        raise ArtifactError(path, f"corrupt MCAP: {_describe_mcap_failure(exc)}") from None
+    provenance = None
+    if require_provenance or PROVENANCE_RECORD in metadata:
+        provenance = _mcap_provenance(path, metadata)
+    return McapContent(channels, messages, metadata, attachments, provenance)
+
+
+def read_provenance(path: PathLike) -> dict[str, Any]:
+    """The provenance of an ``.npz`` or ``.mcap`` artifact, reading as little as possible.
+
+    Unlike :func:`load_npz` / :func:`read_mcap` this does not check the rest of the file.
+
+    Raises
+    ------
+    ArtifactError
+        Missing or unreadable file, unknown suffix, or damaged provenance.
+    UnknownSchemaVersion
+        No provenance, or an unknown schema version.
+    """
+    path = Path(path)
+    if path.suffix == ".npz":
+        return _npz_provenance(path, _read_npz_members(path, None, only=PROVENANCE_KEY))
+    if path.suffix != ".mcap":
+        raise ArtifactError(path, "not an artifact (expected .npz or .mcap)")
+    try:
+        with open(path, "rb") as fh:
+            # The seeking reader finds metadata through the summary index without decompressing chunks.
+            metadata = {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
+    except FileNotFoundError:
+        raise _missing(path, None) from None
+    except _MCAP_FAILURES as exc:
+        raise ArtifactError(path, f"corrupt MCAP: {_describe_mcap_failure(exc)}") from None
+    except OSError as exc:
+        raise ArtifactError(path, f"cannot read: {os_error_reason(exc)}") from None
+    return _mcap_provenance(path, metadata)

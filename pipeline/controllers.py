@@ -1,0 +1,321 @@
+"""Tracking controllers (data collection and baselines) and the optional input excitation.
+
+Every controller follows :class:`Controller`: ``reset(n_vehicles)`` before a flight, then one
+call per time step ``u = controller(x, ref)`` with ``x`` (K, 13) states and ``ref`` a
+:class:`~pipeline.trajectories.ReferenceSample`, returning (K, 4) motor thrusts in N already
+clipped to the motor limits. All vehicles of a batch are handled in one vectorised call.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.dynamics import QuadrotorParams, cross, wrench_to_thrusts
+from pipeline.errors import ConfigError
+from pipeline.rotation import quat_to_euler, quat_to_rotmat, vee
+from pipeline.trajectories import ReferenceSample
+
+Array = NDArray[np.float64]
+
+EXCITATION_DISTRIBUTIONS: tuple[str, ...] = ("uniform", "gaussian")
+
+
+class Controller(Protocol):
+    """What :func:`pipeline.simulation.simulate` drives."""
+
+    def reset(self, n_vehicles: int) -> None:
+        """Clear internal state (integrators) for a new batch of ``n_vehicles`` flights."""
+
+    def __call__(self, x: Array, ref: ReferenceSample) -> Array:
+        """Motor thrusts (K, 4) in N, within the motor limits, for states ``x`` (K, 13)."""
+
+
+def clip_thrusts(u: Array, params: QuadrotorParams) -> Array:
+    """Clip motor thrusts (..., 4) to ``[motor_thrust_min, thrust_max]`` N (in place when possible)."""
+    u = np.maximum(u, params.motor_thrust_min)
+    return np.minimum(u, params.thrust_max, out=u)
+
+
+def _require(key: str, value: float, *, allow_zero: bool = False) -> None:
+    ok = math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
+    if not ok:
+        raise ConfigError(key, f"must be {'>=' if allow_zero else '>'} 0, got {value}")
+
+
+class GeometricPD:
+    """Geometric PD tracking controller on SE(3) (Lee, Leok and McClamroch, 2010).
+
+    The translational loop commands the force ``F = -k_p e_p - k_v e_v + m g e3 + m a_ref``; the
+    thrust is its projection on the body z axis. The desired attitude aligns the body z axis with
+    ``F`` and keeps the reference heading (its body x axis); the attitude loop applies
+    ``tau = -K_R e_R - K_w e_w + w x J w`` with ``e_R = vee(Rc^T R)`` (skew part) and
+    ``e_w = w - R^T Rc w_ref``.
+
+    Gains come from a natural frequency and damping ratio per loop so their meaning does not
+    depend on the vehicle: ``k_p = m wn^2``, ``k_v = 2 zeta m wn`` (per axis),
+    ``K_R = J wn^2``, ``K_w = 2 zeta J wn`` (diagonal).
+
+    Parameters
+    ----------
+    params
+        Vehicle parameters.
+    position_omega_n
+        Translational natural frequency, rad/s.
+    position_zeta
+        Translational damping ratio.
+    attitude_omega_n
+        Attitude natural frequency, rad/s.
+    attitude_zeta
+        Attitude damping ratio.
+    """
+
+    def __init__(
+        self,
+        params: QuadrotorParams,
+        position_omega_n: float = 2.0,
+        position_zeta: float = 1.0,
+        attitude_omega_n: float = 25.0,
+        attitude_zeta: float = 0.9,
+    ) -> None:
+        self.params = params
+        self.position_omega_n = float(position_omega_n)
+        self.position_zeta = float(position_zeta)
+        self.attitude_omega_n = float(attitude_omega_n)
+        self.attitude_zeta = float(attitude_zeta)
+        inertia = np.array(params.inertia)
+        self._kp = params.mass * self.position_omega_n**2
+        self._kv = 2.0 * self.position_zeta * params.mass * self.position_omega_n
+        self._k_r = inertia * self.attitude_omega_n**2
+        self._k_w = 2.0 * self.attitude_zeta * inertia * self.attitude_omega_n
+        self._inertia = inertia
+        self._weight = np.array([0.0, 0.0, params.mass * params.gravity])
+
+    def validate(self) -> None:
+        """Raise ConfigError (key = parameter name) for a non-positive frequency or damping."""
+        _require("position_omega_n", self.position_omega_n)
+        _require("position_zeta", self.position_zeta)
+        _require("attitude_omega_n", self.attitude_omega_n)
+        _require("attitude_zeta", self.attitude_zeta)
+
+    def gains(self) -> dict[str, float | list[float]]:
+        """JSON-ready design parameters and the resulting gains (SI units)."""
+        return {
+            "type": "geometric_pd",
+            "position_omega_n": self.position_omega_n,
+            "position_zeta": self.position_zeta,
+            "attitude_omega_n": self.attitude_omega_n,
+            "attitude_zeta": self.attitude_zeta,
+            "k_p": self._kp,
+            "k_v": self._kv,
+            "K_R": self._k_r.tolist(),
+            "K_omega": self._k_w.tolist(),
+        }
+
+    def reset(self, n_vehicles: int) -> None:
+        """Stateless: nothing to reset."""
+
+    def __call__(self, x: Array, ref: ReferenceSample) -> Array:
+        """Motor thrusts (K, 4), N, clipped to the motor limits, for states ``x`` (K, 13)."""
+        xr = ref.x
+        force = self._kp * (xr[:, 0:3] - x[:, 0:3]) + self._kv * (xr[:, 3:6] - x[:, 3:6])
+        force += self.params.mass * ref.acc
+        force += self._weight
+        n = x.shape[0]
+        # One conversion for the vehicle and the reference attitudes: the call overhead, not
+        # the arithmetic, dominates for small batches.
+        rots = quat_to_rotmat(np.concatenate([x[:, 6:10], xr[:, 6:10]]))
+        rot = rots[:n]
+        thrust = np.einsum("ki,ki->k", force, rot[:, :, 2])
+
+        b3c = force / np.sqrt(np.einsum("ki,ki->k", force, force))[:, None]
+        b2c = cross(b3c, rots[n:, :, 0])
+        b2c /= np.sqrt(np.einsum("ki,ki->k", b2c, b2c))[:, None]
+        rot_c = np.stack([cross(b2c, b3c), b2c, b3c], axis=-1)
+
+        rel = np.swapaxes(rot_c, 1, 2) @ rot  # Rc^T R
+        e_r = vee(rel)
+        omega = x[:, 10:13]
+        e_w = omega - np.einsum("kji,kj->ki", rel, xr[:, 10:13])
+        torque = cross(omega, self._inertia * omega) - self._k_r * e_r - self._k_w * e_w
+        wrench = np.concatenate([thrust[:, None], torque], axis=1)
+        return clip_thrusts(wrench_to_thrusts(wrench, self.params), self.params)
+
+
+def _wrap_angle(a: Array) -> Array:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+class CascadedPID:
+    """Textbook cascaded PID (Luukkonen 2011; Mahony et al. 2012): the paper's baseline.
+
+    Outer loop, per world axis: ``a_des = a_ref + kp e_p + ki int(e_p) + kd e_v`` with
+    ``e = reference - state``; the integral is clamped to ``position_integral_limit`` (anti-windup).
+    The force ``m (a_des + g e3)`` gives the desired roll and pitch (exact inversion for the
+    reference yaw, each clamped to ``max_tilt``) and, projected on the body z axis, the thrust.
+    Inner loop, per Euler angle: ``tau = J (kp e_eta + ki int(e_eta) + kd (w_ref - w))`` with the
+    yaw error wrapped to [-pi, pi) and the integral clamped to ``attitude_integral_limit``.
+
+    Parameters
+    ----------
+    params
+        Vehicle parameters.
+    dt
+        Control period, s (one call per period advances the integrators).
+    position_kp, position_ki, position_kd
+        Outer-loop gains, 1/s^2, 1/s^3, 1/s.
+    attitude_kp, attitude_ki, attitude_kd
+        Inner-loop gains (per unit inertia), 1/s^2, 1/s^3, 1/s.
+    position_integral_limit
+        Bound on each integrated position error, m s.
+    attitude_integral_limit
+        Bound on each integrated angle error, rad s.
+    max_tilt
+        Bound on the desired roll and pitch, rad.
+    """
+
+    def __init__(
+        self,
+        params: QuadrotorParams,
+        dt: float,
+        position_kp: float = 4.0,
+        position_ki: float = 0.5,
+        position_kd: float = 4.0,
+        attitude_kp: float = 400.0,
+        attitude_ki: float = 20.0,
+        attitude_kd: float = 36.0,
+        position_integral_limit: float = 2.0,
+        attitude_integral_limit: float = 0.2,
+        max_tilt: float = 0.7,
+    ) -> None:
+        self.params = params
+        self.dt = float(dt)
+        self.position_kp = float(position_kp)
+        self.position_ki = float(position_ki)
+        self.position_kd = float(position_kd)
+        self.attitude_kp = float(attitude_kp)
+        self.attitude_ki = float(attitude_ki)
+        self.attitude_kd = float(attitude_kd)
+        self.position_integral_limit = float(position_integral_limit)
+        self.attitude_integral_limit = float(attitude_integral_limit)
+        self.max_tilt = float(max_tilt)
+        self._inertia = np.array(params.inertia)
+        self._int_p = np.zeros((0, 3))
+        self._int_eta = np.zeros((0, 3))
+
+    def validate(self) -> None:
+        """Raise ConfigError (key = parameter name) for an out-of-range gain or limit."""
+        _require("dt", self.dt)
+        for key in ("position_kp", "position_kd", "attitude_kp", "attitude_kd",
+                    "position_integral_limit", "attitude_integral_limit"):
+            _require(key, getattr(self, key))
+        _require("position_ki", self.position_ki, allow_zero=True)
+        _require("attitude_ki", self.attitude_ki, allow_zero=True)
+        if not (0.0 < self.max_tilt < 0.5 * np.pi):
+            raise ConfigError("max_tilt", f"must be in (0, pi/2) rad, got {self.max_tilt}")
+
+    def gains(self) -> dict[str, float | str]:
+        """JSON-ready gains and limits."""
+        return {
+            "type": "cascaded_pid",
+            "dt": self.dt,
+            "position_kp": self.position_kp,
+            "position_ki": self.position_ki,
+            "position_kd": self.position_kd,
+            "attitude_kp": self.attitude_kp,
+            "attitude_ki": self.attitude_ki,
+            "attitude_kd": self.attitude_kd,
+            "position_integral_limit": self.position_integral_limit,
+            "attitude_integral_limit": self.attitude_integral_limit,
+            "max_tilt": self.max_tilt,
+        }
+
+    def reset(self, n_vehicles: int) -> None:
+        """Zero both integrators for ``n_vehicles`` flights."""
+        self._int_p = np.zeros((n_vehicles, 3))
+        self._int_eta = np.zeros((n_vehicles, 3))
+
+    def __call__(self, x: Array, ref: ReferenceSample) -> Array:
+        """Motor thrusts (K, 4), N, clipped to the motor limits; advances the integrators by ``dt``."""
+        if self._int_p.shape[0] != x.shape[0]:
+            raise ValueError(f"CascadedPID was reset for {self._int_p.shape[0]} vehicles, got {x.shape[0]}")
+        p = self.params
+        xr = ref.x
+        e_p = xr[:, 0:3] - x[:, 0:3]
+        lim = self.position_integral_limit
+        self._int_p = np.clip(self._int_p + e_p * self.dt, -lim, lim)
+        acc = (ref.acc + self.position_kp * e_p + self.position_kd * (xr[:, 3:6] - x[:, 3:6])
+               + self.position_ki * self._int_p)
+        force = p.mass * acc
+        force[:, 2] += p.mass * p.gravity
+
+        yaw_d = quat_to_euler(xr[:, 6:10])[:, 2]
+        c, s = np.cos(yaw_d), np.sin(yaw_d)
+        fx = c * force[:, 0] + s * force[:, 1]
+        fy = -s * force[:, 0] + c * force[:, 1]
+        pitch_d = np.arctan2(fx, force[:, 2])
+        roll_d = np.arctan2(-fy, np.hypot(fx, force[:, 2]))
+        tilt = self.max_tilt
+        euler_d = np.stack([np.clip(roll_d, -tilt, tilt), np.clip(pitch_d, -tilt, tilt), yaw_d], axis=1)
+
+        rot = quat_to_rotmat(x[:, 6:10])
+        thrust = np.einsum("ki,ki->k", force, rot[:, :, 2])
+        e_eta = _wrap_angle(euler_d - quat_to_euler(x[:, 6:10]))
+        lim = self.attitude_integral_limit
+        self._int_eta = np.clip(self._int_eta + e_eta * self.dt, -lim, lim)
+        ang_acc = (self.attitude_kp * e_eta + self.attitude_ki * self._int_eta
+                   + self.attitude_kd * (xr[:, 10:13] - x[:, 10:13]))
+        wrench = np.concatenate([thrust[:, None], self._inertia * ang_acc], axis=1)
+        return clip_thrusts(wrench_to_thrusts(wrench, p), p)
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """Zero-mean input dither added to the motor commands to enrich the training data.
+
+    Attributes
+    ----------
+    amplitude
+        Half-width of the uniform distribution, or standard deviation of the Gaussian, N per
+        motor; 0 switches the excitation off.
+    hold_steps
+        Each draw is held for this many time steps (piecewise constant).
+    distribution
+        ``"uniform"`` or ``"gaussian"``.
+    """
+
+    amplitude: float = 0.0
+    hold_steps: int = 1
+    distribution: str = "uniform"
+
+    @property
+    def enabled(self) -> bool:
+        """Whether the excitation adds anything."""
+        return self.amplitude > 0
+
+    def validate(self) -> None:
+        """Raise ConfigError (key = field name) for a negative amplitude, bad hold or distribution."""
+        _require("amplitude", self.amplitude, allow_zero=True)
+        if isinstance(self.hold_steps, bool) or int(self.hold_steps) != self.hold_steps or self.hold_steps < 1:
+            raise ConfigError("hold_steps", f"must be an integer >= 1, got {self.hold_steps}")
+        if self.distribution not in EXCITATION_DISTRIBUTIONS:
+            raise ConfigError(
+                "distribution",
+                f"unknown distribution {self.distribution!r}; valid: {', '.join(EXCITATION_DISTRIBUTIONS)}",
+            )
+
+    def sample(self, n_vehicles: int, n_steps: int, rng: np.random.Generator) -> Array:
+        """Dither sequence (K, N, 4) in N, independent per vehicle and motor, zero mean."""
+        hold = int(self.hold_steps)
+        shape = (n_vehicles, -(-n_steps // hold), 4)
+        if not self.enabled:
+            return np.zeros((n_vehicles, n_steps, 4))
+        if self.distribution == "uniform":
+            draws = rng.uniform(-self.amplitude, self.amplitude, size=shape)
+        else:
+            draws = rng.normal(0.0, self.amplitude, size=shape)
+        return np.repeat(draws, hold, axis=1)[:, :n_steps]

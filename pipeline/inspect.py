@@ -1,0 +1,451 @@
+"""Look inside artifacts and check that an artifact tree is consistent.
+
+``python -m pipeline.inspect PATH [--verify] [--json] [--artifacts-dir DIR]``
+
+* ``PATH`` an ``.npz`` file: its arrays (shape, dtype, short strings) and provenance.
+* ``PATH`` an ``.mcap`` file: channels, schemas, message counts, time ranges, metadata, attachments.
+* ``PATH`` a folder (an ``artifacts_dir``): every artifact below it as a DAG built from the
+  provenance records (stage, inputs), with each artifact's and each stage's status.
+
+``--verify`` reads every artifact in full (npz member CRCs, MCAP chunk / data / summary CRCs),
+re-hashes it, and checks every recorded input hash against the file on disk. Each artifact is
+then exactly one of ``ok``, ``stale`` (an input, or an upstream artifact, changed since),
+``missing input``, ``corrupt`` or ``unknown schema version``. Exit status: 0 when all are ok
+(or, without ``--verify``, when the listing worked), 1 when ``--verify`` found a problem, 2 on an
+error (one line on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from pipeline.artifacts import load_npz, read_mcap, read_provenance
+from pipeline.errors import ArtifactError, PipelineError
+from pipeline.provenance import UnknownSchemaVersion, sha256_file
+
+OK = "ok"
+STALE = "stale"
+MISSING_INPUT = "missing input"
+CORRUPT = "corrupt"
+UNKNOWN_SCHEMA_VERSION = "unknown schema version"
+#: Statuses from best to worst; a stage's status is the worst of its artifacts'.
+STATUSES: tuple[str, ...] = (OK, STALE, MISSING_INPUT, UNKNOWN_SCHEMA_VERSION, CORRUPT)
+
+ARTIFACT_SUFFIXES: tuple[str, ...] = (".npz", ".mcap")
+_NS_PER_S = 1e9
+_SHORT = 72
+
+
+@dataclass(frozen=True)
+class VerifyResult:
+    """Outcome of checking one artifact.
+
+    ``path`` is relative to the artifacts_dir (POSIX); ``stage`` and ``inputs`` come from the
+    provenance (``None`` / empty when it could not be read); ``detail`` says what is wrong in one
+    line (empty when ok); ``sha256`` is the artifact's current hash.
+    """
+
+    path: str
+    status: str
+    detail: str
+    stage: str | None
+    inputs: tuple[str, ...]
+    sha256: str
+
+    @property
+    def ok(self) -> bool:
+        """Whether the status is ``ok``."""
+        return self.status == OK
+
+
+class _Hashes:
+    """SHA-256 of files, each computed once per check of a tree."""
+
+    def __init__(self) -> None:
+        self._known: dict[Path, str] = {}
+
+    def __call__(self, path: Path) -> str:
+        key = path.resolve()
+        if key not in self._known:
+            self._known[key] = sha256_file(key)
+        return self._known[key]
+
+
+def _relative(path: Path, artifacts_dir: Path) -> str:
+    try:
+        return path.resolve().relative_to(artifacts_dir.resolve()).as_posix()
+    except ValueError:
+        return path.as_posix()
+
+
+def _read_checked(path: Path, deep: bool) -> dict[str, Any]:
+    """Provenance of ``path``; with ``deep`` the whole file is read and CRC-checked first."""
+    if not deep:
+        return read_provenance(path)
+    if path.suffix == ".npz":
+        return load_npz(path)[1]
+    if path.suffix == ".mcap":
+        provenance = read_mcap(path).provenance
+        assert provenance is not None, "read_mcap requires provenance by default"
+        return provenance
+    raise ArtifactError(path, "not an artifact (expected .npz or .mcap)")
+
+
+def _check(path: Path, artifacts_dir: Path, deep: bool, hashes: _Hashes) -> VerifyResult:
+    if not path.is_file():
+        raise ArtifactError(path, "missing")
+    rel = _relative(path, artifacts_dir)
+    digest = hashes(path)
+    try:
+        provenance = _read_checked(path, deep)
+    except UnknownSchemaVersion as exc:
+        return VerifyResult(rel, UNKNOWN_SCHEMA_VERSION, _reason(exc), None, (), digest)
+    except ArtifactError as exc:
+        return VerifyResult(rel, CORRUPT, _reason(exc), None, (), digest)
+    stage, recorded = provenance["stage"], provenance["inputs"]
+    inputs = tuple(recorded)
+    missing = [name for name in inputs if not (artifacts_dir / name).is_file()]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        return VerifyResult(rel, MISSING_INPUT, f"input {missing[0]} is missing{more}", stage, inputs, digest)
+    changed = [name for name in inputs if hashes(artifacts_dir / name) != recorded[name]]
+    if changed:
+        more = f" (and {len(changed) - 1} more)" if len(changed) > 1 else ""
+        return VerifyResult(rel, STALE, f"input {changed[0]} changed since{more}", stage, inputs, digest)
+    return VerifyResult(rel, OK, "", stage, inputs, digest)
+
+
+def _reason(exc: ArtifactError) -> str:
+    # The path is reported separately; keep just what is wrong.
+    text = str(exc)
+    prefix = f"{exc.path}: "
+    return text[len(prefix):] if text.startswith(prefix) else text
+
+
+def verify_artifact(path: str | Path, artifacts_dir: str | Path, *, deep: bool = True) -> VerifyResult:
+    """Check one artifact against the files its provenance names.
+
+    Parameters
+    ----------
+    path
+        The ``.npz`` / ``.mcap`` artifact.
+    artifacts_dir
+        Root the recorded input paths are relative to.
+    deep
+        Read the whole artifact (all CRCs) rather than just its provenance.
+
+    Raises
+    ------
+    ArtifactError
+        ``path`` does not exist.
+    """
+    return _check(Path(path), Path(artifacts_dir), deep, _Hashes())
+
+
+def find_artifacts(artifacts_dir: str | Path) -> list[Path]:
+    """Every ``.npz`` / ``.mcap`` file below ``artifacts_dir``, skipping hidden names (temp files)."""
+    root = Path(artifacts_dir)
+    return sorted(
+        path for path in root.rglob("*")
+        if path.suffix in ARTIFACT_SUFFIXES and path.is_file()
+        and not any(part.startswith(".") for part in path.relative_to(root).parts)
+    )
+
+
+def dag_order(results: Iterable[VerifyResult]) -> list[VerifyResult]:
+    """``results`` with every artifact after the artifacts it reads (ties by path)."""
+    pending = {r.path: r for r in results}
+    ordered: list[VerifyResult] = []
+    while pending:
+        ready = sorted(p for p, r in pending.items() if not any(i in pending for i in r.inputs))
+        # A cycle cannot come from real hashes, but a hand-edited tree must still be listed.
+        for path in ready or sorted(pending):
+            ordered.append(pending.pop(path))
+    return ordered
+
+
+def verify_tree(artifacts_dir: str | Path, *, deep: bool = True) -> list[VerifyResult]:
+    """Check every artifact below ``artifacts_dir`` (see :func:`verify_artifact`).
+
+    An artifact whose own inputs match is still ``stale`` when one of those inputs is an
+    artifact that is not ok: it was computed from something that must be rebuilt.
+
+    Returns
+    -------
+    list of VerifyResult
+        In DAG order (inputs before the artifacts that read them).
+
+    Raises
+    ------
+    ArtifactError
+        ``artifacts_dir`` is not a folder.
+    """
+    root = Path(artifacts_dir)
+    if not root.is_dir():
+        raise ArtifactError(root, "not a folder")
+    hashes = _Hashes()
+    results = {}
+    for path in find_artifacts(root):
+        result = _check(path, root, deep, hashes)
+        results[result.path] = result
+    ordered = dag_order(results.values())
+    for result in ordered:
+        if result.ok:
+            bad = [i for i in result.inputs if i in results and not results[i].ok]
+            if bad:
+                upstream = results[bad[0]]
+                results[result.path] = VerifyResult(
+                    result.path, STALE, f"upstream {upstream.path} is {upstream.status}",
+                    result.stage, result.inputs, result.sha256,
+                )
+    return [results[r.path] for r in ordered]
+
+
+def stage_statuses(results: Sequence[VerifyResult]) -> dict[str, str]:
+    """Stage -> worst status among its artifacts, in DAG order (``"?"`` for unreadable ones)."""
+    stages: dict[str, str] = {}
+    for result in results:
+        stage = result.stage or "?"
+        current = stages.get(stage, OK)
+        stages[stage] = max(current, result.status, key=STATUSES.index)
+    return stages
+
+
+# --------------------------------------------------------------------------------------------
+# Descriptions
+# --------------------------------------------------------------------------------------------
+
+
+def _short(text: str) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= _SHORT else text[: _SHORT - 3] + "..."
+
+
+def _size(n: int) -> str:
+    value, unit = float(n), "B"
+    for larger in ("kB", "MB", "GB"):
+        if value < 1000:
+            break
+        value, unit = value / 1000, larger
+    return f"{n} B" if unit == "B" else f"{value:.1f} {unit}"
+
+
+def _seconds(ns: int | None) -> str:
+    return "-" if ns is None else f"{ns / _NS_PER_S:.6f} s"
+
+
+def describe_npz(path: Path) -> dict[str, Any]:
+    """JSON-ready description of an npz artifact: arrays and provenance."""
+    arrays, provenance = load_npz(path)
+    listed = {}
+    for name, value in arrays.items():
+        if isinstance(value, str):
+            listed[name] = {"shape": [], "dtype": "str", "value": _short(value)}
+        else:
+            listed[name] = {"shape": list(value.shape), "dtype": str(value.dtype)}
+    return {
+        "kind": "npz", "path": str(path), "size": path.stat().st_size, "sha256": sha256_file(path),
+        "arrays": listed, "provenance": provenance,
+    }
+
+
+def describe_mcap(path: Path) -> dict[str, Any]:
+    """JSON-ready description of an MCAP file (ours or not)."""
+    content = read_mcap(path, decode=False, require_provenance=False)
+    span = content.time_range
+    return {
+        "kind": "mcap", "path": str(path), "size": path.stat().st_size, "sha256": sha256_file(path),
+        "message_count": content.message_count,
+        "time_range_ns": list(span) if span else None,
+        "channels": [
+            {
+                "topic": ch.topic, "schema": ch.schema_name, "schema_encoding": ch.schema_encoding,
+                "message_encoding": ch.message_encoding, "message_count": ch.message_count,
+                "start_ns": ch.start_ns, "end_ns": ch.end_ns,
+            }
+            for ch in content.channels
+        ],
+        "schemas": sorted({ch.schema_name for ch in content.channels if ch.schema_name}),
+        "metadata": content.metadata,
+        "attachments": [
+            {"name": a.name, "media_type": a.media_type, "size": len(a.data), "log_time_ns": a.log_time_ns}
+            for a in content.attachments
+        ],
+        "provenance": content.provenance,
+    }
+
+
+def describe_tree(artifacts_dir: Path, deep: bool) -> dict[str, Any]:
+    """JSON-ready description of an artifact tree: the DAG with statuses."""
+    results = verify_tree(artifacts_dir, deep=deep)
+    return {
+        "kind": "tree", "path": str(artifacts_dir), "verified": deep,
+        "ok": all(r.ok for r in results),
+        "stages": stage_statuses(results),
+        "artifacts": [asdict(r) | {"inputs": list(r.inputs)} for r in results],
+    }
+
+
+def _provenance_lines(provenance: dict[str, Any] | None) -> list[str]:
+    if provenance is None:
+        return ["provenance: none"]
+    code = provenance["code"]
+    commit = code.get("commit")
+    state = "" if code.get("dirty") is None else (" (dirty)" if code["dirty"] else " (clean)")
+    lines = [
+        "provenance:",
+        f"  stage {provenance['stage']}, schema version {provenance['schema_version']}, seed {provenance['seed']}",
+        f"  code {commit[:12] + state if commit else 'outside git'}, source_hash {code['source_hash'][:16]}",
+        "  versions " + ", ".join(f"{k} {v}" for k, v in provenance["versions"].items()),
+        f"  config {_short(json.dumps(provenance['config'], sort_keys=True))}",
+    ]
+    inputs = provenance["inputs"]
+    lines.append("  inputs" + ("" if inputs else " none"))
+    lines += [f"    {name}  sha256 {digest[:16]}" for name, digest in inputs.items()]
+    return lines
+
+
+def _format_npz(info: dict[str, Any]) -> list[str]:
+    lines = [f"{info['path']}  npz, {_size(info['size'])}, sha256 {info['sha256'][:16]}", "arrays:"]
+    width = max((len(n) for n in info["arrays"]), default=0)
+    for name, a in info["arrays"].items():
+        if a["dtype"] == "str":
+            lines.append(f"  {name:<{width}}  str  {json.dumps(a['value'])}")
+        else:
+            lines.append(f"  {name:<{width}}  {tuple(a['shape'])}  {a['dtype']}")
+    return lines + _provenance_lines(info["provenance"])
+
+
+def _format_mcap(info: dict[str, Any]) -> list[str]:
+    span = info["time_range_ns"] or (None, None)
+    lines = [
+        f"{info['path']}  mcap, {_size(info['size'])}, sha256 {info['sha256'][:16]}",
+        f"messages: {info['message_count']}, time {_seconds(span[0])} .. {_seconds(span[1])}",
+        "channels:",
+    ]
+    width = max((len(ch["topic"]) for ch in info["channels"]), default=0)
+    for ch in info["channels"]:
+        lines.append(
+            f"  {ch['topic']:<{width}}  {ch['schema'] or '(no schema)'} [{ch['schema_encoding'] or '-'}/"
+            f"{ch['message_encoding']}]  {ch['message_count']} msgs  "
+            f"{_seconds(ch['start_ns'])} .. {_seconds(ch['end_ns'])}"
+        )
+    lines.append("schemas: " + (", ".join(info["schemas"]) or "none"))
+    lines.append("metadata:" + ("" if info["metadata"] else " none"))
+    for name, record in info["metadata"].items():
+        if name != "provenance":
+            lines += [f"  {name}.{key} = {_short(value)}" for key, value in record.items()]
+    lines.append("attachments:" + ("" if info["attachments"] else " none"))
+    lines += [f"  {a['name']}  {a['media_type']}  {_size(a['size'])}" for a in info["attachments"]]
+    return lines + _provenance_lines(info["provenance"])
+
+
+def _format_tree(info: dict[str, Any]) -> list[str]:
+    artifacts = info["artifacts"]
+    check = "verified (full read)" if info["verified"] else "quick check (--verify reads every file)"
+    lines = [f"{info['path']}: {len(artifacts)} artifacts, {len(info['stages'])} stages, {check}"]
+    present = {a["path"] for a in artifacts}
+    width = max((len(a["path"]) for a in artifacts), default=0)
+    for stage, status in info["stages"].items():
+        lines.append(f"stage {stage}: {status}")
+        for a in artifacts:
+            if (a["stage"] or "?") != stage:
+                continue
+            detail = f" ({a['detail']})" if a["detail"] else ""
+            lines.append(f"  {a['path']:<{width}}  {a['status']}{detail}")
+            lines += [f"      <- {i}{'' if i in present else ' (not an artifact here)'}" for i in a["inputs"]]
+    if info["verified"]:
+        counts = {s: sum(a["status"] == s for a in artifacts) for s in STATUSES}
+        lines.append("verify: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n) if artifacts else "verify: no artifacts")
+    return lines
+
+
+def _guess_artifacts_dir(path: Path) -> Path:
+    """The nearest folder above ``path`` where every input its provenance names exists."""
+    try:
+        inputs = list(read_provenance(path)["inputs"])
+    except ArtifactError:
+        return path.parent  # the check itself reports the damage; the root does not matter
+    for folder in path.resolve().parents:
+        if all((folder / name).is_file() for name in inputs):
+            return folder
+    return path.parent
+
+
+def _verify_file_info(path: Path, artifacts_dir: Path | None) -> dict[str, Any]:
+    root = artifacts_dir if artifacts_dir is not None else _guess_artifacts_dir(path)
+    result = verify_artifact(path, root)
+    return {"kind": "verify", "artifacts_dir": str(root), "ok": result.ok,
+            **asdict(result), "inputs": list(result.inputs)}
+
+
+def _format_verify(info: dict[str, Any]) -> list[str]:
+    detail = f" ({info['detail']})" if info["detail"] else ""
+    return [f"{info['path']}: {info['status']}{detail}"]
+
+
+def run(path: Path, verify: bool, as_json: bool, artifacts_dir: Path | None = None) -> tuple[list[str], bool]:
+    """What the CLI prints for ``path`` (lines), and whether everything checked out.
+
+    Raises
+    ------
+    ArtifactError
+        ``path`` does not exist, is not an artifact, or (without ``--verify``) cannot be read.
+    """
+    if path.is_dir():
+        info = describe_tree(path, deep=verify)
+        lines, ok = _format_tree(info), info["ok"] or not verify
+    elif not path.exists():
+        raise ArtifactError(path, "no such file or folder")
+    elif path.suffix not in ARTIFACT_SUFFIXES:
+        raise ArtifactError(path, "not an artifact (expected .npz, .mcap or a folder)")
+    elif verify:
+        info = _verify_file_info(path, artifacts_dir)
+        lines, ok = _format_verify(info), info["ok"]
+    elif path.suffix == ".npz":
+        info = describe_npz(path)
+        lines, ok = _format_npz(info), True
+    else:
+        info = describe_mcap(path)
+        lines, ok = _format_mcap(info), True
+    if as_json:
+        lines = [json.dumps(info, indent=2, sort_keys=True, default=_json_bytes)]
+    return lines, ok
+
+
+def _json_bytes(obj: object) -> str:
+    if isinstance(obj, bytes):
+        return obj.decode("utf-8", errors="replace")
+    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns the exit status (0 ok, 1 verify found problems, 2 error)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m pipeline.inspect",
+        description="Show an .npz / .mcap artifact, or an artifacts folder as a DAG; --verify checks hashes and CRCs.",
+    )
+    parser.add_argument("path", type=Path, help="an .npz or .mcap file, or an artifacts folder")
+    parser.add_argument("--verify", action="store_true", help="read everything, check hashes and CRCs; exit 1 unless all ok")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of text")
+    parser.add_argument("--artifacts-dir", type=Path, default=None,
+                        help="root the recorded inputs are relative to, for --verify of one file "
+                             "(default: the nearest folder above it holding all its inputs)")
+    args = parser.parse_args(argv)
+    try:
+        lines, ok = run(args.path, args.verify, args.json, args.artifacts_dir)
+    except PipelineError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print("\n".join(lines))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

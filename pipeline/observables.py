@@ -1,0 +1,635 @@
+"""Observable functions that lift the quadrotor state into the Koopman (EDMD) space.
+
+The paper's lifting (eq. ``lift``) is
+
+    Xi(x) = [1, x, p, pdot, sin(p), cos(p), vec(R x omega)]
+
+built here from named, composable *families*, each chosen by one config entry
+``{"name": <family>, ...params}``:
+
+=============  ====  =========================================================================
+family         size  coordinates
+=============  ====  =========================================================================
+``const``      1     ``1``
+``x``          13    the state itself (``p_x`` ... ``omega_z``, see :mod:`pipeline.state`)
+``p``          3     position ``p_x, p_y, p_z`` (m)
+``pdot``       3     velocity ``v_x, v_y, v_z`` (m/s); named like the state, since it *is* it
+``sin_p``      3     ``sin(p_x)`` ...  (argument in m, as the paper writes it)
+``cos_p``      3     ``cos(p_x)`` ...
+``R``          9     ``R[i,j]``: vec of the body->world rotation matrix
+``R_omega``    9     ``R_omega[i,j]``: vec(R hat(omega)) (1/s)
+``poly``       var.  monomials of ``coords`` of total degree 2..``degree`` (``p_x*v_y``, ``p_x^2``)
+``rbf``        var.  ``n_centres`` radial basis functions of ``coords`` (``rbf0(p_x,p_y)``)
+=============  ====  =========================================================================
+
+Conventions
+-----------
+* ``vec`` stacks columns, as the paper defines it: coordinate ``3*j + i`` is entry ``[i, j]``.
+  Names carry the zero-based (row, column) of the 3x3 matrix, as numpy indexes it.
+* ``R`` is evaluated with the polynomial formula of :func:`pipeline.rotation.quat_to_rotmat`
+  without renormalising ``q``: the simulator keeps ``q`` unit, and a polynomial lifting is smooth
+  everywhere, so its Jacobian is exact and cheap.
+* Names are unique. A coordinate whose name already occurred (the paper's set repeats ``p`` and
+  ``pdot``, which are already in ``x``) gets a suffix ``#2``, ``#3``...; ``dedup=True`` drops
+  such repeats instead. Names identify functions: two coordinates with one name are the same
+  function (monomials name their factors in state order; RBFs are numbered across the lifting).
+* RBF centres are drawn, with a seeded generator, from the training states given to
+  :meth:`Lifting.fit`; everything else needs no data. The lifting, fitted centres included,
+  serialises with :meth:`Lifting.to_json` so later stages lift new states identically.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.errors import ArtifactError, ConfigError, DataError
+from pipeline.rotation import hat, quat_to_rotmat
+from pipeline.state import ANGULAR_VELOCITY, POSITION, QUATERNION, STATE_DIM, STATE_NAMES, VELOCITY
+
+Array = NDArray[np.float64]
+
+_CONFIG_KEY = "observables"
+_JSON_FORMAT = "koopman-quad/lifting"
+_JSON_VERSION = 1
+RBF_KERNELS: tuple[str, ...] = ("gaussian", "thin_plate")
+
+
+def paper_observables() -> list[dict[str, Any]]:
+    """Config entries of the paper's lifting ``[1, x, p, pdot, sin p, cos p, vec(R hat(omega))]``.
+
+    Returns
+    -------
+    list of dict
+        A fresh list (35 coordinates without dedup, 29 with).
+    """
+    return [{"name": n} for n in ("const", "x", "p", "pdot", "sin_p", "cos_p", "R_omega")]
+
+
+def _vec(m: Array) -> Array:
+    """Column-stacked vec of matrices (..., 3, 3) -> (..., 9)."""
+    return np.swapaxes(m, -1, -2).reshape(m.shape[:-2] + (9,))
+
+
+def _vec_derivative(d: Array) -> Array:
+    """vec over the matrix axes of derivatives (..., 3, 3, k) -> (..., 9, k)."""
+    return np.swapaxes(_vec(np.moveaxis(d, -1, -3)), -1, -2)
+
+
+def _matrix_names(label: str) -> list[str]:
+    return [f"{label}[{i},{j}]" for j in range(3) for i in range(3)]
+
+
+def _rotmat_quat_derivative(q: Array) -> Array:
+    """d R(q) / d q (..., 3, 3, 4) of the formula in :func:`pipeline.rotation.quat_to_rotmat`."""
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    o = np.zeros_like(w)
+    rows = [
+        [[o, o, -4 * y, -4 * z], [-2 * z, 2 * y, 2 * x, -2 * w], [2 * y, 2 * z, 2 * w, 2 * x]],
+        [[2 * z, 2 * y, 2 * x, 2 * w], [o, -4 * x, o, -4 * z], [-2 * x, -2 * w, 2 * z, 2 * y]],
+        [[-2 * y, 2 * z, -2 * w, 2 * x], [2 * x, 2 * w, 2 * z, 2 * y], [o, -4 * x, -4 * y, o]],
+    ]
+    return np.stack([np.stack([np.stack(e, -1) for e in row], -2) for row in rows], -3)
+
+
+def _embed(columns: Sequence[int] | slice, block: Array) -> Array:
+    """Jacobian (..., k, 13) whose state ``columns`` hold ``block`` (..., k, len(columns))."""
+    out = np.zeros(block.shape[:-1] + (STATE_DIM,))
+    out[..., columns] = block
+    return out
+
+
+class _Family:
+    """A block of lifted coordinates, the building block of :class:`Lifting`.
+
+    Subclasses implement ``names``, ``evaluate`` (..., 13) -> (..., k) and ``jacobian``
+    (..., 13) -> (..., k, 13); ``params`` is the config entry that rebuilds the family.
+    """
+
+    family: str = ""
+
+    def names(self) -> list[str]:
+        raise NotImplementedError
+
+    def evaluate(self, x: Array) -> Array:
+        raise NotImplementedError
+
+    def jacobian(self, x: Array) -> Array:
+        raise NotImplementedError
+
+    def params(self) -> dict[str, Any]:
+        return {"name": self.family}
+
+
+class _Const(_Family):
+    family = "const"
+
+    def names(self) -> list[str]:
+        return ["1"]
+
+    def evaluate(self, x: Array) -> Array:
+        return np.ones(x.shape[:-1] + (1,))
+
+    def jacobian(self, x: Array) -> Array:
+        return np.zeros(x.shape[:-1] + (1, STATE_DIM))
+
+
+class _StateSlice(_Family):
+    """State coordinates taken as they are (``x``, ``p``, ``pdot``)."""
+
+    def __init__(self, family: str, part: slice) -> None:
+        self.family = family
+        self.part = part
+
+    def names(self) -> list[str]:
+        return list(STATE_NAMES[self.part])
+
+    def evaluate(self, x: Array) -> Array:
+        return x[..., self.part].copy()
+
+    def jacobian(self, x: Array) -> Array:
+        eye = np.eye(STATE_DIM)[self.part]
+        return np.broadcast_to(eye, x.shape[:-1] + eye.shape).copy()
+
+
+class _PositionTrig(_Family):
+    """``sin`` or ``cos`` of each position coordinate."""
+
+    def __init__(self, family: str, label: str, fn: Callable[[Array], Array],
+                 dfn: Callable[[Array], Array]) -> None:
+        self.family = family
+        self.label = label
+        self.fn = fn
+        self.dfn = dfn
+
+    def names(self) -> list[str]:
+        return [f"{self.label}({n})" for n in STATE_NAMES[POSITION]]
+
+    def evaluate(self, x: Array) -> Array:
+        return self.fn(x[..., POSITION])
+
+    def jacobian(self, x: Array) -> Array:
+        d = self.dfn(x[..., POSITION])
+        return _embed(POSITION, d[..., :, None] * np.eye(3))
+
+
+class _Rotation(_Family):
+    family = "R"
+
+    def names(self) -> list[str]:
+        return _matrix_names("R")
+
+    def evaluate(self, x: Array) -> Array:
+        return _vec(quat_to_rotmat(x[..., QUATERNION]))
+
+    def jacobian(self, x: Array) -> Array:
+        d = _rotmat_quat_derivative(x[..., QUATERNION])
+        return _embed(QUATERNION, _vec_derivative(d))
+
+
+class _RotationRate(_Family):
+    """vec(R hat(omega)): the paper's ``vec(R x omega)``.
+
+    ``R hat(omega)`` is exactly dR/dt for the body-frame angular velocity ``omega``, so these
+    nine coordinates are the time derivative of the ``R`` family: with them the attitude
+    kinematics ``R(t+dt) ~ R(t) + dt R hat(omega)`` are linear in the lifted state. Reading
+    ``R x omega`` as the product with the vector ``R omega`` would give only 3 coordinates (and
+    ``vec`` of a vector is the vector itself), so the matrix product is what vec(.) implies.
+    """
+
+    family = "R_omega"
+
+    def names(self) -> list[str]:
+        return _matrix_names("R_omega")
+
+    def evaluate(self, x: Array) -> Array:
+        r = quat_to_rotmat(x[..., QUATERNION])
+        return _vec(r @ hat(x[..., ANGULAR_VELOCITY]))
+
+    def jacobian(self, x: Array) -> Array:
+        q = x[..., QUATERNION]
+        r = quat_to_rotmat(q)
+        d_q = np.einsum("...ika,...kj->...ija", _rotmat_quat_derivative(q),
+                        hat(x[..., ANGULAR_VELOCITY]))
+        d_omega = np.einsum("...ik,bkj->...ijb", r, hat(np.eye(3)))
+        out = _embed(QUATERNION, _vec_derivative(d_q))
+        out[..., ANGULAR_VELOCITY] = _vec_derivative(d_omega)
+        return out
+
+
+class _Poly(_Family):
+    """All monomials of ``coords`` with total degree 2..``degree``."""
+
+    family = "poly"
+
+    def __init__(self, coords: tuple[int, ...], degree: int) -> None:
+        self.coords = coords
+        self.degree = degree
+        n = len(coords)
+        self.exponents = np.array(
+            [np.bincount(c, minlength=n)
+             for d in range(2, degree + 1)
+             for c in itertools.combinations_with_replacement(range(n), d)],
+            dtype=np.int64,
+        )
+
+    def names(self) -> list[str]:
+        out = []
+        for row in self.exponents:
+            factors = [STATE_NAMES[self.coords[c]] + (f"^{e}" if e > 1 else "")
+                       for c, e in enumerate(row) if e > 0]
+            out.append("*".join(factors))
+        return out
+
+    def params(self) -> dict[str, Any]:
+        return {"name": self.family, "coords": [STATE_NAMES[c] for c in self.coords],
+                "degree": self.degree}
+
+    def evaluate(self, x: Array) -> Array:
+        xs = x[..., list(self.coords)]
+        return np.prod(xs[..., None, :] ** self.exponents, axis=-1)
+
+    def jacobian(self, x: Array) -> Array:
+        xs = x[..., list(self.coords)][..., None, :]
+        block = np.empty(x.shape[:-1] + self.exponents.shape)
+        for c in range(len(self.coords)):
+            e = self.exponents.copy()
+            e[:, c] = np.maximum(e[:, c] - 1, 0)
+            block[..., c] = self.exponents[:, c] * np.prod(xs ** e, axis=-1)
+        return _embed(list(self.coords), block)
+
+
+class _Rbf(_Family):
+    """Radial basis functions of ``coords`` around centres drawn from training states.
+
+    With ``r`` the Euclidean distance to a centre (in the coordinates' own units) and ``s`` the
+    length scale ``shape``: ``gaussian`` is ``exp(-r^2 / (2 s^2))``; ``thin_plate`` is
+    ``(r/s)^2 log(r/s)`` (0 at the centre, its limit).
+    """
+
+    family = "rbf"
+
+    def __init__(self, coords: tuple[int, ...], n_centres: int, kernel: str, shape: float,
+                 first_index: int) -> None:
+        self.coords = coords
+        self.n_centres = n_centres
+        self.kernel = kernel
+        self.shape = shape
+        self.first_index = first_index
+        self.centres: Array | None = None
+
+    def names(self) -> list[str]:
+        args = ",".join(STATE_NAMES[c] for c in self.coords)
+        return [f"rbf{self.first_index + k}({args})" for k in range(self.n_centres)]
+
+    def params(self) -> dict[str, Any]:
+        return {"name": self.family, "coords": [STATE_NAMES[c] for c in self.coords],
+                "n_centres": self.n_centres, "kernel": self.kernel, "shape": self.shape}
+
+    def fit(self, x_train: Array, rng: np.random.Generator) -> None:
+        if x_train.shape[0] < self.n_centres:
+            raise DataError(f"rbf{self.first_index}: n_centres={self.n_centres} exceeds the "
+                            f"{x_train.shape[0]} training states")
+        rows = rng.choice(x_train.shape[0], size=self.n_centres, replace=False)
+        self.centres = x_train[rows][:, list(self.coords)].copy()
+
+    def _diff(self, x: Array) -> Array:
+        if self.centres is None:
+            raise RuntimeError(f"rbf{self.first_index}: Lifting.fit(x_train) must be called "
+                               "before lifting")
+        return x[..., None, list(self.coords)] - self.centres
+
+    def evaluate(self, x: Array) -> Array:
+        rho2 = np.sum(self._diff(x) ** 2, axis=-1) / self.shape**2
+        if self.kernel == "gaussian":
+            return np.exp(-0.5 * rho2)
+        # 0.5 rho^2 log(rho^2) = rho^2 log(rho); the masked log keeps the centre's value at its
+        # limit 0 without a log(0) warning.
+        return 0.5 * rho2 * np.log(np.where(rho2 > 0, rho2, 1.0))
+
+    def jacobian(self, x: Array) -> Array:
+        diff = self._diff(x)
+        rho2 = np.sum(diff**2, axis=-1) / self.shape**2
+        if self.kernel == "gaussian":
+            factor = -np.exp(-0.5 * rho2)
+        else:
+            factor = np.log(np.where(rho2 > 0, rho2, 1.0)) + 1.0
+        return _embed(list(self.coords), factor[..., None] * diff / self.shape**2)
+
+
+_FIXED_FAMILIES: dict[str, Callable[[], _Family]] = {
+    "const": _Const,
+    "x": lambda: _StateSlice("x", slice(0, STATE_DIM)),
+    "p": lambda: _StateSlice("p", POSITION),
+    "pdot": lambda: _StateSlice("pdot", VELOCITY),
+    "sin_p": lambda: _PositionTrig("sin_p", "sin", np.sin, np.cos),
+    "cos_p": lambda: _PositionTrig("cos_p", "cos", np.cos, lambda p: -np.sin(p)),
+    "R": _Rotation,
+    "R_omega": _RotationRate,
+}
+_PARAMETRIC_FAMILIES: dict[str, dict[str, Any]] = {
+    # family -> {param: default}; a default of None marks a required parameter.
+    "poly": {"coords": None, "degree": 2},
+    "rbf": {"coords": None, "n_centres": None, "kernel": "gaussian", "shape": 1.0},
+}
+OBSERVABLE_FAMILIES: tuple[str, ...] = tuple(sorted({**_FIXED_FAMILIES, **_PARAMETRIC_FAMILIES}))
+
+
+def _parse_coords(key: str, value: Any) -> tuple[int, ...]:
+    """State indices (in state order) of a non-empty list of distinct state names."""
+    if isinstance(value, str) or not isinstance(value, Sequence) or len(value) == 0:
+        raise ConfigError(key, f"must be a non-empty list of state names, got {value!r}")
+    valid = ", ".join(STATE_NAMES)
+    idx = []
+    for name in value:
+        if name not in STATE_NAMES:
+            raise ConfigError(key, f"unknown state coordinate {name!r}; valid: {valid}")
+        idx.append(STATE_NAMES.index(name))
+    if len(set(idx)) != len(idx):
+        raise ConfigError(key, f"lists a coordinate twice: {list(value)}")
+    return tuple(sorted(idx))
+
+
+def _parse_int(key: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ConfigError(key, f"must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise ConfigError(key, f"must be >= {minimum}, got {value}")
+    return int(value)
+
+
+def _parse_shape(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ConfigError(key, f"must be a number > 0, got {value!r}")
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(key, f"must be > 0, got {value}")
+    return float(value)
+
+
+def _build_family(index: int, entry: Any, next_rbf: int) -> _Family:
+    """The family of config entry number ``index``; ``next_rbf`` numbers its RBFs."""
+    key = f"{_CONFIG_KEY}.{index}"
+    if not isinstance(entry, Mapping) or "name" not in entry:
+        raise ConfigError(key, f"must be a mapping with a 'name', got {entry!r}")
+    family = entry["name"]
+    if family not in OBSERVABLE_FAMILIES:
+        raise ConfigError(_CONFIG_KEY, f"unknown observable {family!r}; valid: "
+                          + ", ".join(OBSERVABLE_FAMILIES))
+    allowed = _PARAMETRIC_FAMILIES.get(family, {})
+    unknown = sorted(str(k) for k in entry if k != "name" and k not in allowed)
+    if unknown:
+        raise ConfigError(f"{key}.{unknown[0]}", f"unknown parameter of {family!r}; valid: "
+                          + (", ".join(allowed) if allowed else "none"))
+    if family in _FIXED_FAMILIES:
+        return _FIXED_FAMILIES[family]()
+    params = {k: entry.get(k, default) for k, default in allowed.items()}
+    for k, v in params.items():
+        if v is None:
+            raise ConfigError(f"{key}.{k}", f"is required by {family!r}")
+    coords = _parse_coords(f"{key}.coords", params["coords"])
+    if family == "poly":
+        return _Poly(coords, _parse_int(f"{key}.degree", params["degree"], 2))
+    if params["kernel"] not in RBF_KERNELS:
+        raise ConfigError(f"{key}.kernel", f"must be one of {', '.join(RBF_KERNELS)}, "
+                          f"got {params['kernel']!r}")
+    return _Rbf(coords, _parse_int(f"{key}.n_centres", params["n_centres"], 1),
+                str(params["kernel"]), _parse_shape(f"{key}.shape", params["shape"]), next_rbf)
+
+
+def _as_states(x: Any, what: str) -> Array:
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim == 0 or x.shape[-1] != STATE_DIM:
+        raise DataError(f"{what}: expected states of shape (..., {STATE_DIM}), got {x.shape}")
+    return x
+
+
+class Lifting:
+    """A lifting ``z = Xi(x)`` assembled from observable families (see the module docstring).
+
+    Build it with :meth:`from_config` or :meth:`from_json`, not the constructor.
+
+    Attributes
+    ----------
+    names : list of str
+        One unique, readable name per lifted coordinate, in order.
+    dim : int
+        Number of lifted coordinates ``p``.
+    C : ndarray, shape (13, p)
+        0/1 selection with ``x = C @ z`` (first occurrence of each state coordinate).
+    state_columns : ndarray of int, shape (13,)
+        Column of ``z`` holding each state coordinate (``C[i, state_columns[i]] == 1``).
+    constant_column : int or None
+        Column of the constant ``1``, if the lifting has one.
+    """
+
+    def __init__(self, families: list[_Family], dedup: bool, seed: int) -> None:
+        self._families = families
+        self.dedup = dedup
+        self.seed = seed
+        raw = [n for f in families for n in f.names()]
+        seen: dict[str, int] = {}
+        names, keep = [], []
+        for col, name in enumerate(raw):
+            seen[name] = seen.get(name, 0) + 1
+            if seen[name] == 1:
+                names.append(name)
+                keep.append(col)
+            elif not dedup:
+                names.append(f"{name}#{seen[name]}")
+                keep.append(col)
+        self.names: list[str] = names
+        self._keep = np.array(keep, dtype=np.int64)
+        missing = [n for n in STATE_NAMES if n not in seen]
+        if missing:
+            raise ConfigError(_CONFIG_KEY, "must include the state x (or p, pdot, ...) so that "
+                              f"x = C z; missing: {', '.join(missing)}")
+        self.state_columns = np.array([names.index(n) for n in STATE_NAMES], dtype=np.int64)
+        self.C = np.zeros((STATE_DIM, len(names)))
+        self.C[np.arange(STATE_DIM), self.state_columns] = 1.0
+        self.constant_column: int | None = names.index("1") if "1" in seen else None
+
+    @classmethod
+    def from_config(cls, entries: Sequence[Mapping[str, Any]], dedup: bool = False,
+                    seed: int = 0) -> "Lifting":
+        """Build a lifting from config entries ``[{"name": family, ...params}, ...]``.
+
+        Parameters
+        ----------
+        entries
+            Observable families in order; see :data:`OBSERVABLE_FAMILIES` and the module
+            docstring. ``poly`` takes ``coords`` (state names) and ``degree`` (>= 2, default 2);
+            ``rbf`` takes ``coords``, ``n_centres`` (>= 1), ``kernel`` (``gaussian`` default, or
+            ``thin_plate``) and ``shape`` (length scale > 0, units of ``coords``, default 1).
+        dedup
+            Drop coordinates whose name already occurred instead of suffixing them ``#2``...
+        seed
+            Seed of the RBF centre draws; entry ``i`` uses the stream ``(seed, i)``.
+
+        Raises
+        ------
+        ConfigError
+            Unknown family, parameter or state name, an invalid value, or a lifting that does
+            not contain every state coordinate.
+        """
+        if isinstance(entries, (str, Mapping)) or not isinstance(entries, Sequence) or not entries:
+            raise ConfigError(_CONFIG_KEY, f"must be a non-empty list of entries, got {entries!r}")
+        seed = _parse_int("seed", seed, 0)
+        families: list[_Family] = []
+        next_rbf = 0
+        for i, entry in enumerate(entries):
+            family = _build_family(i, entry, next_rbf)
+            if isinstance(family, _Rbf):
+                next_rbf += family.n_centres
+            families.append(family)
+        return cls(families, bool(dedup), seed)
+
+    @property
+    def dim(self) -> int:
+        """Number of lifted coordinates ``p``."""
+        return len(self.names)
+
+    @property
+    def is_fitted(self) -> bool:
+        """Whether every data-dependent family (RBF) has its centres."""
+        return all(not isinstance(f, _Rbf) or f.centres is not None for f in self._families)
+
+    def fit(self, x_train: Any) -> "Lifting":
+        """Draw RBF centres from training states (a no-op without RBF families).
+
+        Parameters
+        ----------
+        x_train : array_like, shape (M, 13)
+            Training states; each RBF family picks ``n_centres`` distinct rows with the
+            generator seeded by ``(seed, entry index)``, so a refit gives the same centres.
+
+        Returns
+        -------
+        Lifting
+            ``self``.
+
+        Raises
+        ------
+        DataError
+            Wrong shape, non-finite values, or fewer rows than some ``n_centres``.
+        """
+        x_train = _as_states(x_train, "Lifting.fit")
+        if x_train.ndim != 2:
+            raise DataError(f"Lifting.fit: expected states of shape (M, {STATE_DIM}), "
+                            f"got {x_train.shape}")
+        if not np.all(np.isfinite(x_train)):
+            raise DataError("Lifting.fit: training states contain NaN or inf")
+        for i, family in enumerate(self._families):
+            if isinstance(family, _Rbf):
+                family.fit(x_train, np.random.default_rng([self.seed, i]))
+        return self
+
+    def __call__(self, x: Any) -> Array:
+        """Lift states.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 13)
+            States (see :mod:`pipeline.state`).
+
+        Returns
+        -------
+        ndarray, shape (..., p)
+            Lifted states, float64, columns as in :attr:`names`.
+        """
+        x = _as_states(x, "Lifting")
+        z = np.concatenate([f.evaluate(x) for f in self._families], axis=-1)
+        return z[..., self._keep]
+
+    def jacobian(self, x: Any) -> Array:
+        """Analytic Jacobian ``dz/dx`` of the lifting.
+
+        Every family has a closed-form derivative (the rotation matrix is a quadratic
+        polynomial of ``q``), so no step size enters. Quaternion columns are derivatives with
+        respect to the four raw components, not along the unit sphere.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 13)
+            States at which to differentiate.
+
+        Returns
+        -------
+        ndarray, shape (..., p, 13)
+            ``J[..., k, i] = d z_k / d x_i``.
+        """
+        x = _as_states(x, "Lifting.jacobian")
+        jac = np.concatenate([f.jacobian(x) for f in self._families], axis=-2)
+        return jac[..., self._keep, :]
+
+    def to_json(self) -> str:
+        """Serialise the lifting, fitted RBF centres included, as a JSON string.
+
+        Floats are written with Python's shortest round-trip repr, so :meth:`from_json` lifts
+        bit-identically.
+        """
+        entries = []
+        for family in self._families:
+            entry = family.params()
+            if isinstance(family, _Rbf) and family.centres is not None:
+                entry["centres"] = family.centres.tolist()
+            entries.append(entry)
+        return json.dumps({"format": _JSON_FORMAT, "version": _JSON_VERSION, "dedup": self.dedup,
+                           "seed": self.seed, "observables": entries})
+
+    @classmethod
+    def from_json(cls, text: str, source: str = "lifting") -> "Lifting":
+        """Rebuild a lifting written by :meth:`to_json`.
+
+        Parameters
+        ----------
+        text
+            The JSON string.
+        source
+            Where the text came from (a file path), named in error messages.
+
+        Raises
+        ------
+        ArtifactError
+            Not a lifting of this format/version, invalid entries or malformed centres.
+        """
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ArtifactError(source,
+                                f"not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        if not isinstance(doc, dict) or doc.get("format") != _JSON_FORMAT:
+            raise ArtifactError(source, f"not a {_JSON_FORMAT} document")
+        if doc.get("version") != _JSON_VERSION:
+            raise ArtifactError(source, f"unsupported lifting version {doc.get('version')!r}, "
+                                f"expected {_JSON_VERSION}")
+        entries = doc.get("observables")
+        if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+            raise ArtifactError(source, "'observables' must be a list of entries")
+        centres = [e.get("centres") for e in entries]
+        try:
+            lifting = cls.from_config([{k: v for k, v in e.items() if k != "centres"}
+                                       for e in entries],
+                                      dedup=bool(doc.get("dedup", False)), seed=doc.get("seed", 0))
+        except ConfigError as exc:
+            raise ArtifactError(source, str(exc)) from None
+        for i, (family, c) in enumerate(zip(lifting._families, centres)):
+            if c is None:
+                continue
+            if not isinstance(family, _Rbf):
+                raise ArtifactError(source, f"observables.{i}: only rbf entries have centres")
+            try:
+                arr = np.asarray(c, dtype=np.float64)
+            except (TypeError, ValueError):
+                arr = np.empty(0)
+            expected = (family.n_centres, len(family.coords))
+            if arr.shape != expected or not np.all(np.isfinite(arr)):
+                raise ArtifactError(source, f"observables.{i}.centres: expected finite "
+                                    f"{expected} array")
+            family.centres = arr
+        return lifting

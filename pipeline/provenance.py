@@ -1,0 +1,297 @@
+"""Provenance of artifacts: what produced a file, from which inputs, with which code.
+
+Every artifact embeds a provenance record (a JSON object). It holds nothing wall-clock, so a
+rerun with the same config, inputs and code writes byte-identical files. :func:`fingerprint`
+condenses the part of it that decides whether a stage must rerun.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import subprocess
+from collections.abc import Mapping
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.errors import ArtifactError
+
+#: Layout version of the provenance record and of the artifacts that embed it.
+SCHEMA_VERSION: int = 1
+KNOWN_SCHEMA_VERSIONS: frozenset[int] = frozenset({1})
+
+#: Folders (relative to the project root) and suffixes whose contents make up ``source_hash``.
+SOURCE_FOLDERS: tuple[str, ...] = ("pipeline", "stages", "conf")
+SOURCE_SUFFIXES: tuple[str, ...] = (".py", ".yaml")
+
+#: Distributions whose versions are recorded. zstandard decides the bytes of MCAP chunks.
+TRACKED_PACKAGES: tuple[str, ...] = (
+    "numpy", "scipy", "torch", "control", "mcap", "zstandard", "hydra-core",
+)
+
+_REQUIRED_KEYS: dict[str, type | tuple[type, ...]] = {
+    "stage": str,
+    "config": dict,
+    "inputs": dict,
+    "code": dict,
+    "versions": dict,
+    "seed": (int, type(None)),
+}
+
+_HASH_BLOCK = 1 << 20
+
+
+class UnknownSchemaVersion(ArtifactError):
+    """An artifact records no schema version, or one this code cannot read."""
+
+
+def canonical_json(obj: Any) -> str:
+    """Serialise ``obj`` to one deterministic JSON line (sorted keys, no whitespace, no NaN).
+
+    NumPy scalars are converted to Python numbers; anything else that JSON cannot represent
+    raises ``TypeError`` (a bug in the caller, not a user error).
+    """
+    return json.dumps(
+        obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False,
+        default=_json_default,
+    )
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable: {obj!r}")
+
+
+def sha256_file(path: str | os.PathLike[str]) -> str:
+    """Hex SHA-256 of a file's bytes.
+
+    Raises
+    ------
+    ArtifactError
+        The file is missing or cannot be read.
+    """
+    digest = hashlib.sha256()
+    try:
+        with open(path, "rb") as fh:
+            while block := fh.read(_HASH_BLOCK):
+                digest.update(block)
+    except FileNotFoundError:
+        raise ArtifactError(path, "missing") from None
+    except OSError as exc:
+        raise ArtifactError(path, f"cannot read: {os_error_reason(exc)}") from None
+    return digest.hexdigest()
+
+
+def os_error_reason(exc: OSError) -> str:
+    """The lower-case reason of an ``OSError`` without its path (``"permission denied"``)."""
+    return (exc.strerror or str(exc)).lower()
+
+
+def source_hash(root: str | os.PathLike[str]) -> str:
+    """SHA-256 over the project's sources: every ``.py``/``.yaml`` file below
+    ``pipeline/``, ``stages/`` and ``conf/`` of ``root``, in sorted relative-path order.
+
+    Each file contributes its relative POSIX path and the hash of its bytes, so renaming a file
+    changes the result as much as editing it does.
+    """
+    root = Path(root)
+    files = sorted(
+        path.relative_to(root).as_posix()
+        for folder in SOURCE_FOLDERS
+        if (root / folder).is_dir()
+        for path in (root / folder).rglob("*")
+        if path.suffix in SOURCE_SUFFIXES and path.is_file()
+    )
+    digest = hashlib.sha256()
+    for rel in files:
+        digest.update(rel.encode() + b"\0" + sha256_file(root / rel).encode() + b"\n")
+    return digest.hexdigest()
+
+
+def _git(root: Path, *args: str) -> str | None:
+    # GIT_OPTIONAL_LOCKS=0: `git status` must not take index.lock while others use the tree.
+    env = {**os.environ, "GIT_OPTIONAL_LOCKS": "0"}
+    try:
+        done = subprocess.run(
+            ["git", "-C", str(root), *args], capture_output=True, text=True, env=env,
+            timeout=30, check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return done.stdout.strip() if done.returncode == 0 else None
+
+
+def code_version(root: str | os.PathLike[str]) -> dict[str, Any]:
+    """Which code is running.
+
+    Parameters
+    ----------
+    root
+        Project root (the folder holding ``pipeline/``).
+
+    Returns
+    -------
+    dict
+        ``commit`` (git HEAD, or ``None`` outside a git work tree / before the first commit),
+        ``dirty`` (tracked files modified, or ``None`` outside git) and ``source_hash``
+        (:func:`source_hash`, always present; it identifies the code when git cannot).
+    """
+    root = Path(root)
+    commit = dirty = None
+    if _git(root, "rev-parse", "--is-inside-work-tree") == "true":
+        commit = _git(root, "rev-parse", "--verify", "-q", "HEAD")
+        status = _git(root, "status", "--porcelain", "--untracked-files=no")
+        dirty = None if status is None else bool(status)
+    return {"commit": commit, "dirty": dirty, "source_hash": source_hash(root)}
+
+
+def package_versions() -> dict[str, str | None]:
+    """Installed versions of the packages that shape the results (``None`` if not installed),
+    plus the Python version. Read from package metadata, so nothing heavy is imported."""
+    versions: dict[str, str | None] = {"python": platform.python_version()}
+    for name in TRACKED_PACKAGES:
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def relative_artifact_path(path: str | os.PathLike[str], artifacts_dir: str | os.PathLike[str]) -> str:
+    """``path`` as a POSIX path relative to ``artifacts_dir`` (relative paths are taken as
+    relative to ``artifacts_dir`` already).
+
+    Raises
+    ------
+    ArtifactError
+        ``path`` lies outside ``artifacts_dir``.
+    """
+    base = Path(artifacts_dir).resolve()
+    full = (base / path).resolve()
+    try:
+        return full.relative_to(base).as_posix()
+    except ValueError:
+        raise ArtifactError(path, f"input lies outside artifacts_dir {base}") from None
+
+
+def build_provenance(
+    stage: str,
+    config: Mapping[str, Any],
+    inputs: Mapping[str, str | os.PathLike[str]],
+    artifacts_dir: str | os.PathLike[str],
+    seed: int | None,
+    root: str | os.PathLike[str],
+) -> dict[str, Any]:
+    """The provenance record for an artifact a stage is about to write.
+
+    Parameters
+    ----------
+    stage
+        Producing stage, the module name below ``stages`` (``"simulate"``).
+    config
+        The stage's resolved config (plain JSON-able mapping).
+    inputs
+        Role name -> path of every artifact the stage read. Paths are absolute or relative to
+        ``artifacts_dir``; the record stores them relative to it, with their SHA-256.
+    artifacts_dir
+        Root folder of the artifact tree.
+    seed
+        Random seed the stage used, ``None`` if it is deterministic without one.
+    root
+        Project root, for :func:`code_version`.
+
+    Returns
+    -------
+    dict
+        ``schema_version``, ``stage``, ``config``, ``inputs`` ({relative path: sha256}),
+        ``code`` ({commit, dirty, source_hash}), ``versions``, ``seed``; JSON-ready.
+
+    Raises
+    ------
+    ArtifactError
+        An input is missing, unreadable, or outside ``artifacts_dir``.
+    """
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+        raise TypeError(f"seed must be an int or None, got {seed!r}")
+    hashed: dict[str, str] = {}
+    for name, path in inputs.items():
+        full = Path(artifacts_dir) / path
+        if not full.is_file():
+            raise ArtifactError(full, f"input {name!r} missing")
+        hashed[relative_artifact_path(path, artifacts_dir)] = sha256_file(full)
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "stage": stage,
+        # A JSON round trip turns tuples, NumPy scalars and Mapping types into plain JSON values,
+        # so what is hashed equals what is read back.
+        "config": json.loads(canonical_json(dict(config))),
+        "inputs": dict(sorted(hashed.items())),
+        "code": code_version(root),
+        "versions": package_versions(),
+        "seed": None if seed is None else int(seed),
+    }
+
+
+def check_provenance(record: object, path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Validate a provenance record read from (or about to be written to) ``path``.
+
+    Returns
+    -------
+    dict
+        ``record`` itself.
+
+    Raises
+    ------
+    UnknownSchemaVersion
+        ``schema_version`` is absent or not in :data:`KNOWN_SCHEMA_VERSIONS`.
+    ArtifactError
+        The record is not an object or lacks a field / has one of the wrong type.
+    """
+    if not isinstance(record, dict):
+        raise ArtifactError(path, f"corrupt provenance: expected a JSON object, got {type(record).__name__}")
+    if "schema_version" not in record:
+        raise UnknownSchemaVersion(path, "unknown schema version: none recorded")
+    found = record["schema_version"]
+    if isinstance(found, bool) or found not in KNOWN_SCHEMA_VERSIONS:
+        known = ", ".join(str(v) for v in sorted(KNOWN_SCHEMA_VERSIONS))
+        raise UnknownSchemaVersion(path, f"unknown schema version {found!r} (this code reads {known})")
+    for key, kind in _REQUIRED_KEYS.items():
+        if key not in record:
+            raise ArtifactError(path, f"corrupt provenance: no {key!r} field")
+        if not isinstance(record[key], kind) or isinstance(record[key], bool):
+            raise ArtifactError(path, f"corrupt provenance: {key!r} has type {type(record[key]).__name__}")
+    if not all(isinstance(v, str) for v in record["inputs"].values()):
+        raise ArtifactError(path, "corrupt provenance: 'inputs' values must be sha256 strings")
+    if not isinstance(record["code"].get("source_hash"), str):
+        raise ArtifactError(path, "corrupt provenance: no code.source_hash")
+    return record
+
+
+def parse_provenance(text: str, path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Parse and :func:`check_provenance` the JSON text stored in artifact ``path``."""
+    try:
+        record = json.loads(text)
+    except ValueError as exc:
+        raise ArtifactError(path, f"corrupt provenance: invalid JSON ({exc})") from None
+    return check_provenance(record, path)
+
+
+def fingerprint(provenance: Mapping[str, Any]) -> str:
+    """Hex SHA-256 of what decides whether a stage must rerun: schema version, stage, config,
+    input hashes, source hash and seed. Commit, dirty flag and package versions are left out,
+    so committing unchanged sources does not invalidate the cache."""
+    key = {
+        "schema_version": provenance["schema_version"],
+        "stage": provenance["stage"],
+        "config": provenance["config"],
+        "inputs": provenance["inputs"],
+        "source_hash": provenance["code"]["source_hash"],
+        "seed": provenance["seed"],
+    }
+    return hashlib.sha256(canonical_json(key).encode()).hexdigest()

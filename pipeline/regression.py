@@ -1,0 +1,629 @@
+"""Koopman operator regression with control: K = [A B] such that Z+ ~ A Z + B U.
+
+The paper's EDMDc (eqs. dmdc/edmdc, Algorithm 1) in row-snapshot form: with lifted snapshots
+``z`` (M, p), their successors ``z_next`` (M, p) and inputs ``u`` (M, m), the regressor is
+``Omega^T = [z, u]`` (M, q), q = p + m, and the model is ``z_next ~ Omega^T K^T``.
+
+All methods see the data only through a small factor of the augmented data
+``D = [z, u, z_next]`` (M, n), n = q + p: an (n, n) matrix ``R`` with ``R^T R = D^T D``, built by
+streaming over chunks of snapshots, so memory beyond the data is O(n^2) plus one chunk.
+``accumulate="qr"`` (default) keeps the R factor of a streaming QR and is backward stable;
+``accumulate="gram"`` sums ``D^T D`` (about 5x faster) and squares the condition number, so
+singular values below about ``sqrt(n eps)`` of the largest are unresolvable and are truncated.
+
+Columns are scaled to unit 2-norm after accumulation (``R S`` is exactly the factor of ``D S``),
+which makes ``rtol``, ``alpha`` and the TLS step independent of the observables' units. All
+reported singular values are those of this column-scaled ``Omega^T``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+import math
+import re
+from typing import Any
+
+import numpy as np
+import torch
+
+from pipeline.errors import ConfigError, DataError
+
+METHODS: tuple[str, ...] = ("l1", "ls", "tls")
+ACCUMULATORS: tuple[str, ...] = ("gram", "qr")
+
+_DTYPE = torch.float64
+_EPS = float(np.finfo(np.float64).eps)
+# Beyond this V22 is numerically singular: the TLS solution norm is tan(largest principal angle)
+# ~ cond(V22), so larger values mean K is dominated by rounding in the smallest singular vectors.
+_TLS_MAX_V22_COND = 1e8
+# FISTA evaluates its duality gap every this many iterations; each check costs about one step.
+_GAP_EVERY = 10
+_POLISH_EVERY = 100
+# Columns whose scaled inner product is this close to +-1 are reported as duplicates.
+_DUPLICATE_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class FitParams:
+    """Parameters of :func:`fit`; field names are the ``identify.*`` config keys.
+
+    Attributes
+    ----------
+    method
+        ``"ls"`` (EDMDc, pseudo-inverse by SVD), ``"tls"`` (total least squares on the numerical
+        row space of Omega) or ``"l1"`` (L1-regularised least squares by FISTA).
+    rtol
+        Relative singular-value cut-off defining the numerical rank of the column-scaled Omega,
+        in [0, 1). Raised to ``sqrt(n eps)`` for ``accumulate="gram"``.
+    rank
+        Fixed rank of Omega's truncated SVD instead of ``rtol`` (ls, tls); ``None`` uses rtol.
+    alpha
+        L1 weight (> 0) on the column-scaled coefficients for ``method="l1"``; dimensionless,
+        ``alpha >= 1`` always gives K = 0.
+    max_iter
+        FISTA iteration limit (>= 1).
+    tol
+        FISTA stop: relative Frobenius step ``||dTheta|| <= tol ||Theta||`` (> 0).
+    chunk_size
+        Snapshots per streamed chunk (>= 1).
+    device
+        ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
+    accumulate
+        ``"qr"`` (accurate, default) or ``"gram"`` (faster, squares the condition number).
+    """
+
+    method: str = "ls"
+    rtol: float = 1e-10
+    rank: int | None = None
+    alpha: float = 1e-3
+    max_iter: int = 5000
+    tol: float = 1e-10
+    chunk_size: int = 100_000
+    device: str = "cpu"
+    accumulate: str = "qr"
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` keyed by the first invalid field's name."""
+        if self.method not in METHODS:
+            raise ConfigError("method", f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
+        if self.accumulate not in ACCUMULATORS:
+            raise ConfigError(
+                "accumulate", f"unknown accumulator {self.accumulate!r}; valid: {', '.join(ACCUMULATORS)}"
+            )
+        _check_real("rtol", self.rtol, low=0.0, high=1.0, low_open=False, high_open=True)
+        if self.rank is not None:
+            _check_int("rank", self.rank, 1)
+        _check_real("alpha", self.alpha, low=0.0, low_open=True)
+        _check_int("max_iter", self.max_iter, 1)
+        _check_real("tol", self.tol, low=0.0, low_open=True)
+        _check_int("chunk_size", self.chunk_size, 1)
+        _check_device(self.device)
+
+
+@dataclass
+class FitResult:
+    """An identified lifted model ``z+ = A z + B u`` and its diagnostics.
+
+    Attributes
+    ----------
+    A
+        (p, p) lifted state matrix.
+    B
+        (p, m) lifted input matrix, in lifted units per input unit (N for thrusts).
+    method
+        The method that produced it.
+    singular_values
+        (q,) singular values of the column-scaled (unit 2-norm columns) ``Omega^T = [z, u]``,
+        descending.
+    condition_number
+        ``singular_values[0] / singular_values[-1]`` (inf when the smallest is 0).
+    rank
+        Numerical rank of the column-scaled Omega used by the solve.
+    residual_rms
+        (p,) root-mean-square one-step residual ``z_next - z A^T - u B^T`` on the training data,
+        per lifted coordinate, in that coordinate's units.
+    info
+        JSON-ready extras: column RMS scales, rank details, ``warnings`` (list of str),
+        ``dependent`` (duplicated/dependent Omega columns), and ``tls`` or ``l1`` details.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    method: str
+    singular_values: np.ndarray
+    condition_number: float
+    rank: int
+    residual_rms: np.ndarray
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def fit(
+    z: np.ndarray,
+    z_next: np.ndarray,
+    u: np.ndarray,
+    method: str = "ls",
+    *,
+    rtol: float = 1e-10,
+    rank: int | None = None,
+    alpha: float = 1e-3,
+    max_iter: int = 5000,
+    tol: float = 1e-10,
+    chunk_size: int = 100_000,
+    device: str = "cpu",
+    accumulate: str = "qr",
+    traj: np.ndarray | None = None,
+    step: np.ndarray | None = None,
+) -> FitResult:
+    """Identify ``A`` (p, p) and ``B`` (p, m) with ``z_next ~ z A^T + u B^T``.
+
+    Parameters
+    ----------
+    z
+        (M, p) lifted states, one snapshot per row (units of each observable).
+    z_next
+        (M, p) lifted successor states, ``z_next[k]`` one step after ``z[k]``.
+    u
+        (M, m) inputs applied between ``z[k]`` and ``z_next[k]`` (N for motor thrusts).
+    method, rtol, rank, alpha, max_iter, tol, chunk_size, device, accumulate
+        See :class:`FitParams`.
+    traj, step
+        Optional (M,) flight index and step index of every snapshot, used only to name the
+        offending snapshot in data errors (``"flight 3 step 120"``).
+
+    Returns
+    -------
+    FitResult
+        float64 NumPy matrices and diagnostics; bitwise reproducible on CPU for the same input
+        and thread count.
+
+    Raises
+    ------
+    ConfigError
+        An invalid parameter, keyed by its name.
+    DataError
+        Mismatched shapes, a non-finite value (naming the first offending snapshot), fewer
+        snapshots than regressors (M < q, Assumption 2), or a singular TLS problem.
+    """
+    params = FitParams(method, rtol, rank, alpha, max_iter, tol, chunk_size, device, accumulate)
+    params.validate()
+    z, z_next, u = _check_data(z, z_next, u, traj, step)
+    n_snap, p = z.shape
+    m = u.shape[1]
+    q = p + m
+    if n_snap < q:
+        raise DataError(
+            f"too few snapshots: M = {n_snap} < q = p + m = {q} regressors (Assumption 2 needs M >= q)"
+        )
+    if params.rank is not None and params.rank > q:
+        raise ConfigError("rank", f"must be <= q = p + m = {q}, got {params.rank}")
+
+    dev = torch.device(params.device)
+    factor = _accumulate(z, u, z_next, params, dev, traj, step)
+    scale = torch.linalg.norm(factor, dim=0)
+    # An all-zero column keeps scale 1 so it stays exactly zero instead of becoming NaN.
+    scale = torch.where(scale > 0, scale, torch.ones_like(scale))
+    scaled = factor / scale
+    x_f, y_f = scaled[:, :q], scaled[:, q:]
+    left, sv, right_h = torch.linalg.svd(x_f, full_matrices=False)
+
+    warnings: list[str] = []
+    r, rtol_eff = _numerical_rank(sv, params, warnings)
+    dependent = _dependent_columns(x_f, right_h[r:].T, p, r, q, rtol_eff, warnings)
+    theta, r, extra = _SOLVERS[params.method](x_f, y_f, left, sv, right_h, r, params, warnings)
+
+    resid = torch.linalg.norm(y_f - x_f @ theta, dim=0)
+    k_t = theta * scale[q:] / scale[:q, None]
+    k_mat = k_t.T.cpu().numpy()
+    if not np.all(np.isfinite(k_mat)):
+        raise DataError(f"{params.method} produced a non-finite K; lower identify.rank or use method=ls")
+
+    sv_np = sv.cpu().numpy()
+    rms = scale.cpu().numpy() / math.sqrt(n_snap)
+    info: dict[str, Any] = {
+        "method": params.method,
+        "accumulate": params.accumulate,
+        "device": params.device,
+        "n_snapshots": n_snap,
+        "n_chunks": -(-n_snap // params.chunk_size),
+        "p": p,
+        "m": m,
+        "rtol": params.rtol,
+        "rtol_effective": rtol_eff,
+        "rank_requested": params.rank,
+        "condition_number_truncated": float(sv_np[0] / sv_np[r - 1]),
+        "scale_z_rms": rms[:p].tolist(),
+        "scale_u_rms": rms[p:q].tolist(),
+        "scale_z_next_rms": rms[q:].tolist(),
+        "dependent": dependent,
+        "warnings": warnings,
+        **extra,
+    }
+    return FitResult(
+        A=k_mat[:, :p].copy(),
+        B=k_mat[:, p:].copy(),
+        method=params.method,
+        singular_values=sv_np,
+        condition_number=float(sv_np[0] / sv_np[-1]) if sv_np[-1] > 0 else math.inf,
+        rank=r,
+        residual_rms=(resid * scale[q:]).cpu().numpy() / math.sqrt(n_snap),
+        info=info,
+    )
+
+
+def _check_real(
+    key: str,
+    value: object,
+    *,
+    low: float,
+    high: float = math.inf,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(key, f"must be a finite number, got {value!r}")
+    if value < low or (low_open and value == low):
+        raise ConfigError(key, f"must be {'>' if low_open else '>='} {low:g}, got {value!r}")
+    if value > high or (high_open and value == high):
+        raise ConfigError(key, f"must be {'<' if high_open else '<='} {high:g}, got {value!r}")
+
+
+def _check_int(key: str, value: object, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ConfigError(key, f"must be an integer, got {value!r}")
+    if value < low:
+        raise ConfigError(key, f"must be >= {low}, got {value}")
+
+
+def _check_device(device: object) -> None:
+    if not isinstance(device, str) or not re.fullmatch(r"cpu|cuda(:\d+)?", device):
+        raise ConfigError("device", f"unknown device {device!r}; valid: cpu, cuda, cuda:N")
+    if device.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ConfigError("device", "CUDA requested but torch.cuda.is_available() is False")
+        index = int(device[5:]) if ":" in device else 0
+        if index >= torch.cuda.device_count():
+            raise ConfigError("device", f"{device} requested but only {torch.cuda.device_count()} CUDA devices")
+
+
+def _check_data(
+    z: np.ndarray,
+    z_next: np.ndarray,
+    u: np.ndarray,
+    traj: np.ndarray | None,
+    step: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    arrays = {"z": np.asarray(z), "z_next": np.asarray(z_next), "u": np.asarray(u)}
+    for name, arr in arrays.items():
+        if arr.ndim != 2:
+            raise DataError(f"{name} must be 2-D (snapshots x columns), got shape {arr.shape}")
+        if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+            raise DataError(f"{name} must be real numeric, got dtype {arr.dtype}")
+    z, z_next, u = arrays["z"], arrays["z_next"], arrays["u"]
+    if z_next.shape != z.shape:
+        raise DataError(f"z_next has shape {z_next.shape} but z has {z.shape}")
+    if u.shape[0] != z.shape[0]:
+        raise DataError(f"u has {u.shape[0]} snapshots but z has {z.shape[0]}")
+    if z.shape[1] == 0 or u.shape[1] == 0:
+        raise DataError(f"need p >= 1 lifted states and m >= 1 inputs, got p = {z.shape[1]}, m = {u.shape[1]}")
+    if (traj is None) != (step is None):
+        raise DataError("traj and step must be given together")
+    for name, idx in (("traj", traj), ("step", step)):
+        if idx is not None and np.shape(idx) != (z.shape[0],):
+            raise DataError(f"{name} must have shape ({z.shape[0]},), got {np.shape(idx)}")
+    return z, z_next, u
+
+
+def _accumulate(
+    z: np.ndarray,
+    u: np.ndarray,
+    z_next: np.ndarray,
+    params: FitParams,
+    dev: torch.device,
+    traj: np.ndarray | None,
+    step: np.ndarray | None,
+) -> torch.Tensor:
+    """(n, n) factor ``R`` with ``R^T R = D^T D`` for ``D = [z, u, z_next]``, one chunk at a time."""
+    n_snap, p = z.shape
+    q = p + u.shape[1]
+    n = q + p
+    chunk = min(params.chunk_size, n_snap)
+    # Host staging buffer; for QR its first n rows carry the running R so that [R; chunk] is
+    # factorised in place of a concatenated copy.
+    stage = np.empty((n + chunk, n))
+    stage_t = torch.from_numpy(stage)
+    use_qr = params.accumulate == "qr"
+    acc = torch.zeros((n, n), dtype=_DTYPE, device=dev)
+    for start in range(0, n_snap, chunk):
+        stop = min(start + chunk, n_snap)
+        rows = stage[n : n + stop - start]
+        rows[:, :p] = z[start:stop]
+        rows[:, p:q] = u[start:stop]
+        rows[:, q:] = z_next[start:stop]
+        _check_finite(rows, start, p, q, traj, step)
+        if use_qr:
+            stage_t[:n].copy_(acc)
+            acc = torch.linalg.qr(stage_t[: n + stop - start].to(dev), mode="r").R
+        else:
+            block = stage_t[n : n + stop - start].to(dev)
+            acc += block.T @ block
+    if use_qr:
+        return acc
+    evals, evecs = torch.linalg.eigh(acc)
+    return evals.clamp(min=0.0).sqrt()[:, None] * evecs.T
+
+
+def _check_finite(
+    rows: np.ndarray,
+    start: int,
+    p: int,
+    q: int,
+    traj: np.ndarray | None,
+    step: np.ndarray | None,
+) -> None:
+    bad = ~np.isfinite(rows)
+    if not bad.any():
+        return
+    i, col = np.argwhere(bad)[0]
+    k = start + int(i)
+    name, j = ("z", col) if col < p else ("u", col - p) if col < q else ("z_next", col - q)
+    where = f"flight {traj[k]} step {step[k]}" if traj is not None else f"snapshot {k}"
+    raise DataError(f"non-finite value {rows[i, col]} in {name}[:, {j}] at {where}")
+
+
+def _numerical_rank(sv: torch.Tensor, params: FitParams, warnings: list[str]) -> tuple[int, float]:
+    """Rank of the scaled Omega and the relative cut-off actually applied."""
+    rtol = params.rtol
+    if params.accumulate == "gram":
+        # D^T D resolves singular values only down to ~sqrt(n eps) of the largest.
+        rtol = max(rtol, math.sqrt(sv.numel() * 2 * _EPS))
+    # Directions below the rounding floor carry no information; inverting them yields garbage.
+    floor = max(rtol, sv.numel() * _EPS)
+    resolvable = max(int((sv > floor * sv[0]).sum().item()), 1)
+    if params.rank is None:
+        return resolvable, rtol
+    if params.rank > resolvable:
+        warnings.append(
+            f"rank {params.rank} requested but only {resolvable} singular values of Omega exceed "
+            f"{floor:.1e} of the largest; using rank {resolvable}"
+        )
+        return resolvable, rtol
+    return params.rank, rtol
+
+
+def _column_name(j: int, p: int) -> str:
+    return f"z[{j}]" if j < p else f"u[{j - p}]"
+
+
+def _dependent_columns(
+    x_f: torch.Tensor,
+    null: torch.Tensor,
+    p: int,
+    r: int,
+    q: int,
+    rtol: float,
+    warnings: list[str],
+) -> dict[str, Any]:
+    """Name the duplicated columns and the columns spanning the rest of Omega's null space."""
+    if r == q:
+        return {"duplicates": [], "other": []}
+    cos = (x_f.T @ x_f).cpu().numpy()
+    norms = np.sqrt(np.clip(np.diag(cos), 1e-300, None))
+    cos = cos / norms[:, None] / norms[None, :]
+    first: dict[int, int] = {}
+    for i in range(q):
+        for j in range(i + 1, q):
+            if j not in first and i not in first and abs(abs(cos[i, j]) - 1.0) < _DUPLICATE_TOL:
+                first[j] = i
+    pairs = sorted((i, j) for j, i in first.items())
+    null_np = null.cpu().numpy()
+    if pairs:
+        diffs = np.zeros((q, len(pairs)))
+        for c, (i, j) in enumerate(pairs):
+            diffs[i, c], diffs[j, c] = 1.0, -np.sign(cos[i, j])
+        basis, _ = np.linalg.qr(diffs)
+        null_np = null_np - basis @ (basis.T @ null_np)
+    other: list[int] = []
+    if null_np.size:
+        u_rem, s_rem, _ = np.linalg.svd(null_np, full_matrices=False)
+        rem = u_rem[:, s_rem > 0.5]
+        other = [int(j) for j in np.flatnonzero(np.linalg.norm(rem, axis=1) > 0.05)]
+    parts = [f"Omega = [z, u] is rank deficient: numerical rank {r} of q = {q} (rtol {rtol:.1e})"]
+    if pairs:
+        dup = ", ".join(
+            f"{_column_name(i, p)}={'-' if cos[i, j] < 0 else ''}{_column_name(j, p)}" for i, j in pairs
+        )
+        parts.append(f"duplicated columns: {dup}")
+    if other:
+        parts.append("other dependent directions involve " + ", ".join(_column_name(j, p) for j in other))
+    warnings.append("; ".join(parts))
+    return {"duplicates": [[int(i), int(j)] for i, j in pairs], "other": other}
+
+
+_Solver = Callable[
+    [torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int, FitParams, list[str]],
+    tuple[torch.Tensor, int, dict[str, Any]],
+]
+
+
+def _solve_ls(
+    x_f: torch.Tensor,
+    y_f: torch.Tensor,
+    left: torch.Tensor,
+    sv: torch.Tensor,
+    right_h: torch.Tensor,
+    r: int,
+    params: FitParams,
+    warnings: list[str],
+) -> tuple[torch.Tensor, int, dict[str, Any]]:
+    """Minimum-norm least squares in scaled coordinates by the rank-r truncated SVD."""
+    theta = right_h[:r].T @ ((left[:, :r].T @ y_f) / sv[:r, None])
+    return theta, r, {}
+
+
+def _reduced_augmented(left: torch.Tensor, sv: torch.Tensor, y_f: torch.Tensor, r: int) -> torch.Tensor:
+    """Factor of ``[Omega^T V_r, Z+]``; ``x_f V_r = U_r diag(s_r)`` exactly, without a product."""
+    return torch.cat([left[:, :r] * sv[:r], y_f], dim=1)
+
+
+def _solve_tls(
+    x_f: torch.Tensor,
+    y_f: torch.Tensor,
+    left: torch.Tensor,
+    sv: torch.Tensor,
+    right_h: torch.Tensor,
+    r: int,
+    params: FitParams,
+    warnings: list[str],
+) -> tuple[torch.Tensor, int, dict[str, Any]]:
+    """TLS on Omega's rank-r row space (Hemati et al. 2017): SVD of the reduced ``[X V_r, Y]``.
+
+    The TLS problem has a unique, stable solution only if the smallest kept singular value of
+    the reduced Omega exceeds the largest discarded one of the augmented matrix (Golub & Van
+    Loan 1980). Lifted flight data violates this at its numerical rank (closure error acts as
+    large "noise" while near-collinear observables give small singular values), and the TLS
+    solution then moves into those directions and returns a wildly unstable A. With
+    ``rank=None`` the rank is therefore lowered to the largest well-posed one (truncated TLS,
+    Fierro et al. 1997); an explicit ``rank`` is kept and only warned about.
+    """
+    rank_rtol = r
+    if params.rank is None:
+        while r > 0 and not _tls_well_posed(left, sv, y_f, r):
+            r -= 1
+        if r == 0:
+            raise DataError(
+                f"TLS failed: no rank <= {rank_rtol} makes the TLS problem well posed "
+                "(the residual exceeds every singular value of Omega); use method=ls"
+            )
+        if r < rank_rtol:
+            warnings.append(
+                f"tls: rank lowered from {rank_rtol} to {r}, the largest at which the TLS problem "
+                f"is well posed (sigma_min(Omega V_r) > sigma_(r+1)([Omega V_r, Z+])); "
+                "method=ls keeps the full rank"
+            )
+    _, sig, vh = torch.linalg.svd(_reduced_augmented(left, sv, y_f, r), full_matrices=False)
+    tail = vh[r:].T
+    v12, v22 = tail[:r], tail[r:]
+    v22_sv = torch.linalg.svdvals(v22)
+    v22_cond = float((v22_sv[0] / v22_sv[-1]).item()) if v22_sv[-1] > 0 else math.inf
+    if not v22_cond <= _TLS_MAX_V22_COND:
+        raise DataError(
+            f"TLS failed: V22 is singular (cond {v22_cond:.1e}); lower identify.rank or use method=ls"
+        )
+    theta_red = -torch.linalg.solve(v22.T, v12.T).T
+    sig_np = sig.cpu().numpy()
+    gap = float(sig_np[r] / sv[r - 1].item())
+    if gap >= 1.0:
+        warnings.append(
+            f"tls: the TLS problem at rank {r} is not well posed (sigma_(r+1) of the augmented "
+            f"matrix is {gap:.2g} x the smallest kept singular value of Omega); the solution is "
+            "sensitive to noise: lower identify.rank or use method=ls"
+        )
+    details = {
+        "rank_rtol": rank_rtol,
+        "v22_condition_number": v22_cond,
+        "well_posedness_ratio": gap,
+        "augmented_singular_values": sig_np.tolist(),
+    }
+    return right_h[:r].T @ theta_red, r, {"tls": details}
+
+
+def _tls_well_posed(left: torch.Tensor, sv: torch.Tensor, y_f: torch.Tensor, r: int) -> bool:
+    sig = torch.linalg.svdvals(_reduced_augmented(left, sv, y_f, r))
+    return bool(sig[r] < sv[r - 1])
+
+
+def _solve_l1(
+    x_f: torch.Tensor,
+    y_f: torch.Tensor,
+    left: torch.Tensor,
+    sv: torch.Tensor,
+    right_h: torch.Tensor,
+    r: int,
+    params: FitParams,
+    warnings: list[str],
+) -> tuple[torch.Tensor, int, dict[str, Any]]:
+    """``min 0.5 ||Y - X Theta||_F^2 + alpha ||Theta||_1`` by FISTA with adaptive restart.
+
+    Warm-started at the least-squares solution; the gradient restart of O'Donoghue & Candes
+    (2015) helps on the strongly convex part. Stops when the duality gap is below
+    ``tol ||Y||_F^2`` (the criterion of scikit-learn's Lasso), which certifies the objective's
+    accuracy rather than merely a small step. Collinear observables make FISTA slow to finish,
+    so every ``_POLISH_EVERY`` iterations the KKT system on the current support and signs is
+    solved exactly and kept if its duality gap meets the tolerance.
+    """
+    gram = x_f.T @ x_f
+    cross = x_f.T @ y_f
+    lipschitz = float(sv[0].item()) ** 2
+    shrink = params.alpha / lipschitz
+    target = params.tol * float(torch.sum(y_f * y_f).item())
+    theta, _, _ = _solve_ls(x_f, y_f, left, sv, right_h, r, params, warnings)
+    momentum = theta.clone()
+    t = 1.0
+    gap = math.inf
+    iterations = 0
+    polished = False
+    for iterations in range(1, params.max_iter + 1):
+        grad_step = momentum - (gram @ momentum - cross) / lipschitz
+        new = torch.sign(grad_step) * (grad_step.abs() - shrink).clamp(min=0.0)
+        delta = new - theta
+        if float(torch.sum((momentum - new) * delta).item()) > 0.0:
+            t, momentum = 1.0, new
+        else:
+            t_next = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
+            momentum = new + ((t - 1.0) / t_next) * delta
+            t = t_next
+        theta = new
+        if iterations % _GAP_EVERY == 0 or iterations == params.max_iter:
+            gap = _lasso_duality_gap(x_f, y_f, theta, params.alpha)
+            if gap <= target:
+                break
+            if iterations % _POLISH_EVERY == 0 or iterations == params.max_iter:
+                candidate = _polish_support(gram, cross, theta, params.alpha)
+                candidate_gap = _lasso_duality_gap(x_f, y_f, candidate, params.alpha)
+                if candidate_gap <= target:
+                    theta, gap, polished = candidate, candidate_gap, True
+                    break
+    converged = gap <= target
+    if not converged:
+        warnings.append(
+            f"l1 did not converge in max_iter = {params.max_iter} iterations "
+            f"(duality gap {gap:.1e} > tol * ||Z+||^2 = {target:.1e})"
+        )
+    nnz = int(torch.count_nonzero(theta).item())
+    details = {
+        "alpha": params.alpha,
+        "iterations": iterations,
+        "converged": converged,
+        "duality_gap": gap,
+        "polished": polished,
+        "nnz": nnz,
+        "sparsity": 1.0 - nnz / theta.numel(),
+    }
+    return theta, r, {"l1": details}
+
+
+def _polish_support(gram: torch.Tensor, cross: torch.Tensor, theta: torch.Tensor, alpha: float) -> torch.Tensor:
+    """Per output, solve ``G_SS theta_S = H_S - alpha sign(theta_S)`` on the support S of theta."""
+    polished = torch.zeros_like(theta)
+    for i in range(theta.shape[1]):
+        support = theta[:, i] != 0
+        if bool(support.any()):
+            g_ss = gram[support][:, support]
+            rhs = cross[support, i] - alpha * torch.sign(theta[support, i])
+            polished[support, i] = torch.linalg.pinv(g_ss, hermitian=True) @ rhs
+    return polished
+
+
+def _lasso_duality_gap(x_f: torch.Tensor, y_f: torch.Tensor, theta: torch.Tensor, alpha: float) -> float:
+    """Primal minus the dual value of the residual rescaled into the dual feasible set, per output."""
+    resid = y_f - x_f @ theta
+    corr_max = (x_f.T @ resid).abs().amax(dim=0)
+    scale = torch.clamp(alpha / corr_max.clamp(min=1e-300), max=1.0)
+    rr = torch.sum(resid * resid, dim=0)
+    primal = 0.5 * rr + alpha * theta.abs().sum(dim=0)
+    dual = scale * torch.sum(y_f * resid, dim=0) - 0.5 * scale * scale * rr
+    return float(torch.sum(primal - dual).item())
+
+
+_SOLVERS: dict[str, _Solver] = {"ls": _solve_ls, "tls": _solve_tls, "l1": _solve_l1}

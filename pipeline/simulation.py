@@ -1,0 +1,187 @@
+"""Batched closed-loop and open-loop simulation of the quadrotor (RK4, zero-order-hold inputs)."""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from tqdm import tqdm
+
+from pipeline.controllers import Controller, Excitation, clip_thrusts
+from pipeline.dynamics import QuadrotorParams, rk4_step
+from pipeline.errors import ConfigError, SimulationDiverged
+from pipeline.state import ANGULAR_VELOCITY, POSITION, QUATERNION, STATE_DIM, VELOCITY
+from pipeline.trajectories import Reference
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class DivergenceLimits:
+    """Bounds beyond which a flight counts as diverged.
+
+    Attributes
+    ----------
+    position
+        Largest allowed ``|p_i|``, m.
+    velocity
+        Largest allowed ``|v_i|``, m/s.
+    angular_velocity
+        Largest allowed ``|omega_i|``, rad/s.
+    """
+
+    position: float = 1e3
+    velocity: float = 1e3
+    angular_velocity: float = 1e3
+
+    def validate(self) -> None:
+        """Raise ConfigError (key = field name) for a non-positive bound."""
+        for key in ("position", "velocity", "angular_velocity"):
+            value = getattr(self, key)
+            if not (value > 0):
+                raise ConfigError(key, f"must be > 0, got {value}")
+
+    def state_bounds(self) -> Array:
+        """Per-component bound on ``|x|`` (13,); the unit quaternion only has to stay finite."""
+        bound = np.empty(STATE_DIM)
+        bound[POSITION] = self.position
+        bound[VELOCITY] = self.velocity
+        bound[QUATERNION] = 2.0
+        bound[ANGULAR_VELOCITY] = self.angular_velocity
+        return bound
+
+
+def _divergence(x: Array, bound: Array, t: float, labels: Sequence[str]) -> SimulationDiverged:
+    bad = ~(np.abs(x) <= bound)  # NaN compares False, so it counts as out of bounds
+    flight = int(np.flatnonzero(bad.any(axis=1))[0])
+    row = x[flight]
+    if not np.all(np.isfinite(row)):
+        reason = "non-finite state"
+    else:
+        names = ("position", "velocity", "quaternion", "angular velocity")
+        groups = (POSITION, VELOCITY, QUATERNION, ANGULAR_VELOCITY)
+        name = next(n for n, g in zip(names, groups) if bad[flight, g].any())
+        reason = f"runaway {name} (max |.| = {np.abs(row[groups[names.index(name)]]).max():.3g})"
+    return SimulationDiverged(f"flight {labels[flight]} diverged at t={t:.2f} s: {reason}")
+
+
+def simulate(
+    params: QuadrotorParams,
+    controller: Controller,
+    reference: Reference,
+    dt: float,
+    x0: ArrayLike | None = None,
+    excitation: Excitation | None = None,
+    rng: np.random.Generator | None = None,
+    labels: Sequence[str] | None = None,
+    progress: bool = False,
+    limits: DivergenceLimits | None = None,
+) -> tuple[Array, Array]:
+    """Fly ``K`` vehicles along their references in closed loop.
+
+    At step ``k`` the controller sees the state and ``reference.sample(k)``; its command plus the
+    excitation is clipped to the motor limits (actuator saturation), held over the step and
+    integrated with RK4.
+
+    Parameters
+    ----------
+    params
+        Vehicle parameters.
+    controller
+        A :class:`~pipeline.controllers.Controller`; ``reset(K)`` is called first.
+    reference
+        K reference flights on a grid of spacing ``dt``.
+    dt
+        Integration and control step, s; must equal the reference grid spacing.
+    x0
+        (K, 13) initial states; default ``reference.x[:, 0]``.
+    excitation
+        Optional dither; needs ``rng`` when enabled.
+    rng
+        Generator for the excitation.
+    labels
+        Flight names for error messages (default ``"0"``, ``"1"``, ...).
+    progress
+        Show a tqdm bar (only when stderr is a terminal).
+    limits
+        Divergence bounds (default :class:`DivergenceLimits`).
+
+    Returns
+    -------
+    x
+        (K, N+1, 13) states.
+    u
+        (K, N, 4) applied motor thrusts, N.
+
+    Raises
+    ------
+    SimulationDiverged
+        When a state becomes non-finite or leaves ``limits``; names the flight and the time.
+    """
+    n_flights, n_steps = reference.n_flights, reference.n_steps
+    if not math.isclose(reference.dt, dt, rel_tol=1e-9):
+        raise ConfigError("dt", f"must equal the reference grid spacing {reference.dt:g} s, got {dt:g}")
+    labels = [str(i) for i in range(n_flights)] if labels is None else [str(s) for s in labels]
+    if len(labels) != n_flights:
+        raise ValueError(f"{len(labels)} labels for {n_flights} flights")
+    bound = (limits or DivergenceLimits()).state_bounds()
+    dither = None
+    if excitation is not None and excitation.enabled:
+        if rng is None:
+            raise ValueError("an enabled excitation needs a seeded rng")
+        dither = excitation.sample(n_flights, n_steps, rng)
+
+    xs = np.empty((n_flights, n_steps + 1, STATE_DIM))
+    us = np.empty((n_flights, n_steps, 4))
+    x = np.array(reference.x[:, 0] if x0 is None else x0, dtype=np.float64).reshape(n_flights, STATE_DIM)
+    xs[:, 0] = x
+    controller.reset(n_flights)
+    show = progress and sys.stderr.isatty()
+    # Divergence is detected from the state itself; the floating-point warnings on the way there
+    # would only repeat it (and the test suite turns them into errors).
+    with np.errstate(all="ignore"):
+        if not (np.abs(x) <= bound).all():
+            raise _divergence(x, bound, float(reference.t[0]), labels)
+        for k in tqdm(range(n_steps), disable=not show, desc="simulate", unit="step", leave=False):
+            u = controller(x, reference.sample(k))
+            if dither is not None:
+                u = u + dither[:, k]
+            u = clip_thrusts(u, params)
+            x = rk4_step(x, u, params, dt)
+            if not (np.abs(x) <= bound).all():
+                raise _divergence(x, bound, float(reference.t[k + 1]), labels)
+            us[:, k] = u
+            xs[:, k + 1] = x
+    return xs, us
+
+
+def rollout(params: QuadrotorParams, x0: ArrayLike, u: ArrayLike, dt: float) -> Array:
+    """Open-loop RK4 rollout of ``K`` vehicles under given thrusts (no clipping, no checks).
+
+    Parameters
+    ----------
+    params
+        Vehicle parameters.
+    x0
+        (K, 13) initial states.
+    u
+        (K, N, 4) motor thrusts in N, each held over its step.
+    dt
+        Step, s.
+
+    Returns
+    -------
+    (K, N+1, 13) states.
+    """
+    u = np.asarray(u, dtype=np.float64)
+    x = np.array(x0, dtype=np.float64).reshape(u.shape[0], STATE_DIM)
+    xs = np.empty((u.shape[0], u.shape[1] + 1, STATE_DIM))
+    xs[:, 0] = x
+    for k in range(u.shape[1]):
+        x = rk4_step(x, u[:, k], params, dt)
+        xs[:, k + 1] = x
+    return xs

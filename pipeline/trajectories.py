@@ -1,0 +1,397 @@
+"""Reference trajectories: random families of flat outputs and the full reference state from them.
+
+A family draws per-flight parameters from a seeded generator and gives analytic position,
+velocity, acceleration and jerk. :func:`reference_from_flat_outputs` turns those (plus a heading)
+into the full 13-dimensional reference state by differential flatness, together with the
+feedforward motor thrusts, so controllers and models can be compared on every state component.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pipeline.dynamics import QuadrotorParams, cross, wrench_to_thrusts
+from pipeline.errors import ConfigError, DataError
+from pipeline.rotation import rotmat_to_quat, vee
+
+Array = NDArray[np.float64]
+
+YAW_MODES: tuple[str, ...] = ("zero", "tangent")
+
+
+class ReferenceSample(NamedTuple):
+    """The reference at one time step for ``K`` flights.
+
+    Attributes
+    ----------
+    x
+        (K, 13) reference state.
+    acc
+        (K, 3) reference acceleration, world frame, m/s^2.
+    u
+        (K, 4) feedforward motor thrusts, N.
+    """
+
+    x: Array
+    acc: Array
+    u: Array
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Reference trajectories of ``K`` flights on a common time grid of ``N + 1`` points.
+
+    Attributes
+    ----------
+    t
+        (N+1,) time, s, starting at 0.
+    x
+        (K, N+1, 13) reference state from differential flatness.
+    acc
+        (K, N+1, 3) acceleration, world frame, m/s^2.
+    jerk
+        (K, N+1, 3) jerk, world frame, m/s^3.
+    u
+        (K, N+1, 4) feedforward motor thrusts, N (unclipped).
+    describe
+        One JSON-ready dict per flight with the parameters that generated it.
+    """
+
+    t: Array
+    x: Array
+    acc: Array
+    jerk: Array
+    u: Array
+    describe: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def n_flights(self) -> int:
+        """Number of flights ``K``."""
+        return self.x.shape[0]
+
+    @property
+    def n_steps(self) -> int:
+        """Number of time steps ``N`` (the grid has ``N + 1`` points)."""
+        return self.t.shape[0] - 1
+
+    @property
+    def dt(self) -> float:
+        """Grid spacing, s."""
+        return float(self.t[1] - self.t[0])
+
+    def sample(self, k: int) -> ReferenceSample:
+        """Reference at grid index ``k`` for all flights (views, no copies)."""
+        return ReferenceSample(self.x[:, k], self.acc[:, k], self.u[:, k])
+
+
+def _range(key: str, value: Sequence[float], lower: float) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(key, f"must be a range [lo, hi], got {value!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise ConfigError(key, f"must be finite, got [{lo:g}, {hi:g}]")
+    if lo > hi:
+        raise ConfigError(key, f"inverted range [{lo:g}, {hi:g}]; lower bound must be <= upper")
+    if lo < lower:
+        raise ConfigError(key, f"must be >= {lower:g}, got [{lo:g}, {hi:g}]")
+    return lo, hi
+
+
+class FlatOutputs(NamedTuple):
+    """Analytic position (m), velocity (m/s), acceleration (m/s^2) and jerk (m/s^3), each (K, N+1, 3)."""
+
+    p: Array
+    v: Array
+    a: Array
+    j: Array
+
+
+class TrajectoryFamily(Protocol):
+    """A random family of reference trajectories."""
+
+    name: str
+
+    def validate(self) -> None:
+        """Raise ConfigError for an invalid range (key = field name)."""
+
+    def sample_params(self, n: int, rng: np.random.Generator) -> list[dict[str, float]]:
+        """Draw ``n`` flights' parameters."""
+
+    def flat_outputs(self, t: Array, flights: list[dict[str, float]], duration: float) -> FlatOutputs:
+        """Analytic flat outputs of the given flights on the grid ``t`` (N+1,)."""
+
+
+@dataclass(frozen=True)
+class HelixFamily:
+    """Helices about the world z axis, as in the paper's data set.
+
+    Flight ``i`` follows ``p(t) = [r cos(w t + phi), r sin(w t + phi), h t / T]``: one radius
+    ``r`` (m), a climb ``h`` (m) over the whole flight of duration ``T``, angular rate ``w``
+    (rad/s) and phase ``phi ~ U(0, 2 pi)``, each drawn uniformly from its range. The paper gives
+    radius 1-5 m and height 1-6 m; it does not give the angular rate, so 0.3-0.8 rad/s is our
+    choice (at most ~3.2 m/s^2 centripetal acceleration, well inside the thrust limit).
+
+    Attributes
+    ----------
+    radius
+        ``(lo, hi)`` helix radius, m.
+    height
+        ``(lo, hi)`` climb over the flight, m.
+    angular_rate
+        ``(lo, hi)`` rate about the helix axis, rad/s.
+    """
+
+    radius: tuple[float, float] = (1.0, 5.0)
+    height: tuple[float, float] = (1.0, 6.0)
+    angular_rate: tuple[float, float] = (0.3, 0.8)
+    name: str = field(default="helix", init=False)
+
+    def __post_init__(self) -> None:
+        # Configs hand over lists; tuples keep the instance hashable and immutable.
+        for key in ("radius", "height", "angular_rate"):
+            value = getattr(self, key)
+            if not isinstance(value, tuple) and isinstance(value, Sequence):
+                object.__setattr__(self, key, tuple(value))
+
+    def validate(self) -> None:
+        """Raise ConfigError (key = field name) for a malformed, non-finite, inverted or negative range."""
+        _range("radius", self.radius, 0.0)
+        _range("height", self.height, 0.0)
+        _range("angular_rate", self.angular_rate, 0.0)
+
+    def sample_params(self, n: int, rng: np.random.Generator) -> list[dict[str, float]]:
+        """Draw ``n`` flights: dicts with ``radius``, ``height``, ``angular_rate``, ``phase``."""
+        radius = rng.uniform(*self.radius, size=n)
+        height = rng.uniform(*self.height, size=n)
+        rate = rng.uniform(*self.angular_rate, size=n)
+        phase = rng.uniform(0.0, 2.0 * np.pi, size=n)
+        return [
+            {"radius": float(r), "height": float(h), "angular_rate": float(w), "phase": float(f)}
+            for r, h, w, f in zip(radius, height, rate, phase)
+        ]
+
+    def flat_outputs(self, t: Array, flights: list[dict[str, float]], duration: float) -> FlatOutputs:
+        """Analytic position, velocity, acceleration and jerk of the helices, each (K, N+1, 3)."""
+        r = np.array([f["radius"] for f in flights])[:, None]
+        w = np.array([f["angular_rate"] for f in flights])[:, None]
+        climb = np.array([f["height"] for f in flights])[:, None] / duration
+        theta = w * t[None, :] + np.array([f["phase"] for f in flights])[:, None]
+        c, s = np.cos(theta), np.sin(theta)
+        zero = np.zeros_like(theta)
+        p = np.stack([r * c, r * s, climb * t[None, :]], axis=-1)
+        v = np.stack([-r * w * s, r * w * c, np.broadcast_to(climb, theta.shape)], axis=-1)
+        a = np.stack([-r * w**2 * c, -r * w**2 * s, zero], axis=-1)
+        j = np.stack([r * w**3 * s, -r * w**3 * c, zero], axis=-1)
+        return FlatOutputs(p, v, a, j)
+
+
+TRAJECTORY_FAMILIES: dict[str, type] = {"helix": HelixFamily}
+
+
+def get_family(name: str) -> type:
+    """The trajectory family class registered as ``name``.
+
+    Raises
+    ------
+    ConfigError
+        Key ``family`` when ``name`` is not registered.
+    """
+    try:
+        return TRAJECTORY_FAMILIES[name]
+    except KeyError:
+        valid = ", ".join(sorted(TRAJECTORY_FAMILIES))
+        raise ConfigError("family", f"unknown trajectory family {name!r}; valid: {valid}") from None
+
+
+def _dot(a: Array, b: Array) -> Array:
+    return np.einsum("...i,...i->...", a, b)[..., None]
+
+
+def _sign_continuous(q: Array) -> Array:
+    # q and -q are the same attitude; flip signs along time so consecutive reference quaternions
+    # lie in the same hemisphere and the reference state has no jumps.
+    flips = np.concatenate(
+        [np.ones(q.shape[:-2] + (1,)), np.sign(_dot(q[..., 1:, :], q[..., :-1, :])[..., 0])], axis=-1
+    )
+    flips[flips == 0] = 1.0
+    return q * np.cumprod(flips, axis=-1)[..., None]
+
+
+def heading(v: Array, a: Array, yaw_mode: str) -> tuple[Array, Array]:
+    """Reference heading ``psi`` (rad) and its rate (rad/s), each (...,), from velocity and acceleration.
+
+    ``"zero"``: ``psi = 0``. ``"tangent"``: the nose follows the horizontal velocity,
+    ``psi = atan2(v_y, v_x)`` with ``psi_dot = (v_x a_y - v_y a_x) / (v_x^2 + v_y^2)``; where the
+    vehicle has no horizontal speed the heading is 0 and its rate 0.
+    """
+    if yaw_mode not in YAW_MODES:
+        raise ConfigError("yaw_mode", f"unknown yaw mode {yaw_mode!r}; valid: {', '.join(YAW_MODES)}")
+    shape = v.shape[:-1]
+    if yaw_mode == "zero":
+        return np.zeros(shape), np.zeros(shape)
+    speed2 = v[..., 0] ** 2 + v[..., 1] ** 2
+    moving = speed2 > 1e-12
+    psi = np.where(moving, np.arctan2(v[..., 1], v[..., 0]), 0.0)
+    psi_dot = np.divide(
+        v[..., 0] * a[..., 1] - v[..., 1] * a[..., 0], speed2, out=np.zeros(shape), where=moving
+    )
+    return psi, psi_dot
+
+
+def reference_from_flat_outputs(
+    t: Array,
+    flat: FlatOutputs,
+    psi: Array,
+    psi_dot: Array,
+    params: QuadrotorParams,
+    describe: list[dict[str, Any]] | None = None,
+) -> Reference:
+    """Full reference state and feedforward thrusts from flat outputs (differential flatness).
+
+    The thrust axis is ``b3 = (a + g e3) / |a + g e3|``; with the heading ``b1c = [cos psi, sin psi, 0]``,
+    ``b2 = b3 x b1c / |b3 x b1c|`` and ``b1 = b2 x b3``, ``R = [b1 b2 b3]``. The body rates are
+    ``vee(R^T Rdot)`` with ``Rdot`` differentiated analytically (jerk and ``psi_dot``). The
+    feedforward is total thrust ``m |a + g e3|`` and torque ``omega x J omega`` (the angular
+    acceleration term is left out, which needs snap).
+
+    ``psi`` is a heading in this (Lee et al.) sense: the body x axis is ``b1c`` projected onto the
+    plane normal to ``b3``. The ZYX Euler yaw of the result therefore differs from ``psi`` by a
+    second-order tilt term (up to about 0.02 rad on the default helices).
+
+    Parameters
+    ----------
+    t
+        (N+1,) time grid, s.
+    flat
+        Position, velocity, acceleration, jerk, each (K, N+1, 3).
+    psi, psi_dot
+        (K, N+1) heading, rad, and its rate, rad/s.
+    params
+        Vehicle parameters (mass, gravity, inertia, mixer).
+    describe
+        Per-flight parameter dicts to carry along.
+
+    Returns
+    -------
+    Reference
+
+    Raises
+    ------
+    DataError
+        If the thrust axis is undefined (commanded free fall) or parallel to the heading.
+    """
+    p, v, a, jerk = (np.asarray(arr, dtype=np.float64) for arr in flat)
+    force = a + np.array([0.0, 0.0, params.gravity])
+    norm_f = np.linalg.norm(force, axis=-1, keepdims=True)
+    if np.any(norm_f < 1e-9):
+        raise DataError("reference commands free fall (a = -g e3): thrust axis undefined")
+    b3 = force / norm_f
+    b3_dot = (jerk - b3 * _dot(b3, jerk)) / norm_f
+
+    cpsi, spsi = np.cos(psi), np.sin(psi)
+    zero = np.zeros_like(psi)
+    b1c = np.stack([cpsi, spsi, zero], axis=-1)
+    b1c_dot = psi_dot[..., None] * np.stack([-spsi, cpsi, zero], axis=-1)
+
+    c = cross(b3, b1c)
+    norm_c = np.linalg.norm(c, axis=-1, keepdims=True)
+    if np.any(norm_c < 1e-9):
+        raise DataError("reference thrust axis is parallel to the heading: attitude undefined")
+    b2 = c / norm_c
+    c_dot = cross(b3_dot, b1c) + cross(b3, b1c_dot)
+    b2_dot = (c_dot - b2 * _dot(b2, c_dot)) / norm_c
+    b1 = cross(b2, b3)
+    b1_dot = cross(b2_dot, b3) + cross(b2, b3_dot)
+
+    rot = np.stack([b1, b2, b3], axis=-1)
+    rot_dot = np.stack([b1_dot, b2_dot, b3_dot], axis=-1)
+    omega = vee(np.swapaxes(rot, -1, -2) @ rot_dot)
+
+    quat = _sign_continuous(rotmat_to_quat(rot))
+    x = np.concatenate([p, v, quat, omega], axis=-1)
+
+    inertia = np.array(params.inertia)
+    torque = cross(omega, inertia * omega)
+    wrench = np.concatenate([params.mass * norm_f, torque], axis=-1)
+    u = wrench_to_thrusts(wrench, params)
+    return Reference(
+        t=np.asarray(t, dtype=np.float64), x=x, acc=a, jerk=jerk, u=u, describe=list(describe or [])
+    )
+
+
+def time_grid(duration: float, dt: float) -> Array:
+    """Grid ``0, dt, ..., N dt`` (N+1,) with ``N = round(duration / dt)``, s.
+
+    Raises
+    ------
+    ConfigError
+        Key ``duration`` when it is not positive or shorter than one step.
+    """
+    if not (math.isfinite(duration) and duration > 0):
+        raise ConfigError("duration", f"must be > 0, got {duration}")
+    n = int(round(duration / dt))
+    if n < 1:
+        raise ConfigError("duration", f"must cover at least one step dt = {dt}, got {duration}")
+    return np.arange(n + 1) * dt
+
+
+def sample_references(
+    family_name: str,
+    n: int,
+    rng: np.random.Generator,
+    duration: float = 30.0,
+    dt: float = 0.01,
+    params: QuadrotorParams | None = None,
+    yaw_mode: str = "zero",
+    **ranges: ArrayLike,
+) -> Reference:
+    """Draw ``n`` random reference flights of a registered family.
+
+    Parameters
+    ----------
+    family_name
+        Registered family (``"helix"``).
+    n
+        Number of flights ``K``.
+    rng
+        Seeded generator; the only source of randomness.
+    duration
+        Flight length ``T``, s (the grid has ``round(T / dt) + 1`` points).
+    dt
+        Grid spacing, s.
+    params
+        Vehicle parameters (default :class:`QuadrotorParams`).
+    yaw_mode
+        ``"zero"`` or ``"tangent"`` (see :func:`heading`); the paper does not say.
+    **ranges
+        Family parameter ranges overriding its defaults (``radius=(1, 5)``, ...).
+
+    Returns
+    -------
+    Reference
+        ``describe`` holds the family name, yaw mode and each flight's drawn parameters.
+    """
+    family_cls = get_family(family_name)
+    try:
+        family = family_cls(**ranges)
+    except TypeError:
+        known = ", ".join(f for f in family_cls.__dataclass_fields__ if f != "name")
+        unknown = ", ".join(sorted(set(ranges) - set(family_cls.__dataclass_fields__)))
+        raise ConfigError(unknown or "family", f"not a {family_name} parameter; valid: {known}") from None
+    family.validate()
+    if yaw_mode not in YAW_MODES:
+        raise ConfigError("yaw_mode", f"unknown yaw mode {yaw_mode!r}; valid: {', '.join(YAW_MODES)}")
+    params = params if params is not None else QuadrotorParams()
+    t = time_grid(duration, dt)
+    flights = family.sample_params(n, rng)
+    flat = family.flat_outputs(t, flights, float(t[-1]))
+    psi, psi_dot = heading(flat.v, flat.a, yaw_mode)
+    describe = [{"family": family.name, "yaw_mode": yaw_mode, **f} for f in flights]
+    return reference_from_flat_outputs(t, flat, psi, psi_dot, params, describe)

@@ -1,0 +1,121 @@
+"""Structured config schema (Hydra ConfigStore) for every stage.
+
+The dataclasses here are the schema: a mistyped key or a wrong-typed value fails when Hydra
+composes the config, before any stage runs. Defaults live in ``conf/*.yaml``; a field's default
+here only matters for keys a yaml file leaves out. Value checks (ranges, names) belong to the
+pipeline objects built from these sections and are reported with the dotted key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+
+
+@dataclass
+class VehicleConfig:
+    mass: float = 0.18
+    inertia: list[float] = field(default_factory=lambda: [2.5e-4, 2.32e-4, 3.738e-4])
+    arm_length: float = 0.086
+    c_tau: float = 0.013
+    gravity: float = 9.81
+    motor_thrust_min: float = 0.0
+    motor_thrust_max: Optional[float] = None
+
+
+@dataclass
+class HelixConfig:
+    radius: list[float] = field(default_factory=lambda: [1.0, 5.0])
+    height: list[float] = field(default_factory=lambda: [1.0, 6.0])
+    angular_rate: list[float] = field(default_factory=lambda: [0.3, 0.8])
+
+
+@dataclass
+class PDConfig:
+    position_omega_n: float = 2.0
+    position_zeta: float = 1.0
+    attitude_omega_n: float = 25.0
+    attitude_zeta: float = 0.9
+
+
+@dataclass
+class ExcitationConfig:
+    amplitude: float = 0.0
+    hold_steps: int = 1
+    distribution: str = "uniform"
+
+
+@dataclass
+class SimulateConfig:
+    family: str = "helix"
+    n_trajectories: int = 5
+    n_test_trajectories: int = 3
+    duration: float = 30.0
+    dt: float = 0.01
+    yaw_mode: str = "zero"
+    helix: HelixConfig = field(default_factory=HelixConfig)
+    pd: PDConfig = field(default_factory=PDConfig)
+    excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
+
+
+@dataclass
+class LiftConfig:
+    observables: list[Any] = field(default_factory=list)
+    dedup: bool = False
+
+
+@dataclass
+class L1Config:
+    alpha: float = 1e-4
+    max_iter: int = 5000
+    tol: float = 1e-10
+
+
+@dataclass
+class IdentifyConfig:
+    method: str = "tls"
+    rtol: float = 1e-10
+    rank: Optional[int] = None
+    accumulate: str = "qr"
+    chunk_size: int = 100_000
+    device: str = "cpu"
+    l1: L1Config = field(default_factory=L1Config)
+
+
+@dataclass
+class DesignConfig:
+    q_diag: list[float] = field(default_factory=lambda: [1e3] * 12)
+    r_diag: list[float] = field(default_factory=lambda: [1.0] * 4)
+    pbh_tol: float = 1e-9
+
+
+@dataclass
+class EvaluateConfig:
+    horizons: list[int] = field(default_factory=lambda: [150, 200])
+    n_windows: int = 100
+    split: str = "test"
+    max_horizon: int = 500
+    closed_loop_duration: float = 30.0
+    controllers: list[str] = field(default_factory=lambda: ["koopman_lqr", "pid", "local_lqr"])
+
+
+@dataclass
+class Config:
+    artifacts_dir: str = "artifacts"
+    seed: int = 0
+    experiment: str = "improved"
+    force: bool = False
+    progress: bool = True
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    simulate: SimulateConfig = field(default_factory=SimulateConfig)
+    lift: LiftConfig = field(default_factory=LiftConfig)
+    identify: IdentifyConfig = field(default_factory=IdentifyConfig)
+    design: DesignConfig = field(default_factory=DesignConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+
+
+def register() -> None:
+    """Register the schema as ``base_config`` (the first entry of ``conf/config.yaml``'s defaults)."""
+    ConfigStore.instance().store(name="base_config", node=Config)

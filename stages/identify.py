@@ -1,0 +1,65 @@
+"""``identify``: the lifted linear model z+ = A z + B u, x = C z, by EDMD with control (torch).
+
+Reads the training snapshots of ``lift/lifted.npz``; writes ``identify/model.npz``.
+``identify.method=dmdc`` is the nominal DMDc baseline: least squares on the state coordinates
+alone (identity observables), whatever the lift stage's observables were.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from pipeline import regression
+from pipeline.errors import ConfigError
+from pipeline.observables import Lifting
+from stages._runner import StageRun, config_section, hydra_entry, section
+
+METHODS: tuple[str, ...] = tuple(sorted(("dmdc",) + regression.METHODS))
+
+LIFTED_SCHEMA = {
+    "z": ("M", "p"), "z_next": ("M", "p"), "u": ("M", 4), "traj": ("M",), "step": ("M",),
+    "split": ("M",), "names": ("p",), "C": (13, "p"),
+}
+
+
+def body(run: StageRun) -> str:
+    cfg = section(run.cfg, "identify")
+    data, _ = run.load_npz("lift/lifted.npz", LIFTED_SCHEMA)
+    train = data["split"] == "train"
+    lifting = Lifting.from_json(str(data["lifting"]), source=str(run.inputs["lift/lifted.npz"]))
+    z, z_next = data["z"][train], data["z_next"][train]
+    method = cfg["method"]
+    with config_section("identify"):
+        if method not in METHODS:
+            raise ConfigError("method", f"unknown method {method!r}; valid: {', '.join(METHODS)}")
+        if method == "dmdc":
+            cols = lifting.state_columns
+            z, z_next = z[:, cols], z_next[:, cols]
+            lifting = Lifting.from_config([{"name": "x"}])
+        result = regression.fit(
+            z, z_next, data["u"][train], "ls" if method == "dmdc" else method,
+            rtol=cfg["rtol"], rank=cfg["rank"], chunk_size=cfg["chunk_size"], device=cfg["device"],
+            accumulate=cfg["accumulate"], traj=data["traj"][train], step=data["step"][train],
+            **cfg["l1"],
+        )
+    run.save_npz("model.npz", {
+        "A": result.A, "B": result.B, "C": lifting.C, "method": method,
+        "names": np.array(lifting.names), "lifting": lifting.to_json(),
+        "singular_values": result.singular_values,
+        "condition_number": np.float64(result.condition_number),
+        "rank": np.int64(result.rank), "residual_rms": result.residual_rms,
+        "info": json.dumps(result.info, sort_keys=True),
+    })
+    rho = float(np.max(np.abs(np.linalg.eigvals(result.A))))
+    for warning in result.info.get("warnings", []):
+        print(f"identify: warning: {warning}")
+    return (f"method={method}, p={lifting.dim}, {int(train.sum()):,} snapshots, rank {result.rank}, "
+            f"cond {result.condition_number:.3g}, spectral radius {rho:.6f}")
+
+
+main = hydra_entry(("identify",), {"identify": body})
+
+if __name__ == "__main__":
+    main()

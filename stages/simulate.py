@@ -1,0 +1,139 @@
+"""``simulate``: PD-tracked helical flights of the 6-DOF quadrotor.
+
+Writes ``simulate/trajectories.npz`` and ``simulate/trajectories.mcap`` (see README, Artifacts).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from pipeline import artifacts
+from pipeline.controllers import Excitation, GeometricPD
+from pipeline.dynamics import QuadrotorParams
+from pipeline.errors import ConfigError
+from pipeline.rotation import quat_to_euler
+from pipeline.simulation import simulate
+from pipeline.state import INPUT_NAMES, STATE_NAMES
+from pipeline.trajectories import Reference, sample_references
+from stages._runner import StageRun, config_section, hydra_entry, section
+
+
+def vehicle_params(run: StageRun) -> QuadrotorParams:
+    """The validated vehicle parameters of the run's config."""
+    with config_section("vehicle"):
+        params = QuadrotorParams(**section(run.cfg, "vehicle"))
+        params.validate()
+    return params
+
+
+def _flights(cfg: dict, params: QuadrotorParams, rng: np.random.Generator, n: int) -> Reference:
+    return sample_references(
+        cfg["family"], n, rng, duration=cfg["duration"], dt=cfg["dt"], params=params,
+        yaw_mode=cfg["yaw_mode"], **cfg.get(cfg["family"], {}),
+    )
+
+
+def _mcap_messages(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.ndarray, labels: list[str]):
+    t_ns = artifacts.seconds_to_ns(t)
+    euler = quat_to_euler(x[..., 6:10])
+    for i, label in enumerate(labels):
+        base = f"/flight/{label}"
+        for k, tk in enumerate(t_ns):
+            tk = int(tk)
+            state = dict(zip(STATE_NAMES, x[i, k].tolist()))
+            state.update(zip(("roll", "pitch", "yaw"), euler[i, k].tolist()))
+            yield f"{base}/state", tk, state
+            yield f"{base}/reference", tk, dict(zip(STATE_NAMES, x_ref[i, k].tolist()))
+            if k < u.shape[1]:
+                yield f"{base}/thrust", tk, dict(zip(INPUT_NAMES, u[i, k].tolist()))
+            yield "/tf", tk, artifacts.frame_transform_message(
+                tk, x[i, k, 0:3], x[i, k, 6:10], child_frame_id=f"{label}/body")
+            yield f"{base}/pose", tk, artifacts.pose_in_frame_message(tk, x[i, k, 0:3], x[i, k, 6:10])
+            yield f"{base}/reference_pose", tk, artifacts.pose_in_frame_message(
+                tk, x_ref[i, k, 0:3], x_ref[i, k, 6:10])
+
+
+def _mcap_channels(labels: list[str]) -> list[artifacts.McapChannel]:
+    state = artifacts.number_fields_schema("state", STATE_NAMES + ("roll", "pitch", "yaw"))
+    ref = artifacts.number_fields_schema("reference_state", STATE_NAMES)
+    thrust = artifacts.number_fields_schema("motor_thrusts", INPUT_NAMES)
+    pose = artifacts.pose_in_frame_schema()
+    channels = [artifacts.McapChannel("/tf", artifacts.FRAME_TRANSFORM_SCHEMA_NAME,
+                                      artifacts.frame_transform_schema())]
+    for label in labels:
+        base = f"/flight/{label}"
+        channels += [
+            artifacts.McapChannel(f"{base}/state", "koopman_quad.State", state),
+            artifacts.McapChannel(f"{base}/reference", "koopman_quad.ReferenceState", ref),
+            artifacts.McapChannel(f"{base}/thrust", "koopman_quad.MotorThrusts", thrust),
+            artifacts.McapChannel(f"{base}/pose", artifacts.POSE_IN_FRAME_SCHEMA_NAME, pose),
+            artifacts.McapChannel(f"{base}/reference_pose", artifacts.POSE_IN_FRAME_SCHEMA_NAME, pose),
+        ]
+    return channels
+
+
+def body(run: StageRun) -> str:
+    cfg = section(run.cfg, "simulate")
+    params = vehicle_params(run)
+    with config_section("simulate"):
+        if not cfg["dt"] > 0:
+            raise ConfigError("dt", f"must be > 0, got {cfg['dt']}")
+        if cfg["n_trajectories"] < 1:
+            raise ConfigError("n_trajectories", f"must be >= 1, got {cfg['n_trajectories']}")
+        if cfg["n_test_trajectories"] < 0:
+            raise ConfigError("n_test_trajectories", f"must be >= 0, got {cfg['n_test_trajectories']}")
+        with config_section("pd"):
+            controller = GeometricPD(params, **cfg["pd"])
+            controller.validate()
+        with config_section("excitation"):
+            excitation = Excitation(**cfg["excitation"])
+            excitation.validate()
+        # Train and test flights come from independent streams of one seed, so adding test
+        # flights never changes the training data.
+        train_seq, test_seq = np.random.SeedSequence(int(run.cfg.seed)).spawn(2)
+        train_rng, test_rng = np.random.default_rng(train_seq), np.random.default_rng(test_seq)
+        try:
+            refs = [_flights(cfg, params, train_rng, cfg["n_trajectories"])]
+            if cfg["n_test_trajectories"]:
+                refs.append(_flights(cfg, params, test_rng, cfg["n_test_trajectories"]))
+        except ConfigError as err:
+            # Range errors name the family's own key (`radius`); it lives under `simulate.helix`.
+            if err.key in cfg.get(cfg["family"], {}):
+                raise err.prefixed(cfg["family"]) from None
+            raise
+    splits = ["train"] * cfg["n_trajectories"] + ["test"] * cfg["n_test_trajectories"]
+    labels = [f"{s}/{i}" for s, n in (("train", cfg["n_trajectories"]), ("test", cfg["n_test_trajectories"]))
+              for i in range(n)]
+    reference = Reference(
+        t=refs[0].t, **{k: np.concatenate([getattr(r, k) for r in refs]) for k in ("x", "acc", "jerk", "u")},
+        describe=[d for r in refs for d in r.describe],
+    )
+    # The excitation draws from its own stream of the training seed, so switching it on does not
+    # change the helices.
+    dither_rng = np.random.default_rng(np.random.SeedSequence(int(run.cfg.seed)).spawn(3)[2])
+    x, u = simulate(params, controller, reference, cfg["dt"], excitation=excitation, rng=dither_rng,
+                    labels=labels, progress=run.progress)
+    meta = {
+        **params.to_dict(), "dt": cfg["dt"], "duration": cfg["duration"], "family": cfg["family"],
+        "yaw_mode": cfg["yaw_mode"], "controller": {"name": "geometric_pd", **controller.gains()},
+        "excitation": cfg["excitation"], "flights": reference.describe,
+    }
+    run.save_npz("trajectories.npz", {
+        "t": reference.t, "x": x, "u": u, "x_ref": reference.x, "acc_ref": reference.acc,
+        "jerk_ref": reference.jerk, "u_ref": reference.u, "split": np.array(splits),
+        "labels": np.array(labels), "params": json.dumps(meta, sort_keys=True),
+    })
+    run.write_mcap("trajectories.mcap", _mcap_channels(labels),
+                   _mcap_messages(reference.t, x, reference.x, u, labels),
+                   metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
+    n_steps = u.shape[0] * u.shape[1]
+    return (f"{len(labels)} flights ({cfg['n_trajectories']} train, {cfg['n_test_trajectories']} test), "
+            f"{n_steps:,} steps")
+
+
+main = hydra_entry(("simulate",), {"simulate": body})
+
+if __name__ == "__main__":
+    main()

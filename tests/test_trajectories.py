@@ -1,0 +1,174 @@
+"""Reference trajectories: analytic derivatives, flatness map, feedforward, sampling and validation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.dynamics import QuadrotorParams, state_derivative
+from pipeline.errors import ConfigError, DataError
+from pipeline.rotation import quat_to_rotmat, vee
+from pipeline.simulation import rollout
+from pipeline.trajectories import (
+    FlatOutputs,
+    HelixFamily,
+    get_family,
+    heading,
+    reference_from_flat_outputs,
+    sample_references,
+    time_grid,
+)
+
+P = QuadrotorParams()
+DT = 0.01
+
+
+@pytest.fixture(scope="module", params=["zero", "tangent"])
+def ref(request):
+    return sample_references("helix", 4, np.random.default_rng(11), duration=10.0, dt=DT, yaw_mode=request.param)
+
+
+def central_difference(y: np.ndarray) -> np.ndarray:
+    return (y[:, 2:] - y[:, :-2]) / (2 * DT)
+
+
+def test_shapes_and_time_grid(ref) -> None:
+    assert ref.t.shape == (1001,) and ref.n_steps == 1000 and ref.n_flights == 4
+    assert ref.x.shape == (4, 1001, 13) and ref.u.shape == (4, 1001, 4)
+    assert ref.acc.shape == ref.jerk.shape == (4, 1001, 3)
+    assert ref.dt == pytest.approx(DT)
+    sample = ref.sample(7)
+    np.testing.assert_array_equal(sample.x, ref.x[:, 7])
+    np.testing.assert_array_equal(sample.acc, ref.acc[:, 7])
+    np.testing.assert_array_equal(sample.u, ref.u[:, 7])
+
+
+def test_derivatives_are_consistent_by_finite_differences(ref) -> None:
+    # Central differences are exact up to O(dt^2 * next derivative): a few 1e-5 here.
+    np.testing.assert_allclose(central_difference(ref.x[..., 0:3]), ref.x[:, 1:-1, 3:6], atol=5e-5)
+    np.testing.assert_allclose(central_difference(ref.x[..., 3:6]), ref.acc[:, 1:-1], atol=5e-5)
+    np.testing.assert_allclose(central_difference(ref.acc), ref.jerk[:, 1:-1], atol=5e-5)
+
+
+def test_body_rates_match_the_attitude_by_finite_differences(ref) -> None:
+    rot = quat_to_rotmat(ref.x[..., 6:10])
+    omega_fd = vee(np.swapaxes(rot[:, 1:-1], -1, -2) @ central_difference(rot))
+    np.testing.assert_allclose(omega_fd, ref.x[:, 1:-1, 10:13], atol=2e-5)
+    assert np.max(np.abs(ref.x[..., 10:13])) > 1e-2  # the rates are not trivially zero
+
+
+def test_attitude_aligns_thrust_with_acceleration_and_follows_heading(ref) -> None:
+    rot = quat_to_rotmat(ref.x[..., 6:10])
+    force = ref.acc + [0.0, 0.0, P.gravity]
+    np.testing.assert_allclose(rot[..., 2], force / np.linalg.norm(force, axis=-1, keepdims=True), atol=1e-12)
+    # Lee's heading convention: the body y axis is normal to the commanded heading b1c and the
+    # body x axis points along it.
+    psi = 0.0 if ref.describe[0]["yaw_mode"] == "zero" else np.arctan2(ref.x[..., 4], ref.x[..., 3])
+    b1c = np.stack(np.broadcast_arrays(np.cos(psi), np.sin(psi), 0.0), axis=-1)
+    np.testing.assert_allclose(np.sum(rot[..., 1] * b1c, axis=-1), 0.0, atol=1e-12)
+    assert np.all(np.sum(rot[..., 0] * b1c, axis=-1) > 0.9)
+    np.testing.assert_allclose(np.linalg.norm(ref.x[..., 6:10], axis=-1), 1.0, atol=1e-14)
+
+
+def test_reference_quaternion_has_no_sign_jumps(ref) -> None:
+    dots = np.sum(ref.x[:, 1:, 6:10] * ref.x[:, :-1, 6:10], axis=-1)
+    assert np.all(dots > 0.99)
+
+
+def test_feedforward_reproduces_reference_kinematics(ref) -> None:
+    # The model driven by the feedforward thrusts moves the reference state along itself.
+    xdot = state_derivative(ref.x.reshape(-1, 13), ref.u.reshape(-1, 4), P).reshape(ref.x.shape)
+    np.testing.assert_allclose(xdot[:, 1:-1, 0:10], central_difference(ref.x[..., 0:10]), atol=5e-5)
+
+
+@pytest.mark.parametrize(
+    ("yaw_mode", "accel"),
+    [
+        ("zero", (0.0, 0.0, 0.0)),
+        ("tangent", (0.0, 0.0, 0.0)),
+        ("zero", (0.8, -0.5, 0.3)),
+        ("tangent", (0.8, 0.4, 0.3)),  # horizontally along v0: the heading stays constant
+    ],
+)
+def test_feedforward_flies_straight_lines_open_loop(yaw_mode, accel) -> None:
+    # Constant velocity (hover thrust, level) and constant acceleration (constant tilt): the
+    # open-loop feedforward must keep the real model exactly on the line.
+    t = time_grid(5.0, DT)
+    v0, a0 = np.array([1.0, 0.5, -0.2]), np.array(accel)
+    tt = t[None, :, None]
+    flat = FlatOutputs(
+        p=np.array([0.3, -1.0, 2.0]) + v0 * tt + 0.5 * a0 * tt**2,
+        v=v0 + a0 * tt + 0 * tt,
+        a=np.broadcast_to(a0, (1, t.size, 3)).copy(),
+        j=np.zeros((1, t.size, 3)),
+    )
+    psi, psi_dot = heading(flat.v, flat.a, yaw_mode)
+    ref = reference_from_flat_outputs(t, flat, psi, psi_dot, P)
+    if not any(accel):
+        np.testing.assert_allclose(ref.u, P.hover_thrust, rtol=1e-14)
+    xs = rollout(P, ref.x[:, 0], ref.u[:, :-1], DT)
+    np.testing.assert_allclose(xs, ref.x, atol=1e-9)
+
+
+def test_helix_geometry_matches_drawn_parameters() -> None:
+    ref = sample_references("helix", 6, np.random.default_rng(3), duration=30.0, dt=DT)
+    for i, d in enumerate(ref.describe):
+        assert 1.0 <= d["radius"] <= 5.0 and 1.0 <= d["height"] <= 6.0 and 0.3 <= d["angular_rate"] <= 0.8
+        np.testing.assert_allclose(np.hypot(ref.x[i, :, 0], ref.x[i, :, 1]), d["radius"], rtol=1e-12)
+        assert ref.x[i, -1, 2] - ref.x[i, 0, 2] == pytest.approx(d["height"], rel=1e-12)
+        turned = np.unwrap(np.arctan2(ref.x[i, :, 1], ref.x[i, :, 0]))
+        assert turned[-1] - turned[0] == pytest.approx(d["angular_rate"] * 30.0, rel=1e-9)
+        assert d["family"] == "helix" and d["yaw_mode"] == "zero"
+
+
+def test_sampling_is_seeded() -> None:
+    a = sample_references("helix", 3, np.random.default_rng(5), duration=1.0)
+    b = sample_references("helix", 3, np.random.default_rng(5), duration=1.0)
+    c = sample_references("helix", 3, np.random.default_rng(6), duration=1.0)
+    np.testing.assert_array_equal(a.x, b.x)
+    assert a.describe == b.describe
+    assert not np.allclose(a.x, c.x)
+
+
+def test_range_overrides_accept_config_lists() -> None:
+    ref = sample_references("helix", 5, np.random.default_rng(0), duration=1.0, radius=[2.0, 2.0], height=[0.0, 0.0])
+    assert all(d["radius"] == 2.0 and d["height"] == 0.0 for d in ref.describe)
+    assert HelixFamily(radius=[1, 2]) == HelixFamily(radius=(1, 2))
+
+
+def test_vertical_climb_has_undefined_tangent_heading_set_to_zero() -> None:
+    ref = sample_references("helix", 2, np.random.default_rng(0), duration=2.0, radius=(0.0, 0.0), yaw_mode="tangent")
+    assert np.all(np.isfinite(ref.x))
+    # Straight up: level, unrotated and at rest in attitude.
+    np.testing.assert_allclose(ref.x[..., 6:10], np.broadcast_to([1.0, 0, 0, 0], ref.x[..., 6:10].shape), atol=1e-15)
+    np.testing.assert_allclose(ref.x[..., 10:13], 0.0, atol=1e-15)
+
+
+def test_free_fall_reference_is_rejected() -> None:
+    t = time_grid(1.0, DT)
+    a = np.broadcast_to([0.0, 0.0, -P.gravity], (1, t.size, 3)).copy()
+    flat = FlatOutputs(np.zeros_like(a), np.zeros_like(a), a, np.zeros_like(a))
+    with pytest.raises(DataError, match="free fall"):
+        reference_from_flat_outputs(t, flat, np.zeros((1, t.size)), np.zeros((1, t.size)), P)
+
+
+@pytest.mark.parametrize(
+    ("call", "key", "text"),
+    [
+        (lambda: HelixFamily(radius=(5.0, 1.0)).validate(), "radius", "inverted range [5, 1]"),
+        (lambda: HelixFamily(height=(-1.0, 2.0)).validate(), "height", "must be >= 0"),
+        (lambda: HelixFamily(angular_rate=(0.1, float("inf"))).validate(), "angular_rate", "finite"),
+        (lambda: HelixFamily(radius=(1.0,)).validate(), "radius", "range [lo, hi]"),
+        (lambda: get_family("lemniscate"), "family", "unknown trajectory family 'lemniscate'; valid: helix"),
+        (lambda: sample_references("helix", 1, np.random.default_rng(0), yaw_mode="spin"), "yaw_mode", "valid: zero, tangent"),
+        (lambda: sample_references("helix", 1, np.random.default_rng(0), radius=(3, 2)), "radius", "inverted"),
+        (lambda: sample_references("helix", 1, np.random.default_rng(0), pitch=(1, 2)), "pitch", "valid: radius"),
+        (lambda: time_grid(0.0, DT), "duration", "must be > 0"),
+        (lambda: time_grid(0.001, DT), "duration", "at least one step"),
+    ],
+)
+def test_validation_errors(call, key, text) -> None:
+    with pytest.raises(ConfigError) as info:
+        call()
+    assert info.value.key == key
+    assert text in info.value.message
