@@ -41,12 +41,6 @@ PHYSICAL_DIM = 12
 #: in exact arithmetic (an integrator, the constant) comes out of ``eig`` as 1 - 1e-15 or so.
 UNIT_CIRCLE_SLACK = 1e-9
 
-
-
-def _is_marginal(lam: complex) -> bool:
-    return abs(lam) >= 1.0 - UNIT_CIRCLE_SLACK
-
-
 _SYMMETRY_RTOL = 1e-10
 # Eigenvalues of a PSD matrix assembled in floating point (G^T Q G) scatter around zero by
 # ~n eps ||Q||; this tolerance accepts that scatter and nothing larger.
@@ -77,6 +71,10 @@ def _matrix(name: str, value: ArrayLike) -> Array:
     if not np.all(np.isfinite(m)):
         raise ModelError(f"{name}: contains non-finite entries")
     return m
+
+
+def _is_marginal(lam: complex) -> bool:
+    return abs(lam) >= 1.0 - UNIT_CIRCLE_SLACK
 
 
 def _check_shape(name: str, m: Array, shape: tuple[int, int]) -> None:

@@ -15,9 +15,9 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.dynamics import QuadrotorParams, cross, wrench_to_thrusts
+from pipeline.dynamics import QuadrotorParams, cross, mixer_matrix, wrench_to_thrusts
 from pipeline.errors import ConfigError
-from pipeline.rotation import quat_to_euler, quat_to_rotmat, vee
+from pipeline.rotation import quat_to_euler, quat_to_rotmat
 from pipeline.trajectories import ReferenceSample
 
 Array = NDArray[np.float64]
@@ -51,10 +51,13 @@ class GeometricPD:
     """Geometric PD tracking controller on SE(3) (Lee, Leok and McClamroch, 2010).
 
     The translational loop commands the force ``F = -k_p e_p - k_v e_v + m g e3 + m a_ref``; the
-    thrust is its projection on the body z axis. The desired attitude aligns the body z axis with
-    ``F`` and keeps the reference heading (its body x axis); the attitude loop applies
-    ``tau = -K_R e_R - K_w e_w + w x J w`` with ``e_R = vee(Rc^T R)`` (skew part) and
-    ``e_w = w - R^T Rc w_ref``.
+    thrust is its projection on the body z axis. The desired attitude ``Rc`` aligns the body z axis
+    with ``F`` and keeps the reference heading (its body x axis); the attitude loop applies
+    ``tau = -K_R e_R - K_w e_w + w x J w - J (w x w_c - wdot_c)`` with ``e_R = vee(Rc^T R)`` (skew
+    part), ``e_w = w - w_c``, ``w_c = R^T Rc w_ref`` and ``wdot_c = R^T Rc wdot_ref``. The
+    reference angular acceleration ``wdot_ref`` is recovered from the feedforward thrusts
+    ``ref.u`` (whose torque is ``J wdot_ref + w_ref x J w_ref``), so on the reference the command
+    equals the exact feedforward.
 
     Gains come from a natural frequency and damping ratio per loop so their meaning does not
     depend on the vehicle: ``k_p = m wn^2``, ``k_v = 2 zeta m wn`` (per axis),
@@ -87,13 +90,14 @@ class GeometricPD:
         self.position_zeta = float(position_zeta)
         self.attitude_omega_n = float(attitude_omega_n)
         self.attitude_zeta = float(attitude_zeta)
-        inertia = np.array(params.inertia)
+        inertia = np.array(params.inertia)[:, None]  # column: per-axis factors on (3, K) arrays
         self._kp = params.mass * self.position_omega_n**2
         self._kv = 2.0 * self.position_zeta * params.mass * self.position_omega_n
         self._k_r = inertia * self.attitude_omega_n**2
         self._k_w = 2.0 * self.attitude_zeta * inertia * self.attitude_omega_n
         self._inertia = inertia
-        self._weight = np.array([0.0, 0.0, params.mass * params.gravity])
+        self._mixer = mixer_matrix(params)
+        self._mixer_inv = wrench_to_thrusts(np.eye(4), params).T
 
     def validate(self) -> None:
         """Raise ConfigError (key = parameter name) for a non-positive frequency or damping."""
@@ -112,8 +116,8 @@ class GeometricPD:
             "attitude_zeta": self.attitude_zeta,
             "k_p": self._kp,
             "k_v": self._kv,
-            "K_R": self._k_r.tolist(),
-            "K_omega": self._k_w.tolist(),
+            "K_R": self._k_r[:, 0].tolist(),
+            "K_omega": self._k_w[:, 0].tolist(),
         }
 
     def reset(self, n_vehicles: int) -> None:
@@ -121,29 +125,35 @@ class GeometricPD:
 
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:
         """Motor thrusts (K, 4), N, clipped to the motor limits, for states ``x`` (K, 13)."""
-        xr = ref.x
-        force = self._kp * (xr[:, 0:3] - x[:, 0:3]) + self._kv * (xr[:, 3:6] - x[:, 3:6])
-        force += self.params.mass * ref.acc
-        force += self._weight
+        # Component-major (3, K) layout throughout: every operation runs over K contiguous
+        # values (with the (13, K) layout of the simulator and of ReferenceSample).
         n = x.shape[0]
+        xt, rt = x.T, ref.x.T
+        force = self._kp * (rt[0:3] - xt[0:3]) + self._kv * (rt[3:6] - xt[3:6])
+        force += self.params.mass * ref.acc.T
+        force[2] += self.params.mass * self.params.gravity
         # One conversion for the vehicle and the reference attitudes: the call overhead, not
         # the arithmetic, dominates for small batches.
-        rots = quat_to_rotmat(np.concatenate([x[:, 6:10], xr[:, 6:10]]))
-        rot = rots[:n]
-        thrust = np.einsum("ki,ki->k", force, rot[:, :, 2])
+        rots = quat_to_rotmat(np.concatenate([x[:, 6:10], ref.x[:, 6:10]])).transpose(1, 2, 0)
+        rot = rots[:, :, :n]  # rot[i, j, k] = R_k[i, j]
+        thrust = np.einsum("ik,ik->k", force, rot[:, 2])
 
-        b3c = force / np.sqrt(np.einsum("ki,ki->k", force, force))[:, None]
-        b2c = cross(b3c, rots[n:, :, 0])
-        b2c /= np.sqrt(np.einsum("ki,ki->k", b2c, b2c))[:, None]
-        rot_c = np.stack([cross(b2c, b3c), b2c, b3c], axis=-1)
+        b3c = force / np.sqrt(np.einsum("ik,ik->k", force, force))
+        b2c = cross(b3c, rots[:, 0, n:], axis=0)  # heading: the reference body x axis
+        b2c /= np.sqrt(np.einsum("ik,ik->k", b2c, b2c))
+        rot_c = np.stack([cross(b2c, b3c, axis=0), b2c, b3c], axis=1)
 
-        rel = np.swapaxes(rot_c, 1, 2) @ rot  # Rc^T R
-        e_r = vee(rel)
-        omega = x[:, 10:13]
-        e_w = omega - np.einsum("kji,kj->ki", rel, xr[:, 10:13])
-        torque = cross(omega, self._inertia * omega) - self._k_r * e_r - self._k_w * e_w
-        wrench = np.concatenate([thrust[:, None], torque], axis=1)
-        return clip_thrusts(wrench_to_thrusts(wrench, self.params), self.params)
+        rel = np.einsum("ijk,ilk->jlk", rot_c, rot)  # Rc^T R
+        e_r = 0.5 * np.stack([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
+        omega, omega_r = xt[10:13], rt[10:13]
+        torque_r = self._mixer[1:4] @ ref.u.T
+        omega_dot_r = (torque_r - cross(omega_r, self._inertia * omega_r, axis=0)) / self._inertia
+        # w_c and wdot_c: the reference rates expressed in the current body frame (rel^T = R^T Rc).
+        w_c, w_dot_c = np.einsum("jlk,jmk->mlk", rel, np.stack([omega_r, omega_dot_r], axis=1))
+        torque = (cross(omega, self._inertia * omega, axis=0) - self._k_r * e_r - self._k_w * (omega - w_c)
+                  - self._inertia * (cross(omega, w_c, axis=0) - w_dot_c))
+        wrench = np.concatenate([thrust[None], torque])
+        return clip_thrusts((self._mixer_inv @ wrench).T, self.params)
 
 
 def _wrap_angle(a: Array) -> Array:

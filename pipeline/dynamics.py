@@ -303,15 +303,17 @@ _CYCLE_1 = np.array([1, 2, 0])
 _CYCLE_2 = np.array([2, 0, 1])
 
 
-def cross(a: ArrayLike, b: ArrayLike) -> Array:
-    """Cross product ``a x b`` of 3-vectors on the last axis (..., 3), with broadcasting.
+def cross(a: ArrayLike, b: ArrayLike, axis: int = -1) -> Array:
+    """Cross product ``a x b`` of 3-vectors laid along ``axis`` (same shapes, or broadcastable).
 
     Same result as ``np.cross`` at a fraction of its per-call overhead, which dominates the
     single-vehicle control loop.
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    return a[..., _CYCLE_1] * b[..., _CYCLE_2] - a[..., _CYCLE_2] * b[..., _CYCLE_1]
+    lead = (slice(None),) * (axis % a.ndim)
+    i1, i2 = lead + (_CYCLE_1,), lead + (_CYCLE_2,)
+    return a[i1] * b[i2] - a[i2] * b[i1]
 
 
 def hover_state(position: ArrayLike = (0.0, 0.0, 0.0), yaw: float = 0.0) -> Array:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
@@ -117,7 +118,7 @@ def _check(path: Path, artifacts_dir: Path, deep: bool, hashes: _Hashes) -> Veri
     changed = [name for name in inputs if hashes(artifacts_dir / name) != recorded[name]]
     if changed:
         more = f" (and {len(changed) - 1} more)" if len(changed) > 1 else ""
-        return VerifyResult(rel, STALE, f"input {changed[0]} changed since{more}", stage, inputs, digest)
+        return VerifyResult(rel, STALE, f"input {changed[0]} changed since this was written{more}", stage, inputs, digest)
     return VerifyResult(rel, OK, "", stage, inputs, digest)
 
 
@@ -443,7 +444,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PipelineError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print("\n".join(lines))
+    try:
+        print("\n".join(lines))
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # A reader such as `head` closed the pipe; point stdout at devnull so exit does not fail again.
+        sys.stdout = open(os.devnull, "w")
     return 0 if ok else 1
 
 

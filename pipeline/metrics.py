@@ -149,6 +149,36 @@ def nrmse_by_group(x_pred: Any, x_true: Any) -> dict[str, Array]:
             for name, err in _group_errors(x_pred, x_true).items()}
 
 
+def nrmse_by_horizon(x_pred: Any, x_true: Any) -> dict[str, Array]:
+    """NRMSE (%) of each group over the first ``h`` steps of each window, for every ``h``.
+
+    Entry ``[:, h - 1]`` is :func:`nrmse_by_group` of the windows cut to their first ``h``
+    steps (same Euler rules), computed with cumulative sums in one pass.
+
+    Parameters
+    ----------
+    x_pred, x_true : array_like, shape (W, H, 13)
+        Predicted and true states.
+
+    Returns
+    -------
+    dict of str to ndarray, each shape (W, H)
+        NaN where the truth so far is all zero.
+    """
+    x_pred, x_true = _as_pair(x_pred, x_true, "nrmse_by_horizon", 3)
+    if x_pred.ndim != 3:
+        raise DataError(f"nrmse_by_horizon: expected states of shape {_SHAPES[3]}, "
+                        f"got {x_pred.shape}")
+    truth = state_groups(x_true, unwrap_yaw=True)
+    out = {}
+    for name, err in _group_errors(x_pred, x_true).items():
+        num = np.cumsum(np.sum(err**2, axis=-1), axis=1)
+        den = np.cumsum(np.sum(truth[name] ** 2, axis=-1), axis=1)
+        out[name] = np.divide(100.0 * np.sqrt(num), np.sqrt(den), out=np.full(num.shape, np.nan),
+                              where=den > 0)
+    return out
+
+
 def summarise(results: Mapping[str, Any], ddof: int = 0) -> list[dict[str, Any]]:
     """Table II rows: mean and standard deviation over windows per group, then the Mean row.
 

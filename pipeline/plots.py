@@ -15,6 +15,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
+from pipeline.artifacts import atomic_write
 from pipeline.control_design import UNIT_CIRCLE_SLACK
 
 #: Resolution of saved raster images (dots per inch).
@@ -39,7 +40,8 @@ def save_figure(fig: Figure, path_without_ext: str | Path) -> tuple[Path, Path]:
     fig
         Figure to save.
     path_without_ext
-        Destination without extension; its folder must exist.
+        Destination without extension; its folder is created if needed. Each file is written
+        atomically (:func:`pipeline.artifacts.atomic_write`).
 
     Returns
     -------
@@ -49,8 +51,9 @@ def save_figure(fig: Figure, path_without_ext: str | Path) -> tuple[Path, Path]:
     base = Path(path_without_ext)
     png = base.with_name(base.name + ".png")
     pdf = base.with_name(base.name + ".pdf")
-    fig.savefig(png, format="png", dpi=DPI, metadata=_PNG_METADATA)
-    fig.savefig(pdf, format="pdf", metadata=_PDF_METADATA)
+    for path, fmt, metadata in ((png, "png", _PNG_METADATA), (pdf, "pdf", _PDF_METADATA)):
+        with atomic_write(path) as fh:
+            fig.savefig(fh, format=fmt, dpi=DPI, metadata=metadata)
     return png, pdf
 
 
@@ -97,4 +100,103 @@ def plot_spectrum(eig_open: ArrayLike, eig_closed: ArrayLike) -> Figure:
     # One legend for both panels: a panel may have no marginal eigenvalue to label.
     fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncols=3,
                fontsize=8, frameon=False)
+    return fig
+
+
+#: Panels of the 12-state grid: (group, component index, label, unit), in the paper's order.
+_STATE_PANELS = (
+    [("position", i, f"${c}$", "m") for i, c in enumerate("xyz")]
+    + [("velocity", i, rf"$\dot{{{c}}}$", "m/s") for i, c in enumerate("xyz")]
+    + [("euler", i, rf"$\{c}$", "deg") for i, c in enumerate(("phi", "theta", "psi"))]
+    + [("angular_velocity", i, rf"$\omega_{c}$", "rad/s") for i, c in enumerate("xyz")]
+)
+
+
+def plot_state_grid(t: ArrayLike, series: list[tuple[str, ArrayLike, dict]], title: str = "") -> Figure:
+    """The 12 physical states in a 4 x 3 grid (the paper's Fig. 3 layout).
+
+    Parameters
+    ----------
+    t : (T,) array_like
+        Time, s.
+    series : list of (label, x, style)
+        Each ``x`` (T, 13) states; Euler angles (ZYX, from the quaternion, yaw unwrapped) are
+        drawn in degrees. ``style`` is passed to ``Axes.plot`` (color, linestyle, ...).
+    title : str
+        Figure title.
+    """
+    from pipeline.metrics import state_groups
+
+    t = np.asarray(t, dtype=np.float64)
+    fig = _new_figure(11.0, 9.0)
+    axes = fig.subplots(4, 3, sharex=True)
+    groups = [(label, state_groups(np.asarray(x)[None], unwrap_yaw=True), style)
+              for label, x, style in series]
+    for ax, (group, i, name, unit) in zip(axes.ravel(), _STATE_PANELS):
+        for label, g, style in groups:
+            y = g[group][0, :, i]
+            ax.plot(t, np.degrees(y) if group == "euler" else y, label=label, linewidth=1.0, **style)
+        ax.set_ylabel(f"{name} ({unit})")
+        ax.grid(True, linewidth=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
+    axes[0, 0].legend(loc="best", fontsize=7)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_flight_3d(series: list[tuple[str, ArrayLike, dict]], title: str = "") -> Figure:
+    """Flown paths in 3D: ``series`` of (label, positions (T, 3) in m, plot style)."""
+    fig = _new_figure(6.0, 5.5)
+    ax = fig.add_subplot(projection="3d")
+    for label, p, style in series:
+        p = np.asarray(p, dtype=np.float64)
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], label=label, linewidth=1.0, **style)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.legend(loc="best", fontsize=7)
+    if title:
+        ax.set_title(title)
+    return fig
+
+
+def plot_nrmse_horizon(
+    steps: ArrayLike, curves: dict[str, tuple[ArrayLike, ArrayLike]], dt: float,
+    marks: tuple[int, ...] = (), paper_mean: float | None = None,
+) -> Figure:
+    """Mean NRMSE (%) against prediction horizon, one line per state group with a +-1 std band.
+
+    Parameters
+    ----------
+    steps : (H,) array_like
+        Horizons in steps.
+    curves : dict of group -> (mean (H,), std (H,))
+        NRMSE over windows, %.
+    dt : float
+        Step, s (for the top axis in seconds).
+    marks : tuple of int
+        Horizons to mark with vertical lines (the evaluated ones).
+    paper_mean : float, optional
+        The paper's mean NRMSE (%), drawn as a horizontal reference line.
+    """
+    steps = np.asarray(steps, dtype=np.float64)
+    fig = _new_figure(7.0, 4.5)
+    ax = fig.subplots()
+    for group, (mean, std) in curves.items():
+        mean, std = np.asarray(mean), np.asarray(std)
+        (line,) = ax.plot(steps, mean, label=group, linewidth=1.2)
+        ax.fill_between(steps, np.maximum(mean - std, 1e-3), mean + std, color=line.get_color(), alpha=0.15)
+    for h in marks:
+        ax.axvline(h, color="0.5", linewidth=0.8, linestyle=":")
+    if paper_mean is not None:
+        ax.axhline(paper_mean, color="tab:red", linewidth=0.8, linestyle="--", label="paper mean (Table II)")
+    ax.set_yscale("log")
+    ax.set_xlabel("horizon (steps)")
+    ax.set_ylabel("NRMSE (%)")
+    top = ax.secondary_xaxis("top", functions=(lambda s: s * dt, lambda s: s / dt))
+    top.set_xlabel("horizon (s)")
+    ax.grid(True, which="both", linewidth=0.3)
+    ax.legend(loc="best", fontsize=7)
     return fig

@@ -198,25 +198,18 @@ def fit(
     if params.rank is not None and params.rank > q:
         raise ConfigError("rank", f"must be <= q = p + m = {q}, got {params.rank}")
 
-    dev = torch.device(params.device)
-    factor = _accumulate(z, u, z_next, params, dev, traj, step)
-    scale = torch.linalg.norm(factor, dim=0)
-    # An all-zero column keeps scale 1 so it stays exactly zero instead of becoming NaN.
-    scale = torch.where(scale > 0, scale, torch.ones_like(scale))
-    scaled = factor / scale
+    acc = _accumulate(z, u, z_next, params, torch.device(params.device), traj, step)
+    scaled, scale = _scaled_factor(acc, params.accumulate == "qr", p, q)
     x_f, y_f = scaled[:, :q], scaled[:, q:]
     left, sv, right_h = torch.linalg.svd(x_f, full_matrices=False)
 
     warnings: list[str] = []
-    r, rtol_eff = _numerical_rank(sv, params, warnings)
-    dependent = _dependent_columns(x_f, right_h[r:].T, p, r, q, rtol_eff, warnings)
+    numerical, r, rtol_eff = _numerical_rank(sv, params, warnings)
+    dependent = _dependent_columns(x_f, right_h[numerical:].T, p, numerical, q, rtol_eff, warnings)
     theta, r, extra = _SOLVERS[params.method](x_f, y_f, left, sv, right_h, r, params, warnings)
 
     resid = torch.linalg.norm(y_f - x_f @ theta, dim=0)
-    k_t = theta * scale[q:] / scale[:q, None]
-    k_mat = k_t.T.cpu().numpy()
-    if not np.all(np.isfinite(k_mat)):
-        raise DataError(f"{params.method} produced a non-finite K; lower identify.rank or use method=ls")
+    k_mat = (theta * scale[q:] / scale[:q, None]).T.cpu().numpy()
 
     sv_np = sv.cpu().numpy()
     rms = scale.cpu().numpy() / math.sqrt(n_snap)
@@ -231,6 +224,7 @@ def fit(
         "rtol": params.rtol,
         "rtol_effective": rtol_eff,
         "rank_requested": params.rank,
+        "rank_numerical": numerical,
         "condition_number_truncated": float(sv_np[0] / sv_np[r - 1]),
         "scale_z_rms": rms[:p].tolist(),
         "scale_u_rms": rms[p:q].tolist(),
@@ -323,7 +317,7 @@ def _accumulate(
     traj: np.ndarray | None,
     step: np.ndarray | None,
 ) -> torch.Tensor:
-    """(n, n) factor ``R`` with ``R^T R = D^T D`` for ``D = [z, u, z_next]``, one chunk at a time."""
+    """``D^T D`` or the R factor of ``D = [z, u, z_next]`` (n, n), one chunk at a time."""
     n_snap, p = z.shape
     q = p + u.shape[1]
     n = q + p
@@ -347,10 +341,29 @@ def _accumulate(
         else:
             block = stage_t[n : n + stop - start].to(dev)
             acc += block.T @ block
-    if use_qr:
-        return acc
-    evals, evecs = torch.linalg.eigh(acc)
-    return evals.clamp(min=0.0).sqrt()[:, None] * evecs.T
+    return acc
+
+
+def _scaled_factor(acc: torch.Tensor, is_qr: bool, p: int, q: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Factor ``F`` (n, n) with ``F^T F = S D^T D S`` for unit-norm columns, and the norms ``1/S``."""
+    norms = torch.linalg.norm(acc, dim=0) if is_qr else acc.diagonal().sqrt()
+    finite = torch.isfinite(norms)
+    if not bool(finite.all()):
+        name, j = _augmented_column(int(torch.argmin(finite.to(torch.int8)).item()), p, q)
+        raise DataError(f"{name}[:, {j}] is too large for float64: its sum of squares overflows; rescale it")
+    # An all-zero column keeps norm 1 so it stays exactly zero instead of becoming NaN.
+    norms = torch.where(norms > 0, norms, torch.ones_like(norms))
+    if is_qr:
+        return acc / norms, norms
+    # Factor the unit-diagonal Gram: eigh's absolute error ~eps ||G|| would otherwise wipe out
+    # columns that are orders of magnitude smaller than the largest.
+    evals, evecs = torch.linalg.eigh(acc / norms / norms[:, None])
+    return evals.clamp(min=0.0).sqrt()[:, None] * evecs.T, norms
+
+
+def _augmented_column(col: int, p: int, q: int) -> tuple[str, int]:
+    """Array name and column index of column ``col`` of ``[z, u, z_next]``."""
+    return ("z", col) if col < p else ("u", col - p) if col < q else ("z_next", col - q)
 
 
 def _check_finite(
@@ -366,29 +379,31 @@ def _check_finite(
         return
     i, col = np.argwhere(bad)[0]
     k = start + int(i)
-    name, j = ("z", col) if col < p else ("u", col - p) if col < q else ("z_next", col - q)
+    name, j = _augmented_column(int(col), p, q)
     where = f"flight {traj[k]} step {step[k]}" if traj is not None else f"snapshot {k}"
     raise DataError(f"non-finite value {rows[i, col]} in {name}[:, {j}] at {where}")
 
 
-def _numerical_rank(sv: torch.Tensor, params: FitParams, warnings: list[str]) -> tuple[int, float]:
-    """Rank of the scaled Omega and the relative cut-off actually applied."""
-    rtol = params.rtol
-    if params.accumulate == "gram":
-        # D^T D resolves singular values only down to ~sqrt(n eps) of the largest.
-        rtol = max(rtol, math.sqrt(sv.numel() * 2 * _EPS))
-    # Directions below the rounding floor carry no information; inverting them yields garbage.
-    floor = max(rtol, sv.numel() * _EPS)
-    resolvable = max(int((sv > floor * sv[0]).sum().item()), 1)
+def _numerical_rank(sv: torch.Tensor, params: FitParams, warnings: list[str]) -> tuple[int, int, float]:
+    """Numerical rank of the scaled Omega (by rtol), the rank the solve uses, and the cut-off."""
+    if not bool(sv[0] > 0):
+        raise DataError("Omega = [z, u] is all zeros: nothing to regress on")
+    # Singular values below the rounding floor carry no information and inverting them yields
+    # garbage; D^T D resolves them only down to ~sqrt(q eps) of the largest.
+    q = sv.numel()
+    floor = q * _EPS if params.accumulate == "qr" else math.sqrt(2 * q * _EPS)
+    rtol = max(params.rtol, floor)
+    numerical = int((sv > rtol * sv[0]).sum().item())
     if params.rank is None:
-        return resolvable, rtol
+        return numerical, numerical, rtol
+    resolvable = int((sv > floor * sv[0]).sum().item())
     if params.rank > resolvable:
         warnings.append(
-            f"rank {params.rank} requested but only {resolvable} singular values of Omega exceed "
-            f"{floor:.1e} of the largest; using rank {resolvable}"
+            f"rank {params.rank} requested but only {resolvable} singular values of Omega are "
+            f"above the rounding floor ({floor:.1e} of the largest); using rank {resolvable}"
         )
-        return resolvable, rtol
-    return params.rank, rtol
+        return numerical, resolvable, rtol
+    return numerical, params.rank, rtol
 
 
 def _column_name(j: int, p: int) -> str:

@@ -58,7 +58,8 @@ class Reference:
     jerk
         (K, N+1, 3) jerk, world frame, m/s^3.
     u
-        (K, N+1, 4) feedforward motor thrusts, N (unclipped).
+        (K, N+1, 4) feedforward motor thrusts, N (unclipped): the wrench under which the model
+        follows the reference exactly (``J omegadot + omega x J omega`` torque included).
     describe
         One JSON-ready dict per flight with the parameters that generated it.
     """
@@ -105,12 +106,16 @@ def _range(key: str, value: Sequence[float], lower: float) -> tuple[float, float
 
 
 class FlatOutputs(NamedTuple):
-    """Analytic position (m), velocity (m/s), acceleration (m/s^2) and jerk (m/s^3), each (K, N+1, 3)."""
+    """Analytic position (m), velocity (m/s), acceleration (m/s^2), jerk (m/s^3) and snap (m/s^4).
+
+    Each (K, N+1, 3), world frame. Snap fixes the angular acceleration and so the feedforward torque.
+    """
 
     p: Array
     v: Array
     a: Array
     j: Array
+    s: Array
 
 
 class TrajectoryFamily(Protocol):
@@ -125,7 +130,7 @@ class TrajectoryFamily(Protocol):
         """Draw ``n`` flights' parameters."""
 
     def flat_outputs(self, t: Array, flights: list[dict[str, float]], duration: float) -> FlatOutputs:
-        """Analytic flat outputs of the given flights on the grid ``t`` (N+1,)."""
+        """Analytic flat outputs (with snap) of the given flights on the grid ``t`` (N+1,)."""
 
 
 @dataclass(frozen=True)
@@ -178,7 +183,7 @@ class HelixFamily:
         ]
 
     def flat_outputs(self, t: Array, flights: list[dict[str, float]], duration: float) -> FlatOutputs:
-        """Analytic position, velocity, acceleration and jerk of the helices, each (K, N+1, 3)."""
+        """Analytic position, velocity, acceleration, jerk and snap of the helices, each (K, N+1, 3)."""
         r = np.array([f["radius"] for f in flights])[:, None]
         w = np.array([f["angular_rate"] for f in flights])[:, None]
         climb = np.array([f["height"] for f in flights])[:, None] / duration
@@ -189,7 +194,8 @@ class HelixFamily:
         v = np.stack([-r * w * s, r * w * c, np.broadcast_to(climb, theta.shape)], axis=-1)
         a = np.stack([-r * w**2 * c, -r * w**2 * s, zero], axis=-1)
         j = np.stack([r * w**3 * s, -r * w**3 * c, zero], axis=-1)
-        return FlatOutputs(p, v, a, j)
+        snap = np.stack([r * w**4 * c, r * w**4 * s, zero], axis=-1)
+        return FlatOutputs(p, v, a, j, snap)
 
 
 TRAJECTORY_FAMILIES: dict[str, type] = {"helix": HelixFamily}
@@ -224,25 +230,41 @@ def _sign_continuous(q: Array) -> Array:
     return q * np.cumprod(flips, axis=-1)[..., None]
 
 
-def heading(v: Array, a: Array, yaw_mode: str) -> tuple[Array, Array]:
-    """Reference heading ``psi`` (rad) and its rate (rad/s), each (...,), from velocity and acceleration.
+def heading(flat: FlatOutputs, yaw_mode: str) -> tuple[Array, Array, Array]:
+    """Reference heading ``psi`` (rad) and its first two derivatives, each (K, N+1).
 
     ``"zero"``: ``psi = 0``. ``"tangent"``: the nose follows the horizontal velocity,
-    ``psi = atan2(v_y, v_x)`` with ``psi_dot = (v_x a_y - v_y a_x) / (v_x^2 + v_y^2)``; where the
-    vehicle has no horizontal speed the heading is 0 and its rate 0.
+    ``psi = atan2(v_y, v_x)``, so ``psi_dot = (v_x a_y - v_y a_x) / s2`` and
+    ``psi_ddot = (v_x j_y - v_y j_x) / s2 - 2 psi_dot (v_x a_x + v_y a_y) / s2`` with
+    ``s2 = v_x^2 + v_y^2``; where the vehicle has no horizontal speed all three are 0.
     """
     if yaw_mode not in YAW_MODES:
         raise ConfigError("yaw_mode", f"unknown yaw mode {yaw_mode!r}; valid: {', '.join(YAW_MODES)}")
+    v, a, j = flat.v, flat.a, flat.j
     shape = v.shape[:-1]
     if yaw_mode == "zero":
-        return np.zeros(shape), np.zeros(shape)
+        return np.zeros(shape), np.zeros(shape), np.zeros(shape)
     speed2 = v[..., 0] ** 2 + v[..., 1] ** 2
     moving = speed2 > 1e-12
     psi = np.where(moving, np.arctan2(v[..., 1], v[..., 0]), 0.0)
-    psi_dot = np.divide(
-        v[..., 0] * a[..., 1] - v[..., 1] * a[..., 0], speed2, out=np.zeros(shape), where=moving
+    psi_dot = np.divide(v[..., 0] * a[..., 1] - v[..., 1] * a[..., 0], speed2, out=np.zeros(shape), where=moving)
+    psi_ddot = np.divide(
+        v[..., 0] * j[..., 1] - v[..., 1] * j[..., 0] - 2.0 * psi_dot * (v[..., 0] * a[..., 0] + v[..., 1] * a[..., 1]),
+        speed2,
+        out=np.zeros(shape),
+        where=moving,
     )
-    return psi, psi_dot
+    return psi, psi_dot, psi_ddot
+
+
+def _unit_with_derivatives(f: Array, f_dot: Array, f_ddot: Array) -> tuple[Array, Array, Array]:
+    # n = f / |f| and its first two time derivatives, from differentiating n |f| = f twice:
+    # n' = (f' - n (n.f')) / |f|,  n'' = (f'' - n (n'.f' + n.f'') - 2 n' (n.f')) / |f|.
+    norm = np.linalg.norm(f, axis=-1, keepdims=True)
+    n = f / norm
+    n_dot = (f_dot - n * _dot(n, f_dot)) / norm
+    n_ddot = (f_ddot - n * (_dot(n_dot, f_dot) + _dot(n, f_ddot)) - 2.0 * n_dot * _dot(n, f_dot)) / norm
+    return n, n_dot, n_ddot
 
 
 def reference_from_flat_outputs(
@@ -250,16 +272,18 @@ def reference_from_flat_outputs(
     flat: FlatOutputs,
     psi: Array,
     psi_dot: Array,
+    psi_ddot: Array,
     params: QuadrotorParams,
     describe: list[dict[str, Any]] | None = None,
 ) -> Reference:
     """Full reference state and feedforward thrusts from flat outputs (differential flatness).
 
     The thrust axis is ``b3 = (a + g e3) / |a + g e3|``; with the heading ``b1c = [cos psi, sin psi, 0]``,
-    ``b2 = b3 x b1c / |b3 x b1c|`` and ``b1 = b2 x b3``, ``R = [b1 b2 b3]``. The body rates are
-    ``vee(R^T Rdot)`` with ``Rdot`` differentiated analytically (jerk and ``psi_dot``). The
-    feedforward is total thrust ``m |a + g e3|`` and torque ``omega x J omega`` (the angular
-    acceleration term is left out, which needs snap).
+    ``b2 = b3 x b1c / |b3 x b1c|`` and ``b1 = b2 x b3``, ``R = [b1 b2 b3]``. ``Rdot`` and ``Rddot``
+    are differentiated analytically (jerk, snap and the heading derivatives), giving the body rates
+    ``omega = vee(R^T Rdot)`` and angular acceleration ``omegadot = vee(R^T Rddot)``. The
+    feedforward is the wrench that makes the model follow the reference exactly: total thrust
+    ``m |a + g e3|`` and torque ``J omegadot + omega x J omega``.
 
     ``psi`` is a heading in this (Lee et al.) sense: the body x axis is ``b1c`` projected onto the
     plane normal to ``b3``. The ZYX Euler yaw of the result therefore differs from ``psi`` by a
@@ -270,9 +294,9 @@ def reference_from_flat_outputs(
     t
         (N+1,) time grid, s.
     flat
-        Position, velocity, acceleration, jerk, each (K, N+1, 3).
-    psi, psi_dot
-        (K, N+1) heading, rad, and its rate, rad/s.
+        Position, velocity, acceleration, jerk, snap, each (K, N+1, 3).
+    psi, psi_dot, psi_ddot
+        (K, N+1) heading, rad, and its rate and acceleration, rad/s and rad/s^2.
     params
         Vehicle parameters (mass, gravity, inertia, mixer).
     describe
@@ -281,44 +305,47 @@ def reference_from_flat_outputs(
     Returns
     -------
     Reference
+        Feedforward thrusts unclipped.
 
     Raises
     ------
     DataError
         If the thrust axis is undefined (commanded free fall) or parallel to the heading.
     """
-    p, v, a, jerk = (np.asarray(arr, dtype=np.float64) for arr in flat)
+    p, v, a, jerk, snap = (np.asarray(arr, dtype=np.float64) for arr in flat)
     force = a + np.array([0.0, 0.0, params.gravity])
     norm_f = np.linalg.norm(force, axis=-1, keepdims=True)
     if np.any(norm_f < 1e-9):
         raise DataError("reference commands free fall (a = -g e3): thrust axis undefined")
-    b3 = force / norm_f
-    b3_dot = (jerk - b3 * _dot(b3, jerk)) / norm_f
+    b3, b3_dot, b3_ddot = _unit_with_derivatives(force, jerk, snap)
 
     cpsi, spsi = np.cos(psi), np.sin(psi)
     zero = np.zeros_like(psi)
     b1c = np.stack([cpsi, spsi, zero], axis=-1)
-    b1c_dot = psi_dot[..., None] * np.stack([-spsi, cpsi, zero], axis=-1)
+    side = np.stack([-spsi, cpsi, zero], axis=-1)  # d b1c / d psi
+    b1c_dot = psi_dot[..., None] * side
+    b1c_ddot = psi_ddot[..., None] * side - (psi_dot**2)[..., None] * b1c
 
     c = cross(b3, b1c)
-    norm_c = np.linalg.norm(c, axis=-1, keepdims=True)
-    if np.any(norm_c < 1e-9):
+    if np.any(np.linalg.norm(c, axis=-1) < 1e-9):
         raise DataError("reference thrust axis is parallel to the heading: attitude undefined")
-    b2 = c / norm_c
     c_dot = cross(b3_dot, b1c) + cross(b3, b1c_dot)
-    b2_dot = (c_dot - b2 * _dot(b2, c_dot)) / norm_c
+    c_ddot = cross(b3_ddot, b1c) + 2.0 * cross(b3_dot, b1c_dot) + cross(b3, b1c_ddot)
+    b2, b2_dot, b2_ddot = _unit_with_derivatives(c, c_dot, c_ddot)
     b1 = cross(b2, b3)
     b1_dot = cross(b2_dot, b3) + cross(b2, b3_dot)
+    b1_ddot = cross(b2_ddot, b3) + 2.0 * cross(b2_dot, b3_dot) + cross(b2, b3_ddot)
 
-    rot = np.stack([b1, b2, b3], axis=-1)
-    rot_dot = np.stack([b1_dot, b2_dot, b3_dot], axis=-1)
-    omega = vee(np.swapaxes(rot, -1, -2) @ rot_dot)
+    rot_t = np.swapaxes(np.stack([b1, b2, b3], axis=-1), -1, -2)
+    omega = vee(rot_t @ np.stack([b1_dot, b2_dot, b3_dot], axis=-1))
+    # d/dt (R^T Rdot) = Rdot^T Rdot + R^T Rddot; the first term is symmetric, so vee drops it.
+    omega_dot = vee(rot_t @ np.stack([b1_ddot, b2_ddot, b3_ddot], axis=-1))
 
-    quat = _sign_continuous(rotmat_to_quat(rot))
+    quat = _sign_continuous(rotmat_to_quat(np.swapaxes(rot_t, -1, -2)))
     x = np.concatenate([p, v, quat, omega], axis=-1)
 
     inertia = np.array(params.inertia)
-    torque = cross(omega, inertia * omega)
+    torque = inertia * omega_dot + cross(omega, inertia * omega)
     wrench = np.concatenate([params.mass * norm_f, torque], axis=-1)
     u = wrench_to_thrusts(wrench, params)
     return Reference(
@@ -392,6 +419,6 @@ def sample_references(
     t = time_grid(duration, dt)
     flights = family.sample_params(n, rng)
     flat = family.flat_outputs(t, flights, float(t[-1]))
-    psi, psi_dot = heading(flat.v, flat.a, yaw_mode)
+    psi, psi_dot, psi_ddot = heading(flat, yaw_mode)
     describe = [{"family": family.name, "yaw_mode": yaw_mode, **f} for f in flights]
-    return reference_from_flat_outputs(t, flat, psi, psi_dot, params, describe)
+    return reference_from_flat_outputs(t, flat, psi, psi_dot, psi_ddot, params, describe)

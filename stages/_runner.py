@@ -89,10 +89,10 @@ class StageRun:
         producer = STAGES[self.stage][1][rel]
         return artifacts.load_npz(self.inputs[rel], schema=schema, producer=producer)
 
-    def _record(self, rel: str) -> Path:
-        path = self.path(rel)
-        self.outputs[f"{self.stage}/{rel}"] = ""
-        return path
+    def _record(self, rel: str, at_root: bool = False) -> Path:
+        rel = rel if at_root else f"{self.stage}/{rel}"
+        self.outputs[rel] = ""
+        return self.root / rel
 
     def save_npz(self, rel: str, arrays: dict[str, Any]) -> None:
         artifacts.save_npz(self._record(rel), arrays, self.provenance)
@@ -100,8 +100,9 @@ class StageRun:
     def write_mcap(self, rel: str, channels: list, messages: Any, metadata: dict | None = None) -> None:
         artifacts.write_mcap(self._record(rel), channels, messages, metadata, provenance=self.provenance)
 
-    def write_text(self, rel: str, text: str) -> None:
-        with artifacts.atomic_write(self._record(rel)) as fh:
+    def write_text(self, rel: str, text: str, at_root: bool = False) -> None:
+        """Write ``text`` to ``{stage}/{rel}``, or to ``{artifacts_dir}/{rel}`` with ``at_root``."""
+        with artifacts.atomic_write(self._record(rel, at_root)) as fh:
             fh.write(text.encode())
 
     def save_figure(self, fig: Any, rel_stem: str) -> None:

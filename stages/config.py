@@ -92,6 +92,19 @@ class DesignConfig:
 
 
 @dataclass
+class PIDConfig:
+    position_kp: float = 4.0
+    position_ki: float = 0.5
+    position_kd: float = 4.0
+    attitude_kp: float = 400.0
+    attitude_ki: float = 20.0
+    attitude_kd: float = 36.0
+    position_integral_limit: float = 2.0
+    attitude_integral_limit: float = 0.2
+    max_tilt: float = 0.7
+
+
+@dataclass
 class EvaluateConfig:
     horizons: list[int] = field(default_factory=lambda: [150, 200])
     n_windows: int = 100
@@ -99,6 +112,7 @@ class EvaluateConfig:
     max_horizon: int = 500
     closed_loop_duration: float = 30.0
     controllers: list[str] = field(default_factory=lambda: ["koopman_lqr", "pid", "local_lqr"])
+    pid: PIDConfig = field(default_factory=PIDConfig)
 
 
 @dataclass

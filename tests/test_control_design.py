@@ -79,7 +79,8 @@ def test_dlqr_matches_scipy_dare_and_riccati_iteration():
 
 def test_dlqr_scalar_closed_form():
     a, b, q, r = 1.5, 0.4, 2.0, 0.5
-    # a^2 P - P - a^2 b^2 P^2 / (r + b^2 P) + q = 0  <=>  b^2 P^2 + (r (1 - a^2) - q b^2) P - q r = 0
+    # a^2 P - P - a^2 b^2 P^2 / (r + b^2 P) + q = 0
+    #   <=>  b^2 P^2 + (r (1 - a^2) - q b^2) P - q r = 0; the stabilising root is the positive one.
     lin = r * (1 - a * a) - q * b * b
     P = (-lin + np.sqrt(lin * lin + 4 * b * b * q * r)) / (2 * b * b)
     K = a * b * P / (r + b * b * P)

@@ -12,7 +12,15 @@ from pipeline.dynamics import QuadrotorParams, hover_state
 from pipeline.errors import ConfigError, SimulationDiverged
 from pipeline.rotation import quat_to_euler
 from pipeline.simulation import DivergenceLimits, rollout, simulate
-from pipeline.trajectories import FlatOutputs, Reference, ReferenceSample, reference_from_flat_outputs, sample_references, time_grid
+from pipeline.trajectories import (
+    FlatOutputs,
+    Reference,
+    ReferenceSample,
+    heading,
+    reference_from_flat_outputs,
+    sample_references,
+    time_grid,
+)
 
 P = QuadrotorParams()
 DT = 0.01
@@ -22,7 +30,8 @@ def hover_reference(n: int, duration: float, position=(0.0, 0.0, 1.0)) -> Refere
     t = time_grid(duration, DT)
     p = np.broadcast_to(np.asarray(position, dtype=float), (n, t.size, 3)).copy()
     zero = np.zeros_like(p)
-    return reference_from_flat_outputs(t, FlatOutputs(p, zero, zero, zero), np.zeros((n, t.size)), np.zeros((n, t.size)), P)
+    flat = FlatOutputs(p, zero, zero, zero, zero)
+    return reference_from_flat_outputs(t, flat, *heading(flat, "zero"), P)
 
 
 class Constant:
@@ -107,7 +116,7 @@ def test_pd_tracks_helices_from_an_offset_start(helices) -> None:
     err = position_error(xs, helices)
     after = helices.t >= 5.0
     assert np.sqrt(np.mean(err[:, after] ** 2)) < 1e-3
-    assert np.all(err[:, -1] < 1e-6)
+    assert np.all(err[:, -1] < 1e-5)  # only the sample-and-hold of the command remains
     assert np.all((us >= P.motor_thrust_min) & (us <= P.thrust_max))
 
 
@@ -234,8 +243,9 @@ def test_simulate_feeds_the_reference_of_each_step() -> None:
     t = time_grid(3.0, DT)
     tt = t[None, :, None]
     a = np.array([0.5, -0.3, 0.2])
-    flat = FlatOutputs(0.5 * a * tt**2 + 0 * tt, a * tt + 0 * tt, np.broadcast_to(a, (1, t.size, 3)).copy(), np.zeros((1, t.size, 3)))
-    ref = reference_from_flat_outputs(t, flat, np.zeros((1, t.size)), np.zeros((1, t.size)), P)
+    zero = np.zeros((1, t.size, 3))
+    flat = FlatOutputs(0.5 * a * tt**2 + zero, a * tt + zero, a + zero, zero, zero)
+    ref = reference_from_flat_outputs(t, flat, *heading(flat, "zero"), P)
     xs, us = simulate(P, FeedForward(), ref, DT)
     np.testing.assert_array_equal(us, ref.u[:, :-1])
     np.testing.assert_array_equal(xs, rollout(P, ref.x[:, 0], ref.u[:, :-1], DT))

@@ -186,3 +186,20 @@ def test_wrap_angle():
                                [0.0, np.pi / 2, -np.pi / 2, np.pi / 2, 7.0 - 2 * np.pi],
                                atol=1e-15)
     assert wrap_angle(np.pi) == pytest.approx(-np.pi)
+
+
+def test_nrmse_by_horizon_matches_windows_cut_to_each_length():
+    from pipeline.metrics import nrmse_by_group, nrmse_by_horizon
+    from pipeline.rotation import euler_to_quat
+
+    rng = np.random.default_rng(7)
+    w, h = 4, 9
+    x_true = rng.normal(size=(w, h, 13))
+    x_true[..., 6:10] = euler_to_quat(rng.uniform(-3, 3, size=(w, h, 3)))
+    x_pred = x_true + 0.1 * rng.normal(size=(w, h, 13))
+    x_pred[..., 6:10] = euler_to_quat(rng.uniform(-3, 3, size=(w, h, 3)))
+    curve = nrmse_by_horizon(x_pred, x_true)
+    for length in (1, 4, h):
+        cut = nrmse_by_group(x_pred[:, :length], x_true[:, :length])
+        for name, values in cut.items():
+            np.testing.assert_allclose(curve[name][:, length - 1], values, rtol=1e-12)

@@ -50,6 +50,14 @@ def test_derivatives_are_consistent_by_finite_differences(ref) -> None:
     np.testing.assert_allclose(central_difference(ref.acc), ref.jerk[:, 1:-1], atol=5e-5)
 
 
+def test_helix_snap_is_the_derivative_of_jerk() -> None:
+    t = time_grid(5.0, DT)
+    family = HelixFamily()
+    flights = family.sample_params(3, np.random.default_rng(2))
+    flat = family.flat_outputs(t, flights, 5.0)
+    np.testing.assert_allclose(central_difference(flat.j), flat.s[:, 1:-1], atol=5e-5)
+
+
 def test_body_rates_match_the_attitude_by_finite_differences(ref) -> None:
     rot = quat_to_rotmat(ref.x[..., 6:10])
     omega_fd = vee(np.swapaxes(rot[:, 1:-1], -1, -2) @ central_difference(rot))
@@ -75,10 +83,10 @@ def test_reference_quaternion_has_no_sign_jumps(ref) -> None:
     assert np.all(dots > 0.99)
 
 
-def test_feedforward_reproduces_reference_kinematics(ref) -> None:
-    # The model driven by the feedforward thrusts moves the reference state along itself.
+def test_feedforward_makes_the_reference_a_solution_of_the_model(ref) -> None:
+    # f(x_ref, u_ref) = d x_ref / dt on every component, angular acceleration included.
     xdot = state_derivative(ref.x.reshape(-1, 13), ref.u.reshape(-1, 4), P).reshape(ref.x.shape)
-    np.testing.assert_allclose(xdot[:, 1:-1, 0:10], central_difference(ref.x[..., 0:10]), atol=5e-5)
+    np.testing.assert_allclose(xdot[:, 1:-1], central_difference(ref.x), atol=5e-5)
 
 
 @pytest.mark.parametrize(
@@ -101,9 +109,9 @@ def test_feedforward_flies_straight_lines_open_loop(yaw_mode, accel) -> None:
         v=v0 + a0 * tt + 0 * tt,
         a=np.broadcast_to(a0, (1, t.size, 3)).copy(),
         j=np.zeros((1, t.size, 3)),
+        s=np.zeros((1, t.size, 3)),
     )
-    psi, psi_dot = heading(flat.v, flat.a, yaw_mode)
-    ref = reference_from_flat_outputs(t, flat, psi, psi_dot, P)
+    ref = reference_from_flat_outputs(t, flat, *heading(flat, yaw_mode), P)
     if not any(accel):
         np.testing.assert_allclose(ref.u, P.hover_thrust, rtol=1e-14)
     xs = rollout(P, ref.x[:, 0], ref.u[:, :-1], DT)
@@ -147,9 +155,10 @@ def test_vertical_climb_has_undefined_tangent_heading_set_to_zero() -> None:
 def test_free_fall_reference_is_rejected() -> None:
     t = time_grid(1.0, DT)
     a = np.broadcast_to([0.0, 0.0, -P.gravity], (1, t.size, 3)).copy()
-    flat = FlatOutputs(np.zeros_like(a), np.zeros_like(a), a, np.zeros_like(a))
+    zero = np.zeros_like(a)
+    flat = FlatOutputs(zero, zero, a, zero, zero)
     with pytest.raises(DataError, match="free fall"):
-        reference_from_flat_outputs(t, flat, np.zeros((1, t.size)), np.zeros((1, t.size)), P)
+        reference_from_flat_outputs(t, flat, *heading(flat, "zero"), P)
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,144 @@
+"""LQR controllers that fly the nonlinear simulator: Koopman-LQR and the local (hover) LQR.
+
+Both follow :class:`~pipeline.controllers.Controller` and track a full-state reference with its
+feedforward thrusts: ``u = u_ref - K (error)``, clipped to the motor limits.
+
+- :class:`KoopmanLQR` acts on the lifted deviation ``Xi(x) - Xi(x_ref)`` with the gain designed
+  on the identified lifted model (paper, section "LQR Meets Koopman Linearization").
+- :class:`LocalLQR` acts on the 12-dimensional error state with the gain designed on the
+  Jacobian of the true RK4 map at hover: the local linearisation the paper argues against.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pipeline.control_design import PHYSICAL_DIM, dlqr
+from pipeline.controllers import clip_thrusts
+from pipeline.dynamics import QuadrotorParams, hover_state, rk4_step
+from pipeline.observables import Lifting
+from pipeline.rotation import axis_angle_to_quat, quat_conjugate, quat_multiply
+from pipeline.state import ANGULAR_VELOCITY, INPUT_DIM, POSITION, QUATERNION, VELOCITY
+from pipeline.trajectories import ReferenceSample
+
+Array = NDArray[np.float64]
+
+
+def align_quaternions(x: Array, x_ref: Array) -> Array:
+    """``x`` (K, 13) with each quaternion sign-flipped onto the hemisphere of ``x_ref``'s.
+
+    ``q`` and ``-q`` are the same attitude, but the observables and the error state are not
+    sign-invariant; without this a vehicle whose quaternion crossed to the other hemisphere
+    would be driven a full turn around.
+    """
+    flip = np.einsum("ki,ki->k", x[:, QUATERNION], x_ref[:, QUATERNION]) < 0
+    if not flip.any():
+        return x
+    out = x.copy()
+    out[flip, QUATERNION] *= -1.0
+    return out
+
+
+def state_error(x: Array, x_ref: Array) -> Array:
+    """Error state (K, 12) ``[dp (m), dv (m/s), dtheta (rad), domega (rad/s)]`` of ``x`` from ``x_ref``.
+
+    ``dtheta = 2 vec(q_ref^* (x) q)`` is the body-frame rotation vector of the attitude error to
+    first order (the same attitude error that :func:`pipeline.control_design.physical_state_map`
+    weights in the lifted space).
+    """
+    x = align_quaternions(x, x_ref)
+    q_err = quat_multiply(quat_conjugate(x_ref[:, QUATERNION]), x[:, QUATERNION])
+    return np.concatenate(
+        [x[:, POSITION] - x_ref[:, POSITION], x[:, VELOCITY] - x_ref[:, VELOCITY],
+         2.0 * q_err[:, 1:], x[:, ANGULAR_VELOCITY] - x_ref[:, ANGULAR_VELOCITY]], axis=1)
+
+
+def perturb(x0: Array, e: Array) -> Array:
+    """States (K, 13) at error ``e`` (K, 12) from ``x0`` (13,); the inverse of :func:`state_error`."""
+    e = np.atleast_2d(e)
+    x = np.repeat(x0[None], e.shape[0], axis=0)
+    x[:, POSITION] += e[:, 0:3]
+    x[:, VELOCITY] += e[:, 3:6]
+    angle = np.linalg.norm(e[:, 6:9], axis=1)
+    axis = np.where(angle[:, None] > 0, e[:, 6:9] / np.maximum(angle, 1e-300)[:, None], [1.0, 0, 0])
+    x[:, QUATERNION] = quat_multiply(x0[QUATERNION], axis_angle_to_quat(axis, angle))
+    x[:, ANGULAR_VELOCITY] += e[:, 9:12]
+    return x
+
+
+def hover_linearization(params: QuadrotorParams, dt: float, step: float = 1e-6) -> tuple[Array, Array]:
+    """Discrete Jacobians ``(A (12, 12), B (12, 4))`` of the RK4 map at hover, in error coordinates.
+
+    Central differences of :func:`pipeline.dynamics.rk4_step` (the map the simulator applies)
+    about ``x = hover, u = m g / 4``; ``step`` is the perturbation of each coordinate.
+    """
+    x0 = hover_state()
+    u0 = np.full(INPUT_DIM, params.hover_thrust)
+    eye = np.eye(PHYSICAL_DIM) * step
+    ref = np.repeat(x0[None], 2 * PHYSICAL_DIM, axis=0)
+    x_pm = perturb(x0, np.concatenate([eye, -eye]))
+    nxt = rk4_step(x_pm, np.repeat(u0[None], 2 * PHYSICAL_DIM, axis=0), params, dt)
+    err = state_error(nxt, ref)
+    A = (err[:PHYSICAL_DIM] - err[PHYSICAL_DIM:]).T / (2 * step)
+    du = np.eye(INPUT_DIM) * step
+    u_pm = np.concatenate([u0 + du, u0 - du])
+    nxt_u = rk4_step(np.repeat(x0[None], 2 * INPUT_DIM, axis=0), u_pm, params, dt)
+    err_u = state_error(nxt_u, ref[: 2 * INPUT_DIM])
+    B = (err_u[:INPUT_DIM] - err_u[INPUT_DIM:]).T / (2 * step)
+    return A, B
+
+
+class KoopmanLQR:
+    """Koopman-LQR tracking: ``u = u_ref - K_lifted (Xi(x) - Xi(x_ref))``, clipped.
+
+    Parameters
+    ----------
+    params
+        Vehicle parameters (motor limits).
+    lifting
+        The lifting the model was identified with (``Xi``).
+    gain
+        (4, p) gain on the full lifted deviation, ``K T`` of the design stage.
+    """
+
+    def __init__(self, params: QuadrotorParams, lifting: Lifting, gain: ArrayLike) -> None:
+        self.params = params
+        self.lifting = lifting
+        self.gain = np.asarray(gain, dtype=np.float64)
+        if self.gain.shape != (INPUT_DIM, lifting.dim):
+            raise ValueError(f"gain: expected shape ({INPUT_DIM}, {lifting.dim}), got {self.gain.shape}")
+
+    def reset(self, n_vehicles: int) -> None:
+        """Stateless: nothing to reset."""
+
+    def __call__(self, x: Array, ref: ReferenceSample) -> Array:
+        e = self.lifting(align_quaternions(x, ref.x)) - self.lifting(ref.x)
+        return clip_thrusts(ref.u - e @ self.gain.T, self.params)
+
+
+class LocalLQR:
+    """LQR on the hover linearisation of the true model: ``u = u_ref - K e``, clipped.
+
+    Parameters
+    ----------
+    params
+        Vehicle parameters.
+    dt
+        Control period, s (the linearisation is of one RK4 step).
+    Q
+        (12, 12) weight on the error state ``[dp, dv, dtheta, domega]``.
+    R
+        (4, 4) weight on the motor thrusts.
+    """
+
+    def __init__(self, params: QuadrotorParams, dt: float, Q: ArrayLike, R: ArrayLike) -> None:
+        self.params = params
+        A, B = hover_linearization(params, dt)
+        self.gain = dlqr(A, B, Q, R).K
+
+    def reset(self, n_vehicles: int) -> None:
+        """Stateless: nothing to reset."""
+
+    def __call__(self, x: Array, ref: ReferenceSample) -> Array:
+        return clip_thrusts(ref.u - state_error(x, ref.x) @ self.gain.T, self.params)

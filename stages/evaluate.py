@@ -1,0 +1,257 @@
+"""``evaluate``: open-loop NRMSE (Table II), NRMSE against horizon, closed-loop comparison, report.
+
+Reads every upstream artifact; writes ``evaluate/`` (tables, ``windows.npz``, figures,
+``prediction.mcap``, ``closed_loop.mcap``) and ``report.md`` at the root of ``artifacts_dir``.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from pipeline import artifacts, plots, tables
+from pipeline.controllers import CascadedPID
+from pipeline.errors import ConfigError, SimulationDiverged
+from pipeline.lqr_control import KoopmanLQR, LocalLQR
+from pipeline.metrics import MEAN_ROW, nrmse_by_group, nrmse_by_horizon, rms_error_by_group, summarise
+from pipeline.observables import Lifting
+from pipeline.prediction import predict, sample_windows
+from pipeline.simulation import simulate
+from pipeline.state import STATE_GROUPS, STATE_NAMES
+from pipeline.trajectories import Reference
+from stages._runner import StageRun, config_section, hydra_entry, section
+from stages.design import MODEL_SCHEMA
+from stages.identify import LIFTED_SCHEMA
+from stages.lift import TRAJECTORIES_SCHEMA
+from stages.simulate import vehicle_params
+
+CONTROLLERS: tuple[str, ...] = ("koopman_lqr", "local_lqr", "pid")
+#: Plot styles of the paper's comparison figure (reference red, PID blue, Koopman black).
+STYLES = {
+    "reference": {"color": "tab:red", "linestyle": "--"},
+    "pid": {"color": "tab:blue"},
+    "koopman_lqr": {"color": "black"},
+    "local_lqr": {"color": "tab:green", "linestyle": "-."},
+}
+# Window starts use their own stream of the run's seed.
+_WINDOW_STREAM = 5
+
+
+def _windows(cfg: dict, rng: np.random.Generator, flights: np.ndarray, n_steps: int):
+    traj, start, horizon = [], [], []
+    for h in cfg["horizons"]:
+        tr, st = sample_windows(rng, flights, n_steps, int(h), cfg["n_windows"])
+        traj.append(tr), start.append(st), horizon.append(np.full(tr.shape, int(h)))
+    return np.concatenate(traj), np.concatenate(start), np.concatenate(horizon)
+
+
+def _predict_windows(model: dict, lifting: Lifting, x: np.ndarray, u: np.ndarray,
+                     traj: np.ndarray, start: np.ndarray, horizon: int):
+    """Predicted and true states (W, H, 13) of windows of one horizon."""
+    steps = start[:, None] + np.arange(horizon + 1)[None]
+    x_win, u_win = x[traj[:, None], steps], u[traj[:, None], steps[:, :-1]]
+    x_pred = predict(model["A"], model["B"], model["C"], lifting(x_win[:, 0]), u_win)
+    return x_pred, x_win[:, 1:]
+
+
+def _fly(params, controller, reference: Reference, dt: float, labels: list[str], progress: bool):
+    """Closed-loop states per flight (None where it diverged) and the divergence messages."""
+    try:
+        x, _ = simulate(params, controller, reference, dt, labels=labels, progress=progress)
+        return list(x), [""] * len(labels)
+    except SimulationDiverged:
+        pass
+    out, notes = [], []
+    for i, label in enumerate(labels):
+        one = Reference(reference.t, *(a[i:i + 1] for a in (reference.x, reference.acc,
+                                                              reference.jerk, reference.u)))
+        try:
+            out.append(simulate(params, controller, one, dt, labels=[label])[0][0])
+            notes.append("")
+        except SimulationDiverged as err:
+            out.append(None)
+            notes.append(str(err))
+    return out, notes
+
+
+def _prediction_mcap(run: StageRun, t: np.ndarray, x_pred: np.ndarray, x_true: np.ndarray,
+                     traj: np.ndarray, start: np.ndarray, labels: np.ndarray) -> None:
+    fields = artifacts.number_fields_schema("state", STATE_NAMES)
+    pose = artifacts.pose_in_frame_schema()
+    channels, messages = [], []
+    for w in range(x_pred.shape[0]):
+        base = f"/window/{w}"
+        meta = {"flight": str(labels[traj[w]]), "start_step": str(int(start[w]))}
+        for kind in ("true", "predicted"):
+            channels += [artifacts.McapChannel(f"{base}/{kind}", "koopman_quad.State", fields, meta),
+                         artifacts.McapChannel(f"{base}/{kind}_pose", artifacts.POSE_IN_FRAME_SCHEMA_NAME, pose, meta)]
+        times = artifacts.seconds_to_ns(t[start[w] + 1: start[w] + 1 + x_pred.shape[1]])
+        for k, tk in enumerate(times.tolist()):
+            for kind, xs in (("true", x_true[w, k]), ("predicted", x_pred[w, k])):
+                q = xs[6:10] / np.linalg.norm(xs[6:10])
+                messages.append((f"{base}/{kind}", tk, dict(zip(STATE_NAMES, xs.tolist()))))
+                messages.append((f"{base}/{kind}_pose", tk, artifacts.pose_in_frame_message(tk, xs[0:3], q)))
+    run.write_mcap("prediction.mcap", channels, messages)
+
+
+def _closed_loop_mcap(run: StageRun, t: np.ndarray, flown: dict, x_ref: np.ndarray, labels: list[str]) -> None:
+    fields = artifacts.number_fields_schema("state", STATE_NAMES)
+    channels, messages = [], []
+    t_ns = artifacts.seconds_to_ns(t).tolist()
+    for i, label in enumerate(labels):
+        series = {"reference": x_ref[i], **{c: xs[i] for c, xs in flown.items() if xs[i] is not None}}
+        for name, xs in series.items():
+            topic = f"/closed_loop/{label}/{name}"
+            channels.append(artifacts.McapChannel(topic, "koopman_quad.State", fields))
+            for k, tk in enumerate(t_ns):
+                messages.append((topic, tk, dict(zip(STATE_NAMES, xs[k].tolist()))))
+    run.write_mcap("closed_loop.mcap", channels, messages)
+
+
+def _report(run: StageRun, nrmse_rows: list[dict], cl_rows: list[dict], design: dict, model: dict) -> str:
+    prov = run.provenance
+    cols = ["horizon", "group", "mean", "std", "paper_mean", "paper_std"]
+    cl_cols = ["controller", "group", "rms_mean", "rms_max", "n_flights", "n_diverged"]
+    figures = ["nrmse_horizon", "prediction", "closed_loop", "flight_3d"]
+    lines = [
+        f"# koopman-quad report: experiment `{run.cfg.experiment}`", "",
+        f"Code: commit `{prov['code'].get('commit')}` (dirty: {prov['code'].get('dirty')}), "
+        f"sources `{prov['code']['source_hash'][:12]}`; seed {run.cfg.seed}.", "",
+        f"Model: method `{model['method']}`, p = {model['A'].shape[0]}, spectral radius of A "
+        f"{design['spectral_radius_open']:.6f}, of A - BK {design['spectral_radius_closed']:.6f} "
+        f"(DARE residual {design['dare_residual']:.2e}).", "",
+        "## Open-loop prediction NRMSE (%) on held-out flights (paper Table II beside ours)", "",
+        tables.to_markdown(nrmse_rows, cols),
+        "## Closed-loop tracking RMS error per state group (m, m/s, rad, rad/s)", "",
+        tables.to_markdown(cl_rows, cl_cols),
+        "## Figures", "",
+        "![spectrum](design/figures/spectrum.png)", "",
+        *[f"![{f}](evaluate/figures/{f}.png)\n" for f in figures],
+        "## Config", "", "```json", json.dumps(
+            {k: run.cfg[k] if not hasattr(run.cfg[k], "items") else section(run.cfg, k)
+             for k in ("experiment", "seed", "vehicle", "simulate", "lift", "identify", "design", "evaluate")},
+            indent=2, sort_keys=True), "```", "",
+    ]
+    return "\n".join(lines)
+
+
+def body(run: StageRun) -> str:
+    cfg = section(run.cfg, "evaluate")
+    params = vehicle_params(run)
+    traj_data, _ = run.load_npz("simulate/trajectories.npz", TRAJECTORIES_SCHEMA)
+    run.load_npz("lift/lifted.npz", LIFTED_SCHEMA)  # validated: windows.npz refers to it
+    model, _ = run.load_npz("identify/model.npz", MODEL_SCHEMA)
+    design, _ = run.load_npz("design/lqr.npz", {"K_lifted": (4, "p"), "Q_physical": (12, 12), "R": (4, 4)})
+    lifting = Lifting.from_json(str(model["lifting"]), source=str(run.inputs["identify/model.npz"]))
+    sim_params = json.loads(str(traj_data["params"]))
+    dt = float(sim_params["dt"])
+    t, x, u = traj_data["t"], traj_data["x"], traj_data["u"]
+    labels = traj_data["labels"]
+    n_steps = u.shape[1]
+
+    with config_section("evaluate"):
+        if cfg["split"] not in ("train", "test"):
+            raise ConfigError("split", f"must be train or test, got {cfg['split']!r}")
+        unknown = sorted(set(cfg["controllers"]) - set(CONTROLLERS))
+        if unknown:
+            raise ConfigError("controllers", f"unknown {unknown}; valid: {', '.join(CONTROLLERS)}")
+        flights = np.flatnonzero(traj_data["split"] == cfg["split"])
+        if flights.size == 0:
+            raise ConfigError("split", f"no {cfg['split']} flights in simulate/trajectories.npz")
+        rng = np.random.default_rng([int(run.cfg.seed), _WINDOW_STREAM])
+        w_traj, w_start, w_horizon = _windows(cfg, rng, flights, n_steps)
+        max_h = int(cfg["max_horizon"])
+        if not 1 <= max_h <= n_steps:
+            raise ConfigError("max_horizon", f"must be in [1, {n_steps}], got {max_h}")
+        c_traj, c_start = sample_windows(rng, flights, n_steps, max_h, cfg["n_windows"])
+        n_cl = int(round(cfg["closed_loop_duration"] / dt))
+        if not 1 <= n_cl <= n_steps:
+            raise ConfigError("closed_loop_duration", f"must be in (0, {n_steps * dt:g}] s, "
+                              f"got {cfg['closed_loop_duration']}")
+        pid = CascadedPID(params, dt, **cfg["pid"])
+        with config_section("pid"):
+            pid.validate()
+
+    # Table II: NRMSE per group at each horizon.
+    nrmse_rows, predictions = [], {}
+    for h in cfg["horizons"]:
+        sel = w_horizon == h
+        x_pred, x_true = _predict_windows(model, lifting, x, u, w_traj[sel], w_start[sel], int(h))
+        predictions[int(h)] = (x_pred, x_true, w_traj[sel], w_start[sel])
+        for row in summarise(nrmse_by_group(x_pred, x_true)):
+            paper_mean, paper_std = tables.PAPER_NRMSE[row["group"]]
+            nrmse_rows.append({"group": row["group"], "mean": row["mean"], "std": row["std"],
+                               "horizon": int(h), "paper_mean": paper_mean, "paper_std": paper_std})
+    nrmse_cols = ["group", "mean", "std", "horizon", "paper_mean", "paper_std"]
+    run.write_text("nrmse.csv", tables.to_csv(nrmse_rows, nrmse_cols))
+    run.write_text("nrmse.md", tables.to_markdown(nrmse_rows, nrmse_cols))
+    run.write_text("nrmse.tex", tables.to_latex(
+        nrmse_rows, nrmse_cols, caption="Average NRMSE (%) of open-loop predictions, ours and the paper's"))
+    run.save_npz("windows.npz", {"traj": w_traj, "start": w_start, "horizon": w_horizon,
+                                 "split": cfg["split"]})
+
+    # How far is the model useful: NRMSE against horizon.
+    x_pred, x_true = _predict_windows(model, lifting, x, u, c_traj, c_start, max_h)
+    curve = nrmse_by_horizon(x_pred, x_true)
+    steps = np.arange(1, max_h + 1)
+    run.save_figure(plots.plot_nrmse_horizon(
+        steps, {g: (np.nanmean(c, axis=0), np.nanstd(c, axis=0)) for g, c in curve.items()}, dt,
+        marks=tuple(int(h) for h in cfg["horizons"]), paper_mean=tables.PAPER_NRMSE[MEAN_ROW][0]),
+        "figures/nrmse_horizon")
+    run.save_npz("nrmse_horizon.npz", {"steps": steps, **{f"{g}_mean": np.nanmean(c, axis=0)
+                                                           for g, c in curve.items()}})
+
+    h_fig = max(predictions)
+    x_pred, x_true, p_traj, p_start = predictions[h_fig]
+    t_win = t[p_start[0] + 1: p_start[0] + 1 + h_fig]
+    run.save_figure(plots.plot_state_grid(t_win, [
+        ("true", x_true[0], STYLES["reference"]), ("Koopman prediction", x_pred[0], STYLES["koopman_lqr"])],
+        title=f"{h_fig}-step open-loop prediction, flight {labels[p_traj[0]]}"), "figures/prediction")
+    n_mcap = min(5, x_pred.shape[0])
+    _prediction_mcap(run, t, x_pred[:n_mcap], x_true[:n_mcap], p_traj, p_start, labels)
+
+    # Closed loop on the held-out references.
+    reference = Reference(t[: n_cl + 1], *(traj_data[k][flights, : n_cl + 1]
+                                           for k in ("x_ref", "acc_ref", "jerk_ref", "u_ref")))
+    builders = {
+        "koopman_lqr": lambda: KoopmanLQR(params, lifting, design["K_lifted"]),
+        "local_lqr": lambda: LocalLQR(params, dt, design["Q_physical"], design["R"]),
+        "pid": lambda: pid,
+    }
+    cl_labels = [str(labels[i]) for i in flights]
+    flown, notes, cl_rows = {}, {}, []
+    for name in cfg["controllers"]:
+        flown[name], notes[name] = _fly(params, builders[name](), reference, dt, cl_labels, run.progress)
+        ok = [i for i, xs in enumerate(flown[name]) if xs is not None]
+        rms = [rms_error_by_group(flown[name][i], reference.x[i]) for i in ok]
+        for group in STATE_GROUPS:
+            vals = np.array([r[group] for r in rms])
+            cl_rows.append({"controller": name, "group": group,
+                            "rms_mean": float(vals.mean()) if ok else float("nan"),
+                            "rms_max": float(vals.max()) if ok else float("nan"),
+                            "n_flights": len(cl_labels), "n_diverged": len(cl_labels) - len(ok)})
+    cl_cols = ["controller", "group", "rms_mean", "rms_max", "n_flights", "n_diverged"]
+    run.write_text("closed_loop.csv", tables.to_csv(cl_rows, cl_cols))
+    run.write_text("closed_loop.md", tables.to_markdown(cl_rows, cl_cols))
+    run.write_text("closed_loop_notes.json", json.dumps(notes, indent=2, sort_keys=True) + "\n")
+    shown = [(name, flown[name][0], STYLES[name]) for name in cfg["controllers"] if flown[name][0] is not None]
+    run.save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
+                                          title=f"closed loop, held-out flight {cl_labels[0]}"),
+                    "figures/closed_loop")
+    run.save_figure(plots.plot_flight_3d([("reference", reference.x[0, :, 0:3], STYLES["reference"])]
+                                         + [(n, xs[:, 0:3], s) for n, xs, s in shown],
+                                         title=f"held-out flight {cl_labels[0]}"), "figures/flight_3d")
+    _closed_loop_mcap(run, reference.t, flown, reference.x, cl_labels)
+    run.write_text("report.md", _report(run, nrmse_rows, cl_rows, design, model), at_root=True)
+
+    mean_150 = next(r["mean"] for r in nrmse_rows if r["group"] == MEAN_ROW)
+    diverged = sum(r["n_diverged"] for r in cl_rows if r["group"] == "position")
+    return (f"{len(w_traj)} windows, mean NRMSE {mean_150:.3f} % at H={cfg['horizons'][0]}; "
+            f"closed loop {len(cfg['controllers'])} controllers x {len(cl_labels)} flights, {diverged} diverged")
+
+
+main = hydra_entry(("evaluate",), {"evaluate": body})
+
+if __name__ == "__main__":
+    main()

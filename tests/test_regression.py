@@ -1,0 +1,370 @@
+"""Koopman regression (pipeline.regression) against independent truths.
+
+Truths used: systems whose (A, B) we choose, a nonlinear system with a hand-derived finite
+Koopman-invariant subspace, numpy's SVD-based lstsq, the errors-in-variables attenuation of
+least squares, and the KKT conditions of the lasso.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.errors import ConfigError, DataError
+from pipeline.regression import METHODS, FitParams, fit
+
+
+def random_stable_system(rng: np.random.Generator, p: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """A with spectral radius 0.9 (random orthogonal eigenbasis), B standard normal."""
+    q, _ = np.linalg.qr(rng.standard_normal((p, p)))
+    a = q @ np.diag(rng.uniform(-0.9, 0.9, p)) @ q.T
+    a *= 0.9 / np.abs(np.linalg.eigvals(a)).max()
+    return a, rng.standard_normal((p, m))
+
+
+def simulate_linear(
+    a: np.ndarray, b: np.ndarray, rng: np.random.Generator, flights: int, steps: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Snapshots (z, z_next, u) of several flights of z+ = A z + B u with random inputs."""
+    zs, zns, us = [], [], []
+    for _ in range(flights):
+        z = rng.standard_normal(a.shape[0])
+        for _ in range(steps):
+            u = rng.standard_normal(b.shape[1])
+            zn = a @ z + b @ u
+            zs.append(z), zns.append(zn), us.append(u)
+            z = zn
+    return np.array(zs), np.array(zns), np.array(us)
+
+
+# x1+ = a x1, x2+ = b x2 + (a^2 - b) x1^2 + u: with z = [x1, x2, x1^2], (x1^2)+ = a^2 x1^2, so
+# z+ = A z + B u exactly although x2+ is nonlinear in x1.
+NL_A, NL_B = 0.9, 0.5
+NL_LIFTED_A = np.array([[NL_A, 0.0, 0.0], [0.0, NL_B, NL_A**2 - NL_B], [0.0, 0.0, NL_A**2]])
+NL_LIFTED_B = np.array([[0.0], [1.0], [0.0]])
+
+
+def nonlinear_flights(rng: np.random.Generator, flights: int = 20, steps: int = 30) -> tuple[np.ndarray, ...]:
+    """State trajectories (x, x_next, u, traj, step) of the nonlinear system above."""
+    xs, xns, us, traj, step = [], [], [], [], []
+    for f in range(flights):
+        x = rng.uniform(-2.0, 2.0, 2)
+        for k in range(steps):
+            u = rng.uniform(-1.0, 1.0)
+            xn = np.array([NL_A * x[0], NL_B * x[1] + (NL_A**2 - NL_B) * x[0] ** 2 + u])
+            xs.append(x), xns.append(xn), us.append([u]), traj.append(f), step.append(k)
+            x = xn
+    return tuple(np.array(v) for v in (xs, xns, us, traj, step))
+
+
+def lift_invariant(x: np.ndarray) -> np.ndarray:
+    return np.column_stack([x[:, 0], x[:, 1], x[:, 0] ** 2])
+
+
+def lift_redundant(x: np.ndarray) -> np.ndarray:
+    """Paper-like redundancy: constant column, exact and rescaled duplicates, scales 1e-3..1e3."""
+    x1, x2 = x[:, 0], x[:, 1]
+    return np.column_stack([np.ones(len(x)), x1, 1e3 * x2, 1e-3 * x1**2, x1, x2])
+
+
+def redundant_truth() -> np.ndarray:
+    """Spectrum of the true dynamics on the invariant span {1, x1, x2, x1^2}."""
+    return np.sort(np.abs(np.linalg.eigvals(NL_LIFTED_A)).tolist() + [1.0])
+
+
+@pytest.mark.parametrize("method", ["ls", "tls", "l1"])
+@pytest.mark.parametrize("accumulate", ["qr", "gram"])
+def test_exact_recovery_of_random_linear_system(method: str, accumulate: str) -> None:
+    rng = np.random.default_rng(1)
+    a, b = random_stable_system(rng, 6, 2)
+    z, zn, u = simulate_linear(a, b, rng, flights=10, steps=40)
+    res = fit(z, zn, u, method, alpha=1e-12, accumulate=accumulate)
+    tol = 1e-9 if accumulate == "qr" else 1e-6
+    np.testing.assert_allclose(res.A, a, atol=tol)
+    np.testing.assert_allclose(res.B, b, atol=tol)
+    assert res.rank == 8 and res.info["warnings"] == []
+    # D^T D carries the residual only to ~sqrt(eps) of the data's size.
+    assert np.all(res.residual_rms < (1e-11 if accumulate == "qr" else 1e-6))
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_exact_recovery_of_nonlinear_system_with_invariant_lifting(method: str) -> None:
+    x, xn, u, _, _ = nonlinear_flights(np.random.default_rng(2))
+    res = fit(lift_invariant(x), lift_invariant(xn), u, method, alpha=1e-12)
+    np.testing.assert_allclose(res.A, NL_LIFTED_A, atol=1e-8)
+    np.testing.assert_allclose(res.B, NL_LIFTED_B, atol=1e-8)
+
+
+@pytest.mark.parametrize("accumulate", ["qr", "gram"])
+def test_ls_matches_numpy_lstsq(accumulate: str) -> None:
+    rng = np.random.default_rng(3)
+    m_snap, p, m = 3000, 7, 3
+    # Columns of very different scale: the scaling must not change the LS solution.
+    z = rng.standard_normal((m_snap, p)) * np.logspace(-3, 3, p)
+    u = rng.standard_normal((m_snap, m))
+    zn = np.tanh(z / np.logspace(-3, 3, p)) + 0.1 * rng.standard_normal((m_snap, p))
+    omega = np.hstack([z, u])
+    k_ref = np.linalg.lstsq(omega, zn, rcond=None)[0].T
+    res = fit(z, zn, u, "ls", accumulate=accumulate)
+    k = np.hstack([res.A, res.B])
+    tol = 1e-10 if accumulate == "qr" else 1e-7
+    assert np.linalg.norm(k - k_ref) <= tol * np.linalg.norm(k_ref)
+    resid_ref = np.sqrt(np.mean((zn - omega @ k_ref.T) ** 2, axis=0))
+    np.testing.assert_allclose(res.residual_rms, resid_ref, rtol=1e-8)
+    scaled = omega / np.linalg.norm(omega, axis=0)
+    np.testing.assert_allclose(res.singular_values, np.linalg.svd(scaled, compute_uv=False), rtol=1e-8)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_gram_and_qr_agree_and_chunking_does_not_change_the_fit(method: str) -> None:
+    rng = np.random.default_rng(4)
+    a, b = random_stable_system(rng, 5, 2)
+    z, zn, u = simulate_linear(a, b, rng, flights=8, steps=50)
+    zn = zn + 1e-3 * rng.standard_normal(zn.shape)
+    whole = fit(z, zn, u, method, chunk_size=len(z))
+    k_whole = np.hstack([whole.A, whole.B])
+    for kwargs in ({"chunk_size": 7}, {"chunk_size": 100}, {"accumulate": "gram", "chunk_size": 33}):
+        part = fit(z, zn, u, method, **kwargs)
+        tol = 1e-6 if "accumulate" in kwargs else 1e-11
+        assert np.linalg.norm(np.hstack([part.A, part.B]) - k_whole) <= tol * np.linalg.norm(k_whole)
+
+
+def test_fit_is_bitwise_deterministic_on_cpu() -> None:
+    rng = np.random.default_rng(5)
+    a, b = random_stable_system(rng, 5, 2)
+    z, zn, u = simulate_linear(a, b, rng, flights=4, steps=60)
+    zn = zn + 1e-2 * rng.standard_normal(zn.shape)
+    for method in METHODS:
+        first, second = fit(z, zn, u, method, chunk_size=50), fit(z, zn, u, method, chunk_size=50)
+        assert first.A.tobytes() == second.A.tobytes() and first.B.tobytes() == second.B.tobytes()
+        assert first.A.dtype == np.float64
+
+
+def test_tls_is_less_biased_than_ls_under_errors_in_variables() -> None:
+    """Noise on z and z_next: LS attenuates |eig(A)| towards 0, TLS corrects most of it."""
+    th = 0.3
+    a = 0.95 * np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    b = np.array([[1.0], [0.5]])
+    true = 0.95
+    ls_mag, tls_mag = [], []
+    for seed in range(10):
+        rng = np.random.default_rng(100 + seed)
+        z = rng.standard_normal((2000, 2))
+        u = rng.standard_normal((2000, 1))
+        zn = z @ a.T + u @ b.T
+        z_obs = z + 0.3 * rng.standard_normal(z.shape)
+        zn_obs = zn + 0.3 * rng.standard_normal(zn.shape)
+        ls_mag.append(np.abs(np.linalg.eigvals(fit(z_obs, zn_obs, u, "ls").A)).mean())
+        tls_mag.append(np.abs(np.linalg.eigvals(fit(z_obs, zn_obs, u, "tls").A)).mean())
+    ls_bias, tls_bias = np.mean(ls_mag) - true, np.mean(tls_mag) - true
+    # Attenuation 1 / (1 + sigma^2) = 0.92 predicts |eig| ~ 0.87 for LS.
+    assert ls_bias < -0.05
+    assert abs(tls_bias) < 0.5 * abs(ls_bias)
+
+
+def test_l1_recovers_the_support_of_a_sparse_operator() -> None:
+    rng = np.random.default_rng(6)
+    m_snap, p, m = 2000, 8, 2
+    k_true = rng.uniform(0.5, 1.5, (p, p + m)) * rng.choice([-1.0, 1.0], (p, p + m))
+    k_true[rng.random((p, p + m)) < 0.7] = 0.0
+    z, u = rng.standard_normal((m_snap, p)), rng.standard_normal((m_snap, m))
+    zn = np.hstack([z, u]) @ k_true.T + 0.01 * rng.standard_normal((m_snap, p))
+    res = fit(z, zn, u, "l1", alpha=0.02)
+    k = np.hstack([res.A, res.B])
+    np.testing.assert_array_equal(k != 0, k_true != 0)
+    # Lasso shrinks each coefficient by ~alpha in scaled units (~0.05 here).
+    np.testing.assert_allclose(k, k_true, atol=0.1)
+    assert res.info["l1"]["converged"]
+    assert res.info["l1"]["sparsity"] == pytest.approx(np.mean(k == 0))
+    assert res.info["l1"]["nnz"] == np.count_nonzero(k)
+
+
+def test_l1_solution_satisfies_the_lasso_kkt_conditions() -> None:
+    """In scaled coordinates X^T (Y - X Theta) = alpha sign(Theta) on the support, |.| <= alpha off it."""
+    rng = np.random.default_rng(7)
+    z, u = rng.standard_normal((500, 4)) * [1.0, 10.0, 0.1, 3.0], rng.standard_normal((500, 1))
+    zn = np.tanh(z) + 0.3 * rng.standard_normal((500, 4))
+    alpha = 0.05
+    res = fit(z, zn, u, "l1", alpha=alpha)
+    omega = np.hstack([z, u])
+    cx, cy = np.linalg.norm(omega, axis=0), np.linalg.norm(zn, axis=0)
+    xs, ys = omega / cx, zn / cy
+    theta = (np.hstack([res.A, res.B]) * cx / cy[:, None]).T
+    corr = xs.T @ (ys - xs @ theta)
+    on = theta != 0
+    np.testing.assert_allclose(corr[on], alpha * np.sign(theta[on]), atol=1e-6)
+    assert np.all(np.abs(corr[~on]) <= alpha * (1 + 1e-6))
+    assert 0 < res.info["l1"]["nnz"] < theta.size
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("accumulate", ["qr", "gram"])
+def test_redundant_observables_give_finite_consistent_models(method: str, accumulate: str) -> None:
+    x, xn, u, _, _ = nonlinear_flights(np.random.default_rng(8))
+    z, zn = lift_redundant(x), lift_redundant(xn)
+    res = fit(z, zn, u, method, alpha=1e-9, accumulate=accumulate)
+    assert np.all(np.isfinite(res.A)) and np.all(np.isfinite(res.B))
+    assert np.isfinite(res.residual_rms).all() and np.isfinite(res.singular_values).all()
+    # The data are exactly closed, so every method must still predict them.
+    pred = z @ res.A.T + u @ res.B.T
+    assert np.all(np.abs(pred - zn) <= 1e-6 * np.abs(zn).max(axis=0))
+    assert res.rank == 5  # 7 columns of Omega, two duplicates
+    warning = res.info["warnings"][0]
+    assert "rank deficient: numerical rank 5 of q = 7" in warning
+    assert "z[1]=z[4]" in warning and "z[2]=z[5]" in warning
+    assert res.info["dependent"]["duplicates"] == [[1, 4], [2, 5]]
+    assert res.info["dependent"]["other"] == []
+    if method != "l1":
+        # Minimum-norm solutions act as zero on the dependent directions: the spectrum is the
+        # true one plus zeros.
+        spectrum = np.sort(np.abs(np.linalg.eigvals(res.A)))
+        np.testing.assert_allclose(spectrum[-4:], redundant_truth(), atol=1e-6)
+        np.testing.assert_allclose(spectrum[:-4], 0.0, atol=1e-6)
+
+
+def test_dependence_that_is_not_a_duplicate_is_named() -> None:
+    rng = np.random.default_rng(9)
+    z = rng.standard_normal((300, 4))
+    z[:, 3] = z[:, 0] + 2.0 * z[:, 1]
+    u = rng.standard_normal((300, 1))
+    zn = np.tanh(z)
+    res = fit(z, zn, u, "ls")
+    assert res.rank == 4
+    assert res.info["dependent"] == {"duplicates": [], "other": [0, 1, 3]}
+    assert "other dependent directions involve z[0], z[1], z[3]" in res.info["warnings"][0]
+
+
+def test_explicit_rank_truncates_and_reports() -> None:
+    x, xn, u, _, _ = nonlinear_flights(np.random.default_rng(10))
+    z, zn = lift_invariant(x), lift_invariant(xn)
+    res = fit(z, zn, u, "ls", rank=2)
+    assert res.rank == 2 and res.info["rank_requested"] == 2 and res.info["rank_numerical"] == 4
+    assert res.info["warnings"] == []
+    assert res.residual_rms.max() > 1e-3
+    capped = fit(lift_redundant(x), lift_redundant(xn), u, "ls", rank=7)
+    assert capped.rank == 5
+    assert any("rank 7 requested" in w for w in capped.info["warnings"])
+
+
+def near_collinear_tls_problem() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Omega = [x1, x1 + 1e-3 x2 | u] with z_next orthogonal to Omega: the smallest singular
+    direction of [Omega, z_next] lies in Omega alone, so V22 = 0 at full rank."""
+    rng = np.random.default_rng(11)
+    basis, _ = np.linalg.qr(rng.standard_normal((400, 4)))
+    z = np.column_stack([basis[:, 0], basis[:, 0] + 1e-3 * basis[:, 1]])
+    zn = np.column_stack([basis[:, 3], basis[:, 3]])
+    return z, zn, basis[:, 2:3]
+
+
+def test_tls_with_singular_v22_raises_a_clear_data_error() -> None:
+    z, zn, u = near_collinear_tls_problem()
+    with pytest.raises(DataError, match=r"TLS failed: V22 is singular \(cond .*\); lower identify.rank or use method=ls"):
+        fit(z, zn, u, "tls", rank=3)
+
+
+def test_tls_lowers_an_ill_posed_rank_by_itself() -> None:
+    """z = [x1, x1 + 1e-3 x2] with model error 0.1 in z_next: TLS at full rank explains the error
+    with the 1e-3 direction and returns a huge eigenvalue; the well-posed rank 2 does not."""
+    rng = np.random.default_rng(11)
+    basis = 20.0 * np.linalg.qr(rng.standard_normal((400, 5)))[0]
+    z = np.column_stack([basis[:, 0], basis[:, 0] + 1e-3 * basis[:, 1]])
+    u = basis[:, 2:3]
+    zn = np.column_stack([0.9 * z[:, 0] + 0.5 * u[:, 0] + 0.1 * basis[:, 3], 0.9 * z[:, 1] + 0.1 * basis[:, 4]])
+    forced = fit(z, zn, u, "tls", rank=3)
+    assert np.abs(np.linalg.eigvals(forced.A)).max() > 100.0
+    assert any("not well posed" in w for w in forced.info["warnings"])
+    res = fit(z, zn, u, "tls")
+    assert res.rank == 2 and res.info["tls"]["rank_rtol"] == 3
+    assert res.info["tls"]["well_posedness_ratio"] < 1.0
+    assert any("tls: rank lowered from 3 to 2" in w for w in res.info["warnings"])
+    np.testing.assert_allclose(np.abs(np.linalg.eigvals(res.A)).max(), 0.9, atol=0.01)
+
+
+def test_non_finite_data_names_flight_and_step() -> None:
+    x, xn, u, traj, step = nonlinear_flights(np.random.default_rng(12), flights=5, steps=200)
+    z, zn = lift_invariant(x), lift_invariant(xn)
+    k = int(np.flatnonzero((traj == 3) & (step == 120))[0])
+    zn[k, 1] = np.nan
+    zn[k + 5, 0] = np.inf
+    with pytest.raises(DataError, match=r"in z_next\[:, 1\] at flight 3 step 120$"):
+        fit(z, zn, u, traj=traj, step=step, chunk_size=64)
+    u_bad = u.copy()
+    u_bad[4711 % len(u)] = -np.inf
+    with pytest.raises(DataError, match=rf"-inf in u\[:, 0\] at snapshot {4711 % len(u)}$"):
+        fit(lift_invariant(x), lift_invariant(xn), u_bad)
+
+
+def test_unknown_method_lists_the_valid_ones() -> None:
+    z, zn, u = np.zeros((10, 2)), np.zeros((10, 2)), np.zeros((10, 1))
+    with pytest.raises(ConfigError) as err:
+        fit(z, zn, u, "x")
+    assert err.value.key == "method"
+    assert err.value.message == "unknown method 'x'; valid: l1, ls, tls"
+
+
+def test_cuda_request_without_cuda_is_a_config_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    z, zn, u = np.zeros((10, 2)), np.zeros((10, 2)), np.zeros((10, 1))
+    with pytest.raises(ConfigError) as err:
+        fit(z, zn, u, device="cuda")
+    assert (err.value.key, err.value.message) == ("device", "CUDA requested but torch.cuda.is_available() is False")
+    with pytest.raises(ConfigError, match="^device: unknown device 'tpu'"):
+        fit(z, zn, u, device="tpu")
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("rtol", -1e-3), ("rtol", 1.0), ("rtol", float("nan")), ("rank", 0), ("rank", 2.5),
+        ("alpha", 0.0), ("alpha", float("inf")), ("max_iter", 0), ("max_iter", True),
+        ("tol", -1.0), ("chunk_size", 0), ("accumulate", "svd"),
+    ],
+)
+def test_invalid_parameters_raise_config_error_keyed_by_field(field: str, value: object) -> None:
+    with pytest.raises(ConfigError) as err:
+        FitParams(**{field: value}).validate()
+    assert err.value.key == field
+    z, zn, u = np.zeros((10, 2)), np.zeros((10, 2)), np.zeros((10, 1))
+    with pytest.raises(ConfigError, match=f"^{field}: "):
+        fit(z, zn, u, **{field: value})
+
+
+def test_rank_above_q_is_a_config_error() -> None:
+    rng = np.random.default_rng(13)
+    with pytest.raises(ConfigError, match=r"^rank: must be <= q = p \+ m = 3, got 4$"):
+        fit(rng.standard_normal((20, 2)), rng.standard_normal((20, 2)), rng.standard_normal((20, 1)), rank=4)
+
+
+def test_too_few_snapshots_is_a_data_error_naming_m_and_q() -> None:
+    rng = np.random.default_rng(14)
+    with pytest.raises(DataError, match=r"too few snapshots: M = 5 < q = p \+ m = 6"):
+        fit(rng.standard_normal((5, 4)), rng.standard_normal((5, 4)), rng.standard_normal((5, 2)))
+
+
+@pytest.mark.parametrize(
+    ("shapes", "message"),
+    [
+        (((10, 2), (10, 3), (10, 1)), "z_next has shape"),
+        (((10, 2), (10, 2), (9, 1)), "u has 9 snapshots but z has 10"),
+        (((10,), (10,), (10, 1)), "z must be 2-D"),
+    ],
+)
+def test_mismatched_shapes_are_data_errors(shapes: tuple, message: str) -> None:
+    z, zn, u = (np.ones(s) for s in shapes)
+    with pytest.raises(DataError, match=message):
+        fit(z, zn, u)
+
+
+@pytest.mark.parametrize("accumulate", ["qr", "gram"])
+def test_overflowing_column_is_a_data_error(accumulate: str) -> None:
+    rng = np.random.default_rng(15)
+    z, zn, u = rng.standard_normal((50, 3)), rng.standard_normal((50, 3)), rng.standard_normal((50, 1))
+    zn[:, 2] *= 1e200
+    with pytest.raises(DataError, match=r"^z_next\[:, 2\] is too large for float64"):
+        fit(z, zn, u, accumulate=accumulate)
+
+
+def test_all_zero_regressors_are_a_data_error() -> None:
+    with pytest.raises(DataError, match="all zeros"):
+        fit(np.zeros((20, 2)), np.ones((20, 2)), np.zeros((20, 1)))
