@@ -367,6 +367,7 @@ POSE_IN_FRAME_SCHEMA_NAME = "foxglove.PoseInFrame"
 
 _NS_PER_S = 1_000_000_000
 _FOOTER_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
+_DATA_END_SIZE = 1 + 8 + 4  # opcode, length, data_section_crc
 _MAGIC = b"\x89MCAP0\r\n"
 
 
@@ -715,8 +716,9 @@ def _describe_mcap_failure(exc: BaseException) -> str:
     return _one_line(exc)
 
 
-def _check_footer(data: bytes, footer: Footer | None) -> None:
-    """The footer must end the file, and the summary section must match its CRC."""
+def _check_footer(data: bytes, footer: Footer | None, data_end: DataEnd | None) -> None:
+    """The footer must end the file, the summary section must match its CRC, and the data-end
+    record must sit intact right before the summary (no CRC covers the data-end record itself)."""
     if footer is None or len(data) < _FOOTER_SIZE + len(_MAGIC):
         raise _Corrupt("no footer")
     at = len(data) - len(_MAGIC) - _FOOTER_SIZE
@@ -725,10 +727,15 @@ def _check_footer(data: bytes, footer: Footer | None) -> None:
         Opcode.FOOTER, _FOOTER_SIZE - 9, footer.summary_start, footer.summary_offset_start, footer.summary_crc
     ):
         raise _Corrupt("bytes after the footer")
+    start = summary_start or at
+    if not _DATA_END_SIZE <= start <= at:
+        raise _Corrupt(f"summary offset {summary_start} out of range")
+    if data_end is None or struct.unpack_from("<BQI", data, start - _DATA_END_SIZE) != (
+        Opcode.DATA_END, _DATA_END_SIZE - 9, data_end.data_section_crc
+    ):
+        # Without an intact data-end record the data-section CRC was not (or wrongly) checked.
+        raise _Corrupt("damaged or missing data end record")
     if crc != 0:
-        start = summary_start or at
-        if not 0 < start <= at:
-            raise _Corrupt(f"summary offset {summary_start} out of range")
         actual = zlib.crc32(data[start:at + _FOOTER_SIZE - 4])
         if actual != crc:
             raise _Corrupt(f"summary CRC mismatch: expected {crc}, calculated {actual}")
@@ -749,7 +756,7 @@ def _parse_mcap(data: bytes, decode: bool) -> tuple[tuple[McapChannelInfo, ...],
     attachments: list[McapAttachment] = []
     statistics: Statistics | None = None
     footer: Footer | None = None
-    data_end = False
+    data_end: DataEnd | None = None
     reader = StreamReader(io.BytesIO(data), validate_crcs=True, record_size_limit=len(data))
     for record in reader.records:
         if isinstance(record, Schema):
@@ -773,13 +780,10 @@ def _parse_mcap(data: bytes, decode: bool) -> tuple[tuple[McapChannelInfo, ...],
         elif isinstance(record, Statistics):
             statistics = record
         elif isinstance(record, DataEnd):
-            data_end = True
+            data_end = record
         elif isinstance(record, Footer):
             footer = record
-    if not data_end:
-        # Without it the data-section CRC went unchecked (e.g. its opcode byte was damaged).
-        raise _Corrupt("no data end record")
-    _check_footer(data, footer)
+    _check_footer(data, footer, data_end)
     counts = {cid: len(msgs) for cid, msgs in per_channel.items()}
     if statistics is not None and (
         statistics.message_count != sum(counts.values())

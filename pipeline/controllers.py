@@ -41,6 +41,35 @@ def clip_thrusts(u: Array, params: QuadrotorParams) -> Array:
     return np.minimum(u, params.thrust_max, out=u)
 
 
+# R(q) entries are quadratic forms in q: R.flat = _ROT_COEF @ (q[_ROT_LEFT] * q[_ROT_RIGHT]), written
+# homogeneously (w^2 + x^2 - y^2 - z^2 rather than 1 - 2 (y^2 + z^2)), exact for unit quaternions.
+_ROT_LEFT = np.array([0, 1, 2, 3, 0, 0, 0, 1, 1, 2])
+_ROT_RIGHT = np.array([0, 1, 2, 3, 1, 2, 3, 2, 3, 3])
+_ROT_COEF = np.array(
+    [
+        # ww  xx   yy   zz   wx   wy   wz   xy   xz   yz
+        [1.0, 1.0, -1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # R00
+        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -2.0, 2.0, 0.0, 0.0],  # R01
+        [0.0, 0.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 2.0, 0.0],  # R02
+        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0, 2.0, 0.0, 0.0],  # R10
+        [1.0, -1.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # R11
+        [0.0, 0.0, 0.0, 0.0, -2.0, 0.0, 0.0, 0.0, 0.0, 2.0],  # R12
+        [0.0, 0.0, 0.0, 0.0, 0.0, -2.0, 0.0, 0.0, 2.0, 0.0],  # R20
+        [0.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 2.0],  # R21
+        [1.0, -1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # R22
+    ]
+)
+
+
+def _rotmat_t(q_t: Array) -> Array:
+    """Rotation matrices (3, 3, K) of unit quaternions given component-major (4, K).
+
+    Same matrices as :func:`pipeline.rotation.quat_to_rotmat`, in the layout the controller
+    computes in, from one product gather and one small matrix product.
+    """
+    return (_ROT_COEF @ (q_t[_ROT_LEFT] * q_t[_ROT_RIGHT])).reshape(3, 3, -1)
+
+
 def _require(key: str, value: float, *, allow_zero: bool = False) -> None:
     ok = math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
     if not ok:
@@ -132,9 +161,8 @@ class GeometricPD:
         force = self._kp * (rt[0:3] - xt[0:3]) + self._kv * (rt[3:6] - xt[3:6])
         force += self.params.mass * ref.acc.T
         force[2] += self.params.mass * self.params.gravity
-        # One conversion for the vehicle and the reference attitudes: the call overhead, not
-        # the arithmetic, dominates for small batches.
-        rots = quat_to_rotmat(np.concatenate([x[:, 6:10], ref.x[:, 6:10]])).transpose(1, 2, 0)
+        # One conversion for the vehicle and the reference attitudes together.
+        rots = _rotmat_t(np.concatenate([xt[6:10], rt[6:10]], axis=1))
         rot = rots[:, :, :n]  # rot[i, j, k] = R_k[i, j]
         thrust = np.einsum("ik,ik->k", force, rot[:, 2])
 

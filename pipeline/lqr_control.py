@@ -55,16 +55,31 @@ def state_error(x: Array, x_ref: Array) -> Array:
 
 
 def perturb(x0: Array, e: Array) -> Array:
-    """States (K, 13) at error ``e`` (K, 12) from ``x0`` (13,); the inverse of :func:`state_error`."""
+    """States (K, 13) at errors ``e`` (K, 12) from ``x0`` (13,) or (K, 13); inverse of :func:`state_error`."""
     e = np.atleast_2d(e)
-    x = np.repeat(x0[None], e.shape[0], axis=0)
+    x = np.array(np.broadcast_to(x0, (e.shape[0], x0.shape[-1])), dtype=np.float64)
     x[:, POSITION] += e[:, 0:3]
     x[:, VELOCITY] += e[:, 3:6]
     angle = np.linalg.norm(e[:, 6:9], axis=1)
     axis = np.where(angle[:, None] > 0, e[:, 6:9] / np.maximum(angle, 1e-300)[:, None], [1.0, 0, 0])
-    x[:, QUATERNION] = quat_multiply(x0[QUATERNION], axis_angle_to_quat(axis, angle))
+    x[:, QUATERNION] = quat_multiply(x[:, QUATERNION], axis_angle_to_quat(axis, angle))
     x[:, ANGULAR_VELOCITY] += e[:, 9:12]
     return x
+
+
+def sample_offsets(rng: np.random.Generator, n: int, position: float, velocity: float,
+                   attitude: float, angular_velocity: float) -> Array:
+    """Random error states (n, 12): each block a uniform direction with magnitude ~ U(0, bound).
+
+    Bounds: ``position`` m, ``velocity`` m/s, ``attitude`` rad (rotation angle about a random
+    axis), ``angular_velocity`` rad/s.
+    """
+    out = np.empty((n, PHYSICAL_DIM))
+    for block, bound in enumerate((position, velocity, attitude, angular_velocity)):
+        direction = rng.normal(size=(n, 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        out[:, 3 * block: 3 * block + 3] = direction * rng.uniform(0.0, bound, size=(n, 1))
+    return out
 
 
 def hover_linearization(params: QuadrotorParams, dt: float, step: float = 1e-6) -> tuple[Array, Array]:

@@ -14,10 +14,13 @@ from tqdm import tqdm
 from pipeline.controllers import Controller, Excitation, clip_thrusts
 from pipeline.dynamics import QuadrotorParams, rk4_step
 from pipeline.errors import ConfigError, SimulationDiverged
-from pipeline.state import ANGULAR_VELOCITY, POSITION, QUATERNION, STATE_DIM, VELOCITY
-from pipeline.trajectories import Reference
+from pipeline.state import ANGULAR_VELOCITY, INPUT_DIM, POSITION, QUATERNION, STATE_DIM, VELOCITY
+from pipeline.trajectories import Reference, ReferenceSample
 
 Array = NDArray[np.float64]
+
+#: Steps per time-major block in :func:`simulate` (bounds the block copies to 64 steps).
+_BLOCK_STEPS = 64
 
 
 @dataclass(frozen=True)
@@ -136,26 +139,41 @@ def simulate(
         dither = excitation.sample(n_flights, n_steps, rng)
 
     xs = np.empty((n_flights, n_steps + 1, STATE_DIM))
-    us = np.empty((n_flights, n_steps, 4))
+    us = np.empty((n_flights, n_steps, INPUT_DIM))
     x = np.array(reference.x[:, 0] if x0 is None else x0, dtype=np.float64).reshape(n_flights, STATE_DIM)
     xs[:, 0] = x
     controller.reset(n_flights)
     show = progress and sys.stderr.isatty()
+    bar = tqdm(total=n_steps, disable=not show, desc="simulate", unit="step", leave=False)
     # Divergence is detected from the state itself; the floating-point warnings on the way there
     # would only repeat it (and the test suite turns them into errors).
-    with np.errstate(all="ignore"):
+    with bar, np.errstate(all="ignore"):
         if not (np.abs(x) <= bound).all():
             raise _divergence(x, bound, float(reference.t[0]), labels)
-        for k in tqdm(range(n_steps), disable=not show, desc="simulate", unit="step", leave=False):
-            u = controller(x, reference.sample(k))
-            if dither is not None:
-                u = u + dither[:, k]
-            u = clip_thrusts(u, params)
-            x = rk4_step(x, u, params, dt)
-            if not (np.abs(x) <= bound).all():
-                raise _divergence(x, bound, float(reference.t[k + 1]), labels)
-            us[:, k] = u
-            xs[:, k + 1] = x
+        # Time-major (step, component, vehicle) blocks: reading one step of the (K, N+1, .)
+        # arrays touches K scattered places, so each block is transposed once and every step then
+        # reads and writes contiguous (component, vehicle) slices, the integrator's layout.
+        for k0 in range(0, n_steps, _BLOCK_STEPS):
+            k1 = min(k0 + _BLOCK_STEPS, n_steps)
+            ref_x, ref_acc, ref_u = (
+                np.ascontiguousarray(a[:, k0:k1].transpose(1, 2, 0)) for a in (reference.x, reference.acc, reference.u)
+            )
+            block_dither = None if dither is None else np.ascontiguousarray(dither[:, k0:k1].transpose(1, 2, 0))
+            x_block = np.empty((k1 - k0, STATE_DIM, n_flights))
+            u_block = np.empty((k1 - k0, INPUT_DIM, n_flights))
+            for i in range(k1 - k0):
+                u = controller(x, ReferenceSample(ref_x[i].T, ref_acc[i].T, ref_u[i].T))
+                if block_dither is not None:
+                    u = u + block_dither[i].T
+                u = clip_thrusts(u, params)
+                x = rk4_step(x, u, params, dt)
+                if not (np.abs(x) <= bound).all():
+                    raise _divergence(x, bound, float(reference.t[k0 + i + 1]), labels)
+                u_block[i] = u.T
+                x_block[i] = x.T
+            xs[:, k0 + 1:k1 + 1] = x_block.transpose(2, 0, 1)
+            us[:, k0:k1] = u_block.transpose(2, 0, 1)
+            bar.update(k1 - k0)
     return xs, us
 
 

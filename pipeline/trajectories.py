@@ -87,8 +87,14 @@ class Reference:
         return float(self.t[1] - self.t[0])
 
     def sample(self, k: int) -> ReferenceSample:
-        """Reference at grid index ``k`` for all flights (views, no copies)."""
-        return ReferenceSample(self.x[:, k], self.acc[:, k], self.u[:, k])
+        """Reference at grid index ``k`` for all flights.
+
+        Copies in column-major order, so each state component is one contiguous run of K values
+        (the layout the controllers and the integrator compute in).
+        """
+        return ReferenceSample(
+            np.asfortranarray(self.x[:, k]), np.asfortranarray(self.acc[:, k]), np.asfortranarray(self.u[:, k])
+        )
 
 
 def _range(key: str, value: Sequence[float], lower: float) -> tuple[float, float]:

@@ -105,6 +105,23 @@ class PIDConfig:
 
 
 @dataclass
+class OffsetConfig:
+    position: float = 0.5
+    velocity: float = 0.0
+    attitude_deg: float = 10.0
+    angular_velocity: float = 0.5
+
+
+@dataclass
+class HoverRecoveryConfig:
+    n_trials: int = 100
+    duration: float = 5.0
+    offset: OffsetConfig = field(default_factory=lambda: OffsetConfig(1.0, 0.0, 30.0, 2.0))
+    success_position: float = 0.05
+    success_attitude_deg: float = 2.0
+
+
+@dataclass
 class EvaluateConfig:
     horizons: list[int] = field(default_factory=lambda: [150, 200])
     n_windows: int = 100
@@ -113,6 +130,8 @@ class EvaluateConfig:
     closed_loop_duration: float = 30.0
     controllers: list[str] = field(default_factory=lambda: ["koopman_lqr", "pid", "local_lqr"])
     pid: PIDConfig = field(default_factory=PIDConfig)
+    closed_loop_offset: OffsetConfig = field(default_factory=OffsetConfig)
+    hover_recovery: HoverRecoveryConfig = field(default_factory=HoverRecoveryConfig)
 
 
 @dataclass

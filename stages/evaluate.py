@@ -13,7 +13,8 @@ import numpy as np
 from pipeline import artifacts, plots, tables
 from pipeline.controllers import CascadedPID
 from pipeline.errors import ConfigError, SimulationDiverged
-from pipeline.lqr_control import KoopmanLQR, LocalLQR
+from pipeline.dynamics import hover_state
+from pipeline.lqr_control import KoopmanLQR, LocalLQR, perturb, sample_offsets, state_error
 from pipeline.metrics import MEAN_ROW, nrmse_by_group, nrmse_by_horizon, rms_error_by_group, summarise
 from pipeline.observables import Lifting
 from pipeline.prediction import predict, sample_windows
@@ -55,24 +56,62 @@ def _predict_windows(model: dict, lifting: Lifting, x: np.ndarray, u: np.ndarray
     return x_pred, x_win[:, 1:]
 
 
-def _fly(params, controller, reference: Reference, dt: float, labels: list[str], progress: bool):
+def _fly(params, controller, reference: Reference, x0: np.ndarray, dt: float, labels: list[str],
+         progress: bool):
     """Closed-loop states per flight (None where it diverged) and the divergence messages."""
     try:
-        x, _ = simulate(params, controller, reference, dt, labels=labels, progress=progress)
+        x, _ = simulate(params, controller, reference, dt, x0=x0, labels=labels, progress=progress)
         return list(x), [""] * len(labels)
     except SimulationDiverged:
         pass
+    # Fly one at a time so one diverging vehicle does not void the others.
     out, notes = [], []
     for i, label in enumerate(labels):
         one = Reference(reference.t, *(a[i:i + 1] for a in (reference.x, reference.acc,
                                                               reference.jerk, reference.u)))
         try:
-            out.append(simulate(params, controller, one, dt, labels=[label])[0][0])
+            out.append(simulate(params, controller, one, dt, x0=x0[i:i + 1], labels=[label])[0][0])
             notes.append("")
         except SimulationDiverged as err:
             out.append(None)
             notes.append(str(err))
     return out, notes
+
+
+def _offsets(rng: np.random.Generator, n: int, bounds: dict) -> np.ndarray:
+    return sample_offsets(rng, n, bounds["position"], bounds["velocity"],
+                          np.radians(bounds["attitude_deg"]), bounds["angular_velocity"])
+
+
+def _hover_recovery(cfg: dict, params, dt: float, rng: np.random.Generator, builders: dict,
+                    progress: bool) -> list[dict]:
+    """Success rate of each controller at recovering hover from random offsets."""
+    spec = cfg["hover_recovery"]
+    n, n_steps = int(spec["n_trials"]), int(round(spec["duration"] / dt))
+    if n < 1:
+        raise ConfigError("evaluate.hover_recovery.n_trials", f"must be >= 1, got {n}")
+    if n_steps < 1:
+        raise ConfigError("evaluate.hover_recovery.duration", f"must be >= dt = {dt}, got {spec['duration']}")
+    hover = hover_state()
+    ref = Reference(np.arange(n_steps + 1) * dt, np.broadcast_to(hover, (n, n_steps + 1, 13)),
+                    np.zeros((n, n_steps + 1, 3)), np.zeros((n, n_steps + 1, 3)),
+                    np.full((n, n_steps + 1, 4), params.hover_thrust))
+    x0 = perturb(hover, _offsets(rng, n, spec["offset"]))
+    labels = [f"hover/{i}" for i in range(n)]
+    rows = []
+    for name, build in builders.items():
+        flown, _ = _fly(params, build(), ref, x0, dt, labels, progress)
+        ok = [xs for xs in flown if xs is not None]
+        final = np.array([xs[-1] for xs in ok]).reshape(-1, 13)
+        err = state_error(final, np.broadcast_to(hover, final.shape))
+        pos = np.linalg.norm(err[:, 0:3], axis=1)
+        att = np.degrees(np.linalg.norm(err[:, 6:9], axis=1))
+        success = (pos <= spec["success_position"]) & (att <= spec["success_attitude_deg"])
+        rows.append({"controller": name, "n_trials": n, "n_success": int(success.sum()),
+                     "success_rate": float(success.sum() / n), "n_diverged": n - len(ok),
+                     "median_final_position_error": float(np.median(pos)) if ok else float("nan"),
+                     "max_final_position_error": float(pos.max()) if ok else float("nan")})
+    return rows
 
 
 def _prediction_mcap(run: StageRun, t: np.ndarray, x_pred: np.ndarray, x_true: np.ndarray,
@@ -109,7 +148,8 @@ def _closed_loop_mcap(run: StageRun, t: np.ndarray, flown: dict, x_ref: np.ndarr
     run.write_mcap("closed_loop.mcap", channels, messages)
 
 
-def _report(run: StageRun, nrmse_rows: list[dict], cl_rows: list[dict], design: dict, model: dict) -> str:
+def _report(run: StageRun, nrmse_rows: list[dict], cl_rows: list[dict], hover_rows: list[dict],
+            design: dict, model: dict) -> str:
     prov = run.provenance
     cols = ["horizon", "group", "mean", "std", "paper_mean", "paper_std"]
     cl_cols = ["controller", "group", "rms_mean", "rms_max", "n_flights", "n_diverged"]
@@ -125,6 +165,9 @@ def _report(run: StageRun, nrmse_rows: list[dict], cl_rows: list[dict], design: 
         tables.to_markdown(nrmse_rows, cols),
         "## Closed-loop tracking RMS error per state group (m, m/s, rad, rad/s)", "",
         tables.to_markdown(cl_rows, cl_cols),
+        "## Hover recovery from random offsets", "",
+        tables.to_markdown(hover_rows, ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
+                                        "median_final_position_error"]),
         "## Figures", "",
         "![spectrum](design/figures/spectrum.png)", "",
         *[f"![{f}](evaluate/figures/{f}.png)\n" for f in figures],
@@ -220,9 +263,10 @@ def body(run: StageRun) -> str:
         "pid": lambda: pid,
     }
     cl_labels = [str(labels[i]) for i in flights]
+    x0 = perturb(reference.x[:, 0], _offsets(rng, len(flights), cfg["closed_loop_offset"]))
     flown, notes, cl_rows = {}, {}, []
     for name in cfg["controllers"]:
-        flown[name], notes[name] = _fly(params, builders[name](), reference, dt, cl_labels, run.progress)
+        flown[name], notes[name] = _fly(params, builders[name](), reference, x0, dt, cl_labels, run.progress)
         ok = [i for i, xs in enumerate(flown[name]) if xs is not None]
         rms = [rms_error_by_group(flown[name][i], reference.x[i]) for i in ok]
         for group in STATE_GROUPS:
@@ -235,6 +279,11 @@ def body(run: StageRun) -> str:
     run.write_text("closed_loop.csv", tables.to_csv(cl_rows, cl_cols))
     run.write_text("closed_loop.md", tables.to_markdown(cl_rows, cl_cols))
     run.write_text("closed_loop_notes.json", json.dumps(notes, indent=2, sort_keys=True) + "\n")
+    hover_rows = _hover_recovery(cfg, params, dt, rng, {n: builders[n] for n in cfg["controllers"]}, run.progress)
+    hover_cols = ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
+                  "median_final_position_error", "max_final_position_error"]
+    run.write_text("hover_recovery.csv", tables.to_csv(hover_rows, hover_cols))
+    run.write_text("hover_recovery.md", tables.to_markdown(hover_rows, hover_cols))
     shown = [(name, flown[name][0], STYLES[name]) for name in cfg["controllers"] if flown[name][0] is not None]
     run.save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
                                           title=f"closed loop, held-out flight {cl_labels[0]}"),
@@ -243,7 +292,7 @@ def body(run: StageRun) -> str:
                                          + [(n, xs[:, 0:3], s) for n, xs, s in shown],
                                          title=f"held-out flight {cl_labels[0]}"), "figures/flight_3d")
     _closed_loop_mcap(run, reference.t, flown, reference.x, cl_labels)
-    run.write_text("report.md", _report(run, nrmse_rows, cl_rows, design, model), at_root=True)
+    run.write_text("report.md", _report(run, nrmse_rows, cl_rows, hover_rows, design, model), at_root=True)
 
     mean_150 = next(r["mean"] for r in nrmse_rows if r["group"] == MEAN_ROW)
     diverged = sum(r["n_diverged"] for r in cl_rows if r["group"] == "position")

@@ -14,3 +14,14 @@ pid:                   # cascaded PID baseline (pipeline.controllers.CascadedPID
   position_integral_limit: 2.0   # m s
   attitude_integral_limit: 0.2   # rad s
   max_tilt: 0.7        # rad
+closed_loop_offset:    # random initial error of each held-out helix flight (uniform direction, magnitude U(0, bound))
+  position: 0.5        # m
+  velocity: 0.0        # m/s
+  attitude_deg: 10.0   # deg, rotation about a random axis
+  angular_velocity: 0.5  # rad/s
+hover_recovery:        # stabilise hover at the origin from random offsets
+  n_trials: 100
+  duration: 5.0        # s
+  offset: {position: 1.0, velocity: 0.0, attitude_deg: 30.0, angular_velocity: 2.0}
+  success_position: 0.05     # m, final position error for a success
+  success_attitude_deg: 2.0  # deg, final attitude error for a success

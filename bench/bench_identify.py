@@ -1,0 +1,236 @@
+"""Identify benchmark: fit time, peak memory and accuracy of the Koopman regression vs peers.
+
+Run ``python -m bench.bench_identify [--sizes 1e4,1e5,1e6] [--out bench/results/identify.json]``
+(peers from ``requirements-bench.lock``). The data are closed-loop helix flights of the project's
+simulator (GeometricPD plus a small thrust dither), lifted with the paper's 35 observables
+(constant, duplicated ``p`` and ``pdot``, scales from 1e-2 to 1e1), m = 4 thrusts; a size N uses
+the first N snapshots.
+
+Every (size, case) runs in a fresh subprocess, which loads the data, warms the code path up on
+2,000 snapshots, then times the fit (best of ``repeats``) and measures peak memory as the growth
+of ``ru_maxrss`` over the fit: the resident-set high-water mark, which sees torch's and NumPy's
+allocators alike (tracemalloc sees neither), so it includes any copy a library makes of the
+input. Accuracy is computed afterwards in the parent on the full data:
+``rel_residual = ||z_next - z A^T - u B^T||_F / ||z_next - mean||_F`` and the distance of each
+model's one-step predictions from numpy ``lstsq``'s in the same units.
+
+Cases: ours (``pipeline.regression.fit``: ls with QR and with Gram accumulation, tls, l1), numpy
+``lstsq`` on ``[z, u]``, pykoop ``Edmd`` (``fit(X=[z, u], y=z_next, n_inputs=4)``), and PyDMD's
+DMDc operator (``DMDBUnknownOperator.compute_operator``, the core of ``DMDc.fit``, called directly
+because ``DMDc.fit`` only accepts one consecutive trajectory while the data are many flights),
+with ``svd_rank=-1`` on ``z_next`` and ``svd_rank_omega`` = our numerical rank, since inverting
+the rank deficient Omega's zero singular values would make it meaningless.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CASES = ("ours_ls_qr", "ours_ls_gram", "ours_tls", "ours_l1", "numpy_lstsq", "pykoop_edmd", "pydmd_dmdc")
+REFERENCE_CASE = "ours_ls_qr"  # time ratios are taken against it
+STEPS_PER_FLIGHT = 3000  # the paper's 30 s at dt = 0.01 s
+DT = 0.01
+WARMUP = 2000
+THREADS = "2"
+
+
+def make_data(n_max: int, out_dir: Path, seed: int = 0) -> None:
+    """Simulate and lift enough helix flights for ``n_max`` snapshots; save z, z_next, u (.npy)."""
+    from pipeline.controllers import Excitation, GeometricPD
+    from pipeline.dynamics import QuadrotorParams
+    from pipeline.observables import Lifting, paper_observables
+    from pipeline.simulation import simulate
+    from pipeline.trajectories import sample_references
+
+    params = QuadrotorParams()
+    rng = np.random.default_rng(seed)
+    flights = -(-n_max // STEPS_PER_FLIGHT)
+    ref = sample_references("helix", flights, rng, duration=STEPS_PER_FLIGHT * DT, dt=DT)
+    xs, us = simulate(params, GeometricPD(params), ref, DT, excitation=Excitation(amplitude=0.02), rng=rng)
+    lifted = Lifting.from_config(paper_observables())(xs)
+    p = lifted.shape[-1]
+    np.save(out_dir / "z.npy", lifted[:, :-1].reshape(-1, p)[:n_max])
+    np.save(out_dir / "z_next.npy", lifted[:, 1:].reshape(-1, p)[:n_max])
+    np.save(out_dir / "u.npy", us.reshape(-1, us.shape[-1])[:n_max])
+
+
+def _solver(case: str, rank: int) -> Any:
+    """``solve(z, z_next, u) -> (K (p, q), extras)`` for a case; imports only what it needs."""
+    if case.startswith("ours_"):
+        from pipeline.regression import fit
+
+        method, accumulate = {"ours_ls_qr": ("ls", "qr"), "ours_ls_gram": ("ls", "gram"),
+                              "ours_tls": ("tls", "qr"), "ours_l1": ("l1", "qr")}[case]
+
+        def solve(z: np.ndarray, zn: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, dict]:
+            res = fit(z, zn, u, method, accumulate=accumulate)
+            extras = {"rank": res.rank, "warnings": res.info["warnings"]}
+            for key in ("tls", "l1"):
+                if key in res.info:
+                    extras[key] = {k: v for k, v in res.info[key].items() if k != "augmented_singular_values"}
+            return np.hstack([res.A, res.B]), extras
+
+    elif case == "numpy_lstsq":
+
+        def solve(z: np.ndarray, zn: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, dict]:
+            coef, _, lstsq_rank, _ = np.linalg.lstsq(np.hstack([z, u]), zn, rcond=None)
+            return coef.T, {"rank": int(lstsq_rank)}
+
+    elif case == "pykoop_edmd":
+        import pykoop
+
+        def solve(z: np.ndarray, zn: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, dict]:
+            est = pykoop.Edmd().fit(np.hstack([z, u]), zn, n_inputs=u.shape[1], episode_feature=False)
+            return est.coef_.T, {}
+
+    elif case == "pydmd_dmdc":
+        from pydmd.dmdc import DMDBUnknownOperator
+
+        def solve(z: np.ndarray, zn: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, dict]:
+            op = DMDBUnknownOperator(svd_rank=-1, svd_rank_omega=rank, tlsq_rank=0)
+            basis, b_full = op.compute_operator(z.T, zn.T, u.T)
+            a_full = basis @ op.as_numpy_array @ basis.T.conj()
+            return np.hstack([np.real(a_full), np.real(b_full)]), {"svd_rank_omega": rank}
+
+    else:
+        raise SystemExit(f"unknown case {case!r}; valid: {', '.join(CASES)}")
+    return solve
+
+
+def worker(case: str, n: int, data_dir: Path, rank: int, repeats: int) -> dict[str, Any]:
+    """Time one case in this (fresh) process; returns the JSON row printed to stdout."""
+    z = np.load(data_dir / "z.npy")[:n]
+    zn = np.load(data_dir / "z_next.npy")[:n]
+    u = np.load(data_dir / "u.npy")[:n]
+    solve = _solver(case, rank)
+    solve(z[:WARMUP], zn[:WARMUP], u[:WARMUP])
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        k, extras = solve(z, zn, u)
+        best = min(best, time.perf_counter() - start)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {"time_s": best, "peak_rss_delta_mib": (peak - before) / 1024.0, "K": k.tolist(), **extras}
+
+
+def _run_case(case: str, n: int, data_dir: Path, rank: int, repeats: int, timeout: float) -> dict[str, Any]:
+    env = dict(os.environ, OMP_NUM_THREADS=THREADS, MKL_NUM_THREADS=THREADS, OPENBLAS_NUM_THREADS=THREADS)
+    cmd = [sys.executable, "-m", "bench.bench_identify", "--worker", case, "--n", str(n),
+           "--data", str(data_dir), "--rank", str(rank), "--repeats", str(repeats)]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env,
+                              cwd=Path(__file__).resolve().parents[1])
+    except subprocess.TimeoutExpired:
+        return {"error": f"timed out after {timeout:g} s"}
+    if proc.returncode != 0:
+        lines = (proc.stderr or proc.stdout).strip().splitlines() or [f"exit {proc.returncode}"]
+        return {"error": f"exit {proc.returncode}: {lines[-1]}"}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _accuracy(k: np.ndarray, k_ref: np.ndarray | None, z: np.ndarray, zn: np.ndarray, u: np.ndarray,
+              spread: float) -> dict[str, float]:
+    p = z.shape[1]
+    pred = z @ k[:, :p].T + u @ k[:, p:].T
+    row = {"rel_residual": float(np.linalg.norm(zn - pred) / spread),
+           "spectral_radius": float(np.abs(np.linalg.eigvals(k[:, :p])).max())}
+    if k_ref is not None:
+        pred_ref = z @ k_ref[:, :p].T + u @ k_ref[:, p:].T
+        row["prediction_diff_vs_lstsq"] = float(np.linalg.norm(pred - pred_ref) / spread)
+    return row
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="1e4,1e5,1e6", help="comma-separated snapshot counts")
+    parser.add_argument("--out", type=Path, default=Path("bench/results/identify.json"))
+    parser.add_argument("--cases", default=",".join(CASES))
+    parser.add_argument("--timeout", type=float, default=120.0, help="seconds per (size, case)")
+    parser.add_argument("--worker", help=argparse.SUPPRESS)
+    parser.add_argument("--n", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--data", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--rank", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--repeats", type=int, default=1, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker:
+        print(json.dumps(worker(args.worker, args.n, args.data, args.rank, args.repeats)))
+        return
+
+    sizes = [int(float(s)) for s in args.sizes.split(",")]
+    cases = args.cases.split(",")
+    unknown = sorted(set(cases) - set(CASES))
+    if unknown:
+        raise SystemExit(f"unknown cases {unknown}; valid: {', '.join(CASES)}")
+    # The reference runs first: its rank is PyDMD's truncation, its time the ratios' base.
+    cases = sorted(cases, key=lambda c: (c != REFERENCE_CASE, c != "numpy_lstsq"))
+    started = time.perf_counter()
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="bench_identify_") as tmp:
+        data_dir = Path(tmp)
+        t0 = time.perf_counter()
+        make_data(max(sizes), data_dir)
+        print(f"data: {max(sizes):,} snapshots simulated and lifted in {time.perf_counter() - t0:.1f} s")
+        z_all, zn_all, u_all = (np.load(data_dir / f"{name}.npy") for name in ("z", "z_next", "u"))
+        header = (f"{'N':>9} {'case':<13} {'time s':>9} {'x ours':>7} {'peak MiB':>9} "
+                  f"{'rel resid':>10} {'vs lstsq':>9} {'rho(A)':>9}")
+        print(header)
+        for n in sizes:
+            z, zn, u = z_all[:n], zn_all[:n], u_all[:n]
+            spread = float(np.linalg.norm(zn - zn.mean(axis=0)))
+            repeats = 5 if n <= 10_000 else 3 if n <= 100_000 else 1
+            rank, ref_time, k_lstsq = 0, None, None
+            for case in cases:
+                out = _run_case(case, n, data_dir, rank, repeats, args.timeout)
+                row: dict[str, Any] = {"n": n, "case": case, "repeats": repeats}
+                if "error" in out:
+                    row["error"] = out["error"]
+                    rows.append(row)
+                    print(f"{n:>9} {case:<13} failed: {out['error']}")
+                    continue
+                k = np.array(out.pop("K"))
+                row.update(out)
+                if case == REFERENCE_CASE:
+                    rank, ref_time = out["rank"], out["time_s"]
+                if case == "numpy_lstsq":
+                    k_lstsq = k
+                row.update(_accuracy(k, k_lstsq, z, zn, u, spread))
+                row["time_ratio_vs_ours"] = None if ref_time is None else out["time_s"] / ref_time
+                rows.append(row)
+                ratio = "-" if ref_time is None else f"{row['time_ratio_vs_ours']:.2f}"
+                diff = row.get("prediction_diff_vs_lstsq")
+                print(f"{n:>9} {case:<13} {out['time_s']:>9.4f} {ratio:>7} {out['peak_rss_delta_mib']:>9.1f} "
+                      f"{row['rel_residual']:>10.3e} {'-' if diff is None else f'{diff:.1e}':>9} "
+                      f"{row['spectral_radius']:>9.5f}")
+    result = {
+        "benchmark": "identify",
+        "measurement": ("fresh subprocess per (size, case); time = best of `repeats` after a "
+                        f"{WARMUP}-snapshot warm-up; memory = ru_maxrss growth over the fit"),
+        "data": "GeometricPD helix flights + 0.02 N dither, paper lifting (p = 35), m = 4",
+        "accuracy": ("rel_residual = ||z_next - z A^T - u B^T||_F / ||z_next - mean||_F; "
+                     "prediction_diff_vs_lstsq = ||pred - pred_lstsq||_F / ||z_next - mean||_F"),
+        "machine": {"platform": platform.platform(), "python": platform.python_version(),
+                    "cpus": os.cpu_count(), "threads": int(THREADS)},
+        "total_s": time.perf_counter() - started,
+        "rows": rows,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {args.out} ({result['total_s']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Thin Hydra entry points, one per pipeline stage (``python -m stages.<name>``)."""
