@@ -9,6 +9,10 @@ export OMP_NUM_THREADS ?= 2
 export MKL_NUM_THREADS ?= 2
 export PYTHONHASHSEED := 0
 ARGS ?=
+# Experiments `make reproduce` runs (conf/experiment/*.yaml), each into artifacts/<name>/.
+EXPERIMENTS ?= paper improved
+# The experiment a per-stage target (`make identify ARGS=...`) works on.
+EXPERIMENT ?= improved
 
 .PHONY: reproduce test test-slow bench inspect verify clean-artifacts simulate lift identify design evaluate report
 
@@ -24,5 +28,27 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
 
+reproduce: $(STAMP)
+	@set -e; for e in $(EXPERIMENTS); do \
+	  echo "== experiment $$e -> artifacts/$$e"; \
+	  $(PY) -m stages.reproduce experiment=$$e artifacts_dir=artifacts/$$e $(ARGS); \
+	done
+	$(PY) -m stages.report $(addprefix artifacts/,$(EXPERIMENTS)) --out artifacts/report.md
+
 simulate lift identify design evaluate: $(STAMP)
-	$(PY) -m stages.$@ $(ARGS)
+	$(PY) -m stages.$@ experiment=$(EXPERIMENT) artifacts_dir=artifacts/$(EXPERIMENT) $(ARGS)
+
+bench: $(STAMP)
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements.lock -r requirements-bench.lock
+	@mkdir -p bench/results
+	$(PY) bench/bench_simulate.py --out bench/results/simulate.json
+	$(PY) bench/bench_identify.py --out bench/results/identify.json
+
+inspect: $(STAMP)
+	$(PY) -m pipeline.inspect $(or $(FILE),artifacts/$(EXPERIMENT))
+
+verify: $(STAMP)
+	$(PY) -m pipeline.inspect --verify $(or $(FILE),artifacts/$(EXPERIMENT))
+
+clean-artifacts:
+	find artifacts -mindepth 1 -maxdepth 1 ! -name README.md -exec rm -rf {} +

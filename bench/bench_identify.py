@@ -7,10 +7,14 @@ simulator (GeometricPD plus a small thrust dither), lifted with the paper's 35 o
 the first N snapshots.
 
 Every (size, case) runs in a fresh subprocess, which loads the data, warms the code path up on
-2,000 snapshots, then times the fit (best of ``repeats``) and measures peak memory as the growth
-of ``ru_maxrss`` over the fit: the resident-set high-water mark, which sees torch's and NumPy's
-allocators alike (tracemalloc sees neither), so it includes any copy a library makes of the
-input. Accuracy is computed afterwards in the parent on the full data:
+2,000 snapshots, then times the fit (best of up to ``repeats`` runs, stopping after ~2 s) and
+measures peak memory as the resident-set high-water mark during the fits minus the resident set
+before them (Linux: ``VmHWM`` of /proc/self/status, reset through /proc/self/clear_refs). That
+sees torch's and NumPy's allocators alike (tracemalloc sees neither) and includes any copy a
+library makes of the input. ``ru_maxrss`` is not used: Linux carries it over from the parent
+across fork and exec, which hides everything below the parent's own size. Other processes on
+the machine disturb the timings; the best-of-N keeps the least disturbed run. Accuracy is
+computed afterwards in the parent on the full data:
 ``rel_residual = ||z_next - z A^T - u B^T||_F / ||z_next - mean||_F`` and the distance of each
 model's one-step predictions from numpy ``lstsq``'s in the same units.
 
@@ -29,7 +33,6 @@ import json
 import math
 import os
 import platform
-import resource
 import subprocess
 import sys
 import tempfile
@@ -45,6 +48,16 @@ STEPS_PER_FLIGHT = 3000  # the paper's 30 s at dt = 0.01 s
 DT = 0.01
 WARMUP = 2000
 THREADS = "2"
+REPEAT_BUDGET_S = 2.0
+
+
+def _status_mib(key: str) -> float:
+    """A memory line of /proc/self/status (``VmRSS``, ``VmHWM``), MiB."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(key + ":"):
+                return int(line.split()[1]) / 1024.0
+    raise RuntimeError(f"{key} not in /proc/self/status")
 
 
 def make_data(n_max: int, out_dir: Path, seed: int = 0) -> None:
@@ -117,14 +130,17 @@ def worker(case: str, n: int, data_dir: Path, rank: int, repeats: int) -> dict[s
     u = np.load(data_dir / "u.npy")[:n]
     solve = _solver(case, rank)
     solve(z[:WARMUP], zn[:WARMUP], u[:WARMUP])
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    best = math.inf
-    for _ in range(repeats):
+    before = _status_mib("VmRSS")
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")  # resets VmHWM to the current resident set
+    best, spent, runs = math.inf, 0.0, 0
+    while runs < repeats and spent < REPEAT_BUDGET_S:
         start = time.perf_counter()
         k, extras = solve(z, zn, u)
-        best = min(best, time.perf_counter() - start)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return {"time_s": best, "peak_rss_delta_mib": (peak - before) / 1024.0, "K": k.tolist(), **extras}
+        elapsed = time.perf_counter() - start
+        best, spent, runs = min(best, elapsed), spent + elapsed, runs + 1
+    peak = _status_mib("VmHWM")
+    return {"time_s": best, "runs": runs, "peak_rss_delta_mib": peak - before, "K": k.tolist(), **extras}
 
 
 def _run_case(case: str, n: int, data_dir: Path, rank: int, repeats: int, timeout: float) -> dict[str, Any]:
@@ -191,11 +207,11 @@ def main() -> None:
         for n in sizes:
             z, zn, u = z_all[:n], zn_all[:n], u_all[:n]
             spread = float(np.linalg.norm(zn - zn.mean(axis=0)))
-            repeats = 5 if n <= 10_000 else 3 if n <= 100_000 else 1
+            repeats = 20 if n <= 10_000 else 5 if n <= 100_000 else 3
             rank, ref_time, k_lstsq = 0, None, None
             for case in cases:
                 out = _run_case(case, n, data_dir, rank, repeats, args.timeout)
-                row: dict[str, Any] = {"n": n, "case": case, "repeats": repeats}
+                row: dict[str, Any] = {"n": n, "case": case}
                 if "error" in out:
                     row["error"] = out["error"]
                     rows.append(row)
@@ -217,8 +233,8 @@ def main() -> None:
                       f"{row['spectral_radius']:>9.5f}")
     result = {
         "benchmark": "identify",
-        "measurement": ("fresh subprocess per (size, case); time = best of `repeats` after a "
-                        f"{WARMUP}-snapshot warm-up; memory = ru_maxrss growth over the fit"),
+        "measurement": ("fresh subprocess per (size, case); time = best of `runs` after a "
+                        f"{WARMUP}-snapshot warm-up; memory = VmHWM during the fits - VmRSS before"),
         "data": "GeometricPD helix flights + 0.02 N dither, paper lifting (p = 35), m = 4",
         "accuracy": ("rel_residual = ||z_next - z A^T - u B^T||_F / ||z_next - mean||_F; "
                      "prediction_diff_vs_lstsq = ||pred - pred_lstsq||_F / ||z_next - mean||_F"),

@@ -1,7 +1,7 @@
 """Closed-loop simulation throughput: vehicle-steps per second, GeometricPD controller included.
 
 Run ``python -m bench.bench_simulate [--out PATH] [--repeats N]``. Each batch size flies helix
-references for a number of steps that keeps every measurement near a second; the best of
+references (3000 steps for K <= 100, fewer for larger batches, at least 50); the best of
 ``--repeats`` runs is reported (the least disturbed by other processes).
 """
 
@@ -48,7 +48,7 @@ def main() -> None:
     rows = []
     print(f"{'K':>7} {'steps':>6} {'vehicle-steps/s':>16} {'steps/s':>10} {'target':>10}")
     for k in BATCH_SIZES:
-        n_steps = max(20, min(3000, 3_000_000 // (k * 100)))
+        n_steps = max(50, min(3000, 300_000 // k))
         rate = measure(k, n_steps, args.repeats)
         target = TARGETS.get(k)
         rows.append({"n_vehicles": k, "n_steps": n_steps, "vehicle_steps_per_s": rate,

@@ -13,7 +13,7 @@ defaults:
   - override hydra/hydra_logging: disabled
   - _self_
 
-artifacts_dir: artifacts
+artifacts_dir: artifacts/${experiment}   # every input and output lives under it
 seed: 0
 force: false      # rerun a stage even when its manifest says it is up to date
 progress: true    # progress bars (only ever shown on a terminal)

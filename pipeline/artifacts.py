@@ -13,6 +13,7 @@ naming the file; one written under an unknown schema version raises its subclass
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import json
 import os
@@ -21,7 +22,6 @@ import struct
 import zipfile
 import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
@@ -54,7 +54,8 @@ _TEMP_NAME = re.compile(r"\A\..+\.tmp-(\d+)\Z")
 
 
 def temp_path(path: PathLike) -> Path:
-    """The temporary file :func:`atomic_write` uses for ``path``: ``.{name}.tmp-{pid}`` beside it."""
+    """The temporary file :func:`atomic_write` uses for ``path``: ``.{name}.tmp-{pid}`` beside
+    it."""
     path = Path(path)
     return path.with_name(f".{path.name}.tmp-{os.getpid()}")
 
@@ -113,8 +114,8 @@ def _fsync_folder(folder: Path) -> None:
 
 def _pid_alive(pid: int) -> bool:
     if pid == os.getpid():
-        # This process has no write in flight while it cleans up, so its own temps are stale
-        # (left by an earlier process that had the same pid).
+        # A stage cleans up before it writes, so a temp with its own pid was left by an earlier
+        # process that happened to get the same pid.
         return False
     try:
         os.kill(pid, 0)
@@ -128,8 +129,9 @@ def _pid_alive(pid: int) -> bool:
 def cleanup_stale_temps(folder: PathLike) -> list[Path]:
     """Remove temporary files (``.*.tmp-{pid}``) left in ``folder`` by killed writers.
 
-    Files whose writer process is still running are kept, so concurrent writers in the same
-    folder are safe. Sub-folders are not searched.
+    Files whose writer process is still running are kept, so writers in other processes may
+    share the folder; call it before this process starts writing there. Sub-folders are not
+    searched.
 
     Returns
     -------
@@ -189,7 +191,9 @@ def _storable(key: str, value: NDArray[Any] | str) -> NDArray[Any]:
     return array if array.flags.c_contiguous else array.copy(order="C")
 
 
-def save_npz(path: PathLike, arrays: Mapping[str, NDArray[Any] | str], provenance: Mapping[str, Any]) -> None:
+def save_npz(
+    path: PathLike, arrays: Mapping[str, NDArray[Any] | str], provenance: Mapping[str, Any]
+) -> None:
     """Write ``arrays`` and ``provenance`` to an ``.npz`` file, atomically and byte-reproducibly.
 
     Parameters
@@ -214,7 +218,10 @@ def save_npz(path: PathLike, arrays: Mapping[str, NDArray[Any] | str], provenanc
             raise ValueError(f"invalid npz member name {key!r}")
         members[key] = _storable(key, value)
     members[PROVENANCE_KEY] = np.array(canonical_json(check_provenance(dict(provenance), path)))
-    with atomic_write(path) as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
+    with (
+        atomic_write(path) as fh,
+        zipfile.ZipFile(fh, "w", zipfile.ZIP_STORED, allowZip64=True) as zf,
+    ):
         for key in sorted(members):
             info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_DATE)
             info.compress_type = zipfile.ZIP_STORED
@@ -225,7 +232,8 @@ def save_npz(path: PathLike, arrays: Mapping[str, NDArray[Any] | str], provenanc
 
 
 def _read_npz_members(path: Path, producer: str | None, only: str | None = None) -> dict[str, Any]:
-    """Members of an npz file (0-d unicode arrays as ``str``), CRC-checked; just ``only`` if given."""
+    """Members of an npz file (0-d unicode arrays as ``str``), CRC-checked; only ``only`` if
+    given."""
     if path.is_dir():
         raise ArtifactError(path, "is a folder, not an npz file")
     try:
@@ -253,10 +261,24 @@ def _read_npz_members(path: Path, producer: str | None, only: str | None = None)
                     array = np.lib.format.read_array(fh, allow_pickle=False)
                     # Reading to the end makes zipfile check the member's CRC.
                     if fh.read(1):
-                        raise ArtifactError(path, f"corrupt npz: {where}trailing bytes after the array")
-                members[key] = array.item() if array.ndim == 0 and array.dtype.kind == "U" else array
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, EOFError, OSError, zlib.error,
-            NotImplementedError, RuntimeError, MemoryError, struct.error) as exc:
+                        raise ArtifactError(
+                            path, f"corrupt npz: {where}trailing bytes after the array"
+                        )
+                members[key] = (
+                    array.item() if array.ndim == 0 and array.dtype.kind == "U" else array
+                )
+    except (
+        zipfile.BadZipFile,
+        zipfile.LargeZipFile,
+        ValueError,
+        EOFError,
+        OSError,
+        zlib.error,
+        NotImplementedError,
+        RuntimeError,
+        MemoryError,
+        struct.error,
+    ) as exc:
         raise ArtifactError(path, f"corrupt npz: {where}{_one_line(exc)}") from None
     return members
 
@@ -279,7 +301,9 @@ def _format_shape(shape: Sequence[Dim]) -> str:
     return "(" + ", ".join(parts) + ("," if len(parts) == 1 else "") + ")"
 
 
-def check_schema(path: PathLike, arrays: Mapping[str, Any], schema: Mapping[str, Sequence[Dim]]) -> None:
+def check_schema(
+    path: PathLike, arrays: Mapping[str, Any], schema: Mapping[str, Sequence[Dim]]
+) -> None:
     """Check that ``arrays`` has every key of ``schema`` with a matching shape.
 
     Parameters
@@ -300,12 +324,14 @@ def check_schema(path: PathLike, arrays: Mapping[str, Any], schema: Mapping[str,
     bound: dict[str, tuple[int, str]] = {}
     for key, expected in schema.items():
         if key not in arrays:
-            raise ArtifactError(path, f"missing key {key!r} (has: {', '.join(sorted(arrays)) or 'nothing'})")
+            raise ArtifactError(
+                path, f"missing key {key!r} (has: {', '.join(sorted(arrays)) or 'nothing'})"
+            )
         shape = np.shape(arrays[key])
         wrong = f"key {key!r} has shape {_format_shape(shape)}, expected {_format_shape(expected)}"
         if len(shape) != len(expected):
             raise ArtifactError(path, wrong)
-        for size, want in zip(shape, expected):
+        for size, want in zip(shape, expected, strict=True):
             if isinstance(want, str):
                 size0, key0 = bound.setdefault(want, (size, key))
                 if size0 != size:
@@ -329,7 +355,8 @@ def load_npz(
     schema
         Optional key -> expected shape, see :func:`check_schema`.
     producer
-        Stage that writes the file; a missing file then says ``run `python -m stages.<producer>` first``.
+        Stage that writes the file; a missing file then says
+        ``run `python -m stages.<producer>` first``.
 
     Returns
     -------
@@ -371,17 +398,17 @@ _DATA_END_SIZE = 1 + 8 + 4  # opcode, length, data_section_crc
 _MAGIC = b"\x89MCAP0\r\n"
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class McapChannel:
     """A channel to write: topic, JSON schema (name + schema object) and channel metadata."""
 
     topic: str
     schema_name: str
     schema: Mapping[str, Any]
-    metadata: Mapping[str, str] = field(default_factory=dict)
+    metadata: Mapping[str, str] = dataclasses.field(default_factory=dict)
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class McapAttachment:
     """A file embedded in an MCAP (e.g. a config YAML); ``log_time_ns`` is simulation time."""
 
@@ -391,7 +418,7 @@ class McapAttachment:
     log_time_ns: int = 0
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class McapChannelInfo:
     """A channel as read back, with its message count and log-time range (ns, ``None`` if empty)."""
 
@@ -406,7 +433,7 @@ class McapChannelInfo:
     end_ns: int | None
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class McapContent:
     """Everything in an MCAP file.
 
@@ -578,7 +605,8 @@ def frame_transform_message(
 def pose_in_frame_message(
     t_ns: int, position: ArrayLike, quaternion: ArrayLike, frame_id: str = "world"
 ) -> dict[str, Any]:
-    """A ``foxglove.PoseInFrame``: position (3,) m and scalar-first quaternion (4,) in ``frame_id``."""
+    """A ``foxglove.PoseInFrame``: position (3,) m and scalar-first (w, x, y, z) quaternion (4,)
+    in ``frame_id``."""
     return {
         "timestamp": foxglove_time(t_ns),
         "frame_id": frame_id,
@@ -657,7 +685,9 @@ def write_mcap(
         try:
             data = canonical_json(message).encode()
         except ValueError:
-            raise DataError(f"{path}: message on {topic!r} at {t} ns has a non-finite value") from None
+            raise DataError(
+                f"{path}: message on {topic!r} at {t} ns has a non-finite value"
+            ) from None
         encoded.append((t, order[topic], data))
     encoded.sort(key=lambda item: (item[0], item[1]))
 
@@ -685,16 +715,22 @@ def write_mcap(
         for channel in channels:
             schema = (channel.schema_name, canonical_json(channel.schema).encode())
             if schema not in schema_ids:
-                schema_ids[schema] = writer.register_schema(schema[0], JSON_SCHEMA_ENCODING, schema[1])
+                schema_ids[schema] = writer.register_schema(
+                    schema[0], JSON_SCHEMA_ENCODING, schema[1]
+                )
             channel_ids.append(
                 writer.register_channel(
-                    channel.topic, JSON_MESSAGE_ENCODING, schema_ids[schema],
+                    channel.topic,
+                    JSON_MESSAGE_ENCODING,
+                    schema_ids[schema],
                     _str_map(f"channel {channel.topic!r} metadata", channel.metadata),
                 )
             )
         sequence = [0] * len(channel_ids)
         for t, index, data in encoded:
-            writer.add_message(channel_ids[index], log_time=t, data=data, publish_time=t, sequence=sequence[index])
+            writer.add_message(
+                channel_ids[index], log_time=t, data=data, publish_time=t, sequence=sequence[index]
+            )
             sequence[index] += 1
         writer.finish()
 
@@ -705,38 +741,59 @@ class _Corrupt(Exception):
 
 # Whatever the mcap library or the decompressors raise on damaged bytes.
 _MCAP_FAILURES = (
-    McapError, _Corrupt, struct.error, ValueError, EOFError, zstandard.ZstdError, KeyError,
-    IndexError, OverflowError, MemoryError, RuntimeError,
+    McapError,
+    _Corrupt,
+    struct.error,
+    ValueError,
+    EOFError,
+    zstandard.ZstdError,
+    KeyError,
+    IndexError,
+    OverflowError,
+    MemoryError,
+    RuntimeError,
 )
 
 
 def _describe_mcap_failure(exc: BaseException) -> str:
     if isinstance(exc, McapError) and not str(exc):
-        return "truncated (unexpected end of file)" if isinstance(exc, EndOfFile) else type(exc).__name__
+        return (
+            "truncated (unexpected end of file)"
+            if isinstance(exc, EndOfFile)
+            else type(exc).__name__
+        )
     return _one_line(exc)
 
 
-def _check_footer(data: bytes, footer: Footer | None, data_end: DataEnd | None) -> None:
+def _check_tail(data: bytes, footer: Footer | None, data_end: DataEnd | None) -> None:
     """The footer must end the file, the summary section must match its CRC, and the data-end
     record must sit intact right before the summary (no CRC covers the data-end record itself)."""
     if footer is None or len(data) < _FOOTER_SIZE + len(_MAGIC):
         raise _Corrupt("no footer")
     at = len(data) - len(_MAGIC) - _FOOTER_SIZE
-    opcode, length, summary_start, offset_start, crc = struct.unpack("<BQQQI", data[at:-len(_MAGIC)])
+    opcode, length, summary_start, offset_start, crc = struct.unpack(
+        "<BQQQI", data[at : -len(_MAGIC)]
+    )
     if (opcode, length, summary_start, offset_start, crc) != (
-        Opcode.FOOTER, _FOOTER_SIZE - 9, footer.summary_start, footer.summary_offset_start, footer.summary_crc
+        Opcode.FOOTER,
+        _FOOTER_SIZE - 9,
+        footer.summary_start,
+        footer.summary_offset_start,
+        footer.summary_crc,
     ):
         raise _Corrupt("bytes after the footer")
     start = summary_start or at
     if not _DATA_END_SIZE <= start <= at:
         raise _Corrupt(f"summary offset {summary_start} out of range")
     if data_end is None or struct.unpack_from("<BQI", data, start - _DATA_END_SIZE) != (
-        Opcode.DATA_END, _DATA_END_SIZE - 9, data_end.data_section_crc
+        Opcode.DATA_END,
+        _DATA_END_SIZE - 9,
+        data_end.data_section_crc,
     ):
         # Without an intact data-end record the data-section CRC was not (or wrongly) checked.
         raise _Corrupt("damaged or missing data end record")
     if crc != 0:
-        actual = zlib.crc32(data[start:at + _FOOTER_SIZE - 4])
+        actual = zlib.crc32(data[start : at + _FOOTER_SIZE - 4])
         if actual != crc:
             raise _Corrupt(f"summary CRC mismatch: expected {crc}, calculated {actual}")
 
@@ -747,8 +804,8 @@ def _remember(table: dict[int, Any], record: Schema | Channel, what: str) -> Non
         raise _Corrupt(f"conflicting {what} records for id {record.id}")
 
 
-def _parse_mcap(data: bytes, decode: bool) -> tuple[tuple[McapChannelInfo, ...], dict[str, list[tuple[int, Any]]],
-                                                   dict[str, dict[str, str]], tuple[McapAttachment, ...]]:
+def _parse_mcap(data: bytes, decode: bool) -> McapContent:
+    """Every record of an MCAP file, all CRCs checked; ``provenance`` is left ``None``."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     per_channel: dict[int, list[tuple[int, Any]]] = {}
@@ -776,14 +833,16 @@ def _parse_mcap(data: bytes, decode: bool) -> tuple[tuple[McapChannelInfo, ...],
                 raise _Corrupt(f"duplicate metadata record {record.name!r}")
             metadata[record.name] = dict(record.metadata)
         elif isinstance(record, Attachment):
-            attachments.append(McapAttachment(record.name, record.media_type, bytes(record.data), record.log_time))
+            attachments.append(
+                McapAttachment(record.name, record.media_type, bytes(record.data), record.log_time)
+            )
         elif isinstance(record, Statistics):
             statistics = record
         elif isinstance(record, DataEnd):
             data_end = record
         elif isinstance(record, Footer):
             footer = record
-    _check_footer(data, footer, data_end)
+    _check_tail(data, footer, data_end)
     counts = {cid: len(msgs) for cid, msgs in per_channel.items()}
     if statistics is not None and (
         statistics.message_count != sum(counts.values())
@@ -797,7 +856,9 @@ def _parse_mcap(data: bytes, decode: bool) -> tuple[tuple[McapChannelInfo, ...],
         channel = channels[cid]
         schema = schemas.get(channel.schema_id)
         if channel.schema_id and schema is None:
-            raise _Corrupt(f"channel {channel.topic!r} refers to missing schema id {channel.schema_id}")
+            raise _Corrupt(
+                f"channel {channel.topic!r} refers to missing schema id {channel.schema_id}"
+            )
         msgs = sorted(per_channel.get(cid, []), key=lambda m: m[0])
         messages.setdefault(channel.topic, []).extend(msgs)
         infos.append(
@@ -813,20 +874,28 @@ def _parse_mcap(data: bytes, decode: bool) -> tuple[tuple[McapChannelInfo, ...],
                 end_ns=msgs[-1][0] if msgs else None,
             )
         )
-    return tuple(infos), messages, metadata, tuple(attachments)
+    return McapContent(tuple(infos), messages, metadata, tuple(attachments), provenance=None)
 
 
 def _mcap_provenance(path: Path, metadata: Mapping[str, Mapping[str, str]]) -> dict[str, Any]:
     record = metadata.get(PROVENANCE_RECORD)
     if record is None:
-        raise UnknownSchemaVersion(path, f"unknown schema version: no {PROVENANCE_RECORD!r} metadata record")
+        raise UnknownSchemaVersion(
+            path, f"unknown schema version: no {PROVENANCE_RECORD!r} metadata record"
+        )
     if "json" not in record:
-        raise ArtifactError(path, f"corrupt MCAP: {PROVENANCE_RECORD!r} metadata record has no 'json' key")
+        raise ArtifactError(
+            path, f"corrupt MCAP: {PROVENANCE_RECORD!r} metadata record has no 'json' key"
+        )
     return parse_provenance(record["json"], path)
 
 
 def read_mcap(
-    path: PathLike, *, decode: bool = True, require_provenance: bool = True, producer: str | None = None
+    path: PathLike,
+    *,
+    decode: bool = True,
+    require_provenance: bool = True,
+    producer: str | None = None,
 ) -> McapContent:
     """Read and fully validate an MCAP file.
 
@@ -855,13 +924,12 @@ def read_mcap(
     path = Path(path)
     data = _read_bytes(path, producer)
     try:
-        channels, messages, metadata, attachments = _parse_mcap(data, decode)
+        content = _parse_mcap(data, decode)
     except _MCAP_FAILURES as exc:
         raise ArtifactError(path, f"corrupt MCAP: {_describe_mcap_failure(exc)}") from None
-    provenance = None
-    if require_provenance or PROVENANCE_RECORD in metadata:
-        provenance = _mcap_provenance(path, metadata)
-    return McapContent(channels, messages, metadata, attachments, provenance)
+    if require_provenance or PROVENANCE_RECORD in content.metadata:
+        content = dataclasses.replace(content, provenance=_mcap_provenance(path, content.metadata))
+    return content
 
 
 def read_provenance(path: PathLike) -> dict[str, Any]:
@@ -883,7 +951,7 @@ def read_provenance(path: PathLike) -> dict[str, Any]:
         raise ArtifactError(path, "not an artifact (expected .npz or .mcap)")
     try:
         with open(path, "rb") as fh:
-            # The seeking reader finds metadata through the summary index without decompressing chunks.
+            # The seeking reader finds metadata via the summary index, decompressing no chunk.
             metadata = {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
     except FileNotFoundError:
         raise _missing(path, None) from None

@@ -12,7 +12,9 @@ with the unit circle. This module does that with explicit matrices, python-contr
 * :func:`physical_state_map`, :func:`lifted_state_weight` -- carry the physical weight onto
   the lifted state through the coordinates that hold the state;
 * :func:`design_lqr` -- all of the above in order, stopping with a :class:`ModelError` that
-  names the offending modes when the model is not stabilisable or not detectable.
+  names the offending modes when the model is not stabilisable or not detectable; on request
+  (``uncontrollable="exclude"``) it instead splits the uncontrollable marginal modes off with an
+  ordered real Schur form and designs on the stabilisable remainder.
 
 Units follow :mod:`pipeline.state`: positions m, velocities m/s, attitude rad (small angle),
 body rates rad/s, thrusts N. One step of the model is one sample period of the data.
@@ -27,6 +29,7 @@ from typing import Any
 import control
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import schur
 
 from pipeline.errors import ConfigError, ModelError
 from pipeline.rotation import quat_conjugate, quat_multiply
@@ -40,6 +43,10 @@ PHYSICAL_DIM = 12
 #: ``|lambda| >= 1 - UNIT_CIRCLE_SLACK`` counts as marginal or unstable: an eigenvalue that is 1
 #: in exact arithmetic (an integrator, the constant) comes out of ``eig`` as 1 - 1e-15 or so.
 UNIT_CIRCLE_SLACK = 1e-9
+
+#: Values of ``design_lqr(..., uncontrollable=...)``: what to do with marginal/unstable modes
+#: that fail the PBH controllability test.
+UNCONTROLLABLE_POLICIES = ("error", "exclude")
 
 _SYMMETRY_RTOL = 1e-10
 # Eigenvalues of a PSD matrix assembled in floating point (G^T Q G) scatter around zero by
@@ -634,30 +641,41 @@ def lifted_state_weight(Q_phys: ArrayLike, jacobian: ArrayLike) -> Array:
 class DesignResult:
     """Koopman-LQR design: ``u = u_ref - K T (z - z_ref)``.
 
+    ``q`` is the deviation model's dimension (``p - 1`` with a constant observable, else
+    ``p``); ``n = q - s`` is the design dimension, where ``s`` modes were excluded
+    (``s = 0`` unless ``design_lqr(..., uncontrollable="exclude")`` found uncontrollable ones).
+
     Attributes
     ----------
-    K : (m, q) array
-        Gain in design coordinates (``q = p - 1`` with a constant observable, else ``p``).
-    P : (q, q) array
+    K : (m, n) array
+        Gain in design coordinates.
+    P : (n, n) array
         DARE solution.
-    A_design, B_design : (q, q), (q, m) arrays
-        Deviation model (:func:`deviation_model`).
-    Q, R : (q, q), (m, m) arrays
+    A_design, B_design : (n, n), (n, m) arrays
+        Design model: the deviation model (:func:`deviation_model`), or with exclusion its
+        stabilisable part ``(T22, Z2^T B_d)`` in Schur coordinates.
+    Q, R : (n, n), (m, m) arrays
         Weights in design coordinates.
-    T : (q, p) array
-        ``e_design = T (z - z_ref)``.
+    T : (n, p) array
+        ``e_design = T (z - z_ref)``; with exclusion ``Z2^T`` times the deviation selection.
     eig_open : (p,) complex array
         Eigenvalues of the identified ``A``.
     eig_closed : (q,) complex array
-        Eigenvalues of ``A_design - B_design K``.
+        Eigenvalues of the deviation closed loop ``A_d - B_d K T T_d^T``: those of
+        ``A_design - B_design K`` followed by the excluded modes, which the gain cannot move.
     spectral_radius_open, spectral_radius_closed : float
+        ``max |eig_open|``, ``max |eig_closed|`` (>= 1 when marginal modes were excluded).
     dare_residual : float
     report : dict
-        JSON-ready: :func:`controllability_report` of ``(A_design, B_design, C T^T)``;
-        ``marginal_modes_through_weight`` (PBH margins with ``Q_phys^(1/2) G T^T`` in place of
-        ``C``, what the DARE needs); ``constant_column`` and ``constant_row_residual``
-        (``max |[A, B][c] - [e_c, 0]|``, how far the identified constant row is from
-        ``z_c+ = z_c``); ``lifted_dim``, ``design_dim``, the spectral radii, the DARE residual.
+        JSON-ready: :func:`controllability_report` of the deviation model
+        ``(A_d, B_d, C T_d^T)``; ``marginal_modes_through_weight`` (its PBH margins with
+        ``Q_phys^(1/2) G T_d^T`` in place of ``C``, what the DARE needs) and
+        ``design_marginal_modes_through_weight`` (the same for the design model);
+        ``uncontrollable`` (the policy) and ``excluded_modes`` (PBH margins and description of
+        each excluded mode, conjugates separately); ``constant_column`` and
+        ``constant_row_residual`` (``max |[A, B][c] - [e_c, 0]|``, how far the identified
+        constant row is from ``z_c+ = z_c``); ``lifted_dim``, ``deviation_dim``, ``design_dim``,
+        the spectral radii, the DARE residual.
     """
 
     K: Array
@@ -680,6 +698,36 @@ class DesignResult:
         return self.K @ self.T
 
 
+def _schur_split(A: Array, modes: Sequence[ModeMargin]) -> tuple[Array, Array, NDArray[np.bool_]]:
+    """Ordered real Schur form ``A = Z S Z^T`` (q, q) with the unstabilisable modes leading.
+
+    ``modes`` is ``pbh_report(A, ..., unstable_only=False)``, one entry per eigenvalue. The
+    marginal modes that fail the controllability test, closed under conjugation (a real Schur
+    form keeps a conjugate pair in one 2x2 block), are sorted to the top left: every
+    eigenvalue LAPACK offers is classified by its nearest eigenvalue in ``modes``, because the
+    two eigenvalue computations agree only to rounding. Returns ``S``, ``Z`` and the mask of
+    the excluded entries of ``modes``; the first ``mask.sum()`` columns of ``Z`` span their
+    invariant subspace.
+    """
+    eigs = np.array([md.eigenvalue for md in modes], dtype=np.complex128)
+    drop = np.array([md.marginal and not md.controllable for md in modes], dtype=bool)
+    for i in np.flatnonzero(drop & (eigs.imag != 0.0)):
+        drop[np.argmin(np.abs(eigs - np.conj(eigs[i])))] = True
+
+    def leading(re: float, im: float) -> bool:
+        return bool(drop[np.argmin(np.abs(eigs - complex(re, im)))])
+
+    try:
+        S, Z, sdim = schur(A, output="real", sort=leading)
+    except np.linalg.LinAlgError as exc:
+        raise ModelError(f"cannot separate the uncontrollable modes by an ordered Schur form "
+                         f"({exc})") from exc
+    if sdim != int(drop.sum()):
+        raise ModelError(f"cannot separate the uncontrollable modes: the ordered Schur form put "
+                         f"{sdim} eigenvalues first, expected the {int(drop.sum())} excluded")
+    return S, Z, drop
+
+
 def design_lqr(
     A: ArrayLike,
     B: ArrayLike,
@@ -691,14 +739,27 @@ def design_lqr(
     *,
     q_ref: ArrayLike | None = None,
     names: Sequence[str] | None = None,
+    uncontrollable: str = "error",
 ) -> DesignResult:
     """LQR for the lifted model with the physical weight carried onto the lifted state.
 
-    Steps: validate; :func:`deviation_model`; ``Q = T G^T Q_phys G T^T`` with ``G`` from
-    :func:`physical_state_map`; PBH test of ``(A_design, B_design)`` (stabilisable?) and of
-    ``(A_design, Q_phys^(1/2) G T^T)`` (detectable through the weight? this implies
-    detectability of ``(A_design, C T^T)``, since ``G``'s rows lie in ``C``'s row space); then
-    :func:`dlqr`.
+    Steps: validate; :func:`deviation_model` ``(A_d, B_d, T_d)``;
+    ``Q_d = T_d G^T Q_phys G T_d^T`` with ``G`` from :func:`physical_state_map`; PBH test of
+    ``(A_d, B_d)`` (stabilisable?) and of ``(A_d, Q_phys^(1/2) G T_d^T)`` (detectable through
+    the weight? this implies detectability of ``(A_d, C T_d^T)``, since ``G``'s rows lie in
+    ``C``'s row space); then :func:`dlqr`.
+
+    Exclusion (``uncontrollable="exclude"``). Let ``s`` marginal/unstable modes fail the
+    controllability test (same test and ``tol``). The ordered real Schur form
+    ``A_d = [Z1 Z2] [[T11, T12], [0, T22]] [Z1 Z2]^T`` with exactly those eigenvalues in
+    ``T11`` (s, s) gives, in ``xi = Z^T e``, ``xi2+ = T22 xi2 + Z2^T B_d du``, independent of
+    ``xi1``: ``span(Z1)`` is invariant and holds all the uncontrollability, so nothing is lost
+    by designing on ``(T22, Z2^T B_d, Z2^T Q_d Z2, R)`` and applying ``du = -K Z2^T e``. The
+    closed loop ``A_d - B_d K Z2^T`` is block upper triangular in ``xi``: its spectrum is
+    ``eig(T22 - Z2^T B_d K)`` and the excluded ``eig(T11)``, which no gain can move. The cost
+    the gain minimises ignores the weight on ``xi1`` (constant under the law, since ``xi1``
+    evolves on its own). Detectability is tested on the design model; with no failing mode
+    the result equals that of ``"error"``.
 
     Parameters
     ----------
@@ -720,6 +781,9 @@ def design_lqr(
         Reference attitude for the attitude weight (default identity: hover, yaw 0).
     names : sequence of p str, optional
         Lifted coordinate names, for the report and error messages.
+    uncontrollable : {"error", "exclude"}
+        Marginal/unstable modes that fail the controllability test: ``"error"`` raises,
+        ``"exclude"`` designs on the stabilisable part (see above).
 
     Returns
     -------
@@ -728,11 +792,16 @@ def design_lqr(
     Raises
     ------
     ConfigError
-        ``Q`` / ``R`` not symmetric PSD / PD, ``tol`` not > 0.
+        ``Q`` / ``R`` not symmetric PSD / PD, ``tol`` not > 0, ``uncontrollable`` unknown.
     ModelError
-        "model is not stabilisable: modes lambda=... (|lambda|=..., PBH margin ...)" or
-        "model is not detectable through the state weight Q: modes ...", or the DARE fails.
+        "model is not stabilisable: modes lambda=... (|lambda|=..., PBH margin ...)" (policy
+        ``"error"``); "model is not detectable through the state weight Q: modes ..." (with
+        exclusion: "stabilisable part of the model is not detectable ..."); the excluded
+        modes cannot be split off; or the DARE fails.
     """
+    if uncontrollable not in UNCONTROLLABLE_POLICIES:
+        raise ConfigError("uncontrollable", f"unknown value {uncontrollable!r}; valid: "
+                          + ", ".join(UNCONTROLLABLE_POLICIES))
     tol = _check_tol(tol)
     A = _matrix("A", A)
     B = _matrix("B", B)
@@ -750,25 +819,60 @@ def design_lqr(
     A_d, B_d, T = deviation_model(A, B, constant_column)
     G = physical_state_map(C, q_ref) @ T.T
     Q_d = lifted_state_weight(Qp, G)
+    weight_factor = _psd_sqrt_factor(Qp) @ G
     design_names = None if names is None else [names[i] for i in np.flatnonzero(T.any(axis=0))]
 
-    weight_modes = pbh_report(A_d, B_d, _psd_sqrt_factor(Qp) @ G, tol=tol, unstable_only=True)
+    all_modes = pbh_report(A_d, B_d, weight_factor, tol=tol, unstable_only=False)
+    weight_modes = [md for md in all_modes if md.marginal]
     bad = [md for md in weight_modes if not md.controllable]
-    if bad:
+    if bad and uncontrollable == "error":
         raise ModelError("model is not stabilisable: modes "
                          + "; ".join(md.describe("controllability", design_names) for md in bad))
-    bad = [md for md in weight_modes if not md.observable]
-    if bad:
-        raise ModelError("model is not detectable through the state weight Q: modes "
-                         + "; ".join(md.describe("observability", design_names) for md in bad))
 
-    lqr = dlqr(A_d, B_d, Q_d, Rm)
+    if bad:
+        S, Z, drop = _schur_split(A_d, all_modes)
+        excluded = [md for md, d in zip(all_modes, drop) if d]
+        s = len(excluded)
+        Z2 = Z[:, s:]
+        A_r, B_r = S[s:, s:], Z2.T @ B_d
+        Q_r = Z2.T @ Q_d @ Z2
+        Q_r = 0.5 * (Q_r + Q_r.T)
+        T_r = Z2.T @ T
+        eig_excluded = np.linalg.eigvals(S[:s, :s]).astype(np.complex128)
+        # Schur coordinates mix the lifted ones, so the design model's modes go unnamed.
+        subject, r_names = "stabilisable part of the model", None
+        design_modes = pbh_report(A_r, B_r, weight_factor @ Z2, tol=tol, unstable_only=True)
+        left = [md for md in design_modes if not md.controllable]
+        if left:
+            raise ModelError("cannot separate the uncontrollable modes: the stabilisable part "
+                             "still has uncontrollable modes "
+                             + "; ".join(md.describe("controllability") for md in left))
+    else:
+        excluded = []
+        A_r, B_r, Q_r, T_r = A_d, B_d, Q_d, T
+        eig_excluded = np.zeros(0, dtype=np.complex128)
+        subject, r_names = "model", design_names
+        design_modes = weight_modes
+    bad = [md for md in design_modes if not md.observable]
+    if bad:
+        raise ModelError(f"{subject} is not detectable through the state weight Q: modes "
+                         + "; ".join(md.describe("observability", r_names) for md in bad))
+
+    lqr = dlqr(A_r, B_r, Q_r, Rm)
     eig_open = np.linalg.eigvals(A).astype(np.complex128)
+    eig_closed = np.concatenate([lqr.closed_loop_eigenvalues, eig_excluded])
     radius_open = float(np.max(np.abs(eig_open)))
-    radius_closed = float(np.max(np.abs(lqr.closed_loop_eigenvalues)))
+    radius_closed = float(np.max(np.abs(eig_closed)))
 
     report = controllability_report(A_d, B_d, C @ T.T, tol, names=design_names)
     report["marginal_modes_through_weight"] = [md.to_dict(design_names) for md in weight_modes]
+    report["design_marginal_modes_through_weight"] = [md.to_dict(r_names) for md in design_modes]
+    report["uncontrollable"] = uncontrollable
+    report["excluded_modes"] = [
+        {**md.to_dict(design_names),
+         "description": md.describe("controllability", design_names)}
+        for md in excluded
+    ]
     report["constant_column"] = None if constant_column is None else int(constant_column)
     if constant_column is not None:
         c = int(constant_column)
@@ -779,14 +883,15 @@ def design_lqr(
                                                     np.max(np.abs(B[c]))))
     report.update({
         "lifted_dim": p,
-        "design_dim": int(A_d.shape[0]),
+        "deviation_dim": int(A_d.shape[0]),
+        "design_dim": int(A_r.shape[0]),
         "spectral_radius_open": radius_open,
         "spectral_radius_closed": radius_closed,
         "dare_residual": lqr.dare_residual,
     })
     return DesignResult(
-        K=lqr.K, P=lqr.P, A_design=A_d, B_design=B_d, Q=Q_d, R=Rm, T=T,
-        eig_open=eig_open, eig_closed=lqr.closed_loop_eigenvalues,
+        K=lqr.K, P=lqr.P, A_design=A_r, B_design=B_r, Q=Q_r, R=Rm, T=T_r,
+        eig_open=eig_open, eig_closed=eig_closed,
         spectral_radius_open=radius_open, spectral_radius_closed=radius_closed,
         dare_residual=lqr.dare_residual, report=report,
     )

@@ -15,9 +15,10 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.dynamics import QuadrotorParams, cross, mixer_matrix, wrench_to_thrusts
+from pipeline.dynamics import QuadrotorParams, cross, mixer_matrix, vehicle_blocks, wrench_to_thrusts
 from pipeline.errors import ConfigError
-from pipeline.rotation import quat_to_euler, quat_to_rotmat
+from pipeline.rotation import quat_to_euler
+from pipeline.state import INPUT_DIM
 from pipeline.trajectories import ReferenceSample
 
 Array = NDArray[np.float64]
@@ -59,6 +60,12 @@ _ROT_COEF = np.array(
         [1.0, -1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # R22
     ]
 )
+
+
+# Flat (row-major) indices of (R21, R02, R10) and (R12, R20, R01): vee of the skew part of R is
+# half their difference.
+_SKEW_PLUS = np.array([7, 2, 3])
+_SKEW_MINUS = np.array([5, 6, 1])
 
 
 def _rotmat_t(q_t: Array) -> Array:
@@ -154,6 +161,15 @@ class GeometricPD:
 
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:
         """Motor thrusts (K, 4), N, clipped to the motor limits, for states ``x`` (K, 13)."""
+        blocks = vehicle_blocks(x.shape[0])
+        if len(blocks) == 1:
+            return self._command(x, ref)
+        u = np.empty((x.shape[0], INPUT_DIM), order="F")
+        for b in blocks:
+            u[b] = self._command(x[b], ReferenceSample(ref.x[b], ref.acc[b], ref.u[b]))
+        return u
+
+    def _command(self, x: Array, ref: ReferenceSample) -> Array:
         # Component-major (3, K) layout throughout: every operation runs over K contiguous
         # values (with the (13, K) layout of the simulator and of ReferenceSample).
         n = x.shape[0]
@@ -172,7 +188,8 @@ class GeometricPD:
         rot_c = np.stack([cross(b2c, b3c, axis=0), b2c, b3c], axis=1)
 
         rel = np.einsum("ijk,ilk->jlk", rot_c, rot)  # Rc^T R
-        e_r = 0.5 * np.stack([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
+        rel_flat = rel.reshape(9, -1)
+        e_r = 0.5 * (rel_flat[_SKEW_PLUS] - rel_flat[_SKEW_MINUS])
         omega, omega_r = xt[10:13], rt[10:13]
         torque_r = self._mixer[1:4] @ ref.u.T
         omega_dot_r = (torque_r - cross(omega_r, self._inertia * omega_r, axis=0)) / self._inertia
@@ -197,6 +214,10 @@ class CascadedPID:
     reference yaw, each clamped to ``max_tilt``) and, projected on the body z axis, the thrust.
     Inner loop, per Euler angle: ``tau = J (kp e_eta + ki int(e_eta) + kd (w_ref - w))`` with the
     yaw error wrapped to [-pi, pi) and the integral clamped to ``attitude_integral_limit``.
+
+    The default gains put the outer loop's poles near 2 rad/s (kp = kd = 4, slow integral) and
+    the inner loop's at 20 rad/s with damping 0.9, ten times faster, which flies the default
+    helices with millimetre errors after the transient.
 
     Parameters
     ----------
@@ -291,7 +312,9 @@ class CascadedPID:
         force = p.mass * acc
         force[:, 2] += p.mass * p.gravity
 
-        yaw_d = quat_to_euler(xr[:, 6:10])[:, 2]
+        n = x.shape[0]
+        euler = quat_to_euler(np.concatenate([x[:, 6:10], xr[:, 6:10]]))  # vehicle, then reference
+        yaw_d = euler[n:, 2]
         c, s = np.cos(yaw_d), np.sin(yaw_d)
         fx = c * force[:, 0] + s * force[:, 1]
         fy = -s * force[:, 0] + c * force[:, 1]
@@ -300,9 +323,8 @@ class CascadedPID:
         tilt = self.max_tilt
         euler_d = np.stack([np.clip(roll_d, -tilt, tilt), np.clip(pitch_d, -tilt, tilt), yaw_d], axis=1)
 
-        rot = quat_to_rotmat(x[:, 6:10])
-        thrust = np.einsum("ki,ki->k", force, rot[:, :, 2])
-        e_eta = _wrap_angle(euler_d - quat_to_euler(x[:, 6:10]))
+        thrust = np.einsum("ik,ik->k", force.T, _rotmat_t(x[:, 6:10].T)[:, 2])
+        e_eta = _wrap_angle(euler_d - euler[:n])
         lim = self.attitude_integral_limit
         self._int_eta = np.clip(self._int_eta + e_eta * self.dt, -lim, lim)
         ang_acc = (self.attitude_kp * e_eta + self.attitude_ki * self._int_eta
@@ -348,10 +370,10 @@ class Excitation:
 
     def sample(self, n_vehicles: int, n_steps: int, rng: np.random.Generator) -> Array:
         """Dither sequence (K, N, 4) in N, independent per vehicle and motor, zero mean."""
-        hold = int(self.hold_steps)
-        shape = (n_vehicles, -(-n_steps // hold), 4)
         if not self.enabled:
-            return np.zeros((n_vehicles, n_steps, 4))
+            return np.zeros((n_vehicles, n_steps, INPUT_DIM))
+        hold = int(self.hold_steps)
+        shape = (n_vehicles, -(-n_steps // hold), INPUT_DIM)
         if self.distribution == "uniform":
             draws = rng.uniform(-self.amplitude, self.amplitude, size=shape)
         else:

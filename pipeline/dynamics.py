@@ -26,6 +26,17 @@ from pipeline.state import INPUT_DIM, STATE_DIM
 
 Array = NDArray[np.float64]
 
+#: Vehicles per block in the batched kernels. Larger batches are processed block by block so
+#: the temporaries stay small (cache-resident, and without the page faults of fresh large
+#: allocations, which otherwise dominate); 1024 gave the best closed-loop throughput at
+#: K = 1000-10000 on the 2-core development machine (512: -20 %, unblocked: -70 % at K = 10000).
+VEHICLE_BLOCK = 1024
+
+
+def vehicle_blocks(n_vehicles: int) -> list[slice]:
+    """Consecutive slices of at most :data:`VEHICLE_BLOCK` vehicles covering ``range(n_vehicles)``."""
+    return [slice(b, min(b + VEHICLE_BLOCK, n_vehicles)) for b in range(0, n_vehicles, VEHICLE_BLOCK)]
+
 
 def _positive(key: str, value: float) -> None:
     if not (math.isfinite(value) and value > 0):
@@ -285,6 +296,13 @@ def rk4_step(x: ArrayLike, u: ArrayLike, params: QuadrotorParams, dt: float) -> 
     tab = _tables(params)
     xt = np.asarray(x, dtype=np.float64).reshape(-1, STATE_DIM).T
     s = tab.input_gain @ np.asarray(u, dtype=np.float64).reshape(-1, INPUT_DIM).T
+    new = np.empty(xt.shape)
+    for block in vehicle_blocks(xt.shape[1]):
+        new[:, block] = _rk4_t(xt[:, block], s[:, block], tab, dt)
+    return new.T
+
+
+def _rk4_t(xt: Array, s: Array, tab: _Tables, dt: float) -> Array:
     half = 0.5 * dt
     k1 = _derivative_t(xt, s, tab)
     k2 = _derivative_t(xt + half * k1, s, tab)
@@ -296,7 +314,7 @@ def rk4_step(x: ArrayLike, u: ArrayLike, params: QuadrotorParams, dt: float) -> 
     k2 += k4
     new = xt + (dt / 6.0) * k2
     new[6:10] /= np.sqrt(np.einsum("ik,ik->k", new[6:10], new[6:10]))
-    return new.T
+    return new
 
 
 _CYCLE_1 = np.array([1, 2, 0])

@@ -98,10 +98,14 @@ def _read_checked(path: Path, deep: bool) -> dict[str, Any]:
     raise ArtifactError(path, "not an artifact (expected .npz or .mcap)")
 
 
-def _check(path: Path, artifacts_dir: Path, deep: bool, hashes: _Hashes) -> VerifyResult:
+def _check(
+    path: Path, inputs_root: Path, shown_from: Path, deep: bool, hashes: _Hashes
+) -> VerifyResult:
+    """Check ``path``; its recorded inputs are relative to ``inputs_root``, and every path in
+    the result is given relative to ``shown_from``."""
     if not path.is_file():
         raise ArtifactError(path, "missing")
-    rel = _relative(path, artifacts_dir)
+    rel = _relative(path, shown_from)
     digest = hashes(path)
     try:
         provenance = _read_checked(path, deep)
@@ -110,26 +114,61 @@ def _check(path: Path, artifacts_dir: Path, deep: bool, hashes: _Hashes) -> Veri
     except ArtifactError as exc:
         return VerifyResult(rel, CORRUPT, _reason(exc), None, (), digest)
     stage, recorded = provenance["stage"], provenance["inputs"]
-    inputs = tuple(recorded)
-    missing = [name for name in inputs if not (artifacts_dir / name).is_file()]
+    files = {_relative(inputs_root / name, shown_from): inputs_root / name for name in recorded}
+    wanted = dict(zip(files, recorded.values(), strict=True))
+    inputs = tuple(files)
+    missing = [name for name, file in files.items() if not file.is_file()]
     if missing:
         more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
-        return VerifyResult(rel, MISSING_INPUT, f"input {missing[0]} is missing{more}", stage, inputs, digest)
-    changed = [name for name in inputs if hashes(artifacts_dir / name) != recorded[name]]
+        return VerifyResult(
+            rel, MISSING_INPUT, f"input {missing[0]} is missing{more}", stage, inputs, digest
+        )
+    changed = [name for name, file in files.items() if hashes(file) != wanted[name]]
     if changed:
         more = f" (and {len(changed) - 1} more)" if len(changed) > 1 else ""
-        return VerifyResult(rel, STALE, f"input {changed[0]} changed since this was written{more}", stage, inputs, digest)
+        return VerifyResult(
+            rel,
+            STALE,
+            f"input {changed[0]} changed since this was written{more}",
+            stage,
+            inputs,
+            digest,
+        )
     return VerifyResult(rel, OK, "", stage, inputs, digest)
+
+
+def inputs_root(path: str | Path, top: str | Path | None = None) -> Path:
+    """The artifacts_dir that ``path``'s recorded inputs are relative to.
+
+    That is the nearest folder above ``path`` (no higher than ``top``, if given) in which every
+    recorded input exists; failing that ``top``, or ``path``'s own folder. This lets a folder
+    holding several artifact trees (``artifacts/<experiment>/...``) be checked in one go.
+    """
+    path = Path(path)
+    fallback = Path(top) if top is not None else path.parent
+    try:
+        names = list(read_provenance(path)["inputs"])
+    except ArtifactError:
+        return fallback  # the check itself reports the damage; the root does not matter then
+    stop = fallback.resolve() if top is not None else None
+    for folder in path.resolve().parents:
+        if all((folder / name).is_file() for name in names):
+            return folder
+        if folder == stop:
+            break
+    return fallback
 
 
 def _reason(exc: ArtifactError) -> str:
     # The path is reported separately; keep just what is wrong.
     text = str(exc)
     prefix = f"{exc.path}: "
-    return text[len(prefix):] if text.startswith(prefix) else text
+    return text[len(prefix) :] if text.startswith(prefix) else text
 
 
-def verify_artifact(path: str | Path, artifacts_dir: str | Path, *, deep: bool = True) -> VerifyResult:
+def verify_artifact(
+    path: str | Path, artifacts_dir: str | Path, *, deep: bool = True
+) -> VerifyResult:
     """Check one artifact against the files its provenance names.
 
     Parameters
@@ -146,15 +185,18 @@ def verify_artifact(path: str | Path, artifacts_dir: str | Path, *, deep: bool =
     ArtifactError
         ``path`` does not exist.
     """
-    return _check(Path(path), Path(artifacts_dir), deep, _Hashes())
+    return _check(Path(path), Path(artifacts_dir), Path(artifacts_dir), deep, _Hashes())
 
 
 def find_artifacts(artifacts_dir: str | Path) -> list[Path]:
-    """Every ``.npz`` / ``.mcap`` file below ``artifacts_dir``, skipping hidden names (temp files)."""
+    """Every ``.npz`` / ``.mcap`` file below ``artifacts_dir``, sorted, skipping hidden names
+    (temporary files)."""
     root = Path(artifacts_dir)
     return sorted(
-        path for path in root.rglob("*")
-        if path.suffix in ARTIFACT_SUFFIXES and path.is_file()
+        path
+        for path in root.rglob("*")
+        if path.suffix in ARTIFACT_SUFFIXES
+        and path.is_file()
         and not any(part.startswith(".") for part in path.relative_to(root).parts)
     )
 
@@ -175,7 +217,10 @@ def verify_tree(artifacts_dir: str | Path, *, deep: bool = True) -> list[VerifyR
     """Check every artifact below ``artifacts_dir`` (see :func:`verify_artifact`).
 
     An artifact whose own inputs match is still ``stale`` when one of those inputs is an
-    artifact that is not ok: it was computed from something that must be rebuilt.
+    artifact that is not ok: it was computed from something that must be rebuilt. The folder
+    may also hold several artifact trees (one per experiment); each artifact's inputs are then
+    looked up in its own tree (see :func:`inputs_root`). All paths in the results are relative
+    to ``artifacts_dir``.
 
     Returns
     -------
@@ -193,7 +238,7 @@ def verify_tree(artifacts_dir: str | Path, *, deep: bool = True) -> list[VerifyR
     hashes = _Hashes()
     results = {}
     for path in find_artifacts(root):
-        result = _check(path, root, deep, hashes)
+        result = _check(path, inputs_root(path, root), root, deep, hashes)
         results[result.path] = result
     ordered = dag_order(results.values())
     for result in ordered:
@@ -202,17 +247,22 @@ def verify_tree(artifacts_dir: str | Path, *, deep: bool = True) -> list[VerifyR
             if bad:
                 upstream = results[bad[0]]
                 results[result.path] = VerifyResult(
-                    result.path, STALE, f"upstream {upstream.path} is {upstream.status}",
-                    result.stage, result.inputs, result.sha256,
+                    result.path,
+                    STALE,
+                    f"upstream {upstream.path} is {upstream.status}",
+                    result.stage,
+                    result.inputs,
+                    result.sha256,
                 )
     return [results[r.path] for r in ordered]
 
 
 def stage_statuses(results: Sequence[VerifyResult]) -> dict[str, str]:
-    """Stage -> worst status among its artifacts, in DAG order (``"?"`` for unreadable ones)."""
+    """Stage -> worst status among its artifacts, in DAG order; artifacts whose provenance could
+    not be read count under ``"(unknown)"``."""
     stages: dict[str, str] = {}
     for result in results:
-        stage = result.stage or "?"
+        stage = result.stage or "(unknown)"
         current = stages.get(stage, OK)
         stages[stage] = max(current, result.status, key=STATUSES.index)
     return stages
@@ -251,8 +301,12 @@ def describe_npz(path: Path) -> dict[str, Any]:
         else:
             listed[name] = {"shape": list(value.shape), "dtype": str(value.dtype)}
     return {
-        "kind": "npz", "path": str(path), "size": path.stat().st_size, "sha256": sha256_file(path),
-        "arrays": listed, "provenance": provenance,
+        "kind": "npz",
+        "path": str(path),
+        "size": path.stat().st_size,
+        "sha256": sha256_file(path),
+        "arrays": listed,
+        "provenance": provenance,
     }
 
 
@@ -261,21 +315,33 @@ def describe_mcap(path: Path) -> dict[str, Any]:
     content = read_mcap(path, decode=False, require_provenance=False)
     span = content.time_range
     return {
-        "kind": "mcap", "path": str(path), "size": path.stat().st_size, "sha256": sha256_file(path),
+        "kind": "mcap",
+        "path": str(path),
+        "size": path.stat().st_size,
+        "sha256": sha256_file(path),
         "message_count": content.message_count,
         "time_range_ns": list(span) if span else None,
         "channels": [
             {
-                "topic": ch.topic, "schema": ch.schema_name, "schema_encoding": ch.schema_encoding,
-                "message_encoding": ch.message_encoding, "message_count": ch.message_count,
-                "start_ns": ch.start_ns, "end_ns": ch.end_ns,
+                "topic": ch.topic,
+                "schema": ch.schema_name,
+                "schema_encoding": ch.schema_encoding,
+                "message_encoding": ch.message_encoding,
+                "message_count": ch.message_count,
+                "start_ns": ch.start_ns,
+                "end_ns": ch.end_ns,
             }
             for ch in content.channels
         ],
         "schemas": sorted({ch.schema_name for ch in content.channels if ch.schema_name}),
         "metadata": content.metadata,
         "attachments": [
-            {"name": a.name, "media_type": a.media_type, "size": len(a.data), "log_time_ns": a.log_time_ns}
+            {
+                "name": a.name,
+                "media_type": a.media_type,
+                "size": len(a.data),
+                "log_time_ns": a.log_time_ns,
+            }
             for a in content.attachments
         ],
         "provenance": content.provenance,
@@ -286,7 +352,9 @@ def describe_tree(artifacts_dir: Path, deep: bool) -> dict[str, Any]:
     """JSON-ready description of an artifact tree: the DAG with statuses."""
     results = verify_tree(artifacts_dir, deep=deep)
     return {
-        "kind": "tree", "path": str(artifacts_dir), "verified": deep,
+        "kind": "tree",
+        "path": str(artifacts_dir),
+        "verified": deep,
         "ok": all(r.ok for r in results),
         "stages": stage_statuses(results),
         "artifacts": [asdict(r) | {"inputs": list(r.inputs)} for r in results],
@@ -301,8 +369,10 @@ def _provenance_lines(provenance: dict[str, Any] | None) -> list[str]:
     state = "" if code.get("dirty") is None else (" (dirty)" if code["dirty"] else " (clean)")
     lines = [
         "provenance:",
-        f"  stage {provenance['stage']}, schema version {provenance['schema_version']}, seed {provenance['seed']}",
-        f"  code {commit[:12] + state if commit else 'outside git'}, source_hash {code['source_hash'][:16]}",
+        f"  stage {provenance['stage']}, schema version {provenance['schema_version']}, "
+        f"seed {provenance['seed']}",
+        f"  code {commit[:12] + state if commit else 'outside git'}, "
+        f"source_hash {code['source_hash'][:16]}",
         "  versions " + ", ".join(f"{k} {v}" for k, v in provenance["versions"].items()),
         f"  config {_short(json.dumps(provenance['config'], sort_keys=True))}",
     ]
@@ -333,7 +403,8 @@ def _format_mcap(info: dict[str, Any]) -> list[str]:
     width = max((len(ch["topic"]) for ch in info["channels"]), default=0)
     for ch in info["channels"]:
         lines.append(
-            f"  {ch['topic']:<{width}}  {ch['schema'] or '(no schema)'} [{ch['schema_encoding'] or '-'}/"
+            f"  {ch['topic']:<{width}}  {ch['schema'] or '(no schema)'} "
+            f"[{ch['schema_encoding'] or '-'}/"
             f"{ch['message_encoding']}]  {ch['message_count']} msgs  "
             f"{_seconds(ch['start_ns'])} .. {_seconds(ch['end_ns'])}"
         )
@@ -349,41 +420,43 @@ def _format_mcap(info: dict[str, Any]) -> list[str]:
 
 def _format_tree(info: dict[str, Any]) -> list[str]:
     artifacts = info["artifacts"]
-    check = "verified (full read)" if info["verified"] else "quick check (--verify reads every file)"
+    check = (
+        "verified (full read)" if info["verified"] else "quick check (--verify reads every file)"
+    )
     lines = [f"{info['path']}: {len(artifacts)} artifacts, {len(info['stages'])} stages, {check}"]
     present = {a["path"] for a in artifacts}
     width = max((len(a["path"]) for a in artifacts), default=0)
     for stage, status in info["stages"].items():
         lines.append(f"stage {stage}: {status}")
         for a in artifacts:
-            if (a["stage"] or "?") != stage:
+            if (a["stage"] or "(unknown)") != stage:
                 continue
             detail = f" ({a['detail']})" if a["detail"] else ""
             lines.append(f"  {a['path']:<{width}}  {a['status']}{detail}")
-            lines += [f"      <- {i}{'' if i in present else ' (not an artifact here)'}" for i in a["inputs"]]
+            lines += [
+                f"      <- {i}{'' if i in present else ' (not an artifact here)'}"
+                for i in a["inputs"]
+            ]
     if info["verified"]:
         counts = {s: sum(a["status"] == s for a in artifacts) for s in STATUSES}
-        lines.append("verify: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n) if artifacts else "verify: no artifacts")
+        lines.append(
+            "verify: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
+            if artifacts
+            else "verify: no artifacts"
+        )
     return lines
 
 
-def _guess_artifacts_dir(path: Path) -> Path:
-    """The nearest folder above ``path`` where every input its provenance names exists."""
-    try:
-        inputs = list(read_provenance(path)["inputs"])
-    except ArtifactError:
-        return path.parent  # the check itself reports the damage; the root does not matter
-    for folder in path.resolve().parents:
-        if all((folder / name).is_file() for name in inputs):
-            return folder
-    return path.parent
-
-
 def _verify_file_info(path: Path, artifacts_dir: Path | None) -> dict[str, Any]:
-    root = artifacts_dir if artifacts_dir is not None else _guess_artifacts_dir(path)
+    root = artifacts_dir if artifacts_dir is not None else inputs_root(path)
     result = verify_artifact(path, root)
-    return {"kind": "verify", "artifacts_dir": str(root), "ok": result.ok,
-            **asdict(result), "inputs": list(result.inputs)}
+    return {
+        "kind": "verify",
+        "artifacts_dir": str(root),
+        "ok": result.ok,
+        **asdict(result),
+        "inputs": list(result.inputs),
+    }
 
 
 def _format_verify(info: dict[str, Any]) -> list[str]:
@@ -391,7 +464,9 @@ def _format_verify(info: dict[str, Any]) -> list[str]:
     return [f"{info['path']}: {info['status']}{detail}"]
 
 
-def run(path: Path, verify: bool, as_json: bool, artifacts_dir: Path | None = None) -> tuple[list[str], bool]:
+def run(
+    path: Path, verify: bool, as_json: bool, artifacts_dir: Path | None = None
+) -> tuple[list[str], bool]:
     """What the CLI prints for ``path`` (lines), and whether everything checked out.
 
     Raises
@@ -430,14 +505,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point; returns the exit status (0 ok, 1 verify found problems, 2 error)."""
     parser = argparse.ArgumentParser(
         prog="python -m pipeline.inspect",
-        description="Show an .npz / .mcap artifact, or an artifacts folder as a DAG; --verify checks hashes and CRCs.",
+        description="Show an .npz / .mcap artifact, or an artifacts folder as a DAG; "
+        "--verify checks hashes and CRCs.",
     )
     parser.add_argument("path", type=Path, help="an .npz or .mcap file, or an artifacts folder")
-    parser.add_argument("--verify", action="store_true", help="read everything, check hashes and CRCs; exit 1 unless all ok")
+    parser.add_argument(
+        "--verify",
+        action="store_true",
+        help="read everything, check hashes and CRCs; exit 1 unless all ok",
+    )
     parser.add_argument("--json", action="store_true", help="print JSON instead of text")
-    parser.add_argument("--artifacts-dir", type=Path, default=None,
-                        help="root the recorded inputs are relative to, for --verify of one file "
-                             "(default: the nearest folder above it holding all its inputs)")
+    parser.add_argument(
+        "--artifacts-dir",
+        type=Path,
+        default=None,
+        help="root the recorded inputs are relative to, for --verify of one file "
+        "(default: the nearest folder above it holding all its inputs)",
+    )
     args = parser.parse_args(argv)
     try:
         lines, ok = run(args.path, args.verify, args.json, args.artifacts_dir)
@@ -448,7 +532,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("\n".join(lines))
         sys.stdout.flush()
     except BrokenPipeError:
-        # A reader such as `head` closed the pipe; point stdout at devnull so exit does not fail again.
+        # A reader such as `head` closed the pipe; point stdout at devnull so that the flush
+        # at interpreter exit does not fail again.
         sys.stdout = open(os.devnull, "w")
     return 0 if ok else 1
 

@@ -31,7 +31,13 @@ SOURCE_SUFFIXES: tuple[str, ...] = (".py", ".yaml")
 
 #: Distributions whose versions are recorded. zstandard decides the bytes of MCAP chunks.
 TRACKED_PACKAGES: tuple[str, ...] = (
-    "numpy", "scipy", "torch", "control", "mcap", "zstandard", "hydra-core",
+    "numpy",
+    "scipy",
+    "torch",
+    "control",
+    "mcap",
+    "zstandard",
+    "hydra-core",
 )
 
 _REQUIRED_KEYS: dict[str, type | tuple[type, ...]] = {
@@ -57,7 +63,11 @@ def canonical_json(obj: Any) -> str:
     raises ``TypeError`` (a bug in the caller, not a user error).
     """
     return json.dumps(
-        obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False,
+        obj,
+        sort_keys=True,
+        separators=(",", ":"),
+        ensure_ascii=True,
+        allow_nan=False,
         default=_json_default,
     )
 
@@ -119,8 +129,12 @@ def _git(root: Path, *args: str) -> str | None:
     env = {**os.environ, "GIT_OPTIONAL_LOCKS": "0"}
     try:
         done = subprocess.run(
-            ["git", "-C", str(root), *args], capture_output=True, text=True, env=env,
-            timeout=30, check=False,
+            ["git", "-C", str(root), *args],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=30,
+            check=False,
         )
     except (OSError, subprocess.SubprocessError):
         return None
@@ -163,7 +177,9 @@ def package_versions() -> dict[str, str | None]:
     return versions
 
 
-def relative_artifact_path(path: str | os.PathLike[str], artifacts_dir: str | os.PathLike[str]) -> str:
+def relative_artifact_path(
+    path: str | os.PathLike[str], artifacts_dir: str | os.PathLike[str]
+) -> str:
     """``path`` as a POSIX path relative to ``artifacts_dir`` (relative paths are taken as
     relative to ``artifacts_dir`` already).
 
@@ -254,18 +270,24 @@ def check_provenance(record: object, path: str | os.PathLike[str]) -> dict[str, 
         The record is not an object or lacks a field / has one of the wrong type.
     """
     if not isinstance(record, dict):
-        raise ArtifactError(path, f"corrupt provenance: expected a JSON object, got {type(record).__name__}")
+        raise ArtifactError(
+            path, f"corrupt provenance: expected a JSON object, got {type(record).__name__}"
+        )
     if "schema_version" not in record:
         raise UnknownSchemaVersion(path, "unknown schema version: none recorded")
     found = record["schema_version"]
     if isinstance(found, bool) or found not in KNOWN_SCHEMA_VERSIONS:
         known = ", ".join(str(v) for v in sorted(KNOWN_SCHEMA_VERSIONS))
-        raise UnknownSchemaVersion(path, f"unknown schema version {found!r} (this code reads {known})")
+        raise UnknownSchemaVersion(
+            path, f"unknown schema version {found!r} (this code reads {known})"
+        )
     for key, kind in _REQUIRED_KEYS.items():
         if key not in record:
             raise ArtifactError(path, f"corrupt provenance: no {key!r} field")
         if not isinstance(record[key], kind) or isinstance(record[key], bool):
-            raise ArtifactError(path, f"corrupt provenance: {key!r} has type {type(record[key]).__name__}")
+            raise ArtifactError(
+                path, f"corrupt provenance: {key!r} has type {type(record[key]).__name__}"
+            )
     if not all(isinstance(v, str) for v in record["inputs"].values()):
         raise ArtifactError(path, "corrupt provenance: 'inputs' values must be sha256 strings")
     if not isinstance(record["code"].get("source_hash"), str):

@@ -8,8 +8,9 @@ All methods see the data only through a small factor of the augmented data
 ``D = [z, u, z_next]`` (M, n), n = q + p: an (n, n) matrix ``R`` with ``R^T R = D^T D``, built by
 streaming over chunks of snapshots, so memory beyond the data is O(n^2) plus one chunk.
 ``accumulate="qr"`` (default) keeps the R factor of a streaming QR and is backward stable;
-``accumulate="gram"`` sums ``D^T D`` (about 5x faster) and squares the condition number, so
-singular values below about ``sqrt(n eps)`` of the largest are unresolvable and are truncated.
+``accumulate="gram"`` sums ``D^T D`` (several times faster) and squares the condition number,
+so singular values below about ``sqrt(2 q eps)`` (1.3e-7 for q = 39) of the largest are
+unresolvable and are truncated.
 
 Columns are scaled to unit 2-norm after accumulation (``R S`` is exactly the factor of ``D S``),
 which makes ``rtol``, ``alpha`` and the TLS step independent of the observables' units. All
@@ -34,8 +35,9 @@ ACCUMULATORS: tuple[str, ...] = ("gram", "qr")
 
 _DTYPE = torch.float64
 _EPS = float(np.finfo(np.float64).eps)
-# Beyond this V22 is numerically singular: the TLS solution norm is tan(largest principal angle)
-# ~ cond(V22), so larger values mean K is dominated by rounding in the smallest singular vectors.
+# Beyond this V22 is numerically singular: the scaled TLS solution has norm sqrt(1 - s^2) / s,
+# s = sigma_min(V22) >= 1 / cond(V22), so K would be dominated by rounding in the last singular
+# vectors.
 _TLS_MAX_V22_COND = 1e8
 # FISTA evaluates its duality gap every this many iterations; each check costs about one step.
 _GAP_EVERY = 10
@@ -55,16 +57,17 @@ class FitParams:
         row space of Omega) or ``"l1"`` (L1-regularised least squares by FISTA).
     rtol
         Relative singular-value cut-off defining the numerical rank of the column-scaled Omega,
-        in [0, 1). Raised to ``sqrt(n eps)`` for ``accumulate="gram"``.
+        in [0, 1). Raised to ``sqrt(2 q eps)`` for ``accumulate="gram"``.
     rank
-        Fixed rank of Omega's truncated SVD instead of ``rtol`` (ls, tls); ``None`` uses rtol.
+        Fixed rank of Omega's truncated SVD instead of ``rtol`` (ls, tls; l1's warm start);
+        ``None`` uses rtol, and tls may then lower it to a well-posed rank.
     alpha
         L1 weight (> 0) on the column-scaled coefficients for ``method="l1"``; dimensionless,
         ``alpha >= 1`` always gives K = 0.
     max_iter
         FISTA iteration limit (>= 1).
     tol
-        FISTA stop: relative Frobenius step ``||dTheta|| <= tol ||Theta||`` (> 0).
+        FISTA stop (> 0): lasso duality gap ``<= tol ||Z+ S||_F^2`` (= tol p for unit columns).
     chunk_size
         Snapshots per streamed chunk (>= 1).
     device
@@ -119,7 +122,8 @@ class FitResult:
     condition_number
         ``singular_values[0] / singular_values[-1]`` (inf when the smallest is 0).
     rank
-        Numerical rank of the column-scaled Omega used by the solve.
+        Rank of the truncated SVD of the column-scaled Omega that the solve used
+        (``info["rank_numerical"]`` is the rank by ``rtol``).
     residual_rms
         (p,) root-mean-square one-step residual ``z_next - z A^T - u B^T`` on the training data,
         per lifted coordinate, in that coordinate's units.
@@ -406,10 +410,6 @@ def _numerical_rank(sv: torch.Tensor, params: FitParams, warnings: list[str]) ->
     return numerical, params.rank, rtol
 
 
-def _column_name(j: int, p: int) -> str:
-    return f"z[{j}]" if j < p else f"u[{j - p}]"
-
-
 def _dependent_columns(
     x_f: torch.Tensor,
     null: torch.Tensor,
@@ -422,9 +422,7 @@ def _dependent_columns(
     """Name the duplicated columns and the columns spanning the rest of Omega's null space."""
     if r == q:
         return {"duplicates": [], "other": []}
-    cos = (x_f.T @ x_f).cpu().numpy()
-    norms = np.sqrt(np.clip(np.diag(cos), 1e-300, None))
-    cos = cos / norms[:, None] / norms[None, :]
+    cos = (x_f.T @ x_f).cpu().numpy()  # x_f has unit-norm columns
     first: dict[int, int] = {}
     for i in range(q):
         for j in range(i + 1, q):
@@ -443,14 +441,16 @@ def _dependent_columns(
         u_rem, s_rem, _ = np.linalg.svd(null_np, full_matrices=False)
         rem = u_rem[:, s_rem > 0.5]
         other = [int(j) for j in np.flatnonzero(np.linalg.norm(rem, axis=1) > 0.05)]
+
+    def name(j: int) -> str:
+        return "{}[{}]".format(*_augmented_column(j, p, q))
+
     parts = [f"Omega = [z, u] is rank deficient: numerical rank {r} of q = {q} (rtol {rtol:.1e})"]
     if pairs:
-        dup = ", ".join(
-            f"{_column_name(i, p)}={'-' if cos[i, j] < 0 else ''}{_column_name(j, p)}" for i, j in pairs
-        )
+        dup = ", ".join(f"{name(i)}={'-' if cos[i, j] < 0 else ''}{name(j)}" for i, j in pairs)
         parts.append(f"duplicated columns: {dup}")
     if other:
-        parts.append("other dependent directions involve " + ", ".join(_column_name(j, p) for j in other))
+        parts.append("other dependent directions involve " + ", ".join(name(j) for j in other))
     warnings.append("; ".join(parts))
     return {"duplicates": [[int(i), int(j)] for i, j in pairs], "other": other}
 

@@ -86,9 +86,10 @@ def simulate(
 ) -> tuple[Array, Array]:
     """Fly ``K`` vehicles along their references in closed loop.
 
-    At step ``k`` the controller sees the state and ``reference.sample(k)``; its command plus the
-    excitation is clipped to the motor limits (actuator saturation), held over the step and
-    integrated with RK4.
+    At step ``k`` the controller sees the state and the reference at ``t_k`` (what
+    :meth:`~pipeline.trajectories.Reference.sample` gives); its command plus the excitation is
+    clipped to the motor limits (actuator saturation, so a command already at a limit plus dither
+    is clipped again), held over the step and integrated with RK4.
 
     Parameters
     ----------

@@ -204,10 +204,11 @@ class HelixFamily:
         return FlatOutputs(p, v, a, j, snap)
 
 
-TRAJECTORY_FAMILIES: dict[str, type] = {"helix": HelixFamily}
+#: Registered families: frozen dataclasses whose fields are their parameter ranges.
+TRAJECTORY_FAMILIES: dict[str, type[TrajectoryFamily]] = {"helix": HelixFamily}
 
 
-def get_family(name: str) -> type:
+def get_family(name: str) -> type[TrajectoryFamily]:
     """The trajectory family class registered as ``name``.
 
     Raises
@@ -365,8 +366,11 @@ def time_grid(duration: float, dt: float) -> Array:
     Raises
     ------
     ConfigError
-        Key ``duration`` when it is not positive or shorter than one step.
+        Key ``dt`` when it is not positive; key ``duration`` when it is not positive or shorter
+        than one step.
     """
+    if not (math.isfinite(dt) and dt > 0):
+        raise ConfigError("dt", f"must be > 0, got {dt}")
     if not (math.isfinite(duration) and duration > 0):
         raise ConfigError("duration", f"must be > 0, got {duration}")
     n = int(round(duration / dt))
@@ -419,8 +423,6 @@ def sample_references(
         unknown = ", ".join(sorted(set(ranges) - set(family_cls.__dataclass_fields__)))
         raise ConfigError(unknown or "family", f"not a {family_name} parameter; valid: {known}") from None
     family.validate()
-    if yaw_mode not in YAW_MODES:
-        raise ConfigError("yaw_mode", f"unknown yaw mode {yaw_mode!r}; valid: {', '.join(YAW_MODES)}")
     params = params if params is not None else QuadrotorParams()
     t = time_grid(duration, dt)
     flights = family.sample_params(n, rng)

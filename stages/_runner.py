@@ -162,7 +162,7 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
     stage_cfg = {k: OmegaConf.to_container(cfg[k], resolve=True) if OmegaConf.is_config(cfg[k])
                  else cfg[k] for k in keys}
     prov = provenance.build_provenance(
-        stage=stage, config=stage_cfg, inputs=inputs, artifacts_dir=root,
+        stage=stage, config=stage_cfg, inputs={rel: rel for rel in inputs}, artifacts_dir=root,
         seed=int(cfg.seed) if "seed" in keys else None, root=REPO_ROOT,
     )
     fp = provenance.fingerprint(prov)

@@ -89,6 +89,7 @@ class DesignConfig:
     q_diag: list[float] = field(default_factory=lambda: [1e3] * 12)
     r_diag: list[float] = field(default_factory=lambda: [1.0] * 4)
     pbh_tol: float = 1e-9
+    uncontrollable: str = "error"
 
 
 @dataclass

@@ -34,7 +34,7 @@ def body(run: StageRun) -> str:
         R = _diag("r_diag", cfg["r_diag"], 4)
         try:
             result = design_lqr(model["A"], model["B"], model["C"], Q, R, lifting.constant_column,
-                                cfg["pbh_tol"], names=names)
+                                cfg["pbh_tol"], names=names, uncontrollable=cfg["uncontrollable"])
         except ConfigError as err:
             # design_lqr names its weights Q and R; in the config they are q_diag and r_diag.
             raise ConfigError({"Q": "q_diag", "R": "r_diag", "tol": "pbh_tol"}.get(err.key, err.key), err.message) from None

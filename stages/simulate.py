@@ -110,11 +110,16 @@ def body(run: StageRun) -> str:
         t=refs[0].t, **{k: np.concatenate([getattr(r, k) for r in refs]) for k in ("x", "acc", "jerk", "u")},
         describe=[d for r in refs for d in r.describe],
     )
-    # The excitation draws from its own stream of the training seed, so switching it on does not
-    # change the helices.
+    # Only training flights are excited (from their own stream of the seed, so switching it on
+    # changes neither the helices nor the held-out flights): every experiment with the same seed
+    # is then scored on the same test flights, flown by the paper's protocol.
     dither_rng = np.random.default_rng(np.random.SeedSequence(int(run.cfg.seed)).spawn(3)[2])
-    x, u = simulate(params, controller, reference, cfg["dt"], excitation=excitation, rng=dither_rng,
-                    labels=labels, progress=run.progress)
+    flown = [simulate(params, controller, ref, cfg["dt"], excitation=exc, rng=dither_rng,
+                      labels=labs, progress=run.progress)
+             for ref, exc, labs in zip(refs, (excitation, None), (labels[:cfg["n_trajectories"]],
+                                                                 labels[cfg["n_trajectories"]:]))]
+    x = np.concatenate([f[0] for f in flown])
+    u = np.concatenate([f[1] for f in flown])
     meta = {
         **params.to_dict(), "dt": cfg["dt"], "duration": cfg["duration"], "family": cfg["family"],
         "yaw_mode": cfg["yaw_mode"], "controller": {"name": "geometric_pd", **controller.gains()},

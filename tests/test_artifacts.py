@@ -58,7 +58,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def prov(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    return build_provenance("simulate", {"dt": 0.01, "flights": 3}, {}, tmp_path_factory.mktemp("a"), 7, ROOT)
+    return build_provenance(
+        "simulate", {"dt": 0.01, "flights": 3}, {}, tmp_path_factory.mktemp("a"), 7, ROOT
+    )
 
 
 def _arrays() -> dict:
@@ -98,7 +100,11 @@ def test_npz_round_trip_with_strings_and_provenance(tmp_path: Path, prov: dict) 
     # numpy's own reader (a second implementation) reads it without pickle.
     with np.load(path, allow_pickle=False) as npz:
         np.testing.assert_array_equal(npz["x"], written["x"])
-        assert npz["label"].dtype.kind == "U" and npz["label"].shape == () and str(npz["label"]) == "réglage ✓"
+        assert (
+            npz["label"].dtype.kind == "U"
+            and npz["label"].shape == ()
+            and str(npz["label"]) == "réglage ✓"
+        )
         assert json.loads(str(npz["__provenance__"])) == prov
 
 
@@ -110,7 +116,9 @@ def _zip_dated_by_clock() -> bytes:
     return buffer.getvalue()
 
 
-def test_npz_is_byte_identical_whatever_the_wall_clock(tmp_path: Path, prov: dict, monkeypatch) -> None:
+def test_npz_is_byte_identical_whatever_the_wall_clock(
+    tmp_path: Path, prov: dict, monkeypatch
+) -> None:
     first, second = tmp_path / "a" / "m.npz", tmp_path / "b" / "m.npz"
     save_npz(first, _arrays(), prov)
     reference = _zip_dated_by_clock()
@@ -146,7 +154,9 @@ def test_npz_refuses_object_arrays_and_reserved_names(tmp_path: Path, prov: dict
 
 
 def test_npz_missing_file_names_the_producing_stage(tmp_path: Path) -> None:
-    with pytest.raises(ArtifactError, match=r"lifted\.npz: missing; run `python -m stages\.lift` first"):
+    with pytest.raises(
+        ArtifactError, match=r"lifted\.npz: missing; run `python -m stages\.lift` first"
+    ):
         load_npz(tmp_path / "lift" / "lifted.npz", producer="lift")
 
 
@@ -181,11 +191,15 @@ def test_npz_schema_missing_key_and_wrong_shapes(tmp_path: Path, prov: dict) -> 
 
     with pytest.raises(ArtifactError, match=r"missing key 'K' \(has: t, u, x\)"):
         load_npz(path, {"x": (None, None, 13), "K": (3, 3)})
-    with pytest.raises(ArtifactError, match=r"key 'x' has shape \(2, 5, 13\), expected \(\*, \*, 12\)"):
+    with pytest.raises(
+        ArtifactError, match=r"key 'x' has shape \(2, 5, 13\), expected \(\*, \*, 12\)"
+    ):
         load_npz(path, {"x": (None, None, 12)})
     with pytest.raises(ArtifactError, match=r"key 't' has shape \(5,\), expected \(\*, \*\)"):
         load_npz(path, {"t": (None, None)})
-    with pytest.raises(ArtifactError, match=r"key 't' has shape \(5,\), expected \(N\d?,\), but N = 2 in key 'x'"):
+    with pytest.raises(
+        ArtifactError, match=r"key 't' has shape \(5,\), expected \(N\d?,\), but N = 2 in key 'x'"
+    ):
         load_npz(path, {"x": ("N", None, 13), "t": ("N",)})
     # The same name must agree within one key too.
     with pytest.raises(ArtifactError, match=r"key 'u' has shape \(2, 4, 4\), expected \(M, M, 4\)"):
@@ -195,7 +209,9 @@ def test_npz_schema_missing_key_and_wrong_shapes(tmp_path: Path, prov: dict) -> 
 def test_npz_unknown_or_missing_schema_version(tmp_path: Path, prov: dict) -> None:
     # np.savez is an independent writer: a plain npz, and one from a future schema version.
     np.savez(tmp_path / "plain.npz", x=np.zeros(3))
-    with pytest.raises(UnknownSchemaVersion, match="unknown schema version: no __provenance__ member"):
+    with pytest.raises(
+        UnknownSchemaVersion, match="unknown schema version: no __provenance__ member"
+    ):
         load_npz(tmp_path / "plain.npz")
     future = dict(prov, schema_version=SCHEMA_VERSION + 1)
     np.savez(tmp_path / "future.npz", x=np.zeros(3), __provenance__=np.array(json.dumps(future)))
@@ -216,15 +232,16 @@ def test_npz_unknown_or_missing_schema_version(tmp_path: Path, prov: dict) -> No
 # --------------------------------------------------------------------------------------------
 
 
-def test_exception_mid_write_keeps_old_file_and_leaves_no_temp(tmp_path: Path, prov: dict, monkeypatch) -> None:
+def test_exception_mid_write_keeps_old_file_and_leaves_no_temp(
+    tmp_path: Path, prov: dict, monkeypatch
+) -> None:
     path = tmp_path / "stage" / "m.npz"
     save_npz(path, {"a": np.zeros(3), "b": np.ones(3)}, prov)
     old = path.read_bytes()
 
-    with pytest.raises(RuntimeError, match="boom"):
-        with atomic_write(path) as fh:
-            fh.write(b"half an artifact")
-            raise RuntimeError("boom")
+    with pytest.raises(RuntimeError, match="boom"), atomic_write(path) as fh:
+        fh.write(b"half an artifact")
+        raise RuntimeError("boom")
     assert path.read_bytes() == old
 
     real = np.lib.format.write_array
@@ -262,14 +279,18 @@ artifacts.save_npz(sys.argv[1], {"big": np.ones((256, 1024)), "more": np.zeros(1
 """
 
 
-def test_sigkill_mid_write_keeps_old_file_and_cleanup_removes_temp(tmp_path: Path, prov: dict) -> None:
+def test_sigkill_mid_write_keeps_old_file_and_cleanup_removes_temp(
+    tmp_path: Path, prov: dict
+) -> None:
     path = tmp_path / "simulate" / "trajectories.npz"
     save_npz(path, {"x": np.arange(3.0)}, prov)
     old = path.read_bytes()
 
     child = subprocess.Popen(
         [sys.executable, "-c", _KILLED_WRITER, str(path), json.dumps(prov)],
-        cwd=ROOT, stdout=subprocess.PIPE, text=True,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
     )
     try:
         assert child.stdout.readline().strip() == "mid-write"
@@ -361,9 +382,19 @@ def test_unwritable_folder_raises_artifact_error(prov: dict, tmp_path: Path) -> 
 def _channels() -> list[McapChannel]:
     return [
         McapChannel("/quad/tf", FRAME_TRANSFORM_SCHEMA_NAME, frame_transform_schema()),
-        McapChannel("/quad/pose", POSE_IN_FRAME_SCHEMA_NAME, pose_in_frame_schema(), {"flight": "0"}),
-        McapChannel("/quad/state", "koopman_quad.State", number_fields_schema("koopman_quad.State", ["p_z", "v_z"])),
-        McapChannel("/quad/unused", "koopman_quad.State", number_fields_schema("koopman_quad.State", ["p_z", "v_z"])),
+        McapChannel(
+            "/quad/pose", POSE_IN_FRAME_SCHEMA_NAME, pose_in_frame_schema(), {"flight": "0"}
+        ),
+        McapChannel(
+            "/quad/state",
+            "koopman_quad.State",
+            number_fields_schema("koopman_quad.State", ["p_z", "v_z"]),
+        ),
+        McapChannel(
+            "/quad/unused",
+            "koopman_quad.State",
+            number_fields_schema("koopman_quad.State", ["p_z", "v_z"]),
+        ),
     ]
 
 
@@ -382,7 +413,9 @@ def _messages(n: int = 40) -> list[tuple[str, int, dict]]:
 
 def _write_mcap(path: Path, prov: dict) -> None:
     write_mcap(
-        path, _channels(), _messages(),
+        path,
+        _channels(),
+        _messages(),
         {"config": json_record({"dt": 0.01}), "notes": {"who": "test"}},
         [McapAttachment("config.yaml", "application/yaml", b"dt: 0.01\n")],
         provenance=prov,
@@ -396,20 +429,28 @@ def test_mcap_read_back_equals_what_was_written(tmp_path: Path, prov: dict) -> N
 
     assert content.provenance == prov
     assert content.metadata == {
-        "config": {"json": '{"dt":0.01}'}, "notes": {"who": "test"}, "provenance": json_record(prov),
+        "config": {"json": '{"dt":0.01}'},
+        "notes": {"who": "test"},
+        "provenance": json_record(prov),
     }
-    assert content.attachments == (McapAttachment("config.yaml", "application/yaml", b"dt: 0.01\n", 0),)
+    assert content.attachments == (
+        McapAttachment("config.yaml", "application/yaml", b"dt: 0.01\n", 0),
+    )
     by_topic = {ch.topic: ch for ch in content.channels}
     assert list(by_topic) == [ch.topic for ch in _channels()]
     for channel in _channels():
         info = by_topic[channel.topic]
-        expected = sorted(((t, m) for topic, t, m in _messages() if topic == channel.topic), key=lambda e: e[0])
+        expected = sorted(
+            ((t, m) for topic, t, m in _messages() if topic == channel.topic), key=lambda e: e[0]
+        )
         assert content.messages.get(channel.topic, []) == expected
         assert info.schema_name == channel.schema_name and info.schema_encoding == "jsonschema"
         assert json.loads(info.schema_data) == channel.schema
         assert info.message_encoding == "json" and info.metadata == dict(channel.metadata)
         assert info.message_count == len(expected)
-        assert (info.start_ns, info.end_ns) == ((expected[0][0], expected[-1][0]) if expected else (None, None))
+        assert (info.start_ns, info.end_ns) == (
+            (expected[0][0], expected[-1][0]) if expected else (None, None)
+        )
     assert content.time_range == (0, 390_000_000) and content.message_count == 120
 
     # The mcap library's own indexed reader sees the same file: order, sequence, publish time.
@@ -417,15 +458,22 @@ def test_mcap_read_back_equals_what_was_written(tmp_path: Path, prov: dict) -> N
     with open(path, "rb") as fh:
         reader = make_reader(fh)
         summary = reader.get_summary()
-        seen = [(c.topic, m.log_time, m.publish_time, m.sequence) for _, c, m in reader.iter_messages(log_time_order=False)]
-    assert [(t, rank[topic]) for topic, t, _, _ in seen] == sorted((t, rank[topic]) for topic, t, _, _ in seen)
+        seen = [
+            (c.topic, m.log_time, m.publish_time, m.sequence)
+            for _, c, m in reader.iter_messages(log_time_order=False)
+        ]
+    assert [(t, rank[topic]) for topic, t, _, _ in seen] == sorted(
+        (t, rank[topic]) for topic, t, _, _ in seen
+    )
     assert all(t == pub for _, t, pub, _ in seen)
     assert [s for topic, _, _, s in seen if topic == "/quad/tf"] == list(range(40))
     assert summary.statistics.message_count == 120
     assert all(chunk.compression == "zstd" for chunk in summary.chunk_indexes)
 
 
-def test_mcap_is_byte_identical_whatever_the_wall_clock(tmp_path: Path, prov: dict, monkeypatch) -> None:
+def test_mcap_is_byte_identical_whatever_the_wall_clock(
+    tmp_path: Path, prov: dict, monkeypatch
+) -> None:
     _write_mcap(tmp_path / "a.mcap", prov)
     later = time.time() + 10 * 365 * 86400
     monkeypatch.setattr(time, "time", lambda: later)
@@ -436,7 +484,9 @@ def test_mcap_is_byte_identical_whatever_the_wall_clock(tmp_path: Path, prov: di
 
 def test_truncated_mcap_is_reported_at_every_length(tmp_path: Path, prov: dict) -> None:
     path = tmp_path / "m.mcap"
-    write_mcap(path, _channels()[:1], [m for m in _messages(5) if m[0] == "/quad/tf"], provenance=prov)
+    write_mcap(
+        path, _channels()[:1], [m for m in _messages(5) if m[0] == "/quad/tf"], provenance=prov
+    )
     data = path.read_bytes()
     bad = tmp_path / "bad.mcap"
     for n in range(len(data)):
@@ -474,9 +524,14 @@ def test_flipped_byte_in_chunk_fails_the_crc(tmp_path: Path, prov: dict) -> None
 
 def test_every_single_bit_flip_in_an_mcap_is_detected(tmp_path: Path, prov: dict) -> None:
     path = tmp_path / "m.mcap"
-    write_mcap(path, _channels()[:2], [m for m in _messages(4) if m[0] != "/quad/state"],
-               {"config": json_record({"dt": 0.01})}, [McapAttachment("a.txt", "text/plain", b"hi")],
-               provenance=prov)
+    write_mcap(
+        path,
+        _channels()[:2],
+        [m for m in _messages(4) if m[0] != "/quad/state"],
+        {"config": json_record({"dt": 0.01})},
+        [McapAttachment("a.txt", "text/plain", b"hi")],
+        provenance=prov,
+    )
     data = path.read_bytes()
     bad = tmp_path / "bad.mcap"
     for at in range(len(data)):
@@ -509,18 +564,28 @@ def test_mcap_without_provenance_or_with_unknown_version(tmp_path: Path, prov: d
         writer.add_metadata("provenance", {"json": json.dumps(future)})
         writer.finish()
     for read in (read_mcap, read_provenance):
-        with pytest.raises(UnknownSchemaVersion, match=rf"unknown schema version {SCHEMA_VERSION + 7}"):
+        with pytest.raises(
+            UnknownSchemaVersion, match=rf"unknown schema version {SCHEMA_VERSION + 7}"
+        ):
             read(tmp_path / "future.mcap")
 
 
 def test_mcap_rejects_non_finite_values_and_float_times(tmp_path: Path, prov: dict) -> None:
     channels = _channels()[2:3]
     with pytest.raises(DataError, match=r"'/quad/state' at 10 ns has a non-finite value"):
-        write_mcap(tmp_path / "n.mcap", channels, [("/quad/state", 10, {"p_z": float("nan"), "v_z": 0.0})],
-                   provenance=prov)
+        write_mcap(
+            tmp_path / "n.mcap",
+            channels,
+            [("/quad/state", 10, {"p_z": float("nan"), "v_z": 0.0})],
+            provenance=prov,
+        )
     with pytest.raises(ValueError, match="integer number of ns"):
-        write_mcap(tmp_path / "n.mcap", channels, [("/quad/state", 0.5, {"p_z": 0.0, "v_z": 0.0})],
-                   provenance=prov)
+        write_mcap(
+            tmp_path / "n.mcap",
+            channels,
+            [("/quad/state", 0.5, {"p_z": 0.0, "v_z": 0.0})],
+            provenance=prov,
+        )
     assert not list(tmp_path.iterdir())
 
 
@@ -540,7 +605,12 @@ def _conforms(value: object, schema: dict) -> bool:
     kind = _JSON_TYPES[schema["type"]]
     if isinstance(value, bool) or not isinstance(value, kind):
         return False
-    if "minimum" in schema and value < schema["minimum"] or "maximum" in schema and value > schema["maximum"]:
+    if (
+        "minimum" in schema
+        and value < schema["minimum"]
+        or "maximum" in schema
+        and value > schema["maximum"]
+    ):
         return False
     if schema["type"] == "object":
         props = schema.get("properties", {})
@@ -563,7 +633,13 @@ def test_foxglove_frame_transform_layout() -> None:
     }
     schema = frame_transform_schema()
     assert schema["title"] == "foxglove.FrameTransform"
-    assert schema["required"] == ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"]
+    assert schema["required"] == [
+        "timestamp",
+        "parent_frame_id",
+        "child_frame_id",
+        "translation",
+        "rotation",
+    ]
     assert _conforms(msg, schema)
     assert not _conforms({**msg, "rotation": {"x": 0.0, "y": 0.0, "z": 0.0}}, schema)
 
@@ -573,14 +649,24 @@ def test_foxglove_pose_in_frame_layout_and_quaternion_order() -> None:
     q = rng.standard_normal(4)
     q /= np.linalg.norm(q)
     msg = pose_in_frame_message(7, [0.0, -1.0, 2.0], q, frame_id="world")
-    assert set(msg) == {"timestamp", "frame_id", "pose"} and msg["timestamp"] == {"sec": 0, "nsec": 7}
+    assert set(msg) == {"timestamp", "frame_id", "pose"} and msg["timestamp"] == {
+        "sec": 0,
+        "nsec": 7,
+    }
     assert msg["pose"]["position"] == {"x": 0.0, "y": -1.0, "z": 2.0}
     o = msg["pose"]["orientation"]
     # scipy reads (x, y, z, w); it must give the same body->world rotation as our (w, x, y, z).
-    np.testing.assert_allclose(Rotation.from_quat([o["x"], o["y"], o["z"], o["w"]]).as_matrix(), quat_to_rotmat(q),
-                               atol=1e-14)
+    np.testing.assert_allclose(
+        Rotation.from_quat([o["x"], o["y"], o["z"], o["w"]]).as_matrix(),
+        quat_to_rotmat(q),
+        atol=1e-14,
+    )
     schema = pose_in_frame_schema()
-    assert schema["title"] == "foxglove.PoseInFrame" and schema["required"] == ["timestamp", "frame_id", "pose"]
+    assert schema["title"] == "foxglove.PoseInFrame" and schema["required"] == [
+        "timestamp",
+        "frame_id",
+        "pose",
+    ]
     assert schema["properties"]["pose"]["required"] == ["position", "orientation"]
     assert _conforms(msg, schema)
     with pytest.raises(ValueError, match=r"shape \(4,\)"):
@@ -596,14 +682,28 @@ def test_build_provenance_records_inputs_relative_with_sha256(tmp_path: Path, pr
     upstream = tmp_path / "simulate" / "trajectories.npz"
     save_npz(upstream, {"x": np.zeros(4)}, prov)
     code_root = _tree(tmp_path / "code")
-    record = build_provenance("lift", {"kind": "rbf", "centres": (1, 2)}, {"traj": upstream}, tmp_path, None, code_root)
-    assert record["inputs"] == {"simulate/trajectories.npz": hashlib.sha256(upstream.read_bytes()).hexdigest()}
+    record = build_provenance(
+        "lift", {"kind": "rbf", "centres": (1, 2)}, {"traj": upstream}, tmp_path, None, code_root
+    )
+    assert record["inputs"] == {
+        "simulate/trajectories.npz": hashlib.sha256(upstream.read_bytes()).hexdigest()
+    }
     assert record["config"] == {"centres": [1, 2], "kind": "rbf"}
-    assert record["schema_version"] == SCHEMA_VERSION and record["seed"] is None and record["stage"] == "lift"
+    assert (
+        record["schema_version"] == SCHEMA_VERSION
+        and record["seed"] is None
+        and record["stage"] == "lift"
+    )
     assert record["code"] == code_version(code_root)
     assert record["versions"] == package_versions()
-    assert record == build_provenance("lift", {"kind": "rbf", "centres": (1, 2)},
-                                      {"traj": "simulate/trajectories.npz"}, tmp_path, None, code_root)
+    assert record == build_provenance(
+        "lift",
+        {"kind": "rbf", "centres": (1, 2)},
+        {"traj": "simulate/trajectories.npz"},
+        tmp_path,
+        None,
+        code_root,
+    )
     json.dumps(record, allow_nan=False)  # JSON-ready
 
     with pytest.raises(ArtifactError, match="input 'x' missing"):
@@ -620,7 +720,9 @@ def test_build_provenance_records_inputs_relative_with_sha256(tmp_path: Path, pr
 def test_fingerprint_tracks_what_decides_a_rerun(prov: dict) -> None:
     base = fingerprint(prov)
     assert fingerprint(json.loads(json.dumps(prov))) == base
-    assert fingerprint({**prov, "code": {**prov["code"], "commit": "0" * 40, "dirty": True}}) == base
+    assert (
+        fingerprint({**prov, "code": {**prov["code"], "commit": "0" * 40, "dirty": True}}) == base
+    )
     assert fingerprint({**prov, "versions": {}}) == base
     changed = [
         {**prov, "config": {**prov["config"], "dt": 0.02}},
@@ -634,7 +736,11 @@ def test_fingerprint_tracks_what_decides_a_rerun(prov: dict) -> None:
 
 
 def _tree(base: Path) -> Path:
-    for rel, text in {"pipeline/a.py": "x = 1\n", "stages/s.py": "y = 2\n", "conf/c.yaml": "k: 1\n"}.items():
+    for rel, text in {
+        "pipeline/a.py": "x = 1\n",
+        "stages/s.py": "y = 2\n",
+        "conf/c.yaml": "k: 1\n",
+    }.items():
         (base / rel).parent.mkdir(parents=True, exist_ok=True)
         (base / rel).write_text(text)
     return base
@@ -658,12 +764,19 @@ def test_code_version_inside_and_outside_git(tmp_path: Path) -> None:
     assert code_version(plain) == {"commit": None, "dirty": None, "source_hash": source_hash(plain)}
 
     repo = _tree(tmp_path / "repo")
-    env = {**os.environ, "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
-           "GIT_COMMITTER_EMAIL": "t@t", "GIT_CONFIG_GLOBAL": os.devnull}
+    env = {
+        **os.environ,
+        "GIT_AUTHOR_NAME": "t",
+        "GIT_AUTHOR_EMAIL": "t@t",
+        "GIT_COMMITTER_NAME": "t",
+        "GIT_COMMITTER_EMAIL": "t@t",
+        "GIT_CONFIG_GLOBAL": os.devnull,
+    }
     for cmd in (["init", "-q"], ["add", "."], ["commit", "-q", "-m", "x"]):
         subprocess.run(["git", "-C", str(repo), *cmd], check=True, env=env, capture_output=True)
-    head = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], check=True, capture_output=True,
-                          text=True).stdout.strip()
+    head = subprocess.run(
+        ["git", "-C", str(repo), "rev-parse", "HEAD"], check=True, capture_output=True, text=True
+    ).stdout.strip()
     assert code_version(repo) == {"commit": head, "dirty": False, "source_hash": source_hash(repo)}
     (repo / "stages" / "s.py").write_text("y = 3\n")
     assert code_version(repo) == {"commit": head, "dirty": True, "source_hash": source_hash(repo)}

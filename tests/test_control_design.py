@@ -3,6 +3,7 @@ Lyapunov cost of a gain, constructed (un)controllable systems and independent ro
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 
@@ -12,6 +13,7 @@ from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 
 from pipeline.control_design import (
     PHYSICAL_DIM,
+    _schur_split,
     design_lqr,
     deviation_model,
     dlqr,
@@ -282,6 +284,186 @@ def test_design_result_is_consistent_and_json_ready():
     margins = [md["controllability_margin"] for md in rep["least_controllable"]]
     assert margins == sorted(margins)
     assert res.dare_residual < 1e-9
+
+
+# --------------------------------------------------------------------------------------------
+# excluding uncontrollable marginal modes
+# --------------------------------------------------------------------------------------------
+
+def _rotation(theta: float) -> np.ndarray:
+    return np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+
+
+W_REAL = np.diag([1.0, 1.0005])
+W_PAIR = np.block([[_rotation(0.3), np.zeros((2, 1))], [np.zeros((1, 2)), np.array([[1.0005]])]])
+
+
+def _with_uncontrollable_block(rng, W: np.ndarray, coupling: float, rotate: bool):
+    """z = [1, x(13), w(k)]: x+ = F x + E w + c + H u (controllable, unstable) and w+ = W w
+    (no input, unseen by C); E = coupling * random. With ``rotate`` the non-constant
+    coordinates are mixed by a random orthogonal U: z' = M z, M = diag(1, U).
+
+    Returns A, B, C (of z'), M, and the blocks F, H, c (of z)."""
+    k = W.shape[0]
+    p = 1 + STATE_DIM + k
+    x, w = slice(1, 1 + STATE_DIM), slice(1 + STATE_DIM, p)
+    F, H = _random_system(rng, STATE_DIM, 4, 1.2)
+    c = rng.normal(size=STATE_DIM)
+    A = np.zeros((p, p))
+    A[0, 0] = 1.0
+    A[x, 0] = c
+    A[x, x] = F
+    A[x, w] = coupling * rng.normal(size=(STATE_DIM, k))
+    A[w, w] = W
+    B = np.zeros((p, 4))
+    B[x] = H
+    C = np.zeros((STATE_DIM, p))
+    C[:, x] = np.eye(STATE_DIM)
+    M = np.eye(p)
+    if rotate:
+        M[1:, 1:] = np.linalg.qr(rng.normal(size=(p - 1, p - 1)))[0]
+    return M @ A @ M.T, M @ B, C @ M.T, M, F, H, c
+
+
+def _pop_matches(values: np.ndarray, targets: np.ndarray, atol: float) -> np.ndarray:
+    """Remove from ``values`` one entry within ``atol`` of each target (nearest first);
+    returns the rest. Fails if some target has no match."""
+    rest = list(np.asarray(values, dtype=complex))
+    for lam in targets:
+        i = int(np.argmin(np.abs(np.array(rest) - lam)))
+        assert abs(rest[i] - lam) < atol, f"no eigenvalue near {lam}: {rest}"
+        rest.pop(i)
+    return np.array(rest)
+
+
+def test_uncontrollable_marginal_modes_raise_by_default():
+    A, B, C, *_ = _with_uncontrollable_block(np.random.default_rng(20), W_REAL, 0.5, False)
+    names = ["1", *STATE_NAMES, "w0", "w1"]
+    for kwargs in ({}, {"uncontrollable": "error"}):
+        with pytest.raises(ModelError) as e:
+            design_lqr(A, B, C, Q_PAPER, R_PAPER, 0, names=names, **kwargs)
+        msg = str(e.value)
+        assert msg.startswith("model is not stabilisable: modes lambda=1.000")
+        assert "lambda=1.0000+0.0000j (|lambda|=1.0000, PBH margin" in msg
+        assert "lambda=1.0005+0.0000j (|lambda|=1.0005, PBH margin" in msg
+        assert "mostly 'w0'" in msg and "mostly 'w1'" in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("W", [W_REAL, W_PAIR], ids=["real", "conjugate_pair"])
+def test_exclusion_stabilises_the_rest_and_shows_the_excluded_modes(W):
+    rng = np.random.default_rng(21)
+    A, B, C, M, _, _, c = _with_uncontrollable_block(rng, W, 0.5, True)
+    res = design_lqr(A, B, C, Q_PAPER, R_PAPER, 0, uncontrollable="exclude")
+    k = W.shape[0]
+    q = A.shape[0] - 1
+    assert res.K.shape == (4, q - k) and res.T.shape == (q - k, q + 1)
+    np.testing.assert_allclose(res.T @ res.T.T, np.eye(q - k), atol=1e-12)
+
+    # The deviation closed loop, assembled from the identified matrices and the lifted gain.
+    closed = np.linalg.eigvals(A[1:, 1:] - B[1:] @ res.lifted_gain[:, 1:])
+    w_eigs = np.linalg.eigvals(W)
+    rest = _pop_matches(closed, w_eigs, atol=1e-8)
+    assert len(rest) == q - k and np.max(np.abs(rest)) < 1.0 - 1e-6
+    assert len(_pop_matches(res.eig_closed, closed, atol=1e-8)) == 0
+    assert res.spectral_radius_closed == pytest.approx(1.0005, rel=1e-9)
+    assert np.max(np.abs(np.linalg.eigvals(res.A_design - res.B_design @ res.K))) < 1.0
+
+    rep = json.loads(json.dumps(res.report))
+    assert rep["uncontrollable"] == "exclude" and not rep["stabilizable"]
+    assert rep["design_dim"] == q - k and rep["deviation_dim"] == q
+    excluded = np.array([complex(*md["eigenvalue"]) for md in rep["excluded_modes"]])
+    assert len(_pop_matches(excluded, w_eigs, atol=1e-8)) == 0
+    assert all(md["controllability_margin"] < 1e-9 for md in rep["excluded_modes"])
+    assert all(md["description"].startswith("lambda=") for md in rep["excluded_modes"])
+
+    # The uncontrollable modes are not excited from w = 0, so the affine model returns to
+    # its equilibrium under u = u_ref - K T (z - z_ref) although they stay in the spectrum.
+    u_ref = np.full(4, 0.3)
+    n_x = STATE_DIM
+    F, H = (M.T @ A @ M)[1:1 + n_x, 1:1 + n_x], (M.T @ B)[1:1 + n_x]
+    x_ref = np.linalg.solve(np.eye(n_x) - F, c + H @ u_ref)
+    z_ref = M @ np.concatenate([[1.0], x_ref, np.zeros(k)])
+    z = z_ref + M @ np.concatenate([[0.0], 0.1 * rng.normal(size=n_x), np.zeros(k)])
+    for _ in range(400):
+        z = A @ z + B @ (u_ref - res.lifted_gain @ (z - z_ref))
+    np.testing.assert_allclose(z, z_ref, atol=1e-9)
+
+
+def test_exclusion_gain_is_the_lqr_of_the_controllable_block():
+    # Block diagonal before the rotation: the controllable block (F, H) and its weight are
+    # known, so the lifted gain and cost must be those of the LQR of (F, H) alone.
+    A, B, C, M, F, H, _ = _with_uncontrollable_block(np.random.default_rng(22), W_REAL, 0.0,
+                                                     True)
+    res = design_lqr(A, B, C, Q_PAPER, R_PAPER, 0, uncontrollable="exclude")
+    # Physical deviations of x about hover at yaw 0: dtheta = 2 q_vec, q_w unweighted.
+    S = np.zeros((PHYSICAL_DIM, STATE_DIM))
+    S[np.arange(6), np.arange(6)] = 1.0
+    S[6 + np.arange(3), 7 + np.arange(3)] = 2.0
+    S[9 + np.arange(3), 10 + np.arange(3)] = 1.0
+    Qx = S.T @ Q_PAPER @ S
+    P_x = solve_discrete_are(F, H, Qx, R_PAPER)
+    K_x = np.linalg.solve(R_PAPER + H.T @ P_x @ H, H.T @ P_x @ F)
+    x = slice(1, 1 + STATE_DIM)
+    K_lifted = np.zeros((4, A.shape[0]))
+    K_lifted[:, x] = K_x
+    P_lifted = np.zeros_like(A)
+    P_lifted[x, x] = P_x
+    np.testing.assert_allclose(res.lifted_gain, K_lifted @ M.T, rtol=1e-7, atol=1e-7)
+    np.testing.assert_allclose(res.T.T @ res.P @ res.T, M @ P_lifted @ M.T,
+                               rtol=1e-7, atol=1e-6 * np.max(np.abs(P_x)))
+
+
+def test_exclusion_checks_detectability_of_the_stabilisable_part():
+    # Add a controllable unstable mode v (lambda 1.2) that the weight never sees.
+    A0, B0, C0, *_ = _with_uncontrollable_block(np.random.default_rng(23), W_REAL, 0.5, False)
+    p = A0.shape[0] + 1
+    A = np.zeros((p, p))
+    A[:-1, :-1] = A0
+    A[-1, -1] = 1.2
+    B = np.vstack([B0, np.ones((1, 4))])
+    C = np.hstack([C0, np.zeros((STATE_DIM, 1))])
+    with pytest.raises(ModelError, match=r"^stabilisable part of the model is not detectable "
+                                         r"through the state weight Q: modes lambda=1\.2000"):
+        design_lqr(A, B, C, Q_PAPER, R_PAPER, 0, uncontrollable="exclude")
+
+
+def test_exclusion_without_uncontrollable_modes_is_the_default_design():
+    A, B, C, names = _state_lifted(np.random.default_rng(24))
+    ref = design_lqr(A, B, C, Q_PAPER, R_PAPER, 0, names=names)
+    res = design_lqr(A, B, C, Q_PAPER, R_PAPER, 0, names=names, uncontrollable="exclude")
+    for field in ("K", "P", "T", "A_design", "B_design", "Q", "eig_closed"):
+        np.testing.assert_array_equal(getattr(res, field), getattr(ref, field))
+    assert res.report["excluded_modes"] == [] and ref.report["uncontrollable"] == "error"
+    assert {**res.report, "uncontrollable": "error"} == ref.report
+
+
+def test_schur_split_keeps_a_conjugate_pair_together():
+    # One conjugate of an uncontrollable unit-circle pair judged controllable (a margin that
+    # straddles tol): a real Schur form cannot split the pair, so both must lead.
+    rng = np.random.default_rng(26)
+    A = np.zeros((5, 5))
+    A[:2, :2] = _rotation(0.4)
+    A[2:, 2:] = _random_system(rng, 3, 1, 0.5)[0]
+    U = np.linalg.qr(rng.normal(size=(5, 5)))[0]
+    A = U @ A @ U.T
+    B = U @ np.vstack([np.zeros((2, 1)), rng.normal(size=(3, 1))])
+    modes = pbh_report(A, B, unstable_only=False)
+    pair = [i for i, md in enumerate(modes) if md.marginal]
+    assert len(pair) == 2 and not any(modes[i].controllable for i in pair)
+    modes[pair[0]] = dataclasses.replace(modes[pair[0]], controllability=1.0)
+    S, Z, drop = _schur_split(A, modes)
+    np.testing.assert_array_equal(np.flatnonzero(drop), pair)
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(S[:2, :2])),
+                               np.sort_complex(np.exp([-0.4j, 0.4j])), atol=1e-12)
+    np.testing.assert_allclose(Z @ S @ Z.T, A, atol=1e-12)
+
+
+def test_unknown_uncontrollable_policy_is_a_config_error():
+    A, B, C, _ = _state_lifted(np.random.default_rng(25))
+    with pytest.raises(ConfigError) as e:
+        design_lqr(A, B, C, Q_PAPER, R_PAPER, 0, uncontrollable="ignore")
+    assert e.value.key == "uncontrollable"
+    assert str(e.value) == "uncontrollable: unknown value 'ignore'; valid: error, exclude"
 
 
 # --------------------------------------------------------------------------------------------

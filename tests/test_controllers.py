@@ -7,10 +7,10 @@ import re
 import numpy as np
 import pytest
 
-from pipeline.controllers import CascadedPID, Excitation, GeometricPD, clip_thrusts
-from pipeline.dynamics import QuadrotorParams, hover_state
+from pipeline.controllers import CascadedPID, Excitation, GeometricPD, _rotmat_t, clip_thrusts
+from pipeline.dynamics import VEHICLE_BLOCK, QuadrotorParams, hover_state
 from pipeline.errors import ConfigError, SimulationDiverged
-from pipeline.rotation import quat_to_euler
+from pipeline.rotation import quat_to_euler, quat_to_rotmat
 from pipeline.simulation import DivergenceLimits, rollout, simulate
 from pipeline.trajectories import (
     FlatOutputs,
@@ -69,6 +69,23 @@ def position_error(x: np.ndarray, ref: Reference) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------- GeometricPD
+
+def test_component_major_rotation_matrices_match_rotation_module() -> None:
+    q = np.random.default_rng(0).normal(size=(20, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    np.testing.assert_allclose(_rotmat_t(q.T).transpose(2, 0, 1), quat_to_rotmat(q), atol=1e-15)
+
+
+def test_pd_batches_larger_than_a_block_match_single_vehicles() -> None:
+    ref = sample_references("helix", VEHICLE_BLOCK + 3, np.random.default_rng(2), duration=0.05, dt=DT)
+    x = ref.x[:, 0] + np.random.default_rng(3).normal(scale=0.05, size=(VEHICLE_BLOCK + 3, 13))
+    x[:, 6:10] /= np.linalg.norm(x[:, 6:10], axis=1, keepdims=True)
+    ctrl = GeometricPD(P)
+    batched = ctrl(x, ref.sample(0))
+    picks = [0, VEHICLE_BLOCK - 1, VEHICLE_BLOCK, VEHICLE_BLOCK + 2]
+    single = np.concatenate([ctrl(x[i:i + 1], ReferenceSample(*(a[i:i + 1] for a in ref.sample(0)))) for i in picks])
+    np.testing.assert_allclose(batched[picks], single, rtol=1e-12, atol=1e-15)
+
 
 def test_pd_vertical_step_follows_the_sampled_data_double_integrator() -> None:
     # Level and on the z axis the PD reduces to m e'' = u, u_k = -k_p e_k - k_v e'_k held over each
@@ -186,7 +203,7 @@ def test_pid_integral_rejects_a_mass_error_and_anti_windup_clamps_it() -> None:
     # m_c (kp e + ki I + g) = m_p g: with the integral free, e -> 0; clamped at |I| <= L, the
     # residual is e = (m_p g - m_c (g + ki L)) / (m_c kp).
     plant = QuadrotorParams(mass=P.mass * 1.05)
-    ref = hover_reference(1, 40.0)
+    ref = hover_reference(1, 25.0)  # slowest closed-loop pole -0.58 1/s: settled to ~1e-6
     gains = dict(position_kp=4.0, position_ki=2.0, position_kd=4.0)
     xs, _ = simulate(plant, CascadedPID(P, DT, **gains), ref, DT)
     assert abs(xs[0, -1, 2] - 1.0) < 1e-4

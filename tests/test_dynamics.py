@@ -7,6 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from pipeline.dynamics import (
+    VEHICLE_BLOCK,
     QuadrotorParams,
     cross,
     hover_state,
@@ -14,6 +15,7 @@ from pipeline.dynamics import (
     rk4_step,
     state_derivative,
     thrusts_to_wrench,
+    vehicle_blocks,
     wrench_to_thrusts,
 )
 from pipeline.errors import ConfigError
@@ -191,6 +193,17 @@ def test_rk4_batches_vehicles_independently() -> None:
     single = np.concatenate([rk4_step(x[i:i + 1], u[i:i + 1], P, DT) for i in range(6)])
     # BLAS picks different kernels for one and for several vehicles: equal up to rounding.
     np.testing.assert_allclose(batched, single, rtol=1e-13, atol=1e-15)
+
+
+def test_rk4_blocks_of_a_large_batch_match_single_vehicles() -> None:
+    rng = np.random.default_rng(8)
+    k = VEHICLE_BLOCK + 5
+    x = random_states(rng, k)
+    u = rng.uniform(0, P.thrust_max, size=(k, 4))
+    batched = rk4_step(x, u, P, DT)
+    for i in (0, VEHICLE_BLOCK - 1, VEHICLE_BLOCK, k - 1):
+        np.testing.assert_allclose(batched[i], rk4_step(x[i:i + 1], u[i:i + 1], P, DT)[0], rtol=1e-13, atol=1e-15)
+    assert [b.stop - b.start for b in vehicle_blocks(k)] == [VEHICLE_BLOCK, 5]
 
 
 def test_hover_state_layout() -> None:

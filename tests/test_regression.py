@@ -198,6 +198,26 @@ def test_l1_solution_satisfies_the_lasso_kkt_conditions() -> None:
     assert 0 < res.info["l1"]["nnz"] < theta.size
 
 
+def test_l1_finishes_collinear_problems_by_solving_the_kkt_system_on_the_support() -> None:
+    """Nearly collinear regressors make FISTA crawl; the support polish must still deliver the
+    exact lasso solution (checked by its KKT conditions) within a small iteration budget."""
+    rng = np.random.default_rng(16)
+    base = rng.standard_normal((1000, 3))
+    z = np.column_stack([base, base[:, 0] + 1e-2 * rng.standard_normal(1000)])
+    u = rng.standard_normal((1000, 1))
+    zn = z @ rng.standard_normal((4, 4)) + u @ rng.standard_normal((1, 4)) + 0.1 * rng.standard_normal((1000, 4))
+    alpha = 0.01
+    res = fit(z, zn, u, "l1", alpha=alpha, max_iter=1000)
+    assert res.info["l1"]["converged"] and res.info["l1"]["polished"]
+    omega = np.hstack([z, u])
+    cx, cy = np.linalg.norm(omega, axis=0), np.linalg.norm(zn, axis=0)
+    theta = (np.hstack([res.A, res.B]) * cx / cy[:, None]).T
+    corr = (omega / cx).T @ (zn / cy - (omega / cx) @ theta)
+    on = theta != 0
+    np.testing.assert_allclose(corr[on], alpha * np.sign(theta[on]), atol=1e-8)
+    assert np.all(np.abs(corr[~on]) <= alpha * (1 + 1e-8))
+
+
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("accumulate", ["qr", "gram"])
 def test_redundant_observables_give_finite_consistent_models(method: str, accumulate: str) -> None:

@@ -2,3 +2,6 @@
 q_diag: [1000., 1000., 1000., 1000., 1000., 1000., 1000., 1000., 1000., 1000., 1000., 1000.]
 r_diag: [1., 1., 1., 1.]
 pbh_tol: 1.0e-9
+# What to do with marginal/unstable modes that fail the PBH stabilisability test:
+# error (stop, naming them) | exclude (design on the stabilisable part; they stay in the spectrum)
+uncontrollable: error

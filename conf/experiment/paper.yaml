@@ -6,3 +6,7 @@ defaults:
 experiment: paper
 identify:
   method: tls
+design:
+  # PD closed-loop data without excitation leaves several lifted modes at |lambda| ~ 1 with
+  # numerically zero input coupling (README, Results); design on the stabilisable part.
+  uncontrollable: exclude

@@ -1,0 +1,89 @@
+"""The experiments side by side: ``python -m stages.report artifacts/paper artifacts/improved``.
+
+Reads each experiment's ``evaluate/*.csv`` and ``report.md`` (written by ``stages.evaluate``)
+and writes one Markdown page (default ``artifacts/report.md``) with Table II for every
+experiment beside the paper's numbers, the closed-loop and hover-recovery comparisons, and
+links to each experiment's own report and figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+from pathlib import Path
+
+from pipeline import artifacts, tables
+from pipeline.errors import ArtifactError, PipelineError
+from pipeline.state import STATE_GROUPS
+
+GROUPS = tuple(STATE_GROUPS) + ("mean",)
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    try:
+        with path.open(newline="") as fh:
+            return list(csv.DictReader(fh))
+    except FileNotFoundError:
+        raise ArtifactError(path, "missing; run `make reproduce` (or `python -m stages.evaluate`) first") from None
+    except (OSError, csv.Error) as err:
+        raise ArtifactError(path, f"unreadable: {err}") from None
+
+
+def _num(value: str) -> float:
+    return float(value)
+
+
+def build(experiments: list[Path], out: Path) -> str:
+    """The combined report's Markdown for experiment folders ``experiments``."""
+    names = [e.name for e in experiments]
+    nrmse = {e.name: _rows(e / "evaluate" / "nrmse.csv") for e in experiments}
+    closed = {e.name: _rows(e / "evaluate" / "closed_loop.csv") for e in experiments}
+    hover = {e.name: _rows(e / "evaluate" / "hover_recovery.csv") for e in experiments}
+    horizons = sorted({int(r["horizon"]) for rows in nrmse.values() for r in rows})
+    lines = ["# koopman-quad: experiments side by side", "",
+             "Open-loop prediction NRMSE (%), mean ± std over windows of held-out flights, beside the "
+             "paper's Table II. Each experiment's own report has its config, code version and figures.", ""]
+    for h in horizons:
+        table = []
+        for group in GROUPS:
+            row = {"group": group, "Table II": "{:.4f} ± {:.4f}".format(*tables.PAPER_NRMSE[group])}
+            for name in names:
+                match = [r for r in nrmse[name] if r["group"] == group and int(r["horizon"]) == h]
+                row[name] = (f"{_num(match[0]['mean']):.4f} ± {_num(match[0]['std']):.4f}" if match else "-")
+            table.append(row)
+        lines += [f"## H = {h} steps", "", tables.to_markdown(table, ["group", "Table II"] + names)]
+    lines += ["## Closed-loop tracking RMS on held-out helices (mean over flights)", ""]
+    table = []
+    for name in names:
+        for r in closed[name]:
+            table.append({"experiment": name, "controller": r["controller"], "group": r["group"],
+                          "rms_mean": _num(r["rms_mean"]), "n_diverged": r["n_diverged"]})
+    lines += [tables.to_markdown(table, ["experiment", "controller", "group", "rms_mean", "n_diverged"]),
+              "## Hover recovery from random offsets", ""]
+    table = [{"experiment": name, **r} for name in names for r in hover[name]]
+    lines += [tables.to_markdown(table, ["experiment", "controller", "n_trials", "success_rate", "n_diverged"]),
+              "## Per-experiment reports", ""]
+    lines += [f"- [{name}]({os.path.relpath(e / 'report.md', out.parent)})" for name, e in zip(names, experiments)]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m stages.report", description=__doc__.splitlines()[0])
+    parser.add_argument("experiments", nargs="+", type=Path, help="experiment artifact folders")
+    parser.add_argument("--out", type=Path, default=Path("artifacts/report.md"))
+    args = parser.parse_args(argv)
+    try:
+        text = build(args.experiments, args.out)
+        with artifacts.atomic_write(args.out) as fh:
+            fh.write(text.encode())
+    except PipelineError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"report: {len(args.experiments)} experiments -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
