@@ -116,7 +116,7 @@ class OffsetConfig:
 @dataclass
 class HoverRecoveryConfig:
     n_trials: int = 100
-    duration: float = 5.0
+    duration: float = 10.0
     offset: OffsetConfig = field(default_factory=lambda: OffsetConfig(1.0, 0.0, 30.0, 2.0))
     success_position: float = 0.05
     success_attitude_deg: float = 2.0

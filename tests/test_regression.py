@@ -7,6 +7,8 @@ least squares, and the KKT conditions of the lasso.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -235,6 +237,7 @@ def test_redundant_observables_give_finite_consistent_models(method: str, accumu
     assert "z[1]=z[4]" in warning and "z[2]=z[5]" in warning
     assert res.info["dependent"]["duplicates"] == [[1, 4], [2, 5]]
     assert res.info["dependent"]["other"] == []
+    json.dumps(res.info, allow_nan=False)  # the identify stage stores it as JSON
     if method != "l1":
         # Minimum-norm solutions act as zero on the dependent directions: the spectrum is the
         # true one plus zeros.

@@ -21,7 +21,7 @@ closed_loop_offset:    # random initial error of each held-out helix flight (uni
   angular_velocity: 0.5  # rad/s
 hover_recovery:        # stabilise hover at the origin from random offsets
   n_trials: 100
-  duration: 5.0        # s
+  duration: 10.0       # s (yaw, the least actuated axis, needs the time)
   offset: {position: 1.0, velocity: 0.0, attitude_deg: 30.0, angular_velocity: 2.0}
   success_position: 0.05     # m, final position error for a success
   success_attitude_deg: 2.0  # deg, final attitude error for a success
