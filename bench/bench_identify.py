@@ -194,6 +194,7 @@ def main() -> None:
     # The reference runs first: its rank is PyDMD's truncation, its time the ratios' base.
     cases = sorted(cases, key=lambda c: (c != REFERENCE_CASE, c != "numpy_lstsq"))
     started = time.perf_counter()
+    load_before = os.getloadavg()[0]
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="bench_identify_") as tmp:
         data_dir = Path(tmp)
@@ -239,7 +240,9 @@ def main() -> None:
         "accuracy": ("rel_residual = ||z_next - z A^T - u B^T||_F / ||z_next - mean||_F; "
                      "prediction_diff_vs_lstsq = ||pred - pred_lstsq||_F / ||z_next - mean||_F"),
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "cpus": os.cpu_count(), "threads": int(THREADS)},
+                    "cpus": os.cpu_count(), "threads": int(THREADS),
+                    # Other processes' load disturbs timings; recorded to judge them.
+                    "load_average_1min": [load_before, os.getloadavg()[0]]},
         "total_s": time.perf_counter() - started,
         "rows": rows,
     }

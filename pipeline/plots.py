@@ -187,7 +187,8 @@ def plot_nrmse_horizon(
     for group, (mean, std) in curves.items():
         mean, std = np.asarray(mean), np.asarray(std)
         (line,) = ax.plot(steps, mean, label=group, linewidth=1.2)
-        ax.fill_between(steps, np.maximum(mean - std, 1e-3), mean + std, color=line.get_color(), alpha=0.15)
+        # A log axis cannot show mean - std <= 0: the band then stops at a tenth of the mean.
+        ax.fill_between(steps, np.maximum(mean - std, mean / 10), mean + std, color=line.get_color(), alpha=0.15)
     for h in marks:
         ax.axvline(h, color="0.5", linewidth=0.8, linestyle=":")
     if paper_mean is not None:

@@ -19,7 +19,7 @@ from pipeline.metrics import MEAN_ROW, nrmse_by_group, nrmse_by_horizon, rms_err
 from pipeline.observables import Lifting
 from pipeline.prediction import predict, sample_windows
 from pipeline.simulation import simulate
-from pipeline.state import STATE_GROUPS, STATE_NAMES
+from pipeline.state import INPUT_NAMES, STATE_GROUPS, STATE_NAMES
 from pipeline.trajectories import Reference
 from stages._runner import StageRun, config_section, hydra_entry, section
 from stages.design import MODEL_SCHEMA
@@ -58,10 +58,10 @@ def _predict_windows(model: dict, lifting: Lifting, x: np.ndarray, u: np.ndarray
 
 def _fly(params, controller, reference: Reference, x0: np.ndarray, dt: float, labels: list[str],
          progress: bool):
-    """Closed-loop states per flight (None where it diverged) and the divergence messages."""
+    """Closed-loop (states, thrusts) per flight, None where it diverged, and divergence messages."""
     try:
-        x, _ = simulate(params, controller, reference, dt, x0=x0, labels=labels, progress=progress)
-        return list(x), [""] * len(labels)
+        x, u = simulate(params, controller, reference, dt, x0=x0, labels=labels, progress=progress)
+        return list(zip(x, u)), [""] * len(labels)
     except SimulationDiverged:
         pass
     # Fly one at a time so one diverging vehicle does not void the others.
@@ -70,7 +70,8 @@ def _fly(params, controller, reference: Reference, x0: np.ndarray, dt: float, la
         one = Reference(reference.t, *(a[i:i + 1] for a in (reference.x, reference.acc,
                                                               reference.jerk, reference.u)))
         try:
-            out.append(simulate(params, controller, one, dt, x0=x0[i:i + 1], labels=[label])[0][0])
+            x, u = simulate(params, controller, one, dt, x0=x0[i:i + 1], labels=[label])
+            out.append((x[0], u[0]))
             notes.append("")
         except SimulationDiverged as err:
             out.append(None)
@@ -101,8 +102,8 @@ def _hover_recovery(cfg: dict, params, dt: float, rng: np.random.Generator, buil
     rows = []
     for name, build in builders.items():
         flown, _ = _fly(params, build(), ref, x0, dt, labels, progress)
-        ok = [xs for xs in flown if xs is not None]
-        final = np.array([xs[-1] for xs in ok]).reshape(-1, 13)
+        ok = [xu for xu in flown if xu is not None]
+        final = np.array([x[-1] for x, _ in ok]).reshape(-1, 13)
         err = state_error(final, np.broadcast_to(hover, final.shape))
         pos = np.linalg.norm(err[:, 0:3], axis=1)
         att = np.degrees(np.linalg.norm(err[:, 6:9], axis=1))
@@ -135,16 +136,26 @@ def _prediction_mcap(run: StageRun, t: np.ndarray, x_pred: np.ndarray, x_true: n
 
 
 def _closed_loop_mcap(run: StageRun, t: np.ndarray, flown: dict, x_ref: np.ndarray, labels: list[str]) -> None:
+    """Reference, and each controller's states and motor commands, per held-out flight."""
     fields = artifacts.number_fields_schema("state", STATE_NAMES)
+    thrust = artifacts.number_fields_schema("motor_thrusts", INPUT_NAMES)
+    pose = artifacts.pose_in_frame_schema()
     channels, messages = [], []
     t_ns = artifacts.seconds_to_ns(t).tolist()
     for i, label in enumerate(labels):
-        series = {"reference": x_ref[i], **{c: xs[i] for c, xs in flown.items() if xs[i] is not None}}
-        for name, xs in series.items():
-            topic = f"/closed_loop/{label}/{name}"
-            channels.append(artifacts.McapChannel(topic, "koopman_quad.State", fields))
+        series = {"reference": (x_ref[i], None),
+                  **{c: xu[i] for c, xu in flown.items() if xu[i] is not None}}
+        for name, (xs, us) in series.items():
+            base = f"/closed_loop/{label}/{name}"
+            channels += [artifacts.McapChannel(f"{base}/state", "koopman_quad.State", fields),
+                         artifacts.McapChannel(f"{base}/pose", artifacts.POSE_IN_FRAME_SCHEMA_NAME, pose)]
+            if us is not None:
+                channels.append(artifacts.McapChannel(f"{base}/thrust", "koopman_quad.MotorThrusts", thrust))
             for k, tk in enumerate(t_ns):
-                messages.append((topic, tk, dict(zip(STATE_NAMES, xs[k].tolist()))))
+                messages.append((f"{base}/state", tk, dict(zip(STATE_NAMES, xs[k].tolist()))))
+                messages.append((f"{base}/pose", tk, artifacts.pose_in_frame_message(tk, xs[k, 0:3], xs[k, 6:10])))
+                if us is not None and k < len(us):
+                    messages.append((f"{base}/thrust", tk, dict(zip(INPUT_NAMES, us[k].tolist()))))
     run.write_mcap("closed_loop.mcap", channels, messages)
 
 
@@ -267,8 +278,8 @@ def body(run: StageRun) -> str:
     flown, notes, cl_rows = {}, {}, []
     for name in cfg["controllers"]:
         flown[name], notes[name] = _fly(params, builders[name](), reference, x0, dt, cl_labels, run.progress)
-        ok = [i for i, xs in enumerate(flown[name]) if xs is not None]
-        rms = [rms_error_by_group(flown[name][i], reference.x[i]) for i in ok]
+        ok = [i for i, xu in enumerate(flown[name]) if xu is not None]
+        rms = [rms_error_by_group(flown[name][i][0], reference.x[i]) for i in ok]
         for group in STATE_GROUPS:
             vals = np.array([r[group] for r in rms])
             cl_rows.append({"controller": name, "group": group,
@@ -284,7 +295,7 @@ def body(run: StageRun) -> str:
                   "median_final_position_error", "max_final_position_error"]
     run.write_text("hover_recovery.csv", tables.to_csv(hover_rows, hover_cols))
     run.write_text("hover_recovery.md", tables.to_markdown(hover_rows, hover_cols))
-    shown = [(name, flown[name][0], STYLES[name]) for name in cfg["controllers"] if flown[name][0] is not None]
+    shown = [(name, flown[name][0][0], STYLES[name]) for name in cfg["controllers"] if flown[name][0] is not None]
     run.save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
                                           title=f"closed loop, held-out flight {cl_labels[0]}"),
                     "figures/closed_loop")

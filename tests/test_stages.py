@@ -140,3 +140,33 @@ def test_missing_upstream_names_the_stage_to_run(tmp_path: Path):
     assert proc.stderr.strip().count("\n") == 0
     assert "lift/lifted.npz" in proc.stderr and "python -m stages.lift" in proc.stderr
     assert not any(tmp_path.rglob("*.npz"))
+
+
+def test_flight_mcap_reads_back_equal_to_the_npz(tree: Path):
+    from pipeline.artifacts import read_mcap
+    from pipeline.state import INPUT_NAMES, STATE_NAMES
+
+    sim = np.load(tree / "simulate/trajectories.npz")
+    content = read_mcap(tree / "simulate/trajectories.mcap")
+    assert content.provenance["stage"] == "simulate"
+    assert "config" in content.metadata
+    for i, label in enumerate(sim["labels"]):
+        states = content.messages[f"/flight/{label}/state"]
+        times = np.array([t for t, _ in states]) / 1e9
+        np.testing.assert_allclose(times, sim["t"], atol=1e-9)
+        x = np.array([[msg[n] for n in STATE_NAMES] for _, msg in states])
+        np.testing.assert_array_equal(x, sim["x"][i])  # JSON round-trips float64 exactly
+        u = np.array([[msg[n] for n in INPUT_NAMES] for _, msg in content.messages[f"/flight/{label}/thrust"]])
+        np.testing.assert_array_equal(u, sim["u"][i])
+        ref = np.array([[msg[n] for n in STATE_NAMES] for _, msg in content.messages[f"/flight/{label}/reference"]])
+        np.testing.assert_array_equal(ref, sim["x_ref"][i])
+        pose = content.messages[f"/flight/{label}/pose"][5][1]["pose"]
+        assert pose["position"]["x"] == sim["x"][i, 5, 0] and pose["orientation"]["w"] == sim["x"][i, 5, 6]
+    assert len(content.messages["/tf"]) == sim["x"].shape[0] * sim["x"].shape[1]
+
+
+def test_cfg_job_prints_the_resolved_config(tmp_path: Path):
+    proc = subprocess.run([sys.executable, "-m", "stages.identify", "identify.method=l1", "--cfg", "job", "--resolve"],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "method: l1" in proc.stdout and "artifacts_dir: artifacts/improved" in proc.stdout
