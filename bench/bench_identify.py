@@ -7,7 +7,8 @@ simulator (GeometricPD plus a small thrust dither), lifted with the paper's 35 o
 the first N snapshots.
 
 Every (size, case) runs in a fresh subprocess, which loads the data, warms the code path up on
-2,000 snapshots, then times the fit (best of up to ``repeats`` runs, stopping after ~2 s) and
+2,000 snapshots, then times the fit (best wall time of 2 to 20 runs within ~2 s; one run if it
+takes over 10 s; the CPU time of that run is recorded too) and
 measures peak memory as the resident-set high-water mark during the fits minus the resident set
 before them (Linux: ``VmHWM`` of /proc/self/status, reset through /proc/self/clear_refs). That
 sees torch's and NumPy's allocators alike (tracemalloc sees neither) and includes any copy a
@@ -23,7 +24,8 @@ Cases: ours (``pipeline.regression.fit``: ls with QR and with Gram accumulation,
 DMDc operator (``DMDBUnknownOperator.compute_operator``, the core of ``DMDc.fit``, called directly
 because ``DMDc.fit`` only accepts one consecutive trajectory while the data are many flights),
 with ``svd_rank=-1`` on ``z_next`` and ``svd_rank_omega`` = our numerical rank, since inverting
-the rank deficient Omega's zero singular values would make it meaningless.
+the rank deficient Omega's zero singular values would make it meaningless (without the
+``ours_ls_qr`` case it gets 0, PyDMD's optimal hard threshold).
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ DT = 0.01
 WARMUP = 2000
 THREADS = "2"
 REPEAT_BUDGET_S = 2.0
+SINGLE_RUN_S = 10.0  # a case slower than this runs once
 
 
 def _status_mib(key: str) -> float:
@@ -133,14 +136,18 @@ def worker(case: str, n: int, data_dir: Path, rank: int, repeats: int) -> dict[s
     before = _status_mib("VmRSS")
     with open("/proc/self/clear_refs", "w") as f:
         f.write("5")  # resets VmHWM to the current resident set
-    best, spent, runs = math.inf, 0.0, 0
-    while runs < repeats and spent < REPEAT_BUDGET_S:
-        start = time.perf_counter()
+    best, best_cpu, spent, runs = math.inf, math.inf, 0.0, 0
+    # At least two runs, so that one disturbed by another process does not stand alone.
+    while runs < repeats and (spent < REPEAT_BUDGET_S or (runs < 2 and spent < SINGLE_RUN_S)):
+        start, start_cpu = time.perf_counter(), time.process_time()
         k, extras = solve(z, zn, u)
         elapsed = time.perf_counter() - start
-        best, spent, runs = min(best, elapsed), spent + elapsed, runs + 1
+        if elapsed < best:
+            best, best_cpu = elapsed, time.process_time() - start_cpu
+        spent, runs = spent + elapsed, runs + 1
     peak = _status_mib("VmHWM")
-    return {"time_s": best, "runs": runs, "peak_rss_delta_mib": peak - before, "K": k.tolist(), **extras}
+    return {"time_s": best, "cpu_s": best_cpu, "runs": runs, "peak_rss_delta_mib": peak - before,
+            "K": k.tolist(), **extras}
 
 
 def _run_case(case: str, n: int, data_dir: Path, rank: int, repeats: int, timeout: float) -> dict[str, Any]:
@@ -234,7 +241,7 @@ def main() -> None:
                       f"{row['spectral_radius']:>9.5f}")
     result = {
         "benchmark": "identify",
-        "measurement": ("fresh subprocess per (size, case); time = best of `runs` after a "
+        "measurement": ("fresh subprocess per (size, case); time = best wall time of `runs` after a "
                         f"{WARMUP}-snapshot warm-up; memory = VmHWM during the fits - VmRSS before"),
         "data": "GeometricPD helix flights + 0.02 N dither, paper lifting (p = 35), m = 4",
         "accuracy": ("rel_residual = ||z_next - z A^T - u B^T||_F / ||z_next - mean||_F; "

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import platform
 import subprocess
@@ -19,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.errors import ArtifactError
+from pipeline.errors import ArtifactError, ConfigError
 
 #: Layout version of the provenance record and of the artifacts that embed it.
 SCHEMA_VERSION: int = 1
@@ -230,9 +231,15 @@ def build_provenance(
 
     Raises
     ------
+    ConfigError
+        A config value is NaN or inf (JSON cannot hold it), keyed by its dotted path in
+        ``config``, which is the command-line key when ``config`` is keyed by config section.
     ArtifactError
         An input is missing, unreadable, or outside ``artifacts_dir``.
     """
+    bad = _first_non_finite(config)
+    if bad is not None:
+        raise ConfigError(bad[0], f"must be finite, got {bad[1]}")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
         raise TypeError(f"seed must be an int or None, got {seed!r}")
     hashed: dict[str, str] = {}
@@ -252,6 +259,24 @@ def build_provenance(
         "versions": package_versions(),
         "seed": None if seed is None else int(seed),
     }
+
+
+def _first_non_finite(value: Any, key: str = "") -> tuple[str, float] | None:
+    """Dotted key and value of the first NaN/inf number in nested mappings and lists, else
+    ``None``; list entries report the key of the list."""
+    if isinstance(value, Mapping):
+        for name in sorted(value, key=str):
+            found = _first_non_finite(value[name], f"{key}.{name}" if key else str(name))
+            if found is not None:
+                return found
+    elif isinstance(value, (list, tuple)):
+        for item in value:
+            found = _first_non_finite(item, key)
+            if found is not None:
+                return found
+    elif isinstance(value, (float, np.floating)) and not math.isfinite(value):
+        return key, float(value)
+    return None
 
 
 def check_provenance(record: object, path: str | os.PathLike[str]) -> dict[str, Any]:

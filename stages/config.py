@@ -75,7 +75,7 @@ class L1Config:
 
 @dataclass
 class IdentifyConfig:
-    method: str = "tls"
+    method: str = "ls"
     rtol: float = 1e-10
     rank: Optional[int] = None
     accumulate: str = "qr"

@@ -1,4 +1,4 @@
-method: tls          # ls | tls | l1 | dmdc
+method: ls           # ls | tls | l1 | dmdc (experiment=paper uses tls, as the paper does)
 rtol: 1.0e-10        # relative singular-value cut-off for rank decisions
 rank: null           # fixed truncation rank of the regressor (null = by rtol)
 accumulate: qr       # qr (streaming R factor, accurate) | gram (normal equations, faster)
