@@ -183,8 +183,7 @@ def _report(run: StageRun, nrmse_rows: list[dict], cl_rows: list[dict], hover_ro
         "![spectrum](design/figures/spectrum.png)", "",
         *[f"![{f}](evaluate/figures/{f}.png)\n" for f in figures],
         "## Config", "", "```json", json.dumps(
-            {k: run.cfg[k] if not hasattr(run.cfg[k], "items") else section(run.cfg, k)
-             for k in ("experiment", "seed", "vehicle", "simulate", "lift", "identify", "design", "evaluate")},
+            {k: v for k, v in section(run.cfg, "").items() if k not in ("force", "progress", "hydra")},
             indent=2, sort_keys=True), "```", "",
     ]
     return "\n".join(lines)
