@@ -24,10 +24,11 @@ from typing import Any, Callable, Iterator
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from pipeline import artifacts, provenance
 from pipeline.errors import ArtifactError, ConfigError, PipelineError
-from stages.config import register
+from stages.config import Config, register
 
 register()
 
@@ -196,6 +197,18 @@ def guard(fn: Callable[[], None]) -> None:
         sys.exit(2)
 
 
+def check_schema(cfg: DictConfig) -> None:
+    """Reject keys the schema does not know, including those added with ``+key=value``.
+
+    Hydra lets ``+`` overrides past the structured config; merging into a fresh schema does not.
+    """
+    try:
+        OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.to_container(cfg, resolve=False))
+    except OmegaConfBaseException as err:
+        key = getattr(err, "full_key", None) or "config"
+        raise ConfigError(key, str(err).splitlines()[0]) from None
+
+
 def _one_line(hydra_message: str) -> str:
     """Hydra's multi-line composition error as one line (the key, what is wrong)."""
     keep = [
@@ -219,7 +232,7 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
     @hydra.main(version_base=None, config_path=str(REPO_ROOT / "conf"), config_name="config")
     def _main(cfg: DictConfig) -> None:
         sys.stderr = real_stderr
-        guard(lambda: [execute(name, cfg, bodies[name]) for name in stages])
+        guard(lambda: [check_schema(cfg)] + [execute(name, cfg, bodies[name]) for name in stages])
 
     def main() -> None:
         if os.environ.get("HYDRA_FULL_ERROR") == "1":

@@ -183,7 +183,7 @@ def _report(run: StageRun, nrmse_rows: list[dict], cl_rows: list[dict], hover_ro
         "![spectrum](design/figures/spectrum.png)", "",
         *[f"![{f}](evaluate/figures/{f}.png)\n" for f in figures],
         "## Config", "", "```json", json.dumps(
-            {k: v for k, v in section(run.cfg, "").items() if k not in ("force", "progress", "hydra")},
+            {k: v for k, v in section(run.cfg, "").items() if k not in ("force", "progress", "artifacts_dir")},
             indent=2, sort_keys=True), "```", "",
     ]
     return "\n".join(lines)

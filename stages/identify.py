@@ -12,7 +12,7 @@ import json
 import numpy as np
 
 from pipeline import regression
-from pipeline.errors import ConfigError
+from pipeline.errors import ConfigError, DataError
 from pipeline.observables import Lifting
 from stages._runner import StageRun, config_section, hydra_entry, section
 
@@ -27,8 +27,9 @@ LIFTED_SCHEMA = {
 def body(run: StageRun) -> str:
     cfg = section(run.cfg, "identify")
     data, _ = run.load_npz("lift/lifted.npz", LIFTED_SCHEMA)
+    source = run.inputs["lift/lifted.npz"]
     train = data["split"] == "train"
-    lifting = Lifting.from_json(str(data["lifting"]), source=str(run.inputs["lift/lifted.npz"]))
+    lifting = Lifting.from_json(str(data["lifting"]), source=str(source))
     z, z_next = data["z"][train], data["z_next"][train]
     method = cfg["method"]
     with config_section("identify"):
@@ -38,12 +39,16 @@ def body(run: StageRun) -> str:
             cols = lifting.state_columns
             z, z_next = z[:, cols], z_next[:, cols]
             lifting = Lifting.from_config([{"name": "x"}])
-        result = regression.fit(
-            z, z_next, data["u"][train], "ls" if method == "dmdc" else method,
-            rtol=cfg["rtol"], rank=cfg["rank"], chunk_size=cfg["chunk_size"], device=cfg["device"],
-            accumulate=cfg["accumulate"], traj=data["traj"][train], step=data["step"][train],
-            **cfg["l1"],
-        )
+        try:
+            result = regression.fit(
+                z, z_next, data["u"][train], "ls" if method == "dmdc" else method,
+                rtol=cfg["rtol"], rank=cfg["rank"], chunk_size=cfg["chunk_size"],
+                device=cfg["device"], accumulate=cfg["accumulate"], traj=data["traj"][train],
+                step=data["step"][train], **cfg["l1"],
+            )
+        except DataError as err:
+            # The regression names the snapshot (flight, step) but not the file it came from.
+            raise DataError(f"{source}: {err}") from None
     run.save_npz("model.npz", {
         "A": result.A, "B": result.B, "C": lifting.C, "method": method,
         "names": np.array(lifting.names), "lifting": lifting.to_json(),
