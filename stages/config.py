@@ -68,7 +68,7 @@ class LiftConfig:
 
 @dataclass
 class L1Config:
-    alpha: float = 1e-4
+    alpha: float = 1e-3
     max_iter: int = 5000
     tol: float = 1e-10
 

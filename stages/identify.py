@@ -60,8 +60,9 @@ def body(run: StageRun) -> str:
     rho = float(np.max(np.abs(np.linalg.eigvals(result.A))))
     for warning in result.info.get("warnings", []):
         print(f"identify: warning: {warning}")
+    sparsity = f", sparsity {result.info['l1']['sparsity']:.1%}" if method == "l1" else ""
     return (f"method={method}, p={lifting.dim}, {int(train.sum()):,} snapshots, rank {result.rank}, "
-            f"cond {result.condition_number:.3g}, spectral radius {rho:.6f}")
+            f"cond {result.condition_number:.3g}, spectral radius {rho:.6f}{sparsity}")
 
 
 main = hydra_entry(("identify",), {"identify": body})

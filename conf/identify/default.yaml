@@ -5,6 +5,6 @@ accumulate: qr       # qr (streaming R factor, accurate) | gram (normal equation
 chunk_size: 100000   # snapshots per streamed chunk
 device: cpu          # cpu | cuda
 l1:
-  alpha: 1.0e-4
+  alpha: 1.0e-3        # on unit-norm columns; at 1e-4 FISTA needs far more than max_iter
   max_iter: 5000
   tol: 1.0e-10
