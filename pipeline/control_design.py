@@ -112,6 +112,17 @@ def _weight(key: str, value: ArrayLike, shape: tuple[int, int], *, definite: boo
     return sym
 
 
+def _model(A: ArrayLike, B: ArrayLike) -> tuple[Array, Array]:
+    """``A`` (n, n) and ``B`` (n, m >= 1) as finite float64 arrays, or the error naming which."""
+    A = _matrix("A", A)
+    B = _matrix("B", B)
+    n = A.shape[0]
+    _check_shape("A", A, (n, n))
+    if B.shape[0] != n or B.shape[1] < 1:
+        raise ValueError(f"B: expected shape ({n}, m) with m >= 1, got {B.shape}")
+    return A, B
+
+
 def _check_tol(tol: float) -> float:
     if not np.isfinite(tol) or tol <= 0:
         raise ConfigError("tol", f"must be > 0, got {tol}")
@@ -204,12 +215,8 @@ def dlqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> LqrResult:
         The DARE has no stabilising solution (e.g. an unstable or unit-circle mode without
         input coupling), or the solver returned a gain that does not stabilise ``A``.
     """
-    A = _matrix("A", A)
-    B = _matrix("B", B)
+    A, B = _model(A, B)
     n = A.shape[0]
-    _check_shape("A", A, (n, n))
-    if B.shape[0] != n or B.shape[1] < 1:
-        raise ValueError(f"B: expected shape ({n}, m) with m >= 1, got {B.shape}")
     Q = _weight("Q", Q, (n, n), definite=False)
     R = _weight("R", R, (B.shape[1], B.shape[1]), definite=True)
     try:
@@ -803,13 +810,9 @@ def design_lqr(
         raise ConfigError("uncontrollable", f"unknown value {uncontrollable!r}; valid: "
                           + ", ".join(UNCONTROLLABLE_POLICIES))
     tol = _check_tol(tol)
-    A = _matrix("A", A)
-    B = _matrix("B", B)
+    A, B = _model(A, B)
     C = _matrix("C", C)
     p = A.shape[0]
-    _check_shape("A", A, (p, p))
-    if B.shape[0] != p or B.shape[1] < 1:
-        raise ValueError(f"B: expected shape ({p}, m) with m >= 1, got {B.shape}")
     _check_shape("C", C, (STATE_DIM, p))
     Qp = _weight("Q", Q_phys, (PHYSICAL_DIM, PHYSICAL_DIM), definite=False)
     Rm = _weight("R", R, (B.shape[1], B.shape[1]), definite=True)
