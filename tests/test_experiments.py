@@ -1,0 +1,55 @@
+"""The README's headline claims, on the full-size experiments (slow: `make test-slow`)."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def reproduce(root: Path, experiment: str) -> Path:
+    out = root / experiment
+    env = dict(os.environ, PYTHONHASHSEED="0")
+    proc = subprocess.run([sys.executable, "-m", "stages.reproduce", f"experiment={experiment}",
+                           f"artifacts_dir={out}"], cwd=REPO, capture_output=True, text=True,
+                          env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.slow
+def test_improved_beats_table_ii_in_every_row_and_its_koopman_lqr_flies(tmp_path: Path):
+    out = reproduce(tmp_path, "improved")
+    at_150 = [r for r in rows(out / "evaluate/nrmse.csv") if int(r["horizon"]) == 150]
+    assert len(at_150) == 5
+    for r in at_150:
+        assert float(r["mean"]) < float(r["paper_mean"]), r
+    hover = {r["controller"]: r for r in rows(out / "evaluate/hover_recovery.csv")}
+    assert float(hover["koopman_lqr"]["success_rate"]) >= 0.95
+    closed = [r for r in rows(out / "evaluate/closed_loop.csv") if r["controller"] == "koopman_lqr"]
+    assert all(int(r["n_diverged"]) == 0 for r in closed)
+
+
+@pytest.mark.slow
+def test_paper_protocol_model_is_not_controllable(tmp_path: Path):
+    """Without excitation the lifted model has marginal modes that no input reaches."""
+    import json
+
+    import numpy as np
+
+    out = reproduce(tmp_path, "paper")
+    report = json.loads(str(np.load(out / "design/lqr.npz")["report"]))
+    assert report["uncontrollable"] == "exclude" and len(report["excluded_modes"]) >= 1
+    hover = {r["controller"]: r for r in rows(out / "evaluate/hover_recovery.csv")}
+    assert float(hover["koopman_lqr"]["success_rate"]) < 0.5
