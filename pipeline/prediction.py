@@ -6,6 +6,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.errors import ConfigError, DataError
+from pipeline.observables import Lifting
 
 Array = NDArray[np.float64]
 
@@ -62,3 +63,42 @@ def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLik
         z = z @ A.T + u[:, k] @ B.T
         out[:, k] = z @ C.T
     return out
+
+
+def sample_window_set(
+    rng: np.random.Generator, flights: ArrayLike, n_steps: int, horizons: list[int], n_windows: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """``n_windows`` windows per horizon (:func:`sample_windows`): flight, start, horizon, each (W,)."""
+    parts = []
+    for h in horizons:
+        traj, start = sample_windows(rng, flights, n_steps, int(h), n_windows)
+        parts.append((traj, start, np.full(traj.shape, int(h))))
+    return tuple(np.concatenate(arrays) for arrays in zip(*parts))  # type: ignore[return-value]
+
+
+def predict_windows(
+    A: ArrayLike, B: ArrayLike, C: ArrayLike, lifting: Lifting, x: Array, u: Array,
+    traj: ArrayLike, start: ArrayLike, horizon: int,
+) -> tuple[Array, Array]:
+    """Open-loop predictions of recorded windows and the truth they are scored against.
+
+    Parameters
+    ----------
+    A, B, C
+        The identified model; ``lifting`` the observables it was identified with.
+    x, u : (K, N+1, 13), (K, N, 4) arrays
+        Recorded flights (states, motor thrusts in N).
+    traj, start : (W,) arrays
+        Flight index and start step of each window.
+    horizon : int
+        Steps predicted after each start.
+
+    Returns
+    -------
+    x_pred, x_true : (W, horizon, 13) arrays
+        Predicted and recorded states at steps ``start + 1 .. start + horizon``.
+    """
+    traj, start = np.asarray(traj), np.asarray(start)
+    steps = start[:, None] + np.arange(horizon + 1)[None]
+    x_win, u_win = x[traj[:, None], steps], u[traj[:, None], steps[:, :-1]]
+    return predict(A, B, C, lifting(x_win[:, 0]), u_win), x_win[:, 1:]

@@ -204,3 +204,45 @@ def rollout(params: QuadrotorParams, x0: ArrayLike, u: ArrayLike, dt: float) -> 
         x = rk4_step(x, u[:, k], params, dt)
         xs[:, k + 1] = x
     return xs
+
+
+def simulate_each(
+    params: QuadrotorParams,
+    controller: Controller,
+    reference: Reference,
+    dt: float,
+    x0: ArrayLike | None = None,
+    labels: Sequence[str] | None = None,
+    progress: bool = False,
+) -> tuple[list[tuple[Array, Array] | None], list[str]]:
+    """Like :func:`simulate`, but a diverging flight does not void the others.
+
+    Returns
+    -------
+    flown
+        Per flight ``(x (N+1, 13), u (N, 4))``, or ``None`` where it diverged.
+    notes
+        Per flight the divergence message, ``""`` where it did not diverge.
+    """
+    n = reference.n_flights
+    labels = [str(i) for i in range(n)] if labels is None else [str(s) for s in labels]
+    x0 = np.array(reference.x[:, 0] if x0 is None else x0, dtype=np.float64).reshape(n, STATE_DIM)
+    try:
+        x, u = simulate(params, controller, reference, dt, x0=x0, labels=labels, progress=progress)
+        return list(zip(x, u)), [""] * n
+    except SimulationDiverged:
+        pass
+    # Fly one at a time: the batch stops at the first divergence.
+    flown: list[tuple[Array, Array] | None] = []
+    notes = []
+    for i, label in enumerate(labels):
+        one = Reference(reference.t, *(a[i:i + 1] for a in (reference.x, reference.acc,
+                                                              reference.jerk, reference.u)))
+        try:
+            x, u = simulate(params, controller, one, dt, x0=x0[i:i + 1], labels=[label])
+            flown.append((x[0], u[0]))
+            notes.append("")
+        except SimulationDiverged as err:
+            flown.append(None)
+            notes.append(str(err))
+    return flown, notes

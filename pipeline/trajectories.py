@@ -16,7 +16,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipeline.dynamics import QuadrotorParams, cross, wrench_to_thrusts
+from pipeline.dynamics import QuadrotorParams, cross, hover_state, wrench_to_thrusts
 from pipeline.errors import ConfigError, DataError
 from pipeline.rotation import rotmat_to_quat, vee
 
@@ -430,3 +430,15 @@ def sample_references(
     psi, psi_dot, psi_ddot = heading(flat, yaw_mode)
     describe = [{"family": family.name, "yaw_mode": yaw_mode, **f} for f in flights]
     return reference_from_flat_outputs(t, flat, psi, psi_dot, psi_ddot, params, describe)
+
+
+def hover_reference(n: int, n_steps: int, dt: float, params: QuadrotorParams,
+                    position: ArrayLike = (0.0, 0.0, 0.0)) -> Reference:
+    """``n`` identical references holding hover at ``position`` (m) for ``n_steps`` steps of ``dt`` s."""
+    x = hover_state(position)
+    return Reference(
+        np.arange(n_steps + 1) * dt, np.broadcast_to(x, (n, n_steps + 1, x.size)),
+        np.zeros((n, n_steps + 1, 3)), np.zeros((n, n_steps + 1, 3)),
+        np.full((n, n_steps + 1, 4), params.hover_thrust),
+        describe=[{"family": "hover", "position": [float(c) for c in x[:3]]}] * n,
+    )

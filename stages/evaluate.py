@@ -12,14 +12,15 @@ import numpy as np
 
 from pipeline import artifacts, plots, tables
 from pipeline.controllers import CascadedPID
-from pipeline.errors import ConfigError, SimulationDiverged
 from pipeline.dynamics import hover_state
-from pipeline.lqr_control import KoopmanLQR, LocalLQR, perturb, sample_offsets, state_error
-from pipeline.metrics import MEAN_ROW, nrmse_by_group, nrmse_by_horizon, rms_error_by_group, summarise
+from pipeline.errors import ConfigError
+from pipeline.evaluation import hover_recovery, tracking_errors
+from pipeline.lqr_control import KoopmanLQR, LocalLQR, perturb, sample_offsets
+from pipeline.metrics import MEAN_ROW, nrmse_by_group, nrmse_by_horizon, summarise
 from pipeline.observables import Lifting
-from pipeline.prediction import predict, sample_windows
-from pipeline.simulation import simulate
-from pipeline.state import INPUT_NAMES, STATE_GROUPS, STATE_NAMES
+from pipeline.prediction import predict_windows, sample_window_set, sample_windows
+from pipeline.simulation import simulate_each
+from pipeline.state import INPUT_NAMES, STATE_NAMES
 from pipeline.trajectories import Reference
 from stages._runner import StageRun, config_section, hydra_entry, section
 from stages.design import MODEL_SCHEMA
@@ -39,80 +40,9 @@ STYLES = {
 _WINDOW_STREAM = 5
 
 
-def _windows(cfg: dict, rng: np.random.Generator, flights: np.ndarray, n_steps: int):
-    traj, start, horizon = [], [], []
-    for h in cfg["horizons"]:
-        tr, st = sample_windows(rng, flights, n_steps, int(h), cfg["n_windows"])
-        traj.append(tr), start.append(st), horizon.append(np.full(tr.shape, int(h)))
-    return np.concatenate(traj), np.concatenate(start), np.concatenate(horizon)
-
-
-def _predict_windows(model: dict, lifting: Lifting, x: np.ndarray, u: np.ndarray,
-                     traj: np.ndarray, start: np.ndarray, horizon: int):
-    """Predicted and true states (W, H, 13) of windows of one horizon."""
-    steps = start[:, None] + np.arange(horizon + 1)[None]
-    x_win, u_win = x[traj[:, None], steps], u[traj[:, None], steps[:, :-1]]
-    x_pred = predict(model["A"], model["B"], model["C"], lifting(x_win[:, 0]), u_win)
-    return x_pred, x_win[:, 1:]
-
-
-def _fly(params, controller, reference: Reference, x0: np.ndarray, dt: float, labels: list[str],
-         progress: bool):
-    """Closed-loop (states, thrusts) per flight, None where it diverged, and divergence messages."""
-    try:
-        x, u = simulate(params, controller, reference, dt, x0=x0, labels=labels, progress=progress)
-        return list(zip(x, u)), [""] * len(labels)
-    except SimulationDiverged:
-        pass
-    # Fly one at a time so one diverging vehicle does not void the others.
-    out, notes = [], []
-    for i, label in enumerate(labels):
-        one = Reference(reference.t, *(a[i:i + 1] for a in (reference.x, reference.acc,
-                                                              reference.jerk, reference.u)))
-        try:
-            x, u = simulate(params, controller, one, dt, x0=x0[i:i + 1], labels=[label])
-            out.append((x[0], u[0]))
-            notes.append("")
-        except SimulationDiverged as err:
-            out.append(None)
-            notes.append(str(err))
-    return out, notes
-
-
 def _offsets(rng: np.random.Generator, n: int, bounds: dict) -> np.ndarray:
     return sample_offsets(rng, n, bounds["position"], bounds["velocity"],
                           np.radians(bounds["attitude_deg"]), bounds["angular_velocity"])
-
-
-def _hover_recovery(cfg: dict, params, dt: float, rng: np.random.Generator, builders: dict,
-                    progress: bool) -> list[dict]:
-    """Success rate of each controller at recovering hover from random offsets."""
-    spec = cfg["hover_recovery"]
-    n, n_steps = int(spec["n_trials"]), int(round(spec["duration"] / dt))
-    if n < 1:
-        raise ConfigError("evaluate.hover_recovery.n_trials", f"must be >= 1, got {n}")
-    if n_steps < 1:
-        raise ConfigError("evaluate.hover_recovery.duration", f"must be >= dt = {dt}, got {spec['duration']}")
-    hover = hover_state()
-    ref = Reference(np.arange(n_steps + 1) * dt, np.broadcast_to(hover, (n, n_steps + 1, 13)),
-                    np.zeros((n, n_steps + 1, 3)), np.zeros((n, n_steps + 1, 3)),
-                    np.full((n, n_steps + 1, 4), params.hover_thrust))
-    x0 = perturb(hover, _offsets(rng, n, spec["offset"]))
-    labels = [f"hover/{i}" for i in range(n)]
-    rows = []
-    for name, build in builders.items():
-        flown, _ = _fly(params, build(), ref, x0, dt, labels, progress)
-        ok = [xu for xu in flown if xu is not None]
-        final = np.array([x[-1] for x, _ in ok]).reshape(-1, 13)
-        err = state_error(final, np.broadcast_to(hover, final.shape))
-        pos = np.linalg.norm(err[:, 0:3], axis=1)
-        att = np.degrees(np.linalg.norm(err[:, 6:9], axis=1))
-        success = (pos <= spec["success_position"]) & (att <= spec["success_attitude_deg"])
-        rows.append({"controller": name, "n_trials": n, "n_success": int(success.sum()),
-                     "success_rate": float(success.sum() / n), "n_diverged": n - len(ok),
-                     "median_final_position_error": float(np.median(pos)) if ok else float("nan"),
-                     "max_final_position_error": float(pos.max()) if ok else float("nan")})
-    return rows
 
 
 def _prediction_mcap(run: StageRun, t: np.ndarray, x_pred: np.ndarray, x_true: np.ndarray,
@@ -213,7 +143,7 @@ def body(run: StageRun) -> str:
         if flights.size == 0:
             raise ConfigError("split", f"no {cfg['split']} flights in simulate/trajectories.npz")
         rng = np.random.default_rng([int(run.cfg.seed), _WINDOW_STREAM])
-        w_traj, w_start, w_horizon = _windows(cfg, rng, flights, n_steps)
+        w_traj, w_start, w_horizon = sample_window_set(rng, flights, n_steps, cfg["horizons"], cfg["n_windows"])
         max_h = int(cfg["max_horizon"])
         if not 1 <= max_h <= n_steps:
             raise ConfigError("max_horizon", f"must be in [1, {n_steps}], got {max_h}")
@@ -222,6 +152,12 @@ def body(run: StageRun) -> str:
         if not 1 <= n_cl <= n_steps:
             raise ConfigError("closed_loop_duration", f"must be in (0, {n_steps * dt:g}] s, "
                               f"got {cfg['closed_loop_duration']}")
+        hover = cfg["hover_recovery"]
+        if hover["n_trials"] < 1:
+            raise ConfigError("hover_recovery.n_trials", f"must be >= 1, got {hover['n_trials']}")
+        hover_steps = int(round(hover["duration"] / dt))
+        if hover_steps < 1:
+            raise ConfigError("hover_recovery.duration", f"must be >= dt = {dt:g} s, got {hover['duration']}")
         pid = CascadedPID(params, dt, **cfg["pid"])
         with config_section("pid"):
             pid.validate()
@@ -230,7 +166,8 @@ def body(run: StageRun) -> str:
     nrmse_rows, predictions = [], {}
     for h in cfg["horizons"]:
         sel = w_horizon == h
-        x_pred, x_true = _predict_windows(model, lifting, x, u, w_traj[sel], w_start[sel], int(h))
+        x_pred, x_true = predict_windows(model["A"], model["B"], model["C"], lifting, x, u,
+                                         w_traj[sel], w_start[sel], int(h))
         predictions[int(h)] = (x_pred, x_true, w_traj[sel], w_start[sel])
         for row in summarise(nrmse_by_group(x_pred, x_true)):
             paper_mean, paper_std = tables.PAPER_NRMSE[row["group"]]
@@ -245,7 +182,7 @@ def body(run: StageRun) -> str:
                                  "split": cfg["split"]})
 
     # How far is the model useful: NRMSE against horizon.
-    x_pred, x_true = _predict_windows(model, lifting, x, u, c_traj, c_start, max_h)
+    x_pred, x_true = predict_windows(model["A"], model["B"], model["C"], lifting, x, u, c_traj, c_start, max_h)
     curve = nrmse_by_horizon(x_pred, x_true)
     steps = np.arange(1, max_h + 1)
     run.save_figure(plots.plot_nrmse_horizon(
@@ -276,20 +213,20 @@ def body(run: StageRun) -> str:
     x0 = perturb(reference.x[:, 0], _offsets(rng, len(flights), cfg["closed_loop_offset"]))
     flown, notes, cl_rows = {}, {}, []
     for name in cfg["controllers"]:
-        flown[name], notes[name] = _fly(params, builders[name](), reference, x0, dt, cl_labels, run.progress)
-        ok = [i for i, xu in enumerate(flown[name]) if xu is not None]
-        rms = [rms_error_by_group(flown[name][i][0], reference.x[i]) for i in ok]
-        for group in STATE_GROUPS:
-            vals = np.array([r[group] for r in rms])
-            cl_rows.append({"controller": name, "group": group,
-                            "rms_mean": float(vals.mean()) if ok else float("nan"),
-                            "rms_max": float(vals.max()) if ok else float("nan"),
-                            "n_flights": len(cl_labels), "n_diverged": len(cl_labels) - len(ok)})
+        flown[name], notes[name] = simulate_each(params, builders[name](), reference, dt, x0=x0,
+                                                 labels=cl_labels, progress=run.progress)
+        n_diverged = sum(xu is None for xu in flown[name])
+        for group, err in tracking_errors(flown[name], reference).items():
+            cl_rows.append({"controller": name, "group": group, **err,
+                            "n_flights": len(cl_labels), "n_diverged": n_diverged})
     cl_cols = ["controller", "group", "rms_mean", "rms_max", "n_flights", "n_diverged"]
     run.write_text("closed_loop.csv", tables.to_csv(cl_rows, cl_cols))
     run.write_text("closed_loop.md", tables.to_markdown(cl_rows, cl_cols))
     run.write_text("closed_loop_notes.json", json.dumps(notes, indent=2, sort_keys=True) + "\n")
-    hover_rows = _hover_recovery(cfg, params, dt, rng, {n: builders[n] for n in cfg["controllers"]}, run.progress)
+    hover_rows = hover_recovery(
+        params, {n: builders[n]() for n in cfg["controllers"]},
+        perturb(hover_state(), _offsets(rng, hover["n_trials"], hover["offset"])),
+        hover_steps, dt, hover["success_position"], np.radians(hover["success_attitude_deg"]), run.progress)
     hover_cols = ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
                   "median_final_position_error", "max_final_position_error"]
     run.write_text("hover_recovery.csv", tables.to_csv(hover_rows, hover_cols))

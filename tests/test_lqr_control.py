@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from pipeline import regression
+from pipeline import regression, trajectories
 from pipeline.control_design import design_lqr
 from pipeline.controllers import Excitation, GeometricPD
 from pipeline.dynamics import QuadrotorParams, hover_state
@@ -26,10 +26,7 @@ BOUNDS = dict(position=1.0, velocity=0.0, attitude=np.radians(30.0), angular_vel
 
 
 def hover_reference(n: int, steps: int) -> Reference:
-    h = hover_state()
-    return Reference(np.arange(steps + 1) * DT, np.broadcast_to(h, (n, steps + 1, 13)),
-                     np.zeros((n, steps + 1, 3)), np.zeros((n, steps + 1, 3)),
-                     np.full((n, steps + 1, 4), PARAMS.hover_thrust))
+    return trajectories.hover_reference(n, steps, DT, PARAMS)
 
 
 def test_state_error_inverts_perturb_to_first_order():
