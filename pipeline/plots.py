@@ -96,7 +96,7 @@ def plot_spectrum(eig_open: ArrayLike, eig_closed: ArrayLike) -> Figure:
         ax.axvline(0.0, color="0.8", linewidth=0.5, zorder=0)
         ax.set_xlabel(r"Re $\lambda$")
         ax.set_ylabel(r"Im $\lambda$")
-        ax.set_title(f"{title}\nspectral radius {radius:.4f}", fontsize=10)
+        ax.set_title(f"{title}\nspectral radius {radius:.6f}", fontsize=10)
     # One legend for both panels: a panel may have no marginal eigenvalue to label.
     fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncols=3,
                fontsize=8, frameon=False)
