@@ -76,10 +76,11 @@ class StageRun:
     root: Path
     inputs: dict[str, Path]
     provenance: dict[str, Any]
-    outputs: dict[str, str] = field(default_factory=dict)
+    outputs: list[str] = field(default_factory=list)
 
     @property
     def progress(self) -> bool:
+        """Whether to show progress bars: asked for, and stderr is a terminal."""
         return bool(self.cfg.progress) and sys.stderr.isatty()
 
     def path(self, rel: str) -> Path:
@@ -92,7 +93,7 @@ class StageRun:
 
     def _record(self, rel: str, at_root: bool = False) -> Path:
         rel = rel if at_root else f"{self.stage}/{rel}"
-        self.outputs[rel] = ""
+        self.outputs.append(rel)
         return self.root / rel
 
     def save_npz(self, rel: str, arrays: dict[str, Any]) -> None:
@@ -108,7 +109,8 @@ class StageRun:
 
     def save_figure(self, fig: Any, rel_stem: str) -> None:
         """Write ``fig`` as ``{rel_stem}.png`` and ``.pdf`` (deterministic bytes)."""
-        from pipeline import plots
+        from pipeline import plots  # matplotlib only for the stages that draw
+
 
         self._record(rel_stem + ".png")
         self._record(rel_stem + ".pdf")
