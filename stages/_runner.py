@@ -151,6 +151,24 @@ def _is_fresh(root: Path, stage: str, fingerprint: str) -> bool:
     return True
 
 
+def _check_not_stale(root: Path, input_specs: dict[str, str]) -> None:
+    """Refuse inputs written from upstream files that have changed since (a failed rerun upstream).
+
+    Without this a stage could combine, say, a new ``model.npz`` with a ``lqr.npz`` designed on
+    the previous one.
+    """
+    digests: dict[str, str] = {}
+    for rel, producer in input_specs.items():
+        for upstream, digest in artifacts.read_provenance(root / rel).get("inputs", {}).items():
+            path = root / upstream
+            if upstream not in digests:
+                digests[upstream] = provenance.sha256_file(path) if path.is_file() else ""
+            if digests[upstream] != digest:
+                change = "changed" if digests[upstream] else "disappeared"
+                raise ArtifactError(root / rel, f"stale: {upstream} {change} since it was written; "
+                                                f"rerun `python -m stages.{producer}` first")
+
+
 def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> None:
     """Run ``body`` for ``stage`` unless its outputs are already up to date."""
     keys, input_specs = STAGES[stage]
@@ -162,6 +180,7 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
         if not path.is_file():
             raise ArtifactError(path, f"missing; run `python -m stages.{producer}` first")
         inputs[rel] = path
+    _check_not_stale(root, input_specs)
     stage_cfg = {k: OmegaConf.to_container(cfg[k], resolve=True) if OmegaConf.is_config(cfg[k])
                  else cfg[k] for k in keys}
     prov = provenance.build_provenance(
@@ -172,8 +191,9 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
     if not cfg.force and _is_fresh(root, stage, fp):
         print(f"{stage}: up to date ({root / stage})")
         return
-    if (root / stage).is_dir():
-        artifacts.cleanup_stale_temps(root / stage)
+    # The stage's folders, and the root for outputs written there (report.md).
+    for folder in [root, root / stage, *(p for p in (root / stage).rglob("*") if p.is_dir())]:
+        artifacts.cleanup_stale_temps(folder)
     run = StageRun(stage=stage, cfg=cfg, root=root, inputs=inputs, provenance=prov)
     start = time.perf_counter()
     summary = body(run)

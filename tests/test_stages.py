@@ -170,3 +170,18 @@ def test_cfg_job_prints_the_resolved_config(tmp_path: Path):
                           cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "method: l1" in proc.stdout and "artifacts_dir: artifacts/improved" in proc.stdout
+
+
+def test_a_stage_refuses_inputs_whose_upstream_changed(tree: Path, tmp_path: Path):
+    """A new model with the previous design (e.g. design failed after identify reran) is refused."""
+    import shutil
+
+    root = tmp_path / "copy"
+    shutil.copytree(tree, root)
+    run_stage("identify", root, "identify.method=dmdc")
+    before = (root / "evaluate/nrmse.csv").read_bytes()
+    proc = run_stage("evaluate", root, "identify.method=dmdc", check=False)
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0
+    assert "design/lqr.npz: stale: identify/model.npz changed" in proc.stderr
+    assert "python -m stages.design" in proc.stderr
+    assert (root / "evaluate/nrmse.csv").read_bytes() == before
