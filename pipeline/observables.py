@@ -27,8 +27,8 @@ Conventions
 * ``vec`` stacks columns, as the paper defines it: coordinate ``3*j + i`` is entry ``[i, j]``.
   Names carry the zero-based (row, column) of the 3x3 matrix, as numpy indexes it.
 * ``R`` is evaluated with the polynomial formula of :func:`pipeline.rotation.quat_to_rotmat`
-  without renormalising ``q``: the simulator keeps ``q`` unit, and a polynomial lifting is smooth
-  everywhere, so its Jacobian is exact and cheap.
+  without renormalising ``q``: the simulator keeps ``q`` unit, and a polynomial lifting stays
+  smooth everywhere (also for the slightly non-unit quaternions a linear model predicts).
 * Names are unique. A coordinate whose name already occurred (the paper's set repeats ``p`` and
   ``pdot``, which are already in ``x``) gets a suffix ``#2``, ``#3``...; ``dedup=True`` drops
   such repeats instead. Names identify functions: two coordinates with one name are the same
@@ -77,39 +77,15 @@ def _vec(m: Array) -> Array:
     return np.swapaxes(m, -1, -2).reshape(m.shape[:-2] + (9,))
 
 
-def _vec_derivative(d: Array) -> Array:
-    """vec over the matrix axes of derivatives (..., 3, 3, k) -> (..., 9, k)."""
-    return np.swapaxes(_vec(np.moveaxis(d, -1, -3)), -1, -2)
-
-
 def _matrix_names(label: str) -> list[str]:
     return [f"{label}[{i},{j}]" for j in range(3) for i in range(3)]
-
-
-def _rotmat_quat_derivative(q: Array) -> Array:
-    """d R(q) / d q (..., 3, 3, 4) of the formula in :func:`pipeline.rotation.quat_to_rotmat`."""
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    o = np.zeros_like(w)
-    rows = [
-        [[o, o, -4 * y, -4 * z], [-2 * z, 2 * y, 2 * x, -2 * w], [2 * y, 2 * z, 2 * w, 2 * x]],
-        [[2 * z, 2 * y, 2 * x, 2 * w], [o, -4 * x, o, -4 * z], [-2 * x, -2 * w, 2 * z, 2 * y]],
-        [[-2 * y, 2 * z, -2 * w, 2 * x], [2 * x, 2 * w, 2 * z, 2 * y], [o, -4 * x, -4 * y, o]],
-    ]
-    return np.stack([np.stack([np.stack(e, -1) for e in row], -2) for row in rows], -3)
-
-
-def _embed(columns: Sequence[int] | slice, block: Array) -> Array:
-    """Jacobian (..., k, 13) whose state ``columns`` hold ``block`` (..., k, len(columns))."""
-    out = np.zeros(block.shape[:-1] + (STATE_DIM,))
-    out[..., columns] = block
-    return out
 
 
 class _Family:
     """A block of lifted coordinates, the building block of :class:`Lifting`.
 
-    Subclasses implement ``names``, ``evaluate`` (..., 13) -> (..., k) and ``jacobian``
-    (..., 13) -> (..., k, 13); ``params`` is the config entry that rebuilds the family.
+    Subclasses implement ``names`` and ``evaluate`` (..., 13) -> (..., k); ``params`` is the
+    config entry that rebuilds the family.
     """
 
     family: str = ""
@@ -118,9 +94,6 @@ class _Family:
         raise NotImplementedError
 
     def evaluate(self, x: Array) -> Array:
-        raise NotImplementedError
-
-    def jacobian(self, x: Array) -> Array:
         raise NotImplementedError
 
     def params(self) -> dict[str, Any]:
@@ -136,9 +109,6 @@ class _Const(_Family):
     def evaluate(self, x: Array) -> Array:
         return np.ones(x.shape[:-1] + (1,))
 
-    def jacobian(self, x: Array) -> Array:
-        return np.zeros(x.shape[:-1] + (1, STATE_DIM))
-
 
 class _StateSlice(_Family):
     """State coordinates taken as they are (``x``, ``p``, ``pdot``)."""
@@ -153,30 +123,20 @@ class _StateSlice(_Family):
     def evaluate(self, x: Array) -> Array:
         return x[..., self.part].copy()
 
-    def jacobian(self, x: Array) -> Array:
-        eye = np.eye(STATE_DIM)[self.part]
-        return np.broadcast_to(eye, x.shape[:-1] + eye.shape).copy()
-
 
 class _PositionTrig(_Family):
     """``sin`` or ``cos`` of each position coordinate."""
 
-    def __init__(self, family: str, label: str, fn: Callable[[Array], Array],
-                 dfn: Callable[[Array], Array]) -> None:
+    def __init__(self, family: str, label: str, fn: Callable[[Array], Array]) -> None:
         self.family = family
         self.label = label
         self.fn = fn
-        self.dfn = dfn
 
     def names(self) -> list[str]:
         return [f"{self.label}({n})" for n in STATE_NAMES[POSITION]]
 
     def evaluate(self, x: Array) -> Array:
         return self.fn(x[..., POSITION])
-
-    def jacobian(self, x: Array) -> Array:
-        d = self.dfn(x[..., POSITION])
-        return _embed(POSITION, d[..., :, None] * np.eye(3))
 
 
 class _Rotation(_Family):
@@ -187,10 +147,6 @@ class _Rotation(_Family):
 
     def evaluate(self, x: Array) -> Array:
         return _vec(quat_to_rotmat(x[..., QUATERNION]))
-
-    def jacobian(self, x: Array) -> Array:
-        d = _rotmat_quat_derivative(x[..., QUATERNION])
-        return _embed(QUATERNION, _vec_derivative(d))
 
 
 class _RotationRate(_Family):
@@ -211,16 +167,6 @@ class _RotationRate(_Family):
     def evaluate(self, x: Array) -> Array:
         r = quat_to_rotmat(x[..., QUATERNION])
         return _vec(r @ hat(x[..., ANGULAR_VELOCITY]))
-
-    def jacobian(self, x: Array) -> Array:
-        q = x[..., QUATERNION]
-        r = quat_to_rotmat(q)
-        d_q = np.einsum("...ika,...kj->...ija", _rotmat_quat_derivative(q),
-                        hat(x[..., ANGULAR_VELOCITY]))
-        d_omega = np.einsum("...ik,bkj->...ijb", r, hat(np.eye(3)))
-        out = _embed(QUATERNION, _vec_derivative(d_q))
-        out[..., ANGULAR_VELOCITY] = _vec_derivative(d_omega)
-        return out
 
 
 class _Poly(_Family):
@@ -254,15 +200,6 @@ class _Poly(_Family):
     def evaluate(self, x: Array) -> Array:
         xs = x[..., list(self.coords)]
         return np.prod(xs[..., None, :] ** self.exponents, axis=-1)
-
-    def jacobian(self, x: Array) -> Array:
-        xs = x[..., list(self.coords)][..., None, :]
-        block = np.empty(x.shape[:-1] + self.exponents.shape)
-        for c in range(len(self.coords)):
-            e = self.exponents.copy()
-            e[:, c] = np.maximum(e[:, c] - 1, 0)
-            block[..., c] = self.exponents[:, c] * np.prod(xs ** e, axis=-1)
-        return _embed(list(self.coords), block)
 
 
 class _Rbf(_Family):
@@ -313,23 +250,14 @@ class _Rbf(_Family):
         # limit 0 without a log(0) warning.
         return 0.5 * rho2 * np.log(np.where(rho2 > 0, rho2, 1.0))
 
-    def jacobian(self, x: Array) -> Array:
-        diff = self._diff(x)
-        rho2 = np.sum(diff**2, axis=-1) / self.shape**2
-        if self.kernel == "gaussian":
-            factor = -np.exp(-0.5 * rho2)
-        else:
-            factor = np.log(np.where(rho2 > 0, rho2, 1.0)) + 1.0
-        return _embed(list(self.coords), factor[..., None] * diff / self.shape**2)
-
 
 _FIXED_FAMILIES: dict[str, Callable[[], _Family]] = {
     "const": _Const,
     "x": lambda: _StateSlice("x", slice(0, STATE_DIM)),
     "p": lambda: _StateSlice("p", POSITION),
     "pdot": lambda: _StateSlice("pdot", VELOCITY),
-    "sin_p": lambda: _PositionTrig("sin_p", "sin", np.sin, np.cos),
-    "cos_p": lambda: _PositionTrig("cos_p", "cos", np.cos, lambda p: -np.sin(p)),
+    "sin_p": lambda: _PositionTrig("sin_p", "sin", np.sin),
+    "cos_p": lambda: _PositionTrig("cos_p", "cos", np.cos),
     "R": _Rotation,
     "R_omega": _RotationRate,
 }
@@ -545,27 +473,6 @@ class Lifting:
         x = _as_states(x, "Lifting")
         z = np.concatenate([f.evaluate(x) for f in self._families], axis=-1)
         return z[..., self._keep]
-
-    def jacobian(self, x: Any) -> Array:
-        """Analytic Jacobian ``dz/dx`` of the lifting.
-
-        Every family has a closed-form derivative (the rotation matrix is a quadratic
-        polynomial of ``q``), so no step size enters. Quaternion columns are derivatives with
-        respect to the four raw components, not along the unit sphere.
-
-        Parameters
-        ----------
-        x : array_like, shape (..., 13)
-            States at which to differentiate.
-
-        Returns
-        -------
-        ndarray, shape (..., p, 13)
-            ``J[..., k, i] = d z_k / d x_i``.
-        """
-        x = _as_states(x, "Lifting.jacobian")
-        jac = np.concatenate([f.jacobian(x) for f in self._families], axis=-2)
-        return jac[..., self._keep, :]
 
     def to_json(self) -> str:
         """Serialise the lifting, fitted RBF centres included, as a JSON string.

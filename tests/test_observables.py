@@ -166,7 +166,6 @@ def test_rbf_values_and_centres():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         z_train = lifting(x_train)
-        lifting.jacobian(x_train)
     for k in range(3):
         row = np.flatnonzero(x_train[:, 5] == tps_c[k, 0])[0]
         assert z_train[row, 18 + k] == 0.0
@@ -202,7 +201,6 @@ def test_json_round_trip_lifts_identically():
         back = Lifting.from_json(text)
         assert back.names == lifting.names and back.dedup == dedup and back.is_fitted
         np.testing.assert_array_equal(back(x), lifting(x))
-        np.testing.assert_array_equal(back.jacobian(x[:5]), lifting.jacobian(x[:5]))
         np.testing.assert_array_equal(back.C, lifting.C)
         assert back.to_json() == text
     unfitted = Lifting.from_json(Lifting.from_config(ALL_FAMILIES).to_json())
@@ -219,23 +217,6 @@ def test_batched_lifting_matches_rowwise():
     z = lifting(x.reshape(2, 3, 13))
     assert z.shape == (2, 3, lifting.dim)
     np.testing.assert_allclose(z.reshape(6, -1), np.stack([lifting(r) for r in x]), rtol=1e-15)
-    assert lifting.jacobian(x.reshape(3, 2, 13)).shape == (3, 2, lifting.dim, 13)
-
-
-def test_jacobian_matches_central_differences():
-    rng = np.random.default_rng(10)
-    x_train, _ = random_states(rng, 100)
-    x, _ = random_states(rng, 4)
-    lifting = Lifting.from_config(ALL_FAMILIES, seed=2).fit(x_train)
-    jac = lifting.jacobian(x)
-    h = 1e-6
-    for k in range(4):
-        fd = np.empty((lifting.dim, 13))
-        for i in range(13):
-            e = np.zeros(13)
-            e[i] = h
-            fd[:, i] = (lifting(x[k] + e) - lifting(x[k] - e)) / (2 * h)
-        np.testing.assert_allclose(jac[k], fd, rtol=1e-6, atol=1e-7)
 
 
 def test_c_recovers_the_state():
