@@ -303,8 +303,9 @@ class ModeMargin:
         coord = self.ctrb_coordinate if margin == "controllability" else self.obsv_coordinate
         lam = self.eigenvalue
         where = f", mostly '{names[coord]}'" if names is not None and coord is not None else ""
+        shown = "n/a" if value is None else f"{value:.1g}"
         return (f"lambda={lam.real:.4f}{lam.imag:+.4f}j (|lambda|={self.magnitude:.4f}, "
-                f"PBH margin {value:.1g}{where})")
+                f"PBH margin {shown}{where})")
 
     def to_dict(self, names: Sequence[str] | None = None) -> dict[str, Any]:
         """JSON-ready form; coordinates as names when ``names`` is given, else indices."""

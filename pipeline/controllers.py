@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from pipeline.dynamics import QuadrotorParams, cross, mixer_matrix, vehicle_blocks, wrench_to_thrusts
 from pipeline.errors import ConfigError
+from pipeline.metrics import wrap_angle
 from pipeline.rotation import quat_to_euler
 from pipeline.state import INPUT_DIM
 from pipeline.trajectories import ReferenceSample
@@ -201,10 +202,6 @@ class GeometricPD:
         return clip_thrusts((self._mixer_inv @ wrench).T, self.params)
 
 
-def _wrap_angle(a: Array) -> Array:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
-
-
 class CascadedPID:
     """Textbook cascaded PID (Luukkonen 2011; Mahony et al. 2012): the paper's baseline.
 
@@ -324,7 +321,7 @@ class CascadedPID:
         euler_d = np.stack([np.clip(roll_d, -tilt, tilt), np.clip(pitch_d, -tilt, tilt), yaw_d], axis=1)
 
         thrust = np.einsum("ik,ik->k", force.T, _rotmat_t(x[:, 6:10].T)[:, 2])
-        e_eta = _wrap_angle(euler_d - euler[:n])
+        e_eta = wrap_angle(euler_d - euler[:n])
         lim = self.attitude_integral_limit
         self._int_eta = np.clip(self._int_eta + e_eta * self.dt, -lim, lim)
         ang_acc = (self.attitude_kp * e_eta + self.attitude_ki * self._int_eta

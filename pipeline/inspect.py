@@ -106,7 +106,10 @@ def _check(
     if not path.is_file():
         raise ArtifactError(path, "missing")
     rel = _relative(path, shown_from)
-    digest = hashes(path)
+    try:
+        digest = hashes(path)
+    except ArtifactError as exc:
+        return VerifyResult(rel, CORRUPT, _reason(exc), None, (), "")
     try:
         provenance = _read_checked(path, deep)
     except UnknownSchemaVersion as exc:
@@ -114,8 +117,10 @@ def _check(
     except ArtifactError as exc:
         return VerifyResult(rel, CORRUPT, _reason(exc), None, (), digest)
     stage, recorded = provenance["stage"], provenance["inputs"]
-    files = {_relative(inputs_root / name, shown_from): inputs_root / name for name in recorded}
-    wanted = dict(zip(files, recorded.values(), strict=True))
+    files, wanted = {}, {}
+    for name, digest_recorded in recorded.items():
+        shown = _relative(inputs_root / name, shown_from)
+        files[shown], wanted[shown] = inputs_root / name, digest_recorded
     inputs = tuple(files)
     missing = [name for name, file in files.items() if not file.is_file()]
     if missing:

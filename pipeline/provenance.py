@@ -331,8 +331,9 @@ def parse_provenance(text: str, path: str | os.PathLike[str]) -> dict[str, Any]:
 
 def fingerprint(provenance: Mapping[str, Any]) -> str:
     """Hex SHA-256 of what decides whether a stage must rerun: schema version, stage, config,
-    input hashes, source hash and seed. Commit, dirty flag and package versions are left out,
-    so committing unchanged sources does not invalidate the cache."""
+    input hashes, source hash, seed and package versions (an upgraded numpy or torch may change
+    the numbers). Commit and dirty flag are left out, so committing unchanged sources does not
+    invalidate the cache."""
     key = {
         "schema_version": provenance["schema_version"],
         "stage": provenance["stage"],
@@ -340,5 +341,6 @@ def fingerprint(provenance: Mapping[str, Any]) -> str:
         "inputs": provenance["inputs"],
         "source_hash": provenance["code"]["source_hash"],
         "seed": provenance["seed"],
+        "versions": provenance["versions"],
     }
     return hashlib.sha256(canonical_json(key).encode()).hexdigest()

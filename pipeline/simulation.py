@@ -214,6 +214,7 @@ def simulate_each(
     x0: ArrayLike | None = None,
     labels: Sequence[str] | None = None,
     progress: bool = False,
+    limits: DivergenceLimits | None = None,
 ) -> tuple[list[tuple[Array, Array] | None], list[str]]:
     """Like :func:`simulate`, but a diverging flight does not void the others.
 
@@ -228,7 +229,8 @@ def simulate_each(
     labels = [str(i) for i in range(n)] if labels is None else [str(s) for s in labels]
     x0 = np.array(reference.x[:, 0] if x0 is None else x0, dtype=np.float64).reshape(n, STATE_DIM)
     try:
-        x, u = simulate(params, controller, reference, dt, x0=x0, labels=labels, progress=progress)
+        x, u = simulate(params, controller, reference, dt, x0=x0, labels=labels, progress=progress,
+                        limits=limits)
         return list(zip(x, u)), [""] * n
     except SimulationDiverged:
         pass
@@ -239,7 +241,7 @@ def simulate_each(
         one = Reference(reference.t, *(a[i:i + 1] for a in (reference.x, reference.acc,
                                                               reference.jerk, reference.u)))
         try:
-            x, u = simulate(params, controller, one, dt, x0=x0[i:i + 1], labels=[label])
+            x, u = simulate(params, controller, one, dt, x0=x0[i:i + 1], labels=[label], limits=limits)
             flown.append((x[0], u[0]))
             notes.append("")
         except SimulationDiverged as err:

@@ -440,5 +440,5 @@ def hover_reference(n: int, n_steps: int, dt: float, params: QuadrotorParams,
         np.arange(n_steps + 1) * dt, np.broadcast_to(x, (n, n_steps + 1, x.size)),
         np.zeros((n, n_steps + 1, 3)), np.zeros((n, n_steps + 1, 3)),
         np.full((n, n_steps + 1, 4), params.hover_thrust),
-        describe=[{"family": "hover", "position": [float(c) for c in x[:3]]}] * n,
+        describe=[{"family": "hover", "position": [float(c) for c in x[:3]]} for _ in range(n)],
     )

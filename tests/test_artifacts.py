@@ -723,8 +723,8 @@ def test_fingerprint_tracks_what_decides_a_rerun(prov: dict) -> None:
     assert (
         fingerprint({**prov, "code": {**prov["code"], "commit": "0" * 40, "dirty": True}}) == base
     )
-    assert fingerprint({**prov, "versions": {}}) == base
     changed = [
+        {**prov, "versions": {**prov["versions"], "numpy": "0.0"}},
         {**prov, "config": {**prov["config"], "dt": 0.02}},
         {**prov, "seed": 8},
         {**prov, "stage": "lift"},
