@@ -28,6 +28,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from pipeline import artifacts, provenance
 from pipeline.errors import ArtifactError, ConfigError, PipelineError
+from pipeline.observables import Lifting
 from stages.config import Config, register
 
 register()
@@ -90,6 +91,14 @@ class StageRun:
         """Arrays and provenance of the input ``rel`` (relative to ``artifacts_dir``)."""
         producer = STAGES[self.stage][1][rel]
         return artifacts.load_npz(self.inputs[rel], schema=schema, producer=producer)
+
+    def load_lifting(self, rel: str, arrays: dict) -> Lifting:
+        """The lifting stored in the input ``rel`` (already loaded as ``arrays``)."""
+        source = str(self.inputs[rel])
+        lifting = Lifting.from_json(str(arrays["lifting"]), source=source)
+        if not lifting.is_fitted:
+            raise ArtifactError(source, "lifting: RBF centres missing (the lifting was never fitted)")
+        return lifting
 
     def _record(self, rel: str, at_root: bool = False) -> Path:
         rel = rel if at_root else f"{self.stage}/{rel}"

@@ -12,7 +12,6 @@ import numpy as np
 from pipeline import plots
 from pipeline.control_design import design_lqr
 from pipeline.errors import ConfigError
-from pipeline.observables import Lifting
 from stages._runner import StageRun, config_section, hydra_entry, section
 
 MODEL_SCHEMA = {"A": ("p", "p"), "B": ("p", 4), "C": (13, "p"), "names": ("p",)}
@@ -27,7 +26,7 @@ def _diag(key: str, values: list[float], n: int) -> np.ndarray:
 def body(run: StageRun) -> str:
     cfg = section(run.cfg, "design")
     model, _ = run.load_npz("identify/model.npz", MODEL_SCHEMA)
-    lifting = Lifting.from_json(str(model["lifting"]), source=str(run.inputs["identify/model.npz"]))
+    lifting = run.load_lifting("identify/model.npz", model)
     names = [str(n) for n in model["names"]]
     with config_section("design"):
         Q = _diag("q_diag", cfg["q_diag"], 12)

@@ -17,7 +17,6 @@ from pipeline.errors import ConfigError
 from pipeline.evaluation import hover_recovery, tracking_errors
 from pipeline.lqr_control import KoopmanLQR, LocalLQR, perturb, sample_offsets
 from pipeline.metrics import MEAN_ROW, nrmse_by_group, nrmse_by_horizon, summarise
-from pipeline.observables import Lifting
 from pipeline.prediction import predict_windows, sample_window_set, sample_windows
 from pipeline.simulation import simulate_each
 from pipeline.state import INPUT_NAMES, STATE_NAMES
@@ -126,7 +125,7 @@ def body(run: StageRun) -> str:
     run.load_npz("lift/lifted.npz", LIFTED_SCHEMA)  # validated: windows.npz refers to it
     model, _ = run.load_npz("identify/model.npz", MODEL_SCHEMA)
     design, _ = run.load_npz("design/lqr.npz", {"K_lifted": (4, "p"), "Q_physical": (12, 12), "R": (4, 4)})
-    lifting = Lifting.from_json(str(model["lifting"]), source=str(run.inputs["identify/model.npz"]))
+    lifting = run.load_lifting("identify/model.npz", model)
     sim_params = json.loads(str(traj_data["params"]))
     dt = float(sim_params["dt"])
     t, x, u = traj_data["t"], traj_data["x"], traj_data["u"]

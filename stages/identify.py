@@ -29,7 +29,7 @@ def body(run: StageRun) -> str:
     data, _ = run.load_npz("lift/lifted.npz", LIFTED_SCHEMA)
     source = run.inputs["lift/lifted.npz"]
     train = data["split"] == "train"
-    lifting = Lifting.from_json(str(data["lifting"]), source=str(source))
+    lifting = run.load_lifting("lift/lifted.npz", data)
     z, z_next = data["z"][train], data["z_next"][train]
     method = cfg["method"]
     with config_section("identify"):
