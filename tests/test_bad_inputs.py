@@ -381,3 +381,14 @@ def test_hydra_full_error_keeps_the_traceback(tmp_path: Path):
     assert proc.returncode != 0 and "Traceback" in proc.stderr
     assert "ConfigError: simulate.dt: must be > 0" in proc.stderr
     assert not (tmp_path / "tree").exists()
+
+
+def test_model_with_an_unfitted_rbf_lifting(tree: Path):
+    """A lifting whose RBF centres were lost is refused when loaded, not when first used."""
+    from pipeline.observables import Lifting
+
+    unfitted = Lifting.from_config([{"name": "x"}, {"name": "rbf", "coords": ["p_x"], "n_centres": 3}])
+    rewrite_npz(tree / MODEL, lambda arrays: arrays.update(lifting=unfitted.to_json()))
+    before = snapshot(tree)
+    assert_clean_failure(stage("design", tree), tree, before, "identify/model.npz",
+                         "RBF centres missing")
