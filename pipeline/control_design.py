@@ -89,14 +89,14 @@ def _check_shape(name: str, m: Array, shape: tuple[int, int]) -> None:
         raise ValueError(f"{name}: expected shape {shape}, got {m.shape}")
 
 
-def _weight(key: str, value: ArrayLike, shape: tuple[int, int], *, definite: bool) -> Array:
+def check_weight(key: str, value: ArrayLike, shape: tuple[int, int], *, definite: bool) -> Array:
     """Symmetrised weight matrix after checking shape, finiteness, symmetry and PSD
     (``definite``: PD); every failure is a :class:`ConfigError` under ``key``."""
     w = np.asarray(value, dtype=np.float64)
     if w.shape != shape:
         raise ConfigError(key, f"expected shape {shape}, got {w.shape}")
     if not np.all(np.isfinite(w)):
-        raise ConfigError(key, "contains non-finite entries")
+        raise ConfigError(key, "must be finite (contains NaN or inf)")
     scale = max(1.0, float(np.max(np.abs(w), initial=0.0)))
     asym = float(np.max(np.abs(w - w.T), initial=0.0))
     if asym > _SYMMETRY_RTOL * scale:
@@ -217,8 +217,8 @@ def dlqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> LqrResult:
     """
     A, B = _model(A, B)
     n = A.shape[0]
-    Q = _weight("Q", Q, (n, n), definite=False)
-    R = _weight("R", R, (B.shape[1], B.shape[1]), definite=True)
+    Q = check_weight("Q", Q, (n, n), definite=False)
+    R = check_weight("R", R, (B.shape[1], B.shape[1]), definite=True)
     try:
         K, P, eig = control.dlqr(A, B, Q, R)
     except np.linalg.LinAlgError as exc:
@@ -633,7 +633,7 @@ def lifted_state_weight(Q_phys: ArrayLike, jacobian: ArrayLike) -> Array:
     ConfigError
         ``Q_phys`` is not symmetric PSD (key ``"Q"``).
     """
-    Qp = _weight("Q", Q_phys, (PHYSICAL_DIM, PHYSICAL_DIM), definite=False)
+    Qp = check_weight("Q", Q_phys, (PHYSICAL_DIM, PHYSICAL_DIM), definite=False)
     G = _matrix("jacobian", jacobian)
     if G.shape[0] != PHYSICAL_DIM:
         raise ValueError(f"jacobian: expected {PHYSICAL_DIM} rows, got shape {G.shape}")
@@ -815,8 +815,8 @@ def design_lqr(
     C = _matrix("C", C)
     p = A.shape[0]
     _check_shape("C", C, (STATE_DIM, p))
-    Qp = _weight("Q", Q_phys, (PHYSICAL_DIM, PHYSICAL_DIM), definite=False)
-    Rm = _weight("R", R, (B.shape[1], B.shape[1]), definite=True)
+    Qp = check_weight("Q", Q_phys, (PHYSICAL_DIM, PHYSICAL_DIM), definite=False)
+    Rm = check_weight("R", R, (B.shape[1], B.shape[1]), definite=True)
     if names is not None and len(names) != p:
         raise ValueError(f"names: expected {p} names, got {len(names)}")
 

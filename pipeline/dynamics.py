@@ -39,7 +39,9 @@ def vehicle_blocks(n_vehicles: int) -> list[slice]:
 
 
 def _positive(key: str, value: float) -> None:
-    if not (math.isfinite(value) and value > 0):
+    if not math.isfinite(value):
+        raise ConfigError(key, f"must be finite, got {value}")
+    if not value > 0:
         raise ConfigError(key, f"must be > 0, got {value}")
 
 

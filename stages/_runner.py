@@ -250,8 +250,12 @@ def _one_line(hydra_message: str) -> str:
     return "; ".join(keep) or "invalid configuration"
 
 
-def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], str]]) -> Callable[[], None]:
+def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], str]],
+                configures: dict[str, Callable[[DictConfig], Any]]) -> Callable[[], None]:
     """A Hydra ``main`` that runs ``stages`` in order, each skipped when up to date.
+
+    Every stage's ``configure(cfg)`` (its config checks that need no data) runs before the first
+    stage does, so a bad value for a late stage fails at once, not after the early ones ran.
 
     Hydra reports a bad override or config file (unknown key, wrong type) over several lines; the
     returned function condenses that report into one line and exits with code 2, like every other
@@ -263,7 +267,14 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
     @hydra.main(version_base=None, config_path=str(REPO_ROOT / "conf"), config_name="config")
     def _main(cfg: DictConfig) -> None:
         sys.stderr = real_stderr
-        guard(lambda: [check_schema(cfg)] + [execute(name, cfg, bodies[name]) for name in stages])
+        def run() -> None:
+            check_schema(cfg)
+            for name in stages:
+                configures[name](cfg)
+            for name in stages:
+                execute(name, cfg, bodies[name])
+
+        guard(run)
 
     def main() -> None:
         if os.environ.get("HYDRA_FULL_ERROR") == "1":

@@ -8,9 +8,10 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from omegaconf import DictConfig
 
 from pipeline import plots
-from pipeline.control_design import design_lqr
+from pipeline.control_design import UNCONTROLLABLE_POLICIES, check_weight, design_lqr
 from pipeline.errors import ConfigError
 from stages._runner import StageRun, config_section, hydra_entry, section
 
@@ -23,20 +24,28 @@ def _diag(key: str, values: list[float], n: int) -> np.ndarray:
     return np.diag(np.asarray(values, dtype=np.float64))
 
 
+def configure(run_cfg: DictConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The weights ``Q`` (12, 12) on the physical states and ``R`` (4, 4), checked with the rest."""
+    cfg = section(run_cfg, "design")
+    with config_section("design"):
+        Q = check_weight("q_diag", _diag("q_diag", cfg["q_diag"], 12), (12, 12), definite=False)
+        R = check_weight("r_diag", _diag("r_diag", cfg["r_diag"], 4), (4, 4), definite=True)
+        if not cfg["pbh_tol"] > 0:
+            raise ConfigError("pbh_tol", f"must be > 0, got {cfg['pbh_tol']}")
+        if cfg["uncontrollable"] not in UNCONTROLLABLE_POLICIES:
+            raise ConfigError("uncontrollable", f"unknown value {cfg['uncontrollable']!r}; valid: "
+                              + ", ".join(UNCONTROLLABLE_POLICIES))
+    return Q, R
+
+
 def body(run: StageRun) -> str:
     cfg = section(run.cfg, "design")
+    Q, R = configure(run.cfg)
     model, _ = run.load_npz("identify/model.npz", MODEL_SCHEMA)
     lifting = run.load_lifting("identify/model.npz", model)
     names = [str(n) for n in model["names"]]
-    with config_section("design"):
-        Q = _diag("q_diag", cfg["q_diag"], 12)
-        R = _diag("r_diag", cfg["r_diag"], 4)
-        try:
-            result = design_lqr(model["A"], model["B"], model["C"], Q, R, lifting.constant_column,
-                                cfg["pbh_tol"], names=names, uncontrollable=cfg["uncontrollable"])
-        except ConfigError as err:
-            # design_lqr names its weights Q and R; in the config they are q_diag and r_diag.
-            raise ConfigError({"Q": "q_diag", "R": "r_diag", "tol": "pbh_tol"}.get(err.key, err.key), err.message) from None
+    result = design_lqr(model["A"], model["B"], model["C"], Q, R, lifting.constant_column,
+                        cfg["pbh_tol"], names=names, uncontrollable=cfg["uncontrollable"])
     run.save_npz("lqr.npz", {
         "K": result.K, "K_lifted": result.lifted_gain, "Q_physical": Q, "P": result.P, "T": result.T,
         "A_design": result.A_design, "B_design": result.B_design, "Q": result.Q, "R": result.R,
@@ -51,7 +60,7 @@ def body(run: StageRun) -> str:
             f"{result.spectral_radius_closed:.6f}, DARE residual {result.dare_residual:.2e}")
 
 
-main = hydra_entry(("design",), {"design": body})
+main = hydra_entry(("design",), {"design": body}, {"design": configure})
 
 if __name__ == "__main__":
     main()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from omegaconf import DictConfig, OmegaConf
 
 from pipeline import artifacts, plots, tables
 from pipeline.controllers import CascadedPID
@@ -118,9 +119,42 @@ def _report(run: StageRun, nrmse_rows: list[dict], cl_rows: list[dict], hover_ro
     return "\n".join(lines)
 
 
+def configure(run_cfg: DictConfig) -> None:
+    """Check the evaluate values that need no data (the rest is checked against the flights)."""
+    cfg = section(run_cfg, "evaluate")
+    with config_section("evaluate"):
+        if cfg["split"] not in ("train", "test"):
+            raise ConfigError("split", f"must be train or test, got {cfg['split']!r}")
+        unknown = sorted(set(cfg["controllers"]) - set(CONTROLLERS))
+        if unknown:
+            raise ConfigError("controllers", f"unknown {unknown}; valid: {', '.join(CONTROLLERS)}")
+        for key in ("n_windows", "max_horizon"):
+            if cfg[key] < 1:
+                raise ConfigError(key, f"must be >= 1, got {cfg[key]}")
+        if not cfg["horizons"] or min(cfg["horizons"]) < 1:
+            raise ConfigError("horizons", f"must be a non-empty list of steps >= 1, got {cfg['horizons']}")
+        if not cfg["closed_loop_duration"] > 0:
+            raise ConfigError("closed_loop_duration", f"must be > 0, got {cfg['closed_loop_duration']}")
+        hover = cfg["hover_recovery"]
+        if hover["n_trials"] < 1:
+            raise ConfigError("hover_recovery.n_trials", f"must be >= 1, got {hover['n_trials']}")
+        if not hover["duration"] > 0:
+            raise ConfigError("hover_recovery.duration", f"must be > 0, got {hover['duration']}")
+        for name in ("closed_loop_offset", "hover_recovery.offset"):
+            bounds = OmegaConf.select(run_cfg.evaluate, name)
+            for key, value in bounds.items():
+                if not value >= 0:
+                    raise ConfigError(f"{name}.{key}", f"must be >= 0, got {value}")
+        with config_section("pid"):
+            # The control period is the flights' dt, known once they are read; any positive value
+            # checks the gains.
+            CascadedPID(vehicle_params(run_cfg), 1.0, **cfg["pid"]).validate()
+
+
 def body(run: StageRun) -> str:
+    configure(run.cfg)
     cfg = section(run.cfg, "evaluate")
-    params = vehicle_params(run)
+    params = vehicle_params(run.cfg)
     traj_data, _ = run.load_npz("simulate/trajectories.npz", TRAJECTORIES_SCHEMA)
     run.load_npz("lift/lifted.npz", LIFTED_SCHEMA)  # validated: windows.npz refers to it
     model, _ = run.load_npz("identify/model.npz", MODEL_SCHEMA)
@@ -133,11 +167,6 @@ def body(run: StageRun) -> str:
     n_steps = u.shape[1]
 
     with config_section("evaluate"):
-        if cfg["split"] not in ("train", "test"):
-            raise ConfigError("split", f"must be train or test, got {cfg['split']!r}")
-        unknown = sorted(set(cfg["controllers"]) - set(CONTROLLERS))
-        if unknown:
-            raise ConfigError("controllers", f"unknown {unknown}; valid: {', '.join(CONTROLLERS)}")
         flights = np.flatnonzero(traj_data["split"] == cfg["split"])
         if flights.size == 0:
             raise ConfigError("split", f"no {cfg['split']} flights in simulate/trajectories.npz")
@@ -152,8 +181,6 @@ def body(run: StageRun) -> str:
             raise ConfigError("closed_loop_duration", f"must be in (0, {n_steps * dt:g}] s, "
                               f"got {cfg['closed_loop_duration']}")
         hover = cfg["hover_recovery"]
-        if hover["n_trials"] < 1:
-            raise ConfigError("hover_recovery.n_trials", f"must be >= 1, got {hover['n_trials']}")
         hover_steps = int(round(hover["duration"] / dt))
         if hover_steps < 1:
             raise ConfigError("hover_recovery.duration", f"must be >= dt = {dt:g} s, got {hover['duration']}")
@@ -246,7 +273,7 @@ def body(run: StageRun) -> str:
             f"closed loop {len(cfg['controllers'])} controllers x {len(cl_labels)} flights, {diverged} diverged")
 
 
-main = hydra_entry(("evaluate",), {"evaluate": body})
+main = hydra_entry(("evaluate",), {"evaluate": body}, {"evaluate": configure})
 
 if __name__ == "__main__":
     main()

@@ -7,9 +7,11 @@ alone (identity observables), whatever the lift stage's observables were.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
+from omegaconf import DictConfig
 
 from pipeline import regression
 from pipeline.errors import ConfigError, DataError
@@ -24,28 +26,37 @@ LIFTED_SCHEMA = {
 }
 
 
+def configure(run_cfg: DictConfig) -> regression.FitParams:
+    """The regression parameters of the config, every value checked (``dmdc`` fits by ``ls``)."""
+    cfg = section(run_cfg, "identify")
+    with config_section("identify"):
+        if cfg["method"] not in METHODS:
+            raise ConfigError("method", f"unknown method {cfg['method']!r}; valid: {', '.join(METHODS)}")
+        params = regression.FitParams(
+            method="ls" if cfg["method"] == "dmdc" else cfg["method"], rtol=cfg["rtol"],
+            rank=cfg["rank"], chunk_size=cfg["chunk_size"], device=cfg["device"],
+            accumulate=cfg["accumulate"], **cfg["l1"],
+        )
+        params.validate()
+    return params
+
+
 def body(run: StageRun) -> str:
-    cfg = section(run.cfg, "identify")
+    method = section(run.cfg, "identify")["method"]
+    params = configure(run.cfg)
     data, _ = run.load_npz("lift/lifted.npz", LIFTED_SCHEMA)
     source = run.inputs["lift/lifted.npz"]
     train = data["split"] == "train"
     lifting = run.load_lifting("lift/lifted.npz", data)
     z, z_next = data["z"][train], data["z_next"][train]
-    method = cfg["method"]
     with config_section("identify"):
-        if method not in METHODS:
-            raise ConfigError("method", f"unknown method {method!r}; valid: {', '.join(METHODS)}")
         if method == "dmdc":
             cols = lifting.state_columns
             z, z_next = z[:, cols], z_next[:, cols]
             lifting = Lifting.from_config([{"name": "x"}])
         try:
-            result = regression.fit(
-                z, z_next, data["u"][train], "ls" if method == "dmdc" else method,
-                rtol=cfg["rtol"], rank=cfg["rank"], chunk_size=cfg["chunk_size"],
-                device=cfg["device"], accumulate=cfg["accumulate"], traj=data["traj"][train],
-                step=data["step"][train], **cfg["l1"],
-            )
+            result = regression.fit(z, z_next, data["u"][train], traj=data["traj"][train],
+                                    step=data["step"][train], **dataclasses.asdict(params))
         except DataError as err:
             # The regression names the snapshot (flight, step) but not the file it came from.
             raise DataError(f"{source}: {err}") from None
@@ -65,7 +76,7 @@ def body(run: StageRun) -> str:
             f"cond {result.condition_number:.3g}, spectral radius {rho:.6f}{sparsity}")
 
 
-main = hydra_entry(("identify",), {"identify": body})
+main = hydra_entry(("identify",), {"identify": body}, {"identify": configure})
 
 if __name__ == "__main__":
     main()

@@ -6,6 +6,7 @@ Reads ``simulate/trajectories.npz``; writes ``lift/lifted.npz`` (see README, Art
 from __future__ import annotations
 
 import numpy as np
+from omegaconf import DictConfig
 
 from pipeline.errors import DataError
 from pipeline.observables import Lifting
@@ -26,15 +27,21 @@ def check_finite(x: np.ndarray, labels: np.ndarray, what: str) -> None:
         raise DataError(f"{what}: flight {labels[flight]} step {step} is not finite (NaN or inf)")
 
 
+def configure(run_cfg: DictConfig) -> Lifting:
+    """The (unfitted) lifting of the config, every entry checked."""
+    cfg = section(run_cfg, "lift")
+    with config_section("lift"):
+        return Lifting.from_config(cfg["observables"], dedup=cfg["dedup"], seed=int(run_cfg.seed))
+
+
 def body(run: StageRun) -> str:
-    cfg = section(run.cfg, "lift")
+    lifting = configure(run.cfg)
     data, _ = run.load_npz("simulate/trajectories.npz", TRAJECTORIES_SCHEMA)
     x, u, split, labels = data["x"], data["u"], data["split"], data["labels"]
     source = run.inputs["simulate/trajectories.npz"]
     check_finite(x, labels, f"{source} x")
     check_finite(u, labels, f"{source} u")
     with config_section("lift"):
-        lifting = Lifting.from_config(cfg["observables"], dedup=cfg["dedup"], seed=int(run.cfg.seed))
         lifting.fit(x[split == "train", :-1].reshape(-1, x.shape[-1]))
     n_flights, n_steps = u.shape[:2]
     z_all = lifting(x)
@@ -53,7 +60,7 @@ def body(run: StageRun) -> str:
     return f"{n_flights * n_steps:,} snapshots ({n_train:,} train) lifted to p = {lifting.dim}"
 
 
-main = hydra_entry(("lift",), {"lift": body})
+main = hydra_entry(("lift",), {"lift": body}, {"lift": configure})
 
 if __name__ == "__main__":
     main()

@@ -9,12 +9,11 @@ from __future__ import annotations
 from stages import design, evaluate, identify, lift, simulate
 from stages._runner import STAGE_ORDER, hydra_entry
 
-BODIES = {
-    "simulate": simulate.body, "lift": lift.body, "identify": identify.body,
-    "design": design.body, "evaluate": evaluate.body,
-}
+MODULES = {"simulate": simulate, "lift": lift, "identify": identify, "design": design,
+           "evaluate": evaluate}
 
-main = hydra_entry(STAGE_ORDER, BODIES)
+main = hydra_entry(STAGE_ORDER, {n: m.body for n, m in MODULES.items()},
+                   {n: m.configure for n, m in MODULES.items()})
 
 if __name__ == "__main__":
     main()

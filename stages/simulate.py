@@ -6,8 +6,10 @@ Writes ``simulate/trajectories.npz`` and ``simulate/trajectories.mcap`` (see REA
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
+from omegaconf import DictConfig
 
 from pipeline import artifacts
 from pipeline.controllers import Excitation, GeometricPD
@@ -20,10 +22,10 @@ from pipeline.trajectories import Reference, sample_references
 from stages._runner import StageRun, config_section, hydra_entry, section
 
 
-def vehicle_params(run: StageRun) -> QuadrotorParams:
-    """The validated vehicle parameters of the run's config."""
+def vehicle_params(cfg: DictConfig) -> QuadrotorParams:
+    """The validated vehicle parameters of the config."""
     with config_section("vehicle"):
-        params = QuadrotorParams(**section(run.cfg, "vehicle"))
+        params = QuadrotorParams(**section(cfg, "vehicle"))
         params.validate()
     return params
 
@@ -74,10 +76,23 @@ def _mcap_channels(labels: list[str]) -> list[artifacts.McapChannel]:
     return channels
 
 
-def body(run: StageRun) -> str:
-    cfg = section(run.cfg, "simulate")
-    params = vehicle_params(run)
+def _references(cfg: dict, params: QuadrotorParams, rng: np.random.Generator, n: int) -> Reference:
+    try:
+        return _flights(cfg, params, rng, n)
+    except ConfigError as err:
+        # Range errors name the family's own key (`radius`); it lives under `simulate.helix`.
+        if err.key in cfg.get(cfg["family"], {}):
+            raise err.prefixed(cfg["family"]) from None
+        raise
+
+
+def configure(run_cfg: DictConfig) -> tuple[QuadrotorParams, GeometricPD, Excitation]:
+    """Vehicle, data controller and excitation of the config, every value checked."""
+    cfg = section(run_cfg, "simulate")
+    params = vehicle_params(run_cfg)
     with config_section("simulate"):
+        if not math.isfinite(cfg["dt"]):
+            raise ConfigError("dt", f"must be finite, got {cfg['dt']}")
         if not cfg["dt"] > 0:
             raise ConfigError("dt", f"must be > 0, got {cfg['dt']}")
         if cfg["n_trajectories"] < 1:
@@ -90,19 +105,21 @@ def body(run: StageRun) -> str:
         with config_section("excitation"):
             excitation = Excitation(**cfg["excitation"])
             excitation.validate()
+        _references(cfg, params, np.random.default_rng(0), 0)  # family, ranges, yaw mode, duration
+    return params, controller, excitation
+
+
+def body(run: StageRun) -> str:
+    cfg = section(run.cfg, "simulate")
+    params, controller, excitation = configure(run.cfg)
+    with config_section("simulate"):
         # Train and test flights come from independent streams of one seed, so adding test
         # flights never changes the training data.
         train_seq, test_seq = np.random.SeedSequence(int(run.cfg.seed)).spawn(2)
         train_rng, test_rng = np.random.default_rng(train_seq), np.random.default_rng(test_seq)
-        try:
-            refs = [_flights(cfg, params, train_rng, cfg["n_trajectories"])]
-            if cfg["n_test_trajectories"]:
-                refs.append(_flights(cfg, params, test_rng, cfg["n_test_trajectories"]))
-        except ConfigError as err:
-            # Range errors name the family's own key (`radius`); it lives under `simulate.helix`.
-            if err.key in cfg.get(cfg["family"], {}):
-                raise err.prefixed(cfg["family"]) from None
-            raise
+        refs = [_references(cfg, params, train_rng, cfg["n_trajectories"])]
+        if cfg["n_test_trajectories"]:
+            refs.append(_references(cfg, params, test_rng, cfg["n_test_trajectories"]))
     splits = ["train"] * cfg["n_trajectories"] + ["test"] * cfg["n_test_trajectories"]
     labels = [f"{s}/{i}" for s, n in (("train", cfg["n_trajectories"]), ("test", cfg["n_test_trajectories"]))
               for i in range(n)]
@@ -138,7 +155,7 @@ def body(run: StageRun) -> str:
             f"{n_steps:,} steps")
 
 
-main = hydra_entry(("simulate",), {"simulate": body})
+main = hydra_entry(("simulate",), {"simulate": body}, {"simulate": configure})
 
 if __name__ == "__main__":
     main()

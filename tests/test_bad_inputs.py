@@ -392,3 +392,16 @@ def test_model_with_an_unfitted_rbf_lifting(tree: Path):
     before = snapshot(tree)
     assert_clean_failure(stage("design", tree), tree, before, "identify/model.npz",
                          "RBF centres missing")
+
+
+@pytest.mark.parametrize(("override", "needle"), [
+    ("evaluate.horizons=[0]", "evaluate.horizons: must be a non-empty list of steps >= 1"),
+    ("evaluate.pid.position_kp=-1", "evaluate.pid.position_kp: must be > 0"),
+    ("design.r_diag=[1,1,0,1]", "design.r_diag: not positive definite"),
+    ("identify.method=magic", "identify.method: unknown method 'magic'"),
+])
+def test_a_late_stage_config_fails_before_any_stage_runs(tmp_path: Path, override: str, needle: str):
+    root = tmp_path / "tree"
+    assert_clean_failure(run("stages.reproduce", f"artifacts_dir={root}", *TINY, override), tmp_path, {},
+                         needle)
+    assert not root.exists()

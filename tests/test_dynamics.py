@@ -231,7 +231,7 @@ def test_params_resolve_thrust_limit_and_serialise() -> None:
         ({"inertia": "heavy"}, "inertia", "3 numbers"),
         ({"arm_length": 0.0}, "arm_length", "must be > 0"),
         ({"c_tau": -0.01}, "c_tau", "must be > 0"),
-        ({"gravity": float("nan")}, "gravity", "must be > 0"),
+        ({"gravity": float("nan")}, "gravity", "must be finite"),
         ({"motor_thrust_min": -0.1}, "motor_thrust_min", ">= 0"),
         ({"motor_thrust_min": 0.5}, "motor_thrust_min", "above hover thrust"),
         ({"motor_thrust_max": 0.3}, "motor_thrust_max", "below hover thrust"),
