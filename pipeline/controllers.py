@@ -38,7 +38,7 @@ class Controller(Protocol):
 
 
 def clip_thrusts(u: Array, params: QuadrotorParams) -> Array:
-    """Clip motor thrusts (..., 4) to ``[motor_thrust_min, thrust_max]`` N (in place when possible)."""
+    """Clip motor thrusts (..., 4) to ``[motor_thrust_min, thrust_max]`` N, in one new array."""
     u = np.maximum(u, params.motor_thrust_min)
     return np.minimum(u, params.thrust_max, out=u)
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 import math
+import numbers
 import re
 from typing import Any
 
@@ -258,7 +259,7 @@ def _check_real(
     low_open: bool = False,
     high_open: bool = False,
 ) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
         raise ConfigError(key, f"must be a finite number, got {value!r}")
     if value < low or (low_open and value == low):
         raise ConfigError(key, f"must be {'>' if low_open else '>='} {low:g}, got {value!r}")

@@ -415,6 +415,8 @@ def sample_references(
     Reference
         ``describe`` holds the family name, yaw mode and each flight's drawn parameters.
     """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+        raise ConfigError("n", f"must be an integer >= 0, got {n!r}")
     family_cls = get_family(family_name)
     try:
         family = family_cls(**ranges)
