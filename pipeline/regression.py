@@ -58,7 +58,8 @@ class FitParams:
         row space of Omega) or ``"l1"`` (L1-regularised least squares by FISTA).
     rtol
         Relative singular-value cut-off defining the numerical rank of the column-scaled Omega,
-        in [0, 1). Raised to ``sqrt(2 q eps)`` for ``accumulate="gram"``.
+        in [0, 1). Raised to at least ``q eps`` (``accumulate="qr"``) or ``sqrt(2 q eps)``
+        (``accumulate="gram"``): below that the factor holds only rounding.
     rank
         Fixed rank of Omega's truncated SVD instead of ``rtol`` (ls, tls; l1's warm start);
         ``None`` uses rtol, and tls may then lower it to a well-posed rank.
