@@ -11,6 +11,7 @@ how ``make reproduce`` reruns only what changed.
 
 from __future__ import annotations
 
+import importlib
 import io
 import json
 import os
@@ -20,7 +21,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import IO, Any, Callable, Iterator
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
@@ -250,37 +251,91 @@ def _one_line(hydra_message: str) -> str:
     return "; ".join(keep) or "invalid configuration"
 
 
+def _module_name(fn: Callable[..., Any]) -> str:
+    """The importable name of ``fn``'s module (``python -m stages.x`` runs it as ``__main__``)."""
+    name = fn.__module__
+    if name == "__main__":
+        spec = getattr(sys.modules["__main__"], "__spec__", None)
+        if spec is None:
+            raise TypeError(f"{fn.__qualname__} must live in an importable module")
+        name = spec.name
+    return name
+
+
+def _resolve(module: str, qualname: str) -> Callable[..., Any]:
+    main_module = sys.modules.get("__main__")
+    spec = getattr(main_module, "__spec__", None)
+    # In the launching process the entry module runs as __main__; use it rather than import twice.
+    found = main_module if spec is not None and spec.name == module else importlib.import_module(module)
+    for part in qualname.split("."):
+        found = getattr(found, part)
+    return found  # type: ignore[return-value]
+
+
+class _CapturedStderr(io.StringIO):
+    """Hydra's stderr while it composes the config; ``real`` is the stream to give back."""
+
+    def __init__(self, real: IO[str]) -> None:
+        super().__init__()
+        self.real = real
+
+
+class StageTask:
+    """The Hydra task function: runs stages in order, each skipped when up to date.
+
+    It holds only names (stage names, and module and qualified name of each stage's ``body`` and
+    ``configure``), so it pickles: Hydra launchers that run jobs in other processes (joblib,
+    submitit) send it there and resolve the functions by import.
+    """
+
+    def __init__(self, stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], str]],
+                 configures: dict[str, Callable[[DictConfig], Any]], entry: str) -> None:
+        self.stages = tuple(stages)
+        self.refs = {name: ((_module_name(bodies[name]), bodies[name].__qualname__),
+                            (_module_name(configures[name]), configures[name].__qualname__))
+                     for name in self.stages}
+        # Hydra names the job after the task function's module (`simulate`, `reproduce`).
+        self.__module__ = entry
+
+    def __call__(self, cfg: DictConfig) -> None:
+        if isinstance(sys.stderr, _CapturedStderr):
+            sys.stderr = sys.stderr.real
+        guard(lambda: self.run(cfg))
+
+    def run(self, cfg: DictConfig) -> None:
+        """Check the config, every stage's ``configure``, then execute the stages in order."""
+        bodies = {name: _resolve(*self.refs[name][0]) for name in self.stages}
+        configures = {name: _resolve(*self.refs[name][1]) for name in self.stages}
+        check_schema(cfg)
+        for name in self.stages:
+            configures[name](cfg)
+        for name in self.stages:
+            execute(name, cfg, bodies[name])
+
+
 def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], str]],
                 configures: dict[str, Callable[[DictConfig], Any]]) -> Callable[[], None]:
     """A Hydra ``main`` that runs ``stages`` in order, each skipped when up to date.
 
     Every stage's ``configure(cfg)`` (its config checks that need no data) runs before the first
     stage does, so a bad value for a late stage fails at once, not after the early ones ran.
+    ``bodies`` and ``configures`` must be module-level functions (the task function that Hydra
+    runs, :class:`StageTask`, refers to them by name so that it pickles).
 
     Hydra reports a bad override or config file (unknown key, wrong type) over several lines; the
     returned function condenses that report into one line and exits with code 2, like every other
     configuration error. ``HYDRA_FULL_ERROR=1`` shows Hydra's own report.
     """
-    real_stderr = sys.stderr
-    captured = io.StringIO()
-
-    @hydra.main(version_base=None, config_path=str(REPO_ROOT / "conf"), config_name="config")
-    def _main(cfg: DictConfig) -> None:
-        sys.stderr = real_stderr
-        def run() -> None:
-            check_schema(cfg)
-            for name in stages:
-                configures[name](cfg)
-            for name in stages:
-                execute(name, cfg, bodies[name])
-
-        guard(run)
+    task = StageTask(stages, bodies, configures, _caller_module())
+    _main = hydra.main(version_base=None, config_path=str(REPO_ROOT / "conf"),
+                       config_name="config")(task)
 
     def main() -> None:
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             _main()
             return
-        sys.stderr = captured
+        real_stderr = sys.stderr
+        captured = sys.stderr = _CapturedStderr(real_stderr)
         try:
             _main()
         except SystemExit as stop:
@@ -294,4 +349,15 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
                 sys.stderr = real_stderr
                 sys.stderr.write(captured.getvalue())
 
+    main.task = task  # type: ignore[attr-defined]
     return main
+
+
+def _caller_module() -> str:
+    """Module name of the code that called :func:`hydra_entry` (for Hydra's job name)."""
+    frame = sys._getframe(2)
+    name = frame.f_globals.get("__name__", "__main__")
+    if name == "__main__":
+        spec = frame.f_globals.get("__spec__")
+        name = spec.name if spec is not None else name
+    return name
