@@ -17,6 +17,12 @@ artifacts_dir: artifacts/${experiment}   # every input and output lives under it
 seed: 0
 force: false      # rerun a stage even when its manifest says it is up to date
 progress: true    # progress bars (only ever shown on a terminal)
+# How stages run (README "Caching"); none of these changes what a stage computes.
+cache: true       # reuse the outputs of a stage computed before with the same fingerprint
+cache_dir: ${oc.env:KOOPMAN_QUAD_CACHE,artifacts/.cache}   # the stage cache, shared by every artifacts_dir
+lock: wait        # a stage folder in use by another run: wait (up to lock_timeout) or fail
+lock_timeout: 600 # s, how long to wait for a stage folder or a cache entry another run holds
+memory_budget_gib: 8.0  # GiB; a config whose estimated peak memory is larger is refused
 
 hydra:
   run:

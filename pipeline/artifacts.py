@@ -36,6 +36,8 @@ from mcap.writer import CompressionType, IndexType, Writer
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.errors import ArtifactError, DataError
+from pipeline.files import open_regular, read_regular
+from pipeline.schemas import Dim, Dims, Spec, check_arrays
 from pipeline.provenance import (
     UnknownSchemaVersion,
     canonical_json,
@@ -95,10 +97,11 @@ def atomic_write(path: PathLike) -> Iterator[IO[bytes]]:
         if isinstance(exc, OSError):
             raise ArtifactError(path, f"cannot write: {os_error_reason(exc)}") from exc
         raise
-    _fsync_folder(folder)
+    fsync_folder(folder)
 
 
-def _fsync_folder(folder: Path) -> None:
+def fsync_folder(folder: Path) -> None:
+    """Make renames and new files in ``folder`` durable (best effort where unsupported)."""
     try:
         fd = os.open(folder, os.O_RDONLY)
     except OSError:
@@ -156,13 +159,12 @@ def _missing(path: Path, producer: str | None) -> ArtifactError:
     return ArtifactError(path, "missing")
 
 
+def _missing_text(producer: str | None) -> str:
+    return f"missing; run `python -m stages.{producer}` first" if producer else "missing"
+
+
 def _read_bytes(path: Path, producer: str | None = None) -> bytes:
-    try:
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise _missing(path, producer) from None
-    except OSError as exc:
-        raise ArtifactError(path, f"cannot read: {os_error_reason(exc)}") from None
+    return read_regular(path, missing=_missing_text(producer))
 
 
 # --------------------------------------------------------------------------------------------
@@ -177,8 +179,6 @@ _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _ZIP_UNIX = 3
 _ZIP_MODE = 0o100644 << 16  # regular file, rw-r--r--
 
-#: Shape entry: an int (exact), ``None`` (any) or a name (any, but equal wherever it appears).
-Dim = int | str | None
 
 
 def _storable(key: str, value: NDArray[Any] | str) -> NDArray[Any]:
@@ -231,21 +231,38 @@ def save_npz(
                 np.lib.format.write_array(member, members[key], allow_pickle=False)
 
 
+def _member_fits(info: zipfile.ZipInfo, fh: IO[bytes], file_size: int) -> None:
+    """Refuse a member whose declared sizes could not come from a file of ``file_size`` bytes,
+    before its array is allocated (a forged header must not exhaust memory)."""
+    # Deflate expands at most ~1032-fold; stored members are as large as they say.
+    ratio = 1 if info.compress_type == zipfile.ZIP_STORED else 1032
+    if info.compress_size > file_size or info.file_size > ratio * max(info.compress_size, 1):
+        raise ValueError(f"declares {info.file_size:,} bytes in a file of {file_size:,}")
+    version = np.lib.format.read_magic(fh)
+    if version == (1, 0):
+        shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+    elif version == (2, 0):
+        shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+    else:
+        raise ValueError(f"unsupported npy format version {version}")
+    count = 1
+    for size in shape:
+        count *= int(size)
+    if dtype.hasobject:
+        raise ValueError("object arrays are not allowed")
+    if count * dtype.itemsize > info.file_size:
+        raise ValueError(f"array of shape {tuple(shape)} {dtype} is larger than the member")
+    fh.seek(0)
+
+
 def _read_npz_members(path: Path, producer: str | None, only: str | None = None) -> dict[str, Any]:
     """Members of an npz file (0-d unicode arrays as ``str``), CRC-checked; only ``only`` if
     given."""
-    if path.is_dir():
-        raise ArtifactError(path, "is a folder, not an npz file")
-    try:
-        raw = open(path, "rb")
-    except FileNotFoundError:
-        raise _missing(path, producer) from None
-    except OSError as exc:
-        raise ArtifactError(path, f"cannot read: {os_error_reason(exc)}") from None
+    raw, file_size = open_regular(path, missing=_missing_text(producer))
     members: dict[str, Any] = {}
     where = ""
-    # Once the file is open, any failure (including OSError from seeking to a damaged offset)
-    # means the bytes are bad.
+    # Once the file is open, any failure (including OSError from seeking to a damaged offset, or
+    # tokenize/syntax errors from a damaged npy header) means the bytes are bad.
     try:
         with raw, zipfile.ZipFile(raw) as zf:
             for info in zf.infolist():
@@ -258,6 +275,7 @@ def _read_npz_members(path: Path, producer: str | None, only: str | None = None)
                 if key in members:
                     raise ArtifactError(path, f"corrupt npz: duplicate {where[:-2]}")
                 with zf.open(info) as fh:
+                    _member_fits(info, fh, file_size)
                     array = np.lib.format.read_array(fh, allow_pickle=False)
                     # Reading to the end makes zipfile check the member's CRC.
                     if fh.read(1):
@@ -267,18 +285,9 @@ def _read_npz_members(path: Path, producer: str | None, only: str | None = None)
                 members[key] = (
                     array.item() if array.ndim == 0 and array.dtype.kind == "U" else array
                 )
-    except (
-        zipfile.BadZipFile,
-        zipfile.LargeZipFile,
-        ValueError,
-        EOFError,
-        OSError,
-        zlib.error,
-        NotImplementedError,
-        RuntimeError,
-        MemoryError,
-        struct.error,
-    ) as exc:
+    except ArtifactError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - untrusted bytes: every failure is "corrupt"
         raise ArtifactError(path, f"corrupt npz: {where}{_one_line(exc)}") from None
     return members
 
@@ -296,55 +305,26 @@ def _one_line(exc: BaseException) -> str:
     return text or type(exc).__name__
 
 
-def _format_shape(shape: Sequence[Dim]) -> str:
-    parts = ["*" if d is None else str(d) for d in shape]
-    return "(" + ", ".join(parts) + ("," if len(parts) == 1 else "") + ")"
-
-
 def check_schema(
-    path: PathLike, arrays: Mapping[str, Any], schema: Mapping[str, Sequence[Dim]]
+    path: PathLike, arrays: Mapping[str, Any], schema: Mapping[str, Spec | Sequence[Dim]],
+    dims: Dims | None = None,
 ) -> None:
-    """Check that ``arrays`` has every key of ``schema`` with a matching shape.
-
-    Parameters
-    ----------
-    path
-        File the arrays came from (named in errors).
-    arrays
-        Loaded members (``str`` values have shape ``()``).
-    schema
-        Key -> expected shape; each entry an int (exact), ``None`` (any) or a name such as
-        ``"N1"`` (any, but the same size wherever the name appears, across keys).
+    """Check that ``arrays`` has every key of ``schema`` (see :func:`pipeline.schemas.check_arrays`).
 
     Raises
     ------
     ArtifactError
-        A key is missing, or a shape does not match (the message names key and shapes).
+        A key is missing, or its kind, shape, values or finiteness do not match.
     """
-    bound: dict[str, tuple[int, str]] = {}
-    for key, expected in schema.items():
-        if key not in arrays:
-            raise ArtifactError(
-                path, f"missing key {key!r} (has: {', '.join(sorted(arrays)) or 'nothing'})"
-            )
-        shape = np.shape(arrays[key])
-        wrong = f"key {key!r} has shape {_format_shape(shape)}, expected {_format_shape(expected)}"
-        if len(shape) != len(expected):
-            raise ArtifactError(path, wrong)
-        for size, want in zip(shape, expected, strict=True):
-            if isinstance(want, str):
-                size0, key0 = bound.setdefault(want, (size, key))
-                if size0 != size:
-                    raise ArtifactError(path, f"{wrong}, but {want} = {size0} in key {key0!r}")
-            elif want is not None and size != want:
-                raise ArtifactError(path, wrong)
+    check_arrays(path, arrays, schema, dims)
 
 
 def load_npz(
     path: PathLike,
-    schema: Mapping[str, Sequence[Dim]] | None = None,
+    schema: Mapping[str, Spec | Sequence[Dim]] | None = None,
     *,
     producer: str | None = None,
+    dims: Dims | None = None,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Read an ``.npz`` artifact written by :func:`save_npz`.
 
@@ -353,10 +333,12 @@ def load_npz(
     path
         The file.
     schema
-        Optional key -> expected shape, see :func:`check_schema`.
+        Optional key -> :class:`~pipeline.schemas.Spec` (or bare shape), see :func:`check_schema`.
     producer
         Stage that writes the file; a missing file then says
         ``run `python -m stages.<producer>` first``.
+    dims
+        Dimension sizes bound by other files read by the same stage (cross-file shapes).
 
     Returns
     -------
@@ -377,7 +359,7 @@ def load_npz(
     provenance = _npz_provenance(path, arrays)
     del arrays[PROVENANCE_KEY]
     if schema:
-        check_schema(path, arrays, schema)
+        check_schema(path, arrays, schema, dims)
     return arrays, provenance
 
 
@@ -949,12 +931,11 @@ def read_provenance(path: PathLike) -> dict[str, Any]:
         return _npz_provenance(path, _read_npz_members(path, None, only=PROVENANCE_KEY))
     if path.suffix != ".mcap":
         raise ArtifactError(path, "not an artifact (expected .npz or .mcap)")
+    fh, _ = open_regular(path)
     try:
-        with open(path, "rb") as fh:
+        with fh:
             # The seeking reader finds metadata via the summary index, decompressing no chunk.
             metadata = {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
-    except FileNotFoundError:
-        raise _missing(path, None) from None
     except _MCAP_FAILURES as exc:
         raise ArtifactError(path, f"corrupt MCAP: {_describe_mcap_failure(exc)}") from None
     except OSError as exc:

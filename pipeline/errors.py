@@ -52,3 +52,7 @@ class SimulationDiverged(PipelineError):
 
 class ModelError(PipelineError):
     """An identified model cannot be used (unstabilisable, undetectable, singular)."""
+
+
+class ResourceError(PipelineError):
+    """A config would need more memory (or another resource) than its budget allows."""

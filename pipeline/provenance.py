@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import ArtifactError, ConfigError
+from pipeline.files import open_regular, read_regular
 
 #: Layout version of the provenance record and of the artifacts that embed it.
 SCHEMA_VERSION: int = 1
@@ -85,15 +86,14 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
     Raises
     ------
     ArtifactError
-        The file is missing or cannot be read.
+        The file is missing, not a regular file, or cannot be read.
     """
     digest = hashlib.sha256()
+    fh, _ = open_regular(path)  # a FIFO or device would block or never end
     try:
-        with open(path, "rb") as fh:
+        with fh:
             while block := fh.read(_HASH_BLOCK):
                 digest.update(block)
-    except FileNotFoundError:
-        raise ArtifactError(path, "missing") from None
     except OSError as exc:
         raise ArtifactError(path, f"cannot read: {os_error_reason(exc)}") from None
     return digest.hexdigest()
@@ -344,3 +344,75 @@ def fingerprint(provenance: Mapping[str, Any]) -> str:
         "versions": provenance["versions"],
     }
     return hashlib.sha256(canonical_json(key).encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------------------------
+# Stage manifests
+# --------------------------------------------------------------------------------------------
+
+#: Largest manifest read (a manifest lists a few dozen outputs).
+MANIFEST_MAX_BYTES = 1 << 20
+
+
+def safe_relative_path(rel: object) -> bool:
+    """Whether ``rel`` is a POSIX path that stays below the folder it is relative to."""
+    if not isinstance(rel, str) or not rel or rel.startswith("/") or "\\" in rel or "\0" in rel:
+        return False
+    return all(part not in ("", ".", "..") for part in rel.split("/"))
+
+
+def manifest_record(stage: str, fingerprint_hex: str, outputs: Mapping[str, str]) -> dict[str, Any]:
+    """The manifest of a finished stage: its fingerprint and the sha256 of each output (paths
+    relative to ``artifacts_dir``)."""
+    return {"stage": stage, "fingerprint": fingerprint_hex, "outputs": dict(sorted(outputs.items()))}
+
+
+def manifest_bytes(record: Mapping[str, Any]) -> bytes:
+    """How a manifest is written (indented JSON, sorted keys, final newline)."""
+    return (json.dumps(dict(record), indent=2, sort_keys=True) + "\n").encode()
+
+
+def _is_hex_digest(value: object) -> bool:
+    return isinstance(value, str) and len(value) == 64 and all(c in "0123456789abcdef" for c in value)
+
+
+def check_manifest(record: object, path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Validate a manifest read from ``path``; returns it.
+
+    Raises
+    ------
+    ArtifactError
+        Not a JSON object, or ``stage`` / ``fingerprint`` / ``outputs`` missing or malformed
+        (``outputs`` must map safe relative paths to sha256 hex digests).
+    """
+    if not isinstance(record, dict):
+        raise ArtifactError(path, f"corrupt manifest: expected a JSON object, got {type(record).__name__}")
+    if not isinstance(record.get("stage"), str) or not record["stage"]:
+        raise ArtifactError(path, "corrupt manifest: no 'stage' string")
+    if not _is_hex_digest(record.get("fingerprint")):
+        raise ArtifactError(path, "corrupt manifest: 'fingerprint' is not a sha256 hex digest")
+    outputs = record.get("outputs")
+    if not isinstance(outputs, dict) or not outputs:
+        raise ArtifactError(path, "corrupt manifest: 'outputs' is not a non-empty object")
+    for rel, digest in outputs.items():
+        if not safe_relative_path(rel):
+            raise ArtifactError(path, f"corrupt manifest: output path {rel!r} leaves artifacts_dir")
+        if not _is_hex_digest(digest):
+            raise ArtifactError(path, f"corrupt manifest: output {rel!r} has no sha256 hex digest")
+    return record
+
+
+def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read and :func:`check_manifest` the manifest at ``path`` (a regular file, bounded size).
+
+    Raises
+    ------
+    ArtifactError
+        Missing, unreadable, not a regular file, too large, not JSON, or malformed.
+    """
+    data = read_regular(path, MANIFEST_MAX_BYTES)
+    try:
+        record = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise ArtifactError(path, f"corrupt manifest: invalid JSON ({' '.join(str(exc).split())})") from None
+    return check_manifest(record, path)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import importlib
 import io
-import json
+import math
 import os
 import sys
 import tempfile
@@ -27,14 +27,21 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from pipeline import artifacts, provenance
-from pipeline.errors import ArtifactError, ConfigError, PipelineError
+import numpy as np
+
+from pipeline import artifacts, provenance, resources, schemas
+from pipeline.errors import ArtifactError, ConfigError, PipelineError, ResourceError
 from pipeline.observables import Lifting
+from pipeline.schemas import Dims
+from stages._store import FolderLock, StageCache, Staging, lock_path
 from stages.config import Config, register
 
 register()
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+#: Longest file name and path the runner writes (Linux limits; checked before anything is made).
+NAME_MAX = 255
+PATH_MAX = 4096
 
 #: Stage -> (config sections it depends on, inputs as relative path -> producing stage).
 STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
@@ -43,7 +50,8 @@ STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
     "identify": (("identify",), {"lift/lifted.npz": "lift"}),
     "design": (("design",), {"identify/model.npz": "identify"}),
     "evaluate": (
-        ("seed", "vehicle", "evaluate"),
+        # Its report shows the whole config (but the runtime keys), so all of it decides it.
+        ("*",),
         {
             "simulate/trajectories.npz": "simulate",
             "lift/lifted.npz": "lift",
@@ -71,7 +79,11 @@ def section(cfg: DictConfig, key: str) -> dict[str, Any]:
 
 @dataclass
 class StageRun:
-    """One execution of a stage: where its inputs are, and writers for its outputs."""
+    """One execution of a stage: where its inputs are, and writers for its outputs.
+
+    Outputs go to the staging area (``staging``, laid out like ``artifacts_dir``) and are
+    swapped into ``root`` together with the manifest once the body has returned.
+    """
 
     stage: str
     cfg: DictConfig
@@ -79,19 +91,29 @@ class StageRun:
     inputs: dict[str, Path]
     provenance: dict[str, Any]
     outputs: list[str] = field(default_factory=list)
+    staging: Path | None = None
+    dims: Dims = field(default_factory=Dims)
 
     @property
     def progress(self) -> bool:
         """Whether to show progress bars: asked for, and stderr is a terminal."""
         return bool(self.cfg.progress) and sys.stderr.isatty()
 
-    def path(self, rel: str) -> Path:
-        return self.root / self.stage / rel
+    @property
+    def _base(self) -> Path:
+        return self.staging if self.staging is not None else self.root
 
-    def load_npz(self, rel: str, schema: dict[str, tuple] | None = None) -> tuple[dict, dict]:
-        """Arrays and provenance of the input ``rel`` (relative to ``artifacts_dir``)."""
+    def path(self, rel: str) -> Path:
+        """Where the output ``{stage}/{rel}`` is written while the stage runs (its staging area)."""
+        return self._base / self.stage / rel
+
+    def load_npz(self, rel: str, schema: dict[str, Any] | None = None) -> tuple[dict, dict]:
+        """Arrays and provenance of the input ``rel`` (relative to ``artifacts_dir``), checked
+        against its schema in :mod:`pipeline.schemas` (and ``schema``, if given); named
+        dimensions must agree across the inputs of one run."""
         producer = STAGES[self.stage][1][rel]
-        return artifacts.load_npz(self.inputs[rel], schema=schema, producer=producer)
+        full = {**(schema or {}), **(schemas.schema_for(rel) or {})}
+        return artifacts.load_npz(self.inputs[rel], schema=full, producer=producer, dims=self.dims)
 
     def load_lifting(self, rel: str, arrays: dict) -> Lifting:
         """The lifting stored in the input ``rel`` (already loaded as ``arrays``)."""
@@ -99,12 +121,18 @@ class StageRun:
         lifting = Lifting.from_json(str(arrays["lifting"]), source=source)
         if not lifting.is_fitted:
             raise ArtifactError(source, "lifting: RBF centres missing (the lifting was never fitted)")
+        if "names" in arrays and np.shape(arrays["names"]) != (lifting.dim,):
+            raise ArtifactError(source, f"lifting has {lifting.dim} coordinates but 'names' has "
+                                        f"shape {np.shape(arrays['names'])}")
         return lifting
 
     def _record(self, rel: str, at_root: bool = False) -> Path:
         rel = rel if at_root else f"{self.stage}/{rel}"
-        self.outputs.append(rel)
-        return self.root / rel
+        if not provenance.safe_relative_path(rel) or (at_root and "/" in rel):
+            raise ValueError(f"output path {rel!r} must stay inside the stage's folder")
+        if rel not in self.outputs:
+            self.outputs.append(rel)
+        return self._base / rel
 
     def save_npz(self, rel: str, arrays: dict[str, Any]) -> None:
         artifacts.save_npz(self._record(rel), arrays, self.provenance)
@@ -121,25 +149,98 @@ class StageRun:
         """Write ``fig`` as ``{rel_stem}.png`` and ``.pdf`` (deterministic bytes)."""
         from pipeline import plots  # matplotlib only for the stages that draw
 
-
         self._record(rel_stem + ".png")
         self._record(rel_stem + ".pdf")
         plots.save_figure(fig, self.path(rel_stem))
 
 
-def _check_writable(root: Path) -> None:
+#: Top-level config keys that decide how a stage runs, never what it computes: left out of every
+#: fingerprint and of the report's config dump, so outputs do not depend on them.
+RUNTIME_KEYS: tuple[str, ...] = (
+    "artifacts_dir", "force", "progress", "cache", "cache_dir", "lock", "lock_timeout",
+    "memory_budget_gib",
+)
+#: Stage config entry meaning "every top-level key but the runtime ones" (evaluate's report
+#: shows the whole config, so all of it decides evaluate's outputs).
+ALL_KEYS = "*"
+
+
+def say(line: str) -> None:
+    """Print one line to stdout; a reader that went away (``| head``) is not a failure."""
+    try:
+        print(line, flush=True)
+    except BrokenPipeError:
+        _stdout_to_devnull()
+
+
+def _stdout_to_devnull() -> None:
+    # Point the stdout fd at /dev/null so the flush at interpreter exit cannot fail again.
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
+
+
+class _PipeSafeStdout(io.TextIOBase):
+    """stdout that turns a closed pipe into silence instead of an exception (``| head``)."""
+
+    def __init__(self, stream: IO[str]) -> None:
+        self.stream = stream
+        self.closed_pipe = False
+
+    def write(self, text: str) -> int:
+        if not self.closed_pipe:
+            try:
+                self.stream.write(text)
+            except BrokenPipeError:
+                self.closed_pipe = True
+                _stdout_to_devnull()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.closed_pipe:
+            try:
+                self.stream.flush()
+            except BrokenPipeError:
+                self.closed_pipe = True
+                _stdout_to_devnull()
+
+    def isatty(self) -> bool:
+        return self.stream.isatty()
+
+    def fileno(self) -> int:
+        return self.stream.fileno()
+
+
+def _check_name_lengths(key: str, folder: Path) -> None:
+    """Refuse a path whose parts or total length the file system cannot hold (ENAMETOOLONG)."""
+    full = folder.absolute()
+    for part in full.parts:
+        if len(os.fsencode(part)) > NAME_MAX:
+            raise ConfigError(key, f"folder name {part[:24]!r}... is {len(os.fsencode(part))} bytes, "
+                                   f"over the file system's limit of {NAME_MAX}")
+    # Room for the longest name written below it (.staging/evaluate/evaluate/figures/...).
+    if len(os.fsencode(str(full))) + 160 > PATH_MAX:
+        raise ConfigError(key, f"path is {len(os.fsencode(str(full)))} bytes, too long for the "
+                               f"file system's limit of {PATH_MAX} with the files written below it")
+
+
+def _check_writable(root: Path, key: str = "artifacts_dir") -> None:
     """Fail before any work if ``root`` could not be written; creates nothing."""
+    _check_name_lengths(key, root)
     existing = root.absolute()
     while not existing.exists():
         existing = existing.parent
     if not existing.is_dir():
-        raise ConfigError("artifacts_dir", f"{existing} is not a folder")
+        raise ConfigError(key, f"{existing} is not a folder")
     try:
         # A real probe: os.access says yes to root even on read-only mounts.
         with tempfile.TemporaryFile(dir=existing):
             pass
     except OSError as err:
-        raise ConfigError("artifacts_dir", f"cannot write in {existing}: {err.strerror}") from None
+        raise ConfigError(key, f"cannot write in {existing}: {err.strerror}") from None
 
 
 def _manifest_path(root: Path, stage: str) -> Path:
@@ -147,18 +248,22 @@ def _manifest_path(root: Path, stage: str) -> Path:
 
 
 def _is_fresh(root: Path, stage: str, fingerprint: str) -> bool:
-    path = _manifest_path(root, stage)
     try:
-        manifest = json.loads(path.read_text())
-    except (OSError, ValueError):
+        manifest = provenance.read_manifest(_manifest_path(root, stage))
+    except ArtifactError:
         return False
-    if manifest.get("fingerprint") != fingerprint:
+    if manifest["fingerprint"] != fingerprint or manifest["stage"] != stage:
         return False
-    for rel, digest in manifest.get("outputs", {}).items():
-        out = root / rel
-        if not out.is_file() or provenance.sha256_file(out) != digest:
+    for rel, digest in manifest["outputs"].items():
+        try:
+            if provenance.sha256_file(root / rel) != digest:
+                return False
+        except ArtifactError:
             return False
-    return True
+    # A file in the stage folder that the manifest does not list makes it incomplete.
+    listed = set(manifest["outputs"]) | {f"{stage}/manifest.json"}
+    return all(p.relative_to(root).as_posix() in listed
+               for p in (root / stage).rglob("*") if not p.is_dir())
 
 
 def _check_not_stale(root: Path, input_specs: dict[str, str]) -> None:
@@ -170,6 +275,9 @@ def _check_not_stale(root: Path, input_specs: dict[str, str]) -> None:
     digests: dict[str, str] = {}
     for rel, producer in input_specs.items():
         for upstream, digest in artifacts.read_provenance(root / rel).get("inputs", {}).items():
+            if not provenance.safe_relative_path(upstream):
+                raise ArtifactError(root / rel, f"corrupt provenance: input path {upstream!r} "
+                                                f"leaves artifacts_dir")
             path = root / upstream
             if upstream not in digests:
                 digests[upstream] = provenance.sha256_file(path) if path.is_file() else ""
@@ -179,46 +287,191 @@ def _check_not_stale(root: Path, input_specs: dict[str, str]) -> None:
                                                 f"rerun `python -m stages.{producer}` first")
 
 
+def stage_config(cfg: DictConfig, keys: tuple[str, ...]) -> dict[str, Any]:
+    """The config sections ``keys`` of ``cfg`` (``ALL_KEYS``: every non-runtime key), resolved."""
+    if ALL_KEYS in keys:
+        keys = tuple(k for k in cfg if k not in RUNTIME_KEYS)
+    return {k: OmegaConf.to_container(cfg[k], resolve=True) if OmegaConf.is_config(cfg[k])
+            else cfg[k] for k in keys}
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """The runtime keys of a config (see :data:`RUNTIME_KEYS`), checked."""
+
+    cache: bool
+    cache_dir: Path
+    wait: bool
+    lock_timeout: float
+    memory_budget_gib: float
+
+    @classmethod
+    def of(cls, cfg: DictConfig) -> "RunSettings":
+        if cfg.lock not in LOCK_MODES:
+            raise ConfigError("lock", f"must be one of {', '.join(LOCK_MODES)}, got {cfg.lock!r}")
+        timeout = float(cfg.lock_timeout)
+        if not (math.isfinite(timeout) and timeout >= 0):
+            raise ConfigError("lock_timeout", f"must be a finite number of seconds >= 0, got {cfg.lock_timeout}")
+        budget = float(cfg.memory_budget_gib)
+        if not (math.isfinite(budget) and budget > 0):
+            raise ConfigError("memory_budget_gib", f"must be a finite number > 0, got {cfg.memory_budget_gib}")
+        if not str(cfg.artifacts_dir).strip():
+            raise ConfigError("artifacts_dir", "must not be empty")
+        if cfg.cache and not str(cfg.cache_dir).strip():
+            raise ConfigError("cache_dir", "must not be empty (or set cache=false)")
+        return cls(bool(cfg.cache), Path(str(cfg.cache_dir)), cfg.lock == "wait", timeout, budget)
+
+
+LOCK_MODES: tuple[str, ...] = ("wait", "fail")
+
+
+def _log(cache: StageCache | None, stage: str, outcome: str, fp: str, root: Path, seconds: float) -> None:
+    if cache is not None:
+        cache.log({"stage": stage, "outcome": outcome, "fingerprint": fp,
+                   "artifacts_dir": str(root.absolute()), "seconds": round(seconds, 3),
+                   "pid": os.getpid()})
+
+
+@contextmanager
+def _locked(root: Path, stage: str, producers: list[str], settings: RunSettings) -> Iterator[None]:
+    """Hold ``stage``'s folder lock exclusively and its inputs' shared, taken in pipeline order."""
+    wanted = sorted({*producers, stage}, key=STAGE_ORDER.index)
+    held: list[FolderLock] = []
+    try:
+        for name in wanted:
+            lock = FolderLock(lock_path(root, name), str(root / name), shared=name != stage)
+            lock.acquire(settings.wait, settings.lock_timeout, say)
+            held.append(lock)
+        yield
+    finally:
+        for lock in reversed(held):
+            lock.release()
+
+
+def _finish_interrupted(root: Path, names: list[str], settings: RunSettings) -> None:
+    """Roll forward any committed but unfinished swap of ``names`` (a run killed mid-swap)."""
+    for name in names:
+        if Staging.interrupted(root, name):
+            lock = FolderLock(lock_path(root, name), str(root / name))
+            lock.acquire(settings.wait, settings.lock_timeout, say)
+            try:
+                done = Staging(root, name).recover()
+            finally:
+                lock.release()
+            if done:
+                say(f"{name}: {done} ({root / name})")
+
+
 def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> None:
-    """Run ``body`` for ``stage`` unless its outputs are already up to date."""
+    """Run ``body`` for ``stage`` as a transaction, unless its outputs are already up to date.
+
+    Under the stage folder's lock: a fresh manifest means nothing to do; a cache entry with the
+    same fingerprint is restored; otherwise the body writes into a staging area. Either way the
+    outputs and the manifest are swapped in together (``stages._store``), and a newly computed
+    result is published to the cache.
+    """
     keys, input_specs = STAGES[stage]
+    settings = RunSettings.of(cfg)
     root = Path(cfg.artifacts_dir)
     _check_writable(root)
-    inputs: dict[str, Path] = {}
     for rel, producer in input_specs.items():
-        path = root / rel
-        if not path.is_file():
-            raise ArtifactError(path, f"missing; run `python -m stages.{producer}` first")
-        inputs[rel] = path
-    _check_not_stale(root, input_specs)
-    stage_cfg = {k: OmegaConf.to_container(cfg[k], resolve=True) if OmegaConf.is_config(cfg[k])
-                 else cfg[k] for k in keys}
-    prov = provenance.build_provenance(
-        stage=stage, config=stage_cfg, inputs={rel: rel for rel in inputs}, artifacts_dir=root,
-        seed=int(cfg.seed) if "seed" in keys else None, root=REPO_ROOT,
-    )
-    fp = provenance.fingerprint(prov)
-    if not cfg.force and _is_fresh(root, stage, fp):
-        print(f"{stage}: up to date ({root / stage})")
-        return
-    # The stage's folders, and the root for outputs written there (report.md).
-    for folder in [root, root / stage, *(p for p in (root / stage).rglob("*") if p.is_dir())]:
-        artifacts.cleanup_stale_temps(folder)
-    run = StageRun(stage=stage, cfg=cfg, root=root, inputs=inputs, provenance=prov)
+        if not (root / rel).is_file() and not Staging.interrupted(root, producer):
+            raise ArtifactError(root / rel, f"missing; run `python -m stages.{producer}` first")
+    producers = sorted(set(input_specs.values()), key=STAGE_ORDER.index)
+    _finish_interrupted(root, producers, settings)
+    cache = StageCache(settings.cache_dir) if settings.cache else None
     start = time.perf_counter()
+    with _locked(root, stage, producers, settings):
+        staging = Staging(root, stage)
+        recovered = staging.recover()
+        if recovered:
+            say(f"{stage}: {recovered} ({root / stage})")
+        artifacts.cleanup_stale_temps(root)
+        inputs: dict[str, Path] = {}
+        for rel, producer in input_specs.items():
+            if Staging.interrupted(root, producer):
+                raise ArtifactError(root / producer, f"its last run was killed while swapping in "
+                                                     f"its outputs; rerun `python -m stages.{producer}`")
+            path = root / rel
+            if not path.is_file():
+                raise ArtifactError(path, f"missing; run `python -m stages.{producer}` first")
+            inputs[rel] = path
+        _check_not_stale(root, input_specs)
+        prov = provenance.build_provenance(
+            stage=stage, config=stage_config(cfg, keys), inputs={rel: rel for rel in inputs},
+            artifacts_dir=root, seed=int(cfg.seed) if "seed" in keys or ALL_KEYS in keys else None,
+            root=REPO_ROOT,
+        )
+        fp = provenance.fingerprint(prov)
+        if not cfg.force and _is_fresh(root, stage, fp):
+            say(f"{stage}: up to date ({root / stage})")
+            _log(cache, stage, "up_to_date", fp, root, time.perf_counter() - start)
+            return
+        cache_lock = cache.lock(stage, fp) if cache is not None else None
+        try:
+            if cache_lock is not None:
+                # Always waits: another job computing this very fingerprint is the point of it.
+                cache_lock.acquire(True, settings.lock_timeout, say)
+            staging.start()
+            try:
+                manifest = cache.lookup(stage, fp) if cache is not None and not cfg.force else None
+                if manifest is not None and cache.restore(stage, manifest, staging.dir):
+                    outcome = f"restored from cache (fingerprint {fp[:12]})"
+                else:
+                    staging.start()
+                    outcome = _compute(stage, cfg, body, root, inputs, prov, fp, staging, cache)
+                staging.commit([rel for rel in manifest_outputs(staging, stage) if "/" not in rel])
+            finally:
+                staging.discard()
+        finally:
+            if cache_lock is not None:
+                cache_lock.release()
+    seconds = time.perf_counter() - start
+    restored = outcome.startswith("restored")
+    _log(cache, stage, "restored" if restored else "executed", fp, root, seconds)
+    say(f"{stage}: {outcome} -> {root / stage}/" if restored
+        else f"{stage}: {outcome} in {seconds:.1f} s -> {root / stage}/")
+
+
+def manifest_outputs(staging: Staging, stage: str) -> list[str]:
+    """The outputs listed in the staged manifest."""
+    return list(provenance.read_manifest(staging.dir / stage / "manifest.json")["outputs"])
+
+
+def _compute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str], root: Path,
+             inputs: dict[str, Path], prov: dict[str, Any], fp: str, staging: Staging,
+             cache: StageCache | None) -> str:
+    """Run the body into ``staging``, write the manifest there and publish to the cache."""
+    run = StageRun(stage=stage, cfg=cfg, root=root, inputs=inputs, provenance=prov,
+                   staging=staging.dir)
     summary = body(run)
-    outputs = {rel: provenance.sha256_file(root / rel) for rel in sorted(run.outputs)}
-    manifest = {"stage": stage, "fingerprint": fp, "outputs": outputs}
-    with artifacts.atomic_write(_manifest_path(root, stage)) as fh:
-        fh.write((json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
-    print(f"{stage}: {summary} in {time.perf_counter() - start:.1f} s -> {root / stage}/")
+    if not run.outputs:
+        raise RuntimeError(f"stage {stage} wrote no outputs")
+    manifest_rel = f"{stage}/manifest.json"
+    unlisted = sorted(set(staging.files()) - set(run.outputs))
+    if unlisted:
+        # Written around StageRun's writers: it would be neither in the manifest nor atomic.
+        raise RuntimeError(f"stage {stage} wrote {unlisted[0]} without StageRun's writers")
+    outputs = {rel: provenance.sha256_file(staging.dir / rel) for rel in sorted(run.outputs)}
+    with artifacts.atomic_write(staging.dir / manifest_rel) as fh:
+        fh.write(provenance.manifest_bytes(provenance.manifest_record(stage, fp, outputs)))
+    if cache is not None:
+        try:
+            cache.publish(stage, fp, staging.dir, [*outputs, manifest_rel])
+        except OSError as exc:
+            say(f"{stage}: warning: not stored in the cache {cache.folder}: "
+                f"{provenance.os_error_reason(exc)}")
+    return summary
 
 
 def guard(fn: Callable[[], None]) -> None:
-    """Call ``fn``, turning a :class:`PipelineError` into one line on stderr and exit code 2.
+    """Call ``fn``, turning a :class:`PipelineError` into one line on stderr and exit code 2, and
+    Ctrl-C into one line and exit code 130.
 
     It must run inside the Hydra task function: Hydra prints a traceback for any exception that
     leaves it. ``HYDRA_FULL_ERROR=1`` keeps the traceback, as it does for Hydra's own errors.
+    Outputs are staged and swapped in only when a stage has finished, so an interrupted stage
+    leaves its previous outputs as they were.
     """
     try:
         fn()
@@ -227,6 +480,12 @@ def guard(fn: Callable[[], None]) -> None:
             raise
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
+    except KeyboardInterrupt:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        print("interrupted: the stage that was running left its previous outputs as they were",
+              file=sys.stderr)
+        sys.exit(130)
 
 
 def check_schema(cfg: DictConfig) -> None:
@@ -239,6 +498,43 @@ def check_schema(cfg: DictConfig) -> None:
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None) or "config"
         raise ConfigError(key, str(err).splitlines()[0]) from None
+
+
+def resolve_interpolations(cfg: DictConfig) -> None:
+    """Resolve every ``${...}`` of ``cfg`` in place, a failure as a one-line ConfigError."""
+    try:
+        OmegaConf.resolve(cfg)
+    except OmegaConfBaseException as err:
+        key = getattr(err, "full_key", None) or "config"
+        raise ConfigError(key, " ".join(str(err).split("\n")[0].split())) from None
+
+
+def check_config(cfg: DictConfig, stages: tuple[str, ...]) -> RunSettings:
+    """Everything about ``cfg`` that can be checked before any stage's own ``configure``:
+    interpolations, unknown keys, the runtime keys, the seed, writable folders and the
+    memory the stages would need."""
+    resolve_interpolations(cfg)
+    check_schema(cfg)
+    settings = RunSettings.of(cfg)
+    if cfg.seed < 0:
+        raise ConfigError("seed", f"must be >= 0 (numpy seeds are non-negative), got {cfg.seed}")
+    _check_writable(Path(cfg.artifacts_dir))
+    if settings.cache:
+        _check_writable(settings.cache_dir, "cache_dir")
+    check_memory(cfg, stages, settings.memory_budget_gib)
+    return settings
+
+
+def check_memory(cfg: DictConfig, stages: tuple[str, ...], budget_gib: float) -> None:
+    """Refuse, naming the keys, a config whose estimated peak memory exceeds ``budget_gib``."""
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    for name in stages:
+        estimate = resources.estimate(name, plain)  # type: ignore[arg-type]
+        if estimate is not None and estimate.bytes > budget_gib * 2**30:
+            raise ResourceError(
+                f"{name} would need about {resources.format_bytes(estimate.bytes)} of memory "
+                f"({estimate.why}), over memory_budget_gib={budget_gib:g}; lower "
+                f"{', '.join(estimate.keys)} or raise memory_budget_gib")
 
 
 def _one_line(hydra_message: str) -> str:
@@ -306,7 +602,7 @@ class StageTask:
         """Check the config, every stage's ``configure``, then execute the stages in order."""
         bodies = {name: _resolve(*self.refs[name][0]) for name in self.stages}
         configures = {name: _resolve(*self.refs[name][1]) for name in self.stages}
-        check_schema(cfg)
+        check_config(cfg, self.stages)
         for name in self.stages:
             configures[name](cfg)
         for name in self.stages:
@@ -334,10 +630,17 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             _main()
             return
+        if not isinstance(sys.stdout, _PipeSafeStdout):
+            sys.stdout = _PipeSafeStdout(sys.stdout)
         real_stderr = sys.stderr
         captured = sys.stderr = _CapturedStderr(real_stderr)
         try:
             _main()
+        except KeyboardInterrupt:
+            # Ctrl-C while Hydra composed the config: nothing was started.
+            sys.stderr = real_stderr
+            print("interrupted: nothing was written", file=sys.stderr)
+            sys.exit(130)
         except SystemExit as stop:
             if sys.stderr is captured and stop.code not in (0, None):
                 sys.stderr = real_stderr

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
 
 
 @dataclass
@@ -142,6 +143,11 @@ class Config:
     experiment: str = "improved"
     force: bool = False
     progress: bool = True
+    cache: bool = MISSING
+    cache_dir: str = MISSING
+    lock: str = MISSING
+    lock_timeout: float = MISSING
+    memory_budget_gib: float = MISSING
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     simulate: SimulateConfig = field(default_factory=SimulateConfig)
     lift: LiftConfig = field(default_factory=LiftConfig)

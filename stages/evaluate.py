@@ -22,7 +22,7 @@ from pipeline.prediction import predict_windows, sample_window_set, sample_windo
 from pipeline.simulation import simulate_each
 from pipeline.state import INPUT_NAMES, STATE_NAMES
 from pipeline.trajectories import Reference
-from stages._runner import StageRun, config_section, hydra_entry, section
+from stages._runner import RUNTIME_KEYS, StageRun, config_section, hydra_entry, section
 from stages.design import MODEL_SCHEMA
 from stages.identify import LIFTED_SCHEMA
 from stages.lift import TRAJECTORIES_SCHEMA
@@ -113,7 +113,7 @@ def _report(run: StageRun, nrmse_rows: list[dict], cl_rows: list[dict], hover_ro
         "![spectrum](design/figures/spectrum.png)", "",
         *[f"![{f}](evaluate/figures/{f}.png)\n" for f in figures],
         "## Config", "", "```json", json.dumps(
-            {k: v for k, v in section(run.cfg, "").items() if k not in ("force", "progress", "artifacts_dir")},
+            {k: v for k, v in section(run.cfg, "").items() if k not in RUNTIME_KEYS},
             indent=2, sort_keys=True), "```", "",
     ]
     return "\n".join(lines)

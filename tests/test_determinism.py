@@ -21,7 +21,8 @@ def test_two_clean_runs_write_identical_bytes(tmp_path: Path):
 
     The runs differ in what must not matter: the folder, the working directory and the hash
     seed of str/bytes (set iteration order). They run side by side so that both see the same
-    sources, which other work in a shared tree may change.
+    sources, which other work in a shared tree may change, and without the stage cache, which
+    would hand the second run the first one's files.
     """
     roots = [tmp_path / "first", tmp_path / "second"]
     cwds = [REPO, tmp_path]
@@ -30,7 +31,7 @@ def test_two_clean_runs_write_identical_bytes(tmp_path: Path):
         env = dict(os.environ, PYTHONHASHSEED=hash_seed, PYTHONPATH=str(REPO))
         env.pop("HYDRA_FULL_ERROR", None)
         runs.append(subprocess.Popen(
-            [sys.executable, "-m", "stages.reproduce", f"artifacts_dir={root}", *TINY],
+            [sys.executable, "-m", "stages.reproduce", f"artifacts_dir={root}", *TINY, "cache=false"],
             cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     for proc in runs:
         out, err = proc.communicate(timeout=300)
