@@ -13,6 +13,7 @@ naming the file; one written under an unknown schema version raises its subclass
 from __future__ import annotations
 
 import contextlib
+import csv
 import dataclasses
 import io
 import json
@@ -361,6 +362,66 @@ def load_npz(
     if schema:
         check_schema(path, arrays, schema, dims)
     return arrays, provenance
+
+
+# --------------------------------------------------------------------------------------------
+# CSV tables
+# --------------------------------------------------------------------------------------------
+
+#: Largest CSV table read (the stages write a few kB).
+CSV_MAX_BYTES = 64 << 20
+_CSV_KINDS = {"str": str, "float": float, "int": int}
+
+
+def read_csv(
+    path: PathLike, columns: Mapping[str, str], *, missing: str = "missing"
+) -> list[dict[str, str]]:
+    """Rows of a CSV table (as written by :func:`pipeline.tables.to_csv`), checked.
+
+    Parameters
+    ----------
+    path
+        The file (a regular file of at most :data:`CSV_MAX_BYTES`).
+    columns
+        Column -> ``"str"``, ``"float"`` or ``"int"``: each must be present and every value
+        must parse as that kind (``float`` accepts ``nan``).
+    missing
+        Message when the file does not exist.
+
+    Returns
+    -------
+    list of dict
+        Each row as column -> text, unchanged (so tables built from it keep their formatting).
+
+    Raises
+    ------
+    ArtifactError
+        Missing, unreadable or not UTF-8, malformed CSV, a missing column or a bad value; the
+        message names the row and column.
+    """
+    data = read_regular(path, CSV_MAX_BYTES, missing)
+    try:
+        reader = csv.DictReader(io.StringIO(data.decode("utf-8"), newline=""))
+        fields = reader.fieldnames or []
+        rows = list(reader)
+    except UnicodeDecodeError:
+        raise ArtifactError(path, "not UTF-8 text") from None
+    except csv.Error as exc:
+        raise ArtifactError(path, f"malformed CSV ({_one_line(exc)})") from None
+    absent = [c for c in columns if c not in fields]
+    if absent:
+        raise ArtifactError(path, f"missing column {absent[0]!r} (has: {', '.join(map(str, fields)) or 'nothing'})")
+    for number, row in enumerate(rows, start=2):
+        for column, kind in columns.items():
+            value = row.get(column)
+            try:
+                if value is None:
+                    raise ValueError
+                _CSV_KINDS[kind](value)
+            except ValueError:
+                what = "a number" if kind == "float" else "an integer" if kind == "int" else "text"
+                raise ArtifactError(path, f"line {number}: {column!r} is not {what}: {value!r}") from None
+    return rows
 
 
 # --------------------------------------------------------------------------------------------

@@ -7,11 +7,16 @@
 * ``PATH`` a folder (an ``artifacts_dir``): every artifact below it as a DAG built from the
   provenance records (stage, inputs), with each artifact's and each stage's status.
 
-``--verify`` reads every artifact in full (npz member CRCs, MCAP chunk / data / summary CRCs),
-re-hashes it, and checks every recorded input hash against the file on disk. Each artifact is
-then exactly one of ``ok``, ``stale`` (an input, or an upstream artifact, changed since),
-``missing input``, ``corrupt`` or ``unknown schema version``. Exit status: 0 when all are ok
-(or, without ``--verify``, when the listing worked), 1 when ``--verify`` found a problem, 2 on an
+``--verify`` starts from the stage manifests (``{stage}/manifest.json``): every output a
+manifest lists, of any file type (tables, figures, ``report.md`` at the root of the tree), must
+exist and hash as recorded; a stage folder without a (sound) manifest, a listed output that is
+missing, a file the manifest does not list, or a stage whose last run was killed mid-swap is
+``incomplete``. Every npz / MCAP artifact is also read in full (npz member CRCs, MCAP chunk /
+data / summary CRCs), checked against its schema (:mod:`pipeline.schemas`), and its recorded
+input hashes are checked against the files on disk. Each file is then exactly one of ``ok``,
+``stale`` (an input, or an upstream artifact, changed since), ``missing input``,
+``incomplete``, ``unknown schema version`` or ``corrupt``. Exit status: 0 when all are ok (or,
+without ``--verify``, when the listing worked), 1 when ``--verify`` found a problem, 2 on an
 error (one line on stderr, no traceback).
 """
 
@@ -28,15 +33,19 @@ from typing import Any
 
 from pipeline.artifacts import load_npz, read_mcap, read_provenance
 from pipeline.errors import ArtifactError, PipelineError
-from pipeline.provenance import UnknownSchemaVersion, sha256_file
+from pipeline.files import is_regular
+from pipeline.provenance import UnknownSchemaVersion, read_manifest, safe_relative_path, sha256_file
+from pipeline.schemas import schema_for
 
 OK = "ok"
 STALE = "stale"
 MISSING_INPUT = "missing input"
+INCOMPLETE = "incomplete"
 CORRUPT = "corrupt"
 UNKNOWN_SCHEMA_VERSION = "unknown schema version"
 #: Statuses from best to worst; a stage's status is the worst of its artifacts'.
-STATUSES: tuple[str, ...] = (OK, STALE, MISSING_INPUT, UNKNOWN_SCHEMA_VERSION, CORRUPT)
+STATUSES: tuple[str, ...] = (OK, STALE, MISSING_INPUT, INCOMPLETE, UNKNOWN_SCHEMA_VERSION, CORRUPT)
+MANIFEST = "manifest.json"
 
 ARTIFACT_SUFFIXES: tuple[str, ...] = (".npz", ".mcap")
 _NS_PER_S = 1e9
@@ -79,18 +88,23 @@ class _Hashes:
 
 
 def _relative(path: Path, artifacts_dir: Path) -> str:
-    try:
-        return path.resolve().relative_to(artifacts_dir.resolve()).as_posix()
-    except ValueError:
-        return path.as_posix()
+    # Symlinks are not followed: a link in the tree is named where it is.
+    for a, b in ((path.absolute(), artifacts_dir.absolute()),
+                 (path.parent.resolve() / path.name, artifacts_dir.resolve())):
+        try:
+            return a.relative_to(b).as_posix()
+        except ValueError:
+            continue
+    return path.as_posix()
 
 
-def _read_checked(path: Path, deep: bool) -> dict[str, Any]:
-    """Provenance of ``path``; with ``deep`` the whole file is read and CRC-checked first."""
+def _read_checked(path: Path, deep: bool, rel: str | None = None) -> dict[str, Any]:
+    """Provenance of ``path``; with ``deep`` the whole file is read and CRC-checked first, and
+    checked against the schema of ``rel`` (its path in the tree), if it has one."""
     if not deep:
         return read_provenance(path)
     if path.suffix == ".npz":
-        return load_npz(path)[1]
+        return load_npz(path, schema_for(rel) if rel else None)[1]
     if path.suffix == ".mcap":
         provenance = read_mcap(path).provenance
         assert provenance is not None, "read_mcap requires provenance by default"
@@ -103,7 +117,7 @@ def _check(
 ) -> VerifyResult:
     """Check ``path``; its recorded inputs are relative to ``inputs_root``, and every path in
     the result is given relative to ``shown_from``."""
-    if not path.is_file():
+    if not path.exists():
         raise ArtifactError(path, "missing")
     rel = _relative(path, shown_from)
     try:
@@ -111,13 +125,17 @@ def _check(
     except ArtifactError as exc:
         return VerifyResult(rel, CORRUPT, _reason(exc), None, (), "")
     try:
-        provenance = _read_checked(path, deep)
+        provenance = _read_checked(path, deep, _relative(path, inputs_root))
     except UnknownSchemaVersion as exc:
         return VerifyResult(rel, UNKNOWN_SCHEMA_VERSION, _reason(exc), None, (), digest)
     except ArtifactError as exc:
         return VerifyResult(rel, CORRUPT, _reason(exc), None, (), digest)
     stage, recorded = provenance["stage"], provenance["inputs"]
     files, wanted = {}, {}
+    unsafe = [name for name in recorded if not safe_relative_path(name)]
+    if unsafe:
+        return VerifyResult(rel, CORRUPT, f"corrupt provenance: input path {unsafe[0]!r} leaves "
+                                          f"artifacts_dir", stage, (), digest)
     for name, digest_recorded in recorded.items():
         shown = _relative(inputs_root / name, shown_from)
         files[shown], wanted[shown] = inputs_root / name, digest_recorded
@@ -171,10 +189,38 @@ def _reason(exc: ArtifactError) -> str:
     return text[len(prefix) :] if text.startswith(prefix) else text
 
 
+def _manifest_status(
+    path: Path, tree: Path, shown_from: Path, hashes: _Hashes
+) -> tuple[str, str] | None:
+    """What the stage manifest of ``path`` (in the tree rooted at ``tree``) says about it:
+    ``None`` when it lists ``path`` with its current hash, else (status, detail)."""
+    rel = _relative(path, tree)
+    stage = rel.split("/")[0] if "/" in rel else None
+    manifests = [tree / stage / MANIFEST] if stage else [
+        m for m in sorted(tree.glob(f"*/{MANIFEST}")) if not m.parent.name.startswith(".")]
+    for manifest_path in manifests:
+        if not manifest_path.exists():
+            continue
+        try:
+            manifest = read_manifest(manifest_path)
+        except ArtifactError as exc:
+            return INCOMPLETE, f"{_relative(manifest_path, shown_from)}: {_reason(exc)}"
+        if rel in manifest["outputs"]:
+            if hashes(path) != manifest["outputs"][rel]:
+                return CORRUPT, (f"changed since its stage wrote it (sha256 differs from "
+                                 f"{_relative(manifest_path, shown_from)})")
+            return None
+        if stage:
+            return INCOMPLETE, f"not listed in {_relative(manifest_path, shown_from)}"
+    if stage is None:
+        return INCOMPLETE, "listed in no stage manifest"
+    return INCOMPLETE, f"no manifest ({_relative(tree / stage / MANIFEST, shown_from)} is missing)"
+
+
 def verify_artifact(
     path: str | Path, artifacts_dir: str | Path, *, deep: bool = True
 ) -> VerifyResult:
-    """Check one artifact against the files its provenance names.
+    """Check one artifact against the files its provenance names and its stage's manifest.
 
     Parameters
     ----------
@@ -183,26 +229,33 @@ def verify_artifact(
     artifacts_dir
         Root the recorded input paths are relative to.
     deep
-        Read the whole artifact (all CRCs) rather than just its provenance.
+        Read the whole artifact (all CRCs, its schema) rather than just its provenance.
 
     Raises
     ------
     ArtifactError
         ``path`` does not exist.
     """
-    return _check(Path(path), Path(artifacts_dir), Path(artifacts_dir), deep, _Hashes())
+    root, hashes = Path(artifacts_dir), _Hashes()
+    result = _check(Path(path), root, root, deep, hashes)
+    if result.ok:
+        found = _manifest_status(Path(path), root, root, hashes)
+        if found is not None:
+            result = VerifyResult(result.path, *found, result.stage, result.inputs, result.sha256)
+    return result
+
+
+def _visible(path: Path, root: Path) -> bool:
+    return not any(part.startswith(".") for part in path.relative_to(root).parts)
 
 
 def find_artifacts(artifacts_dir: str | Path) -> list[Path]:
     """Every ``.npz`` / ``.mcap`` file below ``artifacts_dir``, sorted, skipping hidden names
-    (temporary files)."""
+    (temporary files, staging areas, the stage cache)."""
     root = Path(artifacts_dir)
     return sorted(
-        path
-        for path in root.rglob("*")
-        if path.suffix in ARTIFACT_SUFFIXES
-        and path.is_file()
-        and not any(part.startswith(".") for part in path.relative_to(root).parts)
+        path for path in root.rglob("*")
+        if path.suffix in ARTIFACT_SUFFIXES and is_regular(path) and _visible(path, root)
     )
 
 
@@ -218,14 +271,43 @@ def dag_order(results: Iterable[VerifyResult]) -> list[VerifyResult]:
     return ordered
 
 
-def verify_tree(artifacts_dir: str | Path, *, deep: bool = True) -> list[VerifyResult]:
-    """Check every artifact below ``artifacts_dir`` (see :func:`verify_artifact`).
+def _stage_folders(root: Path) -> dict[Path, Path]:
+    """Stage folder -> the tree (artifacts_dir) it belongs to, for every tree below ``root``.
 
-    An artifact whose own inputs match is still ``stale`` when one of those inputs is an
-    artifact that is not ok: it was computed from something that must be rebuilt. The folder
-    may also hold several artifact trees (one per experiment); each artifact's inputs are then
-    looked up in its own tree (see :func:`inputs_root`). All paths in the results are relative
-    to ``artifacts_dir``.
+    A stage folder holds a manifest, or an artifact whose provenance names it (the nearest
+    folder above the artifact with the stage's name); its tree is the folder above it.
+    """
+    folders: dict[Path, Path] = {}
+    for manifest in root.rglob(MANIFEST):
+        if _visible(manifest, root) and manifest.parent != root:
+            folders[manifest.parent] = manifest.parent.parent
+    for path in find_artifacts(root):
+        if any(folder in path.parents for folder in folders):
+            continue
+        try:
+            stage = read_provenance(path)["stage"]
+        except ArtifactError:
+            stage = None
+        parents = [p for p in path.parents if p == root or root in p.parents]
+        named = [p for p in parents if p.name == stage and p != root]
+        folder = named[0] if named else path.parent
+        if folder != root:
+            folders.setdefault(folder, folder.parent)
+    return folders
+
+
+def _files_below(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.rglob("*") if not p.is_dir() and _visible(p, folder))
+
+
+def verify_tree(artifacts_dir: str | Path, *, deep: bool = True) -> list[VerifyResult]:
+    """Check every stage output below ``artifacts_dir`` against its stage's manifest, and every
+    artifact against its schema and the inputs its provenance names (module docstring).
+
+    An artifact whose own inputs match is still ``stale`` when one of those inputs is not ok:
+    it was computed from something that must be rebuilt; so is every other file of its stage.
+    The folder may also hold several artifact trees (one per experiment); each is checked on
+    its own. All paths in the results are relative to ``artifacts_dir``.
 
     Returns
     -------
@@ -241,24 +323,79 @@ def verify_tree(artifacts_dir: str | Path, *, deep: bool = True) -> list[VerifyR
     if not root.is_dir():
         raise ArtifactError(root, "not a folder")
     hashes = _Hashes()
-    results = {}
-    for path in find_artifacts(root):
-        result = _check(path, inputs_root(path, root), root, deep, hashes)
+    results: dict[str, VerifyResult] = {}
+    folder_of: dict[str, Path] = {}
+
+    def add(result: VerifyResult, folder: Path) -> None:
         results[result.path] = result
+        folder_of[result.path] = folder
+
+    for folder, tree in sorted(_stage_folders(root).items()):
+        stage = folder.name
+        manifest_path = folder / MANIFEST
+        manifest: dict[str, Any] | None = None
+        problem: tuple[str, str] | None = None
+        if not manifest_path.exists():
+            problem = (INCOMPLETE, f"no manifest ({_relative(manifest_path, root)} is missing)")
+        else:
+            try:
+                manifest = read_manifest(manifest_path)
+                if manifest["stage"] != stage:
+                    raise ArtifactError(manifest_path, f"corrupt manifest: records stage "
+                                                       f"{manifest['stage']!r}, not {stage!r}")
+            except ArtifactError as exc:
+                manifest = None
+                add(VerifyResult(_relative(manifest_path, root), CORRUPT, _reason(exc), stage, (), ""),
+                    folder)
+                problem = (INCOMPLETE, f"{_relative(manifest_path, root)} is unusable")
+        if (tree / ".staging" / f"{stage}.commit").exists():
+            problem = (INCOMPLETE, "its stage's last run was killed while swapping in its "
+                                   f"outputs; rerun `python -m stages.{stage}`")
+        listed = dict(manifest["outputs"]) if manifest else {}
+        present = {_relative(p, tree) for p in _files_below(folder)} - {_relative(manifest_path, tree)}
+        for rel in sorted(present | set(listed)):
+            path = tree / rel
+            shown = _relative(path, root)
+            if not (path.exists() or path.is_symlink()):
+                add(VerifyResult(shown, INCOMPLETE, f"missing, but listed in "
+                                 f"{_relative(manifest_path, root)}", stage, (), ""), folder)
+                continue
+            if path.suffix in ARTIFACT_SUFFIXES and is_regular(path):
+                result = _check(path, tree, root, deep, hashes)
+            else:
+                try:
+                    result = VerifyResult(shown, OK, "", stage, (), hashes(path))
+                except ArtifactError as exc:
+                    result = VerifyResult(shown, CORRUPT, _reason(exc), stage, (), "")
+            if result.ok:
+                if problem is not None:
+                    result = VerifyResult(shown, *problem, result.stage, result.inputs, result.sha256)
+                elif rel not in listed:
+                    result = VerifyResult(shown, INCOMPLETE, f"not listed in "
+                                          f"{_relative(manifest_path, root)}", result.stage,
+                                          result.inputs, result.sha256)
+                elif result.sha256 != listed[rel]:
+                    result = VerifyResult(shown, CORRUPT, f"changed since its stage wrote it "
+                                          f"(sha256 differs from {_relative(manifest_path, root)})",
+                                          result.stage, result.inputs, result.sha256)
+            add(result, folder)
     ordered = dag_order(results.values())
     for result in ordered:
-        if result.ok:
+        if results[result.path].ok:
             bad = [i for i in result.inputs if i in results and not results[i].ok]
             if bad:
                 upstream = results[bad[0]]
                 results[result.path] = VerifyResult(
-                    result.path,
-                    STALE,
-                    f"upstream {upstream.path} is {upstream.status}",
-                    result.stage,
-                    result.inputs,
-                    result.sha256,
+                    result.path, STALE, f"upstream {upstream.path} is {upstream.status}",
+                    result.stage, result.inputs, result.sha256,
                 )
+    # The other outputs of a stage whose artifacts are stale were computed from the same inputs.
+    stale_folders = {folder_of[p]: r.path for p, r in results.items() if r.status == STALE}
+    for path, result in results.items():
+        folder = folder_of[path]
+        if result.ok and folder in stale_folders:
+            results[path] = VerifyResult(path, STALE, f"{stale_folders[folder]} of its stage is stale",
+                                         result.stage, result.inputs, result.sha256)
     return [results[r.path] for r in ordered]
 
 
@@ -452,8 +589,23 @@ def _format_tree(info: dict[str, Any]) -> list[str]:
     return lines
 
 
+def tree_root(path: str | Path) -> Path:
+    """The artifacts_dir of the artifact ``path``: the folder above the nearest folder named
+    after its stage (``.../improved`` for ``.../improved/lift/lifted.npz``), else
+    :func:`inputs_root`."""
+    path = Path(path)
+    try:
+        stage = read_provenance(path)["stage"]
+    except ArtifactError:
+        return inputs_root(path)
+    for folder in path.absolute().parents:
+        if folder.name == stage:
+            return folder.parent
+    return inputs_root(path)
+
+
 def _verify_file_info(path: Path, artifacts_dir: Path | None) -> dict[str, Any]:
-    root = artifacts_dir if artifacts_dir is not None else inputs_root(path)
+    root = artifacts_dir if artifacts_dir is not None else tree_root(path)
     result = verify_artifact(path, root)
     return {
         "kind": "verify",
@@ -525,7 +677,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         type=Path,
         default=None,
         help="root the recorded inputs are relative to, for --verify of one file "
-        "(default: the nearest folder above it holding all its inputs)",
+        "(default: the folder above the one named after its stage)",
     )
     args = parser.parse_args(argv)
     try:

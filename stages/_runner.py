@@ -15,6 +15,7 @@ import importlib
 import io
 import math
 import os
+import signal
 import sys
 import tempfile
 import time
@@ -627,6 +628,9 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
                        config_name="config")(task)
 
     def main() -> None:
+        # From here on Ctrl-C raises KeyboardInterrupt, so staged outputs are cleaned up on the
+        # way out (stages/__init__.py ended the process at once while it was importing).
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             _main()
             return

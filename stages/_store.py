@@ -148,8 +148,15 @@ class Staging:
             return "finished an interrupted commit"
         if self.dir.exists() or self.dir.is_symlink():
             _remove_tree(self.dir)
+            self._remove_empty_parent()
             return "removed an unfinished run's staging folder"
         return None
+
+    def _remove_empty_parent(self) -> None:
+        try:
+            self.dir.parent.rmdir()  # only if no other stage is staging
+        except OSError:
+            pass
 
     def start(self) -> None:
         """An empty staging area (after :meth:`recover`)."""
@@ -204,15 +211,13 @@ class Staging:
             raise ArtifactError(live, f"cannot swap in the new outputs: {os_error_reason(exc)}") from None
         self.journal.unlink(missing_ok=True)
         _remove_tree(self.dir)
+        self._remove_empty_parent()
 
     def discard(self) -> None:
         """Remove the staging area unless a commit is pending (then the next run finishes it)."""
         if not self.journal.exists():
             _remove_tree(self.dir)
-            try:
-                self.dir.parent.rmdir()  # only if no other stage is staging
-            except OSError:
-                pass
+            self._remove_empty_parent()
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:

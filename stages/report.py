@@ -9,26 +9,23 @@ links to each experiment's own report and figures.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import sys
 from pathlib import Path
 
 from pipeline import artifacts, tables
-from pipeline.errors import ArtifactError, PipelineError
+from pipeline.errors import PipelineError
 from pipeline.state import STATE_GROUPS
 
 GROUPS = tuple(STATE_GROUPS) + ("mean",)
+#: The columns read from each of evaluate's tables, and their kinds.
+NRMSE_COLUMNS = {"horizon": "int", "group": "str", "mean": "float", "std": "float"}
+CLOSED_LOOP_COLUMNS = {"controller": "str", "group": "str", "rms_mean": "float", "n_diverged": "int"}
+HOVER_COLUMNS = {"controller": "str", "n_trials": "int", "success_rate": "float", "n_diverged": "int"}
 
 
-def _rows(path: Path) -> list[dict[str, str]]:
-    try:
-        with path.open(newline="") as fh:
-            return list(csv.DictReader(fh))
-    except FileNotFoundError:
-        raise ArtifactError(path, "missing; run `make reproduce` (or `python -m stages.evaluate`) first") from None
-    except (OSError, csv.Error) as err:
-        raise ArtifactError(path, f"unreadable: {err}") from None
+def _rows(path: Path, columns: dict[str, str]) -> list[dict[str, str]]:
+    return artifacts.read_csv(path, columns, missing="missing; run `make reproduce` (or `python -m stages.evaluate`) first")
 
 
 def _num(value: str) -> float:
@@ -38,9 +35,9 @@ def _num(value: str) -> float:
 def build(experiments: list[Path], out: Path) -> str:
     """The combined report's Markdown for experiment folders ``experiments``."""
     names = [e.name for e in experiments]
-    nrmse = {e.name: _rows(e / "evaluate" / "nrmse.csv") for e in experiments}
-    closed = {e.name: _rows(e / "evaluate" / "closed_loop.csv") for e in experiments}
-    hover = {e.name: _rows(e / "evaluate" / "hover_recovery.csv") for e in experiments}
+    nrmse = {e.name: _rows(e / "evaluate" / "nrmse.csv", NRMSE_COLUMNS) for e in experiments}
+    closed = {e.name: _rows(e / "evaluate" / "closed_loop.csv", CLOSED_LOOP_COLUMNS) for e in experiments}
+    hover = {e.name: _rows(e / "evaluate" / "hover_recovery.csv", HOVER_COLUMNS) for e in experiments}
     horizons = sorted({int(r["horizon"]) for rows in nrmse.values() for r in rows})
     lines = ["# koopman-quad: experiments side by side", "",
              "Open-loop prediction NRMSE (%), mean ± std over windows of held-out flights, beside the "

@@ -14,17 +14,30 @@ import json
 import os
 import shutil
 import struct
+import signal
 import subprocess
 import sys
+import threading
+import time
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hydra import compose, initialize_config_dir
 from mcap.reader import make_reader
 
 from pipeline.artifacts import PROVENANCE_KEY, load_npz, read_mcap, save_npz
+from stages import design as design_stage
+from stages import evaluate as evaluate_stage
+from stages import identify as identify_stage
+from stages import lift as lift_stage
+from stages import report as report_stage
+from stages import reproduce as reproduce_stage
+from stages import simulate as simulate_stage
+from stages._store import FolderLock, Staging, lock_path
+
 from test_stages import REPO, TINY
 
 SIM_NPZ = "simulate/trajectories.npz"
@@ -49,9 +62,9 @@ def stage(name: str, root: Path, *overrides: str, env: dict[str, str] | None = N
 
 
 def snapshot(folder: Path) -> dict[str, str]:
-    """Relative path -> sha256 of every file below ``folder``."""
+    """Relative path -> sha256 of every file below ``folder`` but the (empty) lock files."""
     return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+            for p in sorted(folder.rglob("*")) if p.is_file() and ".locks" not in p.parts}
 
 
 def temp_files(folder: Path) -> list[Path]:
@@ -243,7 +256,8 @@ def test_unknown_schema_version(tree: Path):
 
 
 @pytest.mark.parametrize(("key", "value", "needle"), [
-    ("x", np.nan, "x: flight train/1 step 17 "), ("u", np.inf, "u: flight test/0 step 17 "),
+    ("x", np.nan, "key 'x' is not finite (NaN or inf) at index [1, 17, 2]"),
+    ("u", np.inf, "key 'u' is not finite (NaN or inf) at index [3, 17, 2]"),
 ])
 def test_non_finite_flight_data(tree: Path, key: str, value: float, needle: str):
     flight = 1 if key == "x" else 3  # train/1, test/0
@@ -254,8 +268,7 @@ def test_non_finite_flight_data(tree: Path, key: str, value: float, needle: str)
 
     rewrite_npz(tree / SIM_NPZ, poison)
     before = snapshot(tree)
-    line = assert_clean_failure(stage("lift", tree), tree, before, SIM_NPZ, needle)
-    assert "not finite" in line
+    assert_clean_failure(stage("lift", tree), tree, before, SIM_NPZ, needle)
 
 
 # --------------------------------------------------------------------------------------------
@@ -405,3 +418,352 @@ def test_a_late_stage_config_fails_before_any_stage_runs(tmp_path: Path, overrid
     assert_clean_failure(run("stages.reproduce", f"artifacts_dir={root}", *TINY, override), tmp_path, {},
                          needle)
     assert not root.exists()
+
+
+# --------------------------------------------------------------------------------------------
+# In-process cases: the task function Hydra would call, on a composed config (no start-up cost)
+# --------------------------------------------------------------------------------------------
+
+MODULES = {"simulate": simulate_stage, "lift": lift_stage, "identify": identify_stage,
+           "design": design_stage, "evaluate": evaluate_stage, "reproduce": reproduce_stage}
+
+
+def in_process(capsys, name: str, root: Path, *overrides: str) -> tuple[int, str, str]:
+    """Exit status, stdout and stderr of stage ``name`` run in this process into ``root``."""
+    capsys.readouterr()
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
+        cfg = compose("config", overrides=[f"artifacts_dir={root}", *TINY, *overrides])
+    try:
+        MODULES[name].main.task(cfg)
+        code = 0
+    except SystemExit as stop:
+        code = int(stop.code or 0)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_line(code: int, err: str, expected_code: int = 2) -> str:
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code == expected_code, (code, err)
+    assert "Traceback" not in err and len(lines) == 1, err
+    return lines[0]
+
+
+def assert_refused(capsys, name: str, tree: Path, *overrides: str, needles: tuple[str, ...],
+                   code: int = 2) -> str:
+    """Stage ``name`` fails with one line naming ``needles``; nothing in ``tree`` changed."""
+    before = snapshot(tree)
+    status, _, err = in_process(capsys, name, tree, *overrides)
+    line = one_line(status, err, code)
+    for needle in needles:
+        assert needle in line, line
+    assert snapshot(tree) == before
+    assert not temp_files(tree) and not (tree / ".staging").exists()
+    return line
+
+
+@pytest.fixture(autouse=True)
+def _no_full_errors(monkeypatch):
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
+
+
+# Races: a lock per stage folder ----------------------------------------------------------------
+
+
+def test_a_locked_stage_folder_is_refused_or_waited_for(tree: Path, capsys):
+    held = FolderLock(lock_path(tree, "identify"), str(tree / "identify"))
+    held.acquire(True, 0, print)
+    try:
+        line = assert_refused(capsys, "identify", tree, "lock=fail", "force=true",
+                              needles=("identify", "in use by another run (pid", "lock=fail"))
+        assert str(os.getpid()) in line
+        line = assert_refused(capsys, "identify", tree, "lock_timeout=0.3", "force=true",
+                              needles=("still in use by another run", "lock_timeout=0.3 s"))
+        # A reader of identify's outputs (design) waits too: they are not swapped under it.
+        assert_refused(capsys, "design", tree, "lock_timeout=0.2", "force=true",
+                       needles=("identify", "lock_timeout=0.2 s"))
+    finally:
+        held.release()
+
+
+def test_a_waiting_run_goes_on_when_the_lock_is_released(tree: Path, capsys):
+    held = FolderLock(lock_path(tree, "identify"), str(tree / "identify"))
+    held.acquire(True, 0, print)
+    threading.Timer(0.5, held.release).start()
+    code, out, err = in_process(capsys, "identify", tree, "force=true", "cache=false")
+    assert code == 0 and not err, err
+    assert "in use by another run" in out and "waiting up to 600 s" in out
+    assert "identify: method=ls" in out
+    assert verify_statuses(tree)[0] == 0
+
+
+def test_two_concurrent_runs_into_one_folder_never_interleave(tree: Path):
+    """The race of issue 12: two configs of one stage at once. The folder ends with one of them
+    complete, its manifest describing exactly its outputs (verify passes)."""
+    procs = [subprocess.Popen([sys.executable, "-m", "stages.identify", f"artifacts_dir={tree}",
+                               *TINY, f"identify.method={m}", "cache=false"], cwd=REPO,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              env=dict(os.environ, PYTHONHASHSEED="0"))
+             for m in ("tls", "ls", "tls")]
+    for proc in procs:
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err
+    code, statuses = verify_statuses(tree)
+    assert code == 0, statuses
+    arrays, prov = load_npz(tree / MODEL)
+    assert str(arrays["method"]) == prov["config"]["identify"]["method"]
+
+
+# All-or-nothing outputs -------------------------------------------------------------------------
+
+
+@pytest.fixture
+def evaluated(built: Path, tmp_path: Path, capsys) -> Path:
+    """A private copy of the built tree with evaluate's 21 outputs and report.md."""
+    root = Path(shutil.copytree(built, tmp_path / "evaluated"))
+    code, _, err = in_process(capsys, "evaluate", root)
+    assert code == 0, err
+    return root
+
+
+def test_evaluate_failing_late_replaces_none_of_its_outputs(evaluated: Path, capsys, monkeypatch):
+    """A failure after most outputs were written (disk full, a NaN found late) leaves every
+    previous output, report.md at the root included."""
+    from pipeline.errors import ArtifactError
+    from stages._runner import StageRun
+
+    real = StageRun.write_mcap
+
+    def full_disk(self, rel, *args, **kwargs):
+        if rel == "closed_loop.mcap":
+            raise ArtifactError(self.path(rel), "cannot write: no space left on device")
+        return real(self, rel, *args, **kwargs)
+
+    monkeypatch.setattr(StageRun, "write_mcap", full_disk)
+    n_before = len([p for p in snapshot(evaluated) if p.startswith("evaluate/")])
+    assert n_before >= 21
+    assert_refused(capsys, "evaluate", evaluated, "force=true", "cache=false",
+                   "evaluate.n_windows=10", needles=("closed_loop.mcap", "no space left"))
+    assert verify_statuses(evaluated)[0] == 0
+
+
+def test_ctrl_c_in_a_stage_is_one_line_exit_130_and_nothing_written(evaluated: Path, capsys,
+                                                                    monkeypatch):
+    from stages._runner import StageRun
+
+    def interrupted(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(StageRun, "save_figure", interrupted)
+    line = assert_refused(capsys, "evaluate", evaluated, "force=true", "cache=false",
+                          needles=("interrupted",), code=130)
+    assert line.startswith("interrupted: ")
+
+
+def test_a_kill_mid_swap_is_finished_by_the_next_run(evaluated: Path, capsys, monkeypatch):
+    """Killed after the commit point (the journal), with the new evaluate folder in place but
+    report.md not yet: the next run of any stage reading it (or of evaluate) rolls forward."""
+    real = Staging._apply
+
+    def killed_after_folder(self, root_files):
+        new, live = self.dir / self.stage, self.root / self.stage
+        os.rename(live, self.dir / f".old-{self.stage}")
+        os.rename(new, live)
+        raise SystemExit(137)  # as far as the tree can tell, a kill -9
+
+    monkeypatch.setattr(Staging, "_apply", killed_after_folder)
+    code, _, _ = in_process(capsys, "evaluate", evaluated, "force=true", "cache=false",
+                            "evaluate.n_windows=10")
+    assert code == 137
+    code, statuses = verify_statuses(evaluated)
+    assert code == 1 and statuses["report.md"] == "incomplete"
+    monkeypatch.setattr(Staging, "_apply", real)
+    code, out, err = in_process(capsys, "evaluate", evaluated, "cache=false", "evaluate.n_windows=10")
+    assert code == 0, err
+    assert "finished an interrupted commit" in out and "up to date" in out
+    assert verify_statuses(evaluated)[0] == 0
+    assert "n_windows" in (evaluated / "report.md").read_text()
+
+
+def test_stale_staging_is_removed_on_the_next_run_even_a_failing_one(tree: Path, capsys):
+    junk = tree / ".staging" / "design" / "design"
+    junk.mkdir(parents=True)
+    (junk / "lqr.npz").write_bytes(b"half of a killed run's output")
+    truncate(tree / MODEL)
+    status, out, err = in_process(capsys, "design", tree)
+    assert "corrupt npz" in one_line(status, err)
+    assert not (tree / ".staging").exists()
+    assert "removed an unfinished run's staging folder" in out
+
+
+# Accepted nonsense: schemas with dtype, shape and finiteness ---------------------------------------
+
+
+@pytest.mark.parametrize(("rel", "reader", "change", "needle"), [
+    (MODEL, "design", lambda a: a.update(A=a["A"].astype(complex)), "key 'A' has dtype complex128, expected real"),
+    (MODEL, "design", lambda a: a.update(A=a["A"] > 0), "key 'A' has dtype bool, expected real"),
+    (MODEL, "design", lambda a: a.update(A=a["A"].astype(str)), "key 'A' has dtype <U"),
+    (MODEL, "design", lambda a: a.update(B=np.full_like(a["B"], np.nan)), "key 'B' is not finite"),
+    (LQR, "evaluate", lambda a: a.update(K_lifted=np.full_like(a["K_lifted"], np.nan)),
+     "key 'K_lifted' is not finite"),
+    (LQR, "evaluate", lambda a: a.update(K_lifted=a["K_lifted"][:, :-1].copy()),
+     "key 'K_lifted' has shape (4, 28), expected (4, p), but p = 29 in"),
+    (SIM_NPZ, "lift", lambda a: a.update(x_ref=np.full_like(a["x_ref"], np.nan)), "key 'x_ref' is not finite"),
+    (SIM_NPZ, "lift", lambda a: a.update(u=np.concatenate([a["u"], a["u"][:, -1:]], axis=1)),
+     "key 'u' has shape (5, 401, 4), expected (K, N, 4), but N = 400 in key 't'"),
+    (SIM_NPZ, "lift", lambda a: a.update(split=np.array(["train"] * 4 + ["validation"])),
+     "key 'split' has value 'validation'; valid: train, test"),
+    (SIM_NPZ, "evaluate", lambda a: a.update(params=json.dumps({"mass": 0.18})), "key 'params' has no 'dt' entry"),
+    (SIM_NPZ, "evaluate", lambda a: a.update(params=json.dumps({"dt": -0.01})), "'dt' must be a finite number > 0"),
+    (LIFTED, "identify", lambda a: a.update(traj=a["traj"].astype(float)), "key 'traj' has dtype float64, expected int"),
+    (LIFTED, "identify", lambda a: a.update(lifting="[1, 2"), "key 'lifting' is not valid JSON"),
+])
+def test_schemas_refuse_what_a_stage_would_misuse(evaluated: Path, capsys, rel: str, reader: str,
+                                                   change, needle: str):
+    rewrite_npz(evaluated / rel, change)
+    # Only the reader's own check is wanted: its other inputs must not be stale from the edit.
+    assert_refused(capsys, reader, evaluated, "force=true", "cache=false", needles=(rel, needle))
+    code, statuses = verify_statuses(evaluated)
+    assert code == 1 and statuses[rel] == "corrupt", statuses
+
+
+# Hangs: only regular files are opened -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_an_input_that_is_not_a_regular_file(tree: Path, capsys, kind: str):
+    (tree / MODEL).unlink()
+    if kind == "fifo":
+        os.mkfifo(tree / MODEL)
+    else:
+        (tree / MODEL).symlink_to("/dev/zero")
+    what = "a FIFO" if kind == "fifo" else "a character device"
+    assert_refused(capsys, "design", tree, needles=(MODEL, f"is {what}, not a regular file"))
+    code, statuses = verify_statuses(tree)
+    assert code == 1 and statuses[MODEL] == "corrupt"
+
+
+# Tracebacks where one line was promised -------------------------------------------------------------
+
+
+def test_a_flipped_bit_in_an_npy_header(tree: Path, capsys):
+    """One bit in the header dict gives a tokenize/syntax error inside numpy."""
+    path = tree / MODEL
+    data = bytearray(path.read_bytes())
+    at = data.index(b"{'descr'")
+    data[at + 1] ^= 0x04  # the quote becomes '#': the rest of the header is a comment
+    path.write_bytes(bytes(data))
+    assert_refused(capsys, "design", tree, needles=(MODEL, "corrupt npz", "A.npy"))
+
+
+@pytest.mark.parametrize("content", ["[]", '"text"', "42", "{", '{"fingerprint": 1}'])
+def test_a_manifest_that_is_not_a_sound_object(tree: Path, capsys, content: str):
+    (tree / "identify" / "manifest.json").write_text(content)
+    code, statuses = verify_statuses(tree)
+    assert code == 1 and statuses["identify/manifest.json"] == "corrupt"
+    assert statuses[MODEL] == "incomplete"
+    status, out, err = in_process(capsys, "identify", tree)  # reruns; no traceback
+    assert status == 0 and not err, err
+    assert verify_statuses(tree)[0] == 0
+
+
+@pytest.mark.parametrize(("override", "needle"), [
+    ("seed=-1", "seed: must be >= 0"),
+    ("artifacts_dir=${oc.env:KOOPMAN_QUAD_NO_SUCH_VARIABLE}", "artifacts_dir: "),
+    ("simulate.dt=${simulate.nope}", "simulate.dt: "),
+    ("lock=maybe", "lock: must be one of wait, fail"),
+    ("lock_timeout=-1", "lock_timeout: must be a finite number of seconds >= 0"),
+    ("memory_budget_gib=0", "memory_budget_gib: must be a finite number > 0"),
+    ("artifacts_dir=''", "artifacts_dir: must not be empty"),
+    ("simulate.dt=1e-9", "simulate would need about"),
+    ("simulate.duration=1e9", "lower simulate.n_trajectories, simulate.n_test_trajectories, "
+                              "simulate.duration, simulate.dt or raise memory_budget_gib"),
+    ("simulate.n_trajectories=100000000", "over memory_budget_gib=8"),
+    ("evaluate.n_windows=1000000000", "evaluate would need about"),
+])
+def test_config_values_that_used_to_give_tracebacks(tmp_path: Path, capsys, override: str, needle: str):
+    root = tmp_path / "tree"
+    status, _, err = in_process(capsys, "reproduce", root, override)
+    assert needle in one_line(status, err)
+    assert not root.exists()
+
+
+def test_over_long_folder_names(tmp_path: Path, capsys):
+    long = tmp_path / ("x" * 300) / "tree"
+    status, _, err = in_process(capsys, "simulate", long)
+    line = one_line(status, err)
+    assert "artifacts_dir: folder name" in line and "over the file system's limit of 255" in line
+    deep = tmp_path.joinpath(*["y" * 200] * 21)
+    status, _, err = in_process(capsys, "simulate", deep)
+    assert "artifacts_dir: path is" in one_line(status, err)
+    status, _, err = in_process(capsys, "simulate", tmp_path / "ok", f"cache_dir={long}")
+    assert "cache_dir: folder name" in one_line(status, err)
+
+
+def test_cache_dir_that_cannot_be_written(tmp_path: Path, capsys):
+    (tmp_path / "afile").write_text("x")
+    status, _, err = in_process(capsys, "simulate", tmp_path / "tree", f"cache_dir={tmp_path / 'afile' / 'c'}")
+    assert "cache_dir: " in one_line(status, err) and "is not a folder" in err
+    assert not (tmp_path / "tree").exists()
+
+
+def test_provenance_whose_inputs_leave_the_tree(tree: Path, capsys):
+    path = tree / LQR
+    arrays, prov = load_npz(path)
+    prov["inputs"] = {"../../../etc/passwd": "0" * 64}
+    save_npz(path, arrays, prov)
+    assert_refused(capsys, "evaluate", tree, needles=(LQR, "leaves artifacts_dir"))
+
+
+@pytest.mark.parametrize(("content", "needle"), [
+    ("group,mean\n", "missing column"),
+    ("horizon,group,mean,std\n150,position,abc,0.1\n", "not a number"),
+    ("horizon,group,mean,std\nx,position,0.3,0.1\n", "not an integer"),
+    ("\x00\x01\x02", "missing column"),
+])
+def test_malformed_csv_given_to_stages_report(evaluated: Path, tmp_path: Path, capsys, content: str,
+                                              needle: str):
+    (evaluated / "evaluate" / "nrmse.csv").write_text(content)
+    out = tmp_path / "report.md"
+    assert report_stage.main([str(evaluated), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "nrmse.csv" in one_line(2, err) and needle in err
+    assert not out.exists()
+
+
+def test_stages_report_on_a_fifo(evaluated: Path, tmp_path: Path, capsys):
+    (evaluated / "evaluate" / "hover_recovery.csv").unlink()
+    os.mkfifo(evaluated / "evaluate" / "hover_recovery.csv")
+    assert report_stage.main([str(evaluated), "--out", str(tmp_path / "r.md")]) == 2
+    assert "is a FIFO, not a regular file" in one_line(2, capsys.readouterr().err)
+
+
+# Interrupts and pipes (need a real process) --------------------------------------------------------
+
+
+def test_closed_stdout_does_not_fail_a_successful_run(tree: Path):
+    """`make reproduce | head -1`: the reader is gone before the stage prints."""
+    proc = subprocess.Popen([sys.executable, "-m", "stages.reproduce", f"artifacts_dir={tree}", *TINY,
+                             "evaluate.n_windows=8"], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=dict(os.environ, PYTHONHASHSEED="0"))
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=300) == 0, err
+    assert err == ""
+    assert verify_statuses(tree)[0] == 0
+
+
+def test_sigint_during_a_stage(tree: Path):
+    """Ctrl-C while simulate runs: one line, exit 130, the previous outputs untouched."""
+    before = snapshot(tree)
+    proc = subprocess.Popen([sys.executable, "-m", "stages.simulate", f"artifacts_dir={tree}", *TINY,
+                             "simulate.duration=60", "simulate.n_trajectories=6", "cache=false"],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (tree / ".staging" / "simulate").exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, (out, err)
+    assert len(err.splitlines()) == 1 and err.startswith("interrupted"), err
+    assert snapshot(tree) == before and not (tree / ".staging").exists()

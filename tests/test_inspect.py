@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -27,6 +28,7 @@ from pipeline.artifacts import (
 from pipeline.errors import ArtifactError
 from pipeline.inspect import (
     CORRUPT,
+    INCOMPLETE,
     MISSING_INPUT,
     OK,
     STALE,
@@ -37,14 +39,16 @@ from pipeline.inspect import (
     verify_artifact,
     verify_tree,
 )
-from pipeline.provenance import build_provenance
+from pipeline.provenance import build_provenance, manifest_bytes, manifest_record
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SIM_NPZ = "simulate/trajectories.npz"
+# Names other than the stages' real outputs, so that no schema of pipeline.schemas applies to
+# these small synthetic arrays (schemas are checked on the real tree in test_bad_inputs).
+SIM_NPZ = "simulate/flights.npz"
 SIM_MCAP = "simulate/trajectories.mcap"
-LIFTED = "lift/lifted.npz"
-MODEL = "identify/model.npz"
+LIFTED = "lift/snapshots.npz"
+MODEL = "identify/fit.npz"
 PREDICTION = "evaluate/prediction.mcap"
 
 
@@ -59,6 +63,15 @@ def _poses(n: int) -> list:
     ]
 
 
+def _write_manifest(root: Path, stage: str, extra: tuple[str, ...] = ()) -> None:
+    """The manifest a stage writes: every file of its folder (and ``extra`` root files)."""
+    folder = root / stage
+    files = [p.relative_to(root).as_posix() for p in sorted(folder.rglob("*"))
+             if p.is_file() and p.name != "manifest.json" and not p.name.startswith(".")]
+    outputs = {rel: hashlib.sha256((root / rel).read_bytes()).hexdigest() for rel in [*files, *extra]}
+    (folder / "manifest.json").write_bytes(manifest_bytes(manifest_record(stage, "0" * 64, outputs)))
+
+
 def _write_simulation(root: Path, scale: float = 1.0) -> None:
     prov = build_provenance("simulate", {"dt": 0.01, "flights": 2}, {}, root, 4, ROOT)
     save_npz(root / SIM_NPZ, {"x": scale * np.ones((2, 5, 13)), "t": np.arange(5) * 0.01}, prov)
@@ -70,6 +83,7 @@ def _write_simulation(root: Path, scale: float = 1.0) -> None:
         {"config": json_record(prov["config"])},
         provenance=prov,
     )
+    _write_manifest(root, "simulate")
 
 
 @pytest.fixture
@@ -86,6 +100,8 @@ def tree(tmp_path: Path) -> Path:
     )
     channels = [McapChannel("/quad/pose", POSE_IN_FRAME_SCHEMA_NAME, pose_in_frame_schema())]
     write_mcap(root / PREDICTION, channels, _poses(3), provenance=evaluate)
+    for stage in ("lift", "identify", "evaluate"):
+        _write_manifest(root, stage)
     return root
 
 
@@ -140,7 +156,7 @@ def test_changed_input_makes_downstream_stale(tree: Path) -> None:
 def test_deleted_input_is_a_missing_input(tree: Path) -> None:
     (tree / LIFTED).unlink()
     statuses = _statuses(tree)
-    assert LIFTED not in statuses
+    assert statuses[LIFTED] == INCOMPLETE  # its manifest lists it
     assert statuses[MODEL] == MISSING_INPUT
     assert statuses[PREDICTION] == STALE and statuses[SIM_NPZ] == OK
     result = verify_artifact(tree / MODEL, tree)
@@ -157,8 +173,10 @@ def test_damaged_files_are_corrupt(tree: Path) -> None:
     assert statuses[PREDICTION] == STALE
     detail = verify_artifact(tree / SIM_MCAP, tree).detail
     assert detail.startswith("corrupt MCAP: ") and "crc" in detail.lower()
-    # The quick listing reads only the indexed metadata, so the damaged chunk goes unseen there.
-    assert _statuses(tree, deep=False)[SIM_MCAP] == OK
+    # The quick listing reads only the indexed metadata, but the manifest's hash still differs.
+    assert _statuses(tree, deep=False)[SIM_MCAP] == CORRUPT
+    assert "sha256 differs from simulate/manifest.json" in {
+        r.path: r for r in verify_tree(tree, deep=False)}[SIM_MCAP].detail
 
 
 def test_unknown_schema_version(tree: Path) -> None:
@@ -170,7 +188,7 @@ def test_unknown_schema_version(tree: Path) -> None:
     assert statuses[MODEL] == STALE  # its recorded hash of the lifted file no longer matches
 
 
-def test_each_artifact_gets_exactly_one_of_the_five_statuses(tree: Path) -> None:
+def test_each_artifact_gets_exactly_one_of_the_six_statuses(tree: Path) -> None:
     (tree / "extra").mkdir()
     prov = build_provenance("extra", {}, {"model": MODEL}, tree, None, ROOT)
     save_npz(tree / "extra" / "a.npz", {"v": np.zeros(1)}, prov)
@@ -181,6 +199,7 @@ def test_each_artifact_gets_exactly_one_of_the_five_statuses(tree: Path) -> None
     statuses = _statuses(tree)
     assert statuses == {
         SIM_NPZ: OK,
+        SIM_MCAP: INCOMPLETE,
         LIFTED: STALE,
         MODEL: CORRUPT,
         PREDICTION: STALE,
@@ -284,3 +303,83 @@ def test_cli_errors_are_one_line(tree: Path, tmp_path: Path, capsys) -> None:
     (tmp_path / "notes.txt").write_text("x")
     assert main([str(tmp_path / "notes.txt")]) == 2
     assert "not an artifact" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------------
+# verify from the manifests: every output of every type, nothing unlisted
+# --------------------------------------------------------------------------------------------
+
+
+def _with_report(tree: Path) -> None:
+    """evaluate's other outputs: a table in its folder and report.md at the root."""
+    (tree / "evaluate" / "nrmse.csv").write_text("group,mean\nposition,0.3\n")
+    (tree / "report.md").write_text("# report\n")
+    _write_manifest(tree, "evaluate", extra=("report.md",))
+
+
+def test_every_listed_output_of_any_type_is_rehashed(tree: Path) -> None:
+    _with_report(tree)
+    statuses = _statuses(tree)
+    assert statuses["evaluate/nrmse.csv"] == OK and statuses["report.md"] == OK
+    with (tree / "evaluate" / "nrmse.csv").open("a") as fh:
+        fh.write("velocity,1.0\n")  # a hand-edited table
+    (tree / "report.md").write_text("# edited\n")
+    results = {r.path: r for r in verify_tree(tree)}
+    assert results["evaluate/nrmse.csv"].status == CORRUPT
+    assert "sha256 differs from evaluate/manifest.json" in results["evaluate/nrmse.csv"].detail
+    assert results["report.md"].status == CORRUPT
+    assert results[PREDICTION].status == OK  # the MCAP itself is intact
+
+
+def test_missing_listed_output_and_unlisted_file_are_incomplete(tree: Path) -> None:
+    _with_report(tree)
+    (tree / "report.md").unlink()  # killed before the root file was written, say
+    (tree / "lift" / "extra.npz").write_bytes((tree / LIFTED).read_bytes())
+    (tree / "identify" / "notes.txt").write_text("not an output\n")
+    results = {r.path: r for r in verify_tree(tree)}
+    assert (results["report.md"].status, results["report.md"].detail) == (
+        INCOMPLETE, "missing, but listed in evaluate/manifest.json")
+    assert results["lift/extra.npz"].status == INCOMPLETE
+    assert results["identify/notes.txt"].detail == "not listed in identify/manifest.json"
+    assert stage_statuses(list(results.values()))["identify"] == INCOMPLETE
+    assert _cli(str(tree), "--verify").returncode == 1
+
+
+@pytest.mark.parametrize("content", [None, "[1, 2]", '"text"', "{not json", '{"stage": "lift"}',
+                                     '{"stage": "lift", "fingerprint": "' + "0" * 64
+                                     + '", "outputs": {"../../etc/passwd": "' + "0" * 64 + '"}}'])
+def test_stage_without_a_sound_manifest_is_incomplete(tree: Path, content: str | None) -> None:
+    manifest = tree / "lift" / "manifest.json"
+    if content is None:
+        manifest.unlink()
+    else:
+        manifest.write_text(content)
+    results = {r.path: r for r in verify_tree(tree)}
+    assert results[LIFTED].status == INCOMPLETE
+    if content is not None:
+        assert results["lift/manifest.json"].status == CORRUPT
+        assert results["lift/manifest.json"].detail.startswith("corrupt manifest")
+    proc = _cli(str(tree), "--verify")
+    assert proc.returncode == 1 and proc.stderr == "", proc.stderr
+
+
+def test_a_swap_killed_midway_is_incomplete(tree: Path) -> None:
+    (tree / ".staging").mkdir()
+    (tree / ".staging" / "identify.commit").write_text('{"root_files": []}\n')
+    results = {r.path: r for r in verify_tree(tree)}
+    assert results[MODEL].status == INCOMPLETE and "killed while swapping" in results[MODEL].detail
+
+
+def test_fifo_and_device_never_hang(tree: Path, tmp_path: Path) -> None:
+    """Opening a FIFO without a writer, or reading /dev/zero, would block or never end."""
+    fifo = tree / "lift" / "pipe.npz"
+    os.mkfifo(fifo)
+    (tree / "evaluate" / "zero.mcap").symlink_to("/dev/zero")
+    results = {r.path: r for r in verify_tree(tree)}
+    assert results["lift/pipe.npz"].status == CORRUPT
+    assert results["lift/pipe.npz"].detail == "is a FIFO, not a regular file"
+    assert results["evaluate/zero.mcap"].detail == "is a character device, not a regular file"
+    for path in (fifo, tree / "evaluate" / "zero.mcap"):
+        proc = _cli(str(path))
+        assert proc.returncode == 2 and "not a regular file" in proc.stderr, proc.stderr
+        assert proc.stderr.count("\n") == 1

@@ -7,7 +7,11 @@ no interpreter start-up; the few that need a second process say why.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import pickle
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -15,6 +19,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
 from stages import reproduce, simulate
+from test_bad_inputs import in_process
 from test_stages import REPO, TINY
 
 
@@ -33,3 +38,93 @@ def test_the_task_function_pickles_and_runs_after_a_round_trip(tmp_path: Path):
     task(config(tmp_path / "tree"))
     assert (tmp_path / "tree" / "simulate" / "trajectories.npz").is_file()
     assert (tmp_path / "tree" / "simulate" / "manifest.json").is_file()
+
+
+# --------------------------------------------------------------------------------------------
+# The content-addressed stage cache
+# --------------------------------------------------------------------------------------------
+
+
+def events(cache: Path) -> list[tuple[str, str]]:
+    """(stage, outcome) of every run the cache logged, in order."""
+    lines = (cache / "events.jsonl").read_text().splitlines()
+    return [(e["stage"], e["outcome"]) for e in map(json.loads, lines)]
+
+
+def tree_bytes(root: Path) -> dict[str, str]:
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and ".locks" not in p.parts}
+
+
+def test_another_folder_restores_the_same_bytes_a_fresh_run_computes(tmp_path: Path, capsys):
+    cache = tmp_path / "cache"
+    first, second = tmp_path / "a", tmp_path / "a-folder-with-a-much-longer-name" / "tree"
+    for root in (first, second):
+        for name in ("simulate", "lift"):
+            code, out, err = in_process(capsys, name, root, f"cache_dir={cache}")
+            assert code == 0, err
+    assert "lift: restored from cache (fingerprint " in out
+    assert events(cache) == [("simulate", "executed"), ("lift", "executed"),
+                             ("simulate", "restored"), ("lift", "restored")]
+    # Restored by hard link: the cache holds the very files.
+    inode = (second / "lift" / "lifted.npz").stat().st_ino
+    assert any(p.stat().st_ino == inode for p in (cache / "lift").rglob("lifted.npz"))
+    fresh = tmp_path / "fresh"
+    for name in ("simulate", "lift"):
+        assert in_process(capsys, name, fresh, "cache=false", f"cache_dir={cache}")[0] == 0
+    assert tree_bytes(fresh) == tree_bytes(second) == tree_bytes(first)
+    assert len(events(cache)) == 4  # cache=false neither reads nor logs
+
+
+def test_a_sweep_over_identify_runs_simulate_and_lift_once(tmp_path: Path, capsys):
+    cache = tmp_path / "cache"
+    for method in ("ls", "tls", "l1"):
+        code, _, err = in_process(capsys, "reproduce", tmp_path / method, f"cache_dir={cache}",
+                                  f"identify.method={method}", "evaluate.n_windows=4",
+                                  "evaluate.hover_recovery.n_trials=2")
+        assert code == 0, err
+    log = events(cache)
+    executed = [stage for stage, outcome in log if outcome == "executed"]
+    assert executed.count("simulate") == 1 and executed.count("lift") == 1
+    assert executed.count("identify") == 3 and executed.count("evaluate") == 3
+    assert [s for s, o in log if o == "restored"] == ["simulate", "lift", "simulate", "lift"]
+
+
+def test_a_damaged_cache_entry_is_recomputed_not_restored(tmp_path: Path, capsys):
+    cache = tmp_path / "cache"
+    assert in_process(capsys, "simulate", tmp_path / "a", f"cache_dir={cache}")[0] == 0
+    # An in-place edit of a hard-linked artifact damages the cached copy too.
+    with (tmp_path / "a" / "simulate" / "trajectories.mcap").open("r+b") as fh:
+        fh.seek(100)
+        fh.write(b"\xff")
+    code, out, _ = in_process(capsys, "simulate", tmp_path / "b", f"cache_dir={cache}")
+    assert code == 0 and "restored" not in out
+    assert events(cache)[-1] == ("simulate", "executed")
+    assert in_process(capsys, "simulate", tmp_path / "c", f"cache_dir={cache}")[1].startswith(
+        "simulate: restored from cache")
+    assert tree_bytes(tmp_path / "b") == tree_bytes(tmp_path / "c")
+
+
+def test_force_recomputes_and_replaces_the_entry(tmp_path: Path, capsys):
+    cache = tmp_path / "cache"
+    assert in_process(capsys, "simulate", tmp_path / "a", f"cache_dir={cache}")[0] == 0
+    assert in_process(capsys, "simulate", tmp_path / "b", f"cache_dir={cache}", "force=true")[0] == 0
+    assert events(cache) == [("simulate", "executed"), ("simulate", "executed")]
+    entries = [p for p in (cache / "simulate").iterdir()]
+    assert len(entries) == 1 and not entries[0].name.startswith(".")
+
+
+def test_concurrent_jobs_needing_one_stage_compute_it_once(tmp_path: Path):
+    """Two processes (as a joblib sweep would start) want the same simulate at the same time."""
+    cache = tmp_path / "cache"
+    procs = [subprocess.Popen([sys.executable, "-m", "stages.simulate", f"artifacts_dir={tmp_path / name}",
+                               *TINY, f"cache_dir={cache}"], cwd=REPO, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+             for name in ("job0", "job1")]
+    outs = []
+    for proc in procs:
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err
+        outs.append(out)
+    assert sorted(outcome for _, outcome in events(cache)) == ["executed", "restored"]
+    assert tree_bytes(tmp_path / "job0") == tree_bytes(tmp_path / "job1")
