@@ -245,7 +245,7 @@ def build_provenance(
     hashed: dict[str, str] = {}
     for name, path in inputs.items():
         full = Path(artifacts_dir) / path
-        if not full.is_file():
+        if not os.path.lexists(full):
             raise ArtifactError(full, f"input {name!r} missing")
         hashed[relative_artifact_path(path, artifacts_dir)] = sha256_file(full)
     return {

@@ -39,11 +39,11 @@ class Estimate:
 
 def format_bytes(n: float) -> str:
     """``n`` bytes in binary units (``"9.6 TiB"``)."""
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
-        if abs(n) < 1024 or unit == "PiB":
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if abs(n) < 1024:
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
         n /= 1024
-    return f"{n:.1f} PiB"  # pragma: no cover - the loop always returns
+    return f"{n / 1024:.3g} PiB"
 
 
 def _number(value: Any) -> float | None:

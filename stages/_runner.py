@@ -376,7 +376,7 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
     root = Path(cfg.artifacts_dir)
     _check_writable(root)
     for rel, producer in input_specs.items():
-        if not (root / rel).is_file() and not Staging.interrupted(root, producer):
+        if not os.path.lexists(root / rel) and not Staging.interrupted(root, producer):
             raise ArtifactError(root / rel, f"missing; run `python -m stages.{producer}` first")
     producers = sorted(set(input_specs.values()), key=STAGE_ORDER.index)
     _finish_interrupted(root, producers, settings)
@@ -394,9 +394,9 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
                 raise ArtifactError(root / producer, f"its last run was killed while swapping in "
                                                      f"its outputs; rerun `python -m stages.{producer}`")
             path = root / rel
-            if not path.is_file():
+            if not os.path.lexists(path):
                 raise ArtifactError(path, f"missing; run `python -m stages.{producer}` first")
-            inputs[rel] = path
+            inputs[rel] = path  # anything but a regular file is refused when it is hashed
         _check_not_stale(root, input_specs)
         prov = provenance.build_provenance(
             stage=stage, config=stage_config(cfg, keys), inputs={rel: rel for rel in inputs},
@@ -501,12 +501,28 @@ def check_schema(cfg: DictConfig) -> None:
         raise ConfigError(key, str(err).splitlines()[0]) from None
 
 
+def _first_unresolvable(node: Any, prefix: str = "") -> str | None:
+    """Dotted key of the first value of ``node`` whose interpolation fails, else ``None``."""
+    for key in node.keys() if OmegaConf.is_dict(node) else range(len(node)):
+        dotted = f"{prefix}.{key}" if prefix else str(key)
+        try:
+            value = node[key]
+        except OmegaConfBaseException:
+            return dotted
+        if OmegaConf.is_config(value):
+            found = _first_unresolvable(value, dotted)
+            if found is not None:
+                return found
+    return None
+
+
 def resolve_interpolations(cfg: DictConfig) -> None:
-    """Resolve every ``${...}`` of ``cfg`` in place, a failure as a one-line ConfigError."""
+    """Resolve every ``${...}`` of ``cfg`` in place, a failure as a one-line ConfigError on the
+    key that holds it."""
     try:
         OmegaConf.resolve(cfg)
     except OmegaConfBaseException as err:
-        key = getattr(err, "full_key", None) or "config"
+        key = _first_unresolvable(cfg) or getattr(err, "full_key", None) or "config"
         raise ConfigError(key, " ".join(str(err).split("\n")[0].split())) from None
 
 

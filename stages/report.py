@@ -78,7 +78,14 @@ def main(argv: list[str] | None = None) -> int:
     except PipelineError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(f"report: {len(args.experiments)} experiments -> {args.out}")
+    except KeyboardInterrupt:
+        print("interrupted: nothing was written", file=sys.stderr)
+        return 130
+    try:
+        print(f"report: {len(args.experiments)} experiments -> {args.out}", flush=True)
+    except BrokenPipeError:
+        # A closed stdout (`make reproduce | head`) does not undo a written report.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0
 
 

@@ -613,8 +613,8 @@ def test_stale_staging_is_removed_on_the_next_run_even_a_failing_one(tree: Path,
      "key 'u' has shape (5, 401, 4), expected (K, N, 4), but N = 400 in key 't'"),
     (SIM_NPZ, "lift", lambda a: a.update(split=np.array(["train"] * 4 + ["validation"])),
      "key 'split' has value 'validation'; valid: train, test"),
-    (SIM_NPZ, "evaluate", lambda a: a.update(params=json.dumps({"mass": 0.18})), "key 'params' has no 'dt' entry"),
-    (SIM_NPZ, "evaluate", lambda a: a.update(params=json.dumps({"dt": -0.01})), "'dt' must be a finite number > 0"),
+    (SIM_NPZ, "lift", lambda a: a.update(params=json.dumps({"mass": 0.18})), "key 'params' has no 'dt' entry"),
+    (SIM_NPZ, "lift", lambda a: a.update(params=json.dumps({"dt": -0.01})), "'dt' must be a finite number > 0"),
     (LIFTED, "identify", lambda a: a.update(traj=a["traj"].astype(float)), "key 'traj' has dtype float64, expected int"),
     (LIFTED, "identify", lambda a: a.update(lifting="[1, 2"), "key 'lifting' is not valid JSON"),
 ])
@@ -664,7 +664,8 @@ def test_a_manifest_that_is_not_a_sound_object(tree: Path, capsys, content: str)
     assert statuses[MODEL] == "incomplete"
     status, out, err = in_process(capsys, "identify", tree)  # reruns; no traceback
     assert status == 0 and not err, err
-    assert verify_statuses(tree)[0] == 0
+    code, statuses = verify_statuses(tree)
+    assert code == 0, statuses
 
 
 @pytest.mark.parametrize(("override", "needle"), [
