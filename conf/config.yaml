@@ -13,7 +13,10 @@ defaults:
   - override hydra/hydra_logging: disabled
   - _self_
 
-artifacts_dir: artifacts/${experiment}   # every input and output lives under it
+# Every input and output lives under artifacts_dir: artifacts/<experiment> in a single run; in a
+# multirun (-m) each job's own folder ${hydra.sweep.dir}/${hydra.sweep.subdir} (README "Sweeps").
+artifacts_dir: ${job_artifacts_dir:artifacts/${experiment}}
+sweep_name: ${experiment}   # a multirun's jobs go to artifacts/sweeps/<sweep_name>/<swept overrides>/
 seed: 0
 force: false      # rerun a stage even when its manifest says it is up to date
 progress: true    # progress bars (only ever shown on a terminal)
@@ -21,6 +24,18 @@ progress: true    # progress bars (only ever shown on a terminal)
 hydra:
   run:
     dir: .
+  # A multirun writes only into its sweep folder: sweep.json (stages/sweep.py), Hydra's
+  # multirun.yaml, and one artifacts tree per job named after the job's swept overrides (the
+  # overrides every job shares are left out of the name by stages.sweep.SweepCallback).
+  sweep:
+    dir: artifacts/sweeps/${sweep_name}
+    subdir: ${hydra.job.override_dirname}
   output_subdir: null
   job:
     chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [sweep_name, artifacts_dir, force, progress]
+  callbacks:
+    sweep:
+      _target_: stages.sweep.SweepCallback

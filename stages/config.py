@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
 
 
 @dataclass
@@ -138,6 +139,7 @@ class EvaluateConfig:
 @dataclass
 class Config:
     artifacts_dir: str = "artifacts"
+    sweep_name: str = MISSING
     seed: int = 0
     experiment: str = "improved"
     force: bool = False
@@ -153,3 +155,6 @@ class Config:
 def register() -> None:
     """Register the schema as ``base_config`` (the first entry of ``conf/config.yaml``'s defaults)."""
     ConfigStore.instance().store(name="base_config", node=Config)
+    from stages.sweep import register_resolvers  # the multirun default of artifacts_dir
+
+    register_resolvers()

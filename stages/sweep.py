@@ -1,0 +1,215 @@
+"""Hydra multirun for the stages: one ``artifacts_dir`` per job, checked before any job runs.
+
+In a multirun (``python -m stages.reproduce -m identify.method=ls,tls seed=0,1,2``) every job's
+``artifacts_dir`` defaults to ``${hydra.sweep.dir}/${hydra.sweep.subdir}``, that is
+``artifacts/sweeps/<sweep_name>/<the job's swept overrides>`` (``conf/config.yaml``), e.g.
+``artifacts/sweeps/improved/identify.method=ls,seed=0``. Before the sweeper launches anything,
+:class:`SweepCallback`
+
+- expands the sweep as the basic sweeper does and leaves the overrides every job shares out of
+  the folder names (they are the same for all jobs; ``sweep.json`` records them),
+- resolves every job's ``artifacts_dir`` and refuses, in one line, two jobs that would write to
+  one folder (or one inside the other's),
+- writes ``sweep.json`` into the sweep folder: the sweep's overrides and, per job, its overrides
+  and folder (what ``python -m stages.summary`` reads).
+
+Nothing goes to Hydra's timestamped ``multirun/`` folders: the sweep folder is the artifacts
+tree's (``hydra.sweep.dir``) and Hydra writes no ``.hydra`` folder (``hydra.output_subdir: null``).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import traceback
+from pathlib import Path
+from typing import Any
+
+from hydra.core.hydra_config import HydraConfig
+from hydra.experimental.callback import Callback
+from hydra.types import RunMode
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from pipeline.errors import ArtifactError, ConfigError, PipelineError
+
+#: File in the sweep folder that lists the jobs.
+INDEX = "sweep.json"
+#: Name of a one-job sweep's folder when it has no overrides to be named after.
+DEFAULT_JOB_DIR = "defaults"
+_EXCLUDE_KEY = "hydra.job.config.override_dirname.exclude_keys"
+
+
+def job_artifacts_dir(default: str) -> str:
+    """``artifacts_dir`` of the running job: ``default`` outside a multirun, else the job's folder.
+
+    Registered as the OmegaConf resolver ``job_artifacts_dir`` (``conf/config.yaml``).
+    """
+    if not HydraConfig.initialized():
+        return default
+    hydra_cfg = HydraConfig.get()
+    if hydra_cfg.mode != RunMode.MULTIRUN:
+        return default
+    return (Path(hydra_cfg.sweep.dir) / (hydra_cfg.sweep.subdir or DEFAULT_JOB_DIR)).as_posix()
+
+
+def register_resolvers() -> None:
+    """Register :func:`job_artifacts_dir` (every process that resolves a config needs it)."""
+    OmegaConf.register_new_resolver("job_artifacts_dir", job_artifacts_dir, replace=True)
+
+
+def expand(config: DictConfig) -> tuple[list[list[str]], list[str], list[str]]:
+    """The jobs of the sweep ``config`` describes, as the basic sweeper will launch them.
+
+    Returns
+    -------
+    jobs
+        Each job's overrides (``["identify.method=ls", "seed=0"]``), in launch order.
+    swept
+        Keys given a sweep of values (``key_or_group``, as Hydra's ``exclude_keys`` names them).
+    shared
+        Keys given one value, the same in every job.
+    """
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    params = config.hydra.sweeper.get("params")
+    lines = [f"{k}={v}" for k, v in (params or {}).items()]  # as BasicSweeper._parse_config
+    lines += list(OmegaConf.to_container(config.hydra.overrides.task, resolve=False))
+    parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
+    overrides = parser.parse_overrides(lines)
+    swept = [o.key_or_group for o in overrides if o.is_sweep_override()]
+    shared = [o.key_or_group for o in overrides if not o.is_sweep_override()]
+    [jobs] = BasicSweeper.split_arguments(overrides, max_batch_size=None)
+    return jobs, swept, shared
+
+
+def _resolve_dirs(config: DictConfig, jobs: list[list[str]]) -> list[Path]:
+    """Each job's ``artifacts_dir``, resolved in the job's own config as its launcher will."""
+    from hydra.core.global_hydra import GlobalHydra
+
+    loader = GlobalHydra.instance().config_loader()
+    state = HydraConfig.instance()
+    saved = state.cfg
+    dirs = []
+    try:
+        for num, overrides in enumerate(jobs):
+            job = loader.load_sweep_config(config, list(overrides))
+            with open_dict(job):
+                job.hydra.job.num = num
+                job.hydra.job.id = str(num)
+            state.set_config(job)
+            try:
+                dirs.append(Path(str(job.artifacts_dir)))
+            except Exception as err:  # an interpolation that cannot be resolved
+                raise ConfigError("artifacts_dir", f"job #{num} ({' '.join(overrides)}): "
+                                                   f"{str(err).splitlines()[0]}") from None
+    finally:
+        state.cfg = saved
+    return dirs
+
+
+def check_distinct(jobs: list[list[str]], dirs: list[Path]) -> None:
+    """Refuse two jobs whose folders are the same, or one inside the other.
+
+    Raises
+    ------
+    ConfigError
+        On ``artifacts_dir``, naming both jobs and the folder.
+    """
+    seen = sorted((d.resolve(), num) for num, d in enumerate(dirs))
+    for (a, i), (b, j) in zip(seen, seen[1:]):
+        if a == b or b.is_relative_to(a):
+            where = f"both write to {dirs[i]}" if a == b else f"#{j} writes inside #{i}'s {dirs[i]}"
+            raise ConfigError(
+                "artifacts_dir",
+                f"jobs #{i} ({' '.join(jobs[i])}) and #{j} ({' '.join(jobs[j])}) {where}; leave "
+                f"artifacts_dir unset in a sweep (each job gets its own folder) or make it differ per job")
+
+
+def check_inputs(task: str, dirs: list[Path]) -> None:
+    """Refuse a sweep of one stage whose jobs' folders lack that stage's inputs.
+
+    Raises
+    ------
+    ArtifactError
+        Naming the first missing input and how many jobs lack it.
+    """
+    from stages._runner import STAGES
+
+    if task not in STAGES:
+        return  # reproduce: every stage runs in every job
+    for rel in STAGES[task][1]:
+        lacking = [d for d in dirs if not (d / rel).is_file()]
+        if lacking:
+            raise ArtifactError(
+                lacking[0] / rel, f"missing in {len(lacking)} of {len(dirs)} jobs' folders; a sweep "
+                f"of `{task}` alone has no inputs there: sweep `python -m stages.reproduce` instead "
+                "(its unchanged upstream stages are shared through the stage cache)")
+
+
+def _exclude_shared(config: DictConfig, shared: list[str]) -> None:
+    """Leave the keys every job shares out of ``hydra.job.override_dirname`` in each job.
+
+    Jobs are composed from the master config's Hydra overrides plus their own, so one more
+    Hydra override reaches every job, whatever launcher runs it.
+    """
+    keys = list(config.hydra.job.config.override_dirname.exclude_keys)
+    keys += [k for k in shared if k not in keys]
+    with open_dict(config):
+        config.hydra.job.config.override_dirname.exclude_keys = keys
+        hydra_overrides = [o for o in config.hydra.overrides.hydra if not o.startswith(_EXCLUDE_KEY + "=")]
+        config.hydra.overrides.hydra = hydra_overrides + [
+            f"{_EXCLUDE_KEY}=[{','.join(repr(k) for k in keys)}]"]
+
+
+def _index(sweep_dir: Path, jobs: list[list[str]], dirs: list[Path], swept: list[str],
+           config: DictConfig) -> dict[str, Any]:
+    def rel(d: Path) -> str:
+        full = d.resolve()
+        return full.relative_to(sweep_dir.resolve()).as_posix() if full.is_relative_to(sweep_dir.resolve()) \
+            else str(full)
+
+    return {
+        "task": str(config.hydra.job.name),
+        "overrides": list(OmegaConf.to_container(config.hydra.overrides.task, resolve=False)),
+        "swept": swept,
+        "jobs": [{"num": num, "overrides": list(ov), "artifacts_dir": rel(d),
+                  "swept": [o for o in ov if o.split("=", 1)[0].lstrip("+~") in swept]}
+                 for num, (ov, d) in enumerate(zip(jobs, dirs))],
+    }
+
+
+class SweepCallback(Callback):
+    """Checks a sweep before it runs and records its jobs (see the module docstring)."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from pipeline import artifacts
+        from stages._runner import _CapturedStderr
+
+        # The config is composed: what is printed from here on is ours (one line per error), not
+        # Hydra's report that the entry point condenses.
+        if isinstance(sys.stderr, _CapturedStderr):
+            sys.stderr = sys.stderr.real
+        try:
+            if not str(config.hydra.sweeper._target_).endswith(".BasicSweeper"):
+                return  # other sweepers choose their jobs as they go: nothing to check up front
+            jobs, swept, shared = expand(config)
+            if len(jobs) > 1:
+                _exclude_shared(config, shared)
+            dirs = _resolve_dirs(config, jobs)
+            check_distinct(jobs, dirs)
+            check_inputs(str(config.hydra.job.name), dirs)
+            sweep_dir = Path(str(config.hydra.sweep.dir))
+            index = _index(sweep_dir, jobs, dirs, swept, config)
+            with artifacts.atomic_write(sweep_dir / INDEX) as fh:
+                fh.write((json.dumps(index, indent=2) + "\n").encode())
+        except PipelineError as err:
+            print(f"error: {err}", file=sys.stderr)
+            sys.exit(2)
+        except Exception:
+            # Hydra turns a callback's exception into a warning and goes on; a sweep must not
+            # start unchecked.
+            traceback.print_exc()
+            sys.exit(1)
+        print(f"sweep: {len(jobs)} jobs -> {sweep_dir}/ ({', '.join(swept) or 'no swept keys'})")
