@@ -49,6 +49,12 @@ class ExcitationConfig:
 
 
 @dataclass
+class MeasurementNoiseConfig:
+    level: float = MISSING
+    std: dict[str, float] = MISSING
+
+
+@dataclass
 class SimulateConfig:
     family: str = "helix"
     n_trajectories: int = 5
@@ -59,6 +65,7 @@ class SimulateConfig:
     helix: HelixConfig = field(default_factory=HelixConfig)
     pd: PDConfig = field(default_factory=PDConfig)
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
+    measurement_noise: MeasurementNoiseConfig = field(default_factory=MeasurementNoiseConfig)
 
 
 @dataclass

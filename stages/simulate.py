@@ -15,6 +15,7 @@ from pipeline import artifacts
 from pipeline.controllers import Excitation, GeometricPD
 from pipeline.dynamics import QuadrotorParams
 from pipeline.errors import ConfigError
+from pipeline.noise import MeasurementNoise
 from pipeline.rotation import quat_to_euler
 from pipeline.simulation import simulate
 from pipeline.state import INPUT_NAMES, STATE_NAMES
@@ -105,6 +106,8 @@ def configure(run_cfg: DictConfig) -> tuple[QuadrotorParams, GeometricPD, Excita
         with config_section("excitation"):
             excitation = Excitation(**cfg["excitation"])
             excitation.validate()
+        with config_section("measurement_noise"):
+            MeasurementNoise(**cfg["measurement_noise"]).validate()
         _references(cfg, params, np.random.default_rng(0), 0)  # family, ranges, yaw mode, duration
     return params, controller, excitation
 
@@ -137,6 +140,11 @@ def body(run: StageRun) -> str:
                                                                  labels[cfg["n_trajectories"]:]))]
     x = np.concatenate([f[0] for f in flown])
     u = np.concatenate([f[1] for f in flown])
+    # Noise on the recorded training states only (own seed stream; the flights stay clean and the
+    # held-out flights are scored noise-free).
+    n_train = cfg["n_trajectories"]
+    x[:n_train] = MeasurementNoise(**cfg["measurement_noise"]).apply(
+        x[:n_train], np.random.default_rng(np.random.SeedSequence(int(run.cfg.seed)).spawn(4)[3]))
     meta = {
         **params.to_dict(), "dt": cfg["dt"], "duration": cfg["duration"], "family": cfg["family"],
         "yaw_mode": cfg["yaw_mode"], "controller": {"name": "geometric_pd", **controller.gains()},

@@ -18,3 +18,10 @@ excitation:
   amplitude: 0.0          # N per motor; 0 = off (paper protocol)
   hold_steps: 1
   distribution: uniform   # uniform | gaussian
+measurement_noise:       # Gaussian noise on the recorded states of the training flights (pipeline.noise)
+  level: 0.0              # multiplier of every std below; 0 = off (paper protocol)
+  std:                    # per component at level 1; attitude as a body rotation vector
+    position: 0.005       # m
+    velocity: 0.01        # m/s
+    attitude: 0.005       # rad
+    angular_velocity: 0.01  # rad/s
