@@ -9,6 +9,7 @@ defaults:
   - design: paper
   - evaluate: default
   - experiment: improved
+  - study: none            # a sweep preset from conf/study/ (README "Studies"), e.g. study=noise
   - override hydra/job_logging: disabled
   - override hydra/hydra_logging: disabled
   - _self_
@@ -16,7 +17,6 @@ defaults:
 # Every input and output lives under artifacts_dir: artifacts/<experiment> in a single run; in a
 # multirun (-m) each job's own folder ${hydra.sweep.dir}/${hydra.sweep.subdir} (README "Sweeps").
 artifacts_dir: ${job_artifacts_dir:artifacts/${experiment}}
-sweep_name: ${experiment}   # a multirun's jobs go to artifacts/sweeps/<sweep_name>/<swept overrides>/
 seed: 0
 force: false      # rerun a stage even when its manifest says it is up to date
 progress: true    # progress bars (only ever shown on a terminal)
@@ -28,7 +28,7 @@ hydra:
   # multirun.yaml, and one artifacts tree per job named after the job's swept overrides (the
   # overrides every job shares are left out of the name by stages.sweep.SweepCallback).
   sweep:
-    dir: artifacts/sweeps/${sweep_name}
+    dir: artifacts/sweeps/${sweep_name}   # sweep_name: conf/study/
     subdir: ${hydra.job.override_dirname}
   output_subdir: null
   job:

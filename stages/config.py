@@ -66,6 +66,7 @@ class SimulateConfig:
     pd: PDConfig = field(default_factory=PDConfig)
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
     measurement_noise: MeasurementNoiseConfig = field(default_factory=MeasurementNoiseConfig)
+    mcap: bool = MISSING
 
 
 @dataclass
@@ -141,6 +142,8 @@ class EvaluateConfig:
     pid: PIDConfig = field(default_factory=PIDConfig)
     closed_loop_offset: OffsetConfig = field(default_factory=OffsetConfig)
     hover_recovery: HoverRecoveryConfig = field(default_factory=HoverRecoveryConfig)
+    figures: bool = MISSING
+    mcap: bool = MISSING
 
 
 @dataclass

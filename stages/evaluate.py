@@ -211,7 +211,9 @@ def body(run: StageRun) -> str:
     x_pred, x_true = predict_windows(model["A"], model["B"], model["C"], lifting, x, u, c_traj, c_start, max_h)
     curve = nrmse_by_horizon(x_pred, x_true)
     steps = np.arange(1, max_h + 1)
-    run.save_figure(plots.plot_nrmse_horizon(
+    # Sweeps switch the figures off (evaluate.figures): drawing them is most of this stage's time.
+    save_figure = run.save_figure if cfg["figures"] else lambda fig, rel_stem: None
+    save_figure(plots.plot_nrmse_horizon(
         steps, {g: (np.nanmean(c, axis=0), np.nanstd(c, axis=0)) for g, c in curve.items()}, dt,
         marks=tuple(int(h) for h in cfg["horizons"]), paper_mean=tables.PAPER_NRMSE[MEAN_ROW][0]),
         "figures/nrmse_horizon")
@@ -221,11 +223,12 @@ def body(run: StageRun) -> str:
     h_fig = max(predictions)
     x_pred, x_true, p_traj, p_start = predictions[h_fig]
     t_win = t[p_start[0] + 1: p_start[0] + 1 + h_fig]
-    run.save_figure(plots.plot_state_grid(t_win, [
+    save_figure(plots.plot_state_grid(t_win, [
         ("true", x_true[0], STYLES["reference"]), ("Koopman prediction", x_pred[0], STYLES["koopman_lqr"])],
         title=f"{h_fig}-step open-loop prediction, flight {labels[p_traj[0]]}"), "figures/prediction")
     n_mcap = min(5, x_pred.shape[0])
-    _prediction_mcap(run, t, x_pred[:n_mcap], x_true[:n_mcap], p_traj, p_start, labels)
+    if cfg["mcap"]:
+        _prediction_mcap(run, t, x_pred[:n_mcap], x_true[:n_mcap], p_traj, p_start, labels)
 
     # Closed loop on the held-out references.
     reference = Reference(t[: n_cl + 1], *(traj_data[k][flights, : n_cl + 1]
@@ -258,13 +261,14 @@ def body(run: StageRun) -> str:
     run.write_text("hover_recovery.csv", tables.to_csv(hover_rows, hover_cols))
     run.write_text("hover_recovery.md", tables.to_markdown(hover_rows, hover_cols))
     shown = [(name, flown[name][0][0], STYLES[name]) for name in cfg["controllers"] if flown[name][0] is not None]
-    run.save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
+    save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
                                           title=f"closed loop, held-out flight {cl_labels[0]}"),
                     "figures/closed_loop")
-    run.save_figure(plots.plot_flight_3d([("reference", reference.x[0, :, 0:3], STYLES["reference"])]
+    save_figure(plots.plot_flight_3d([("reference", reference.x[0, :, 0:3], STYLES["reference"])]
                                          + [(n, xs[:, 0:3], s) for n, xs, s in shown],
                                          title=f"held-out flight {cl_labels[0]}"), "figures/flight_3d")
-    _closed_loop_mcap(run, reference.t, flown, reference.x, cl_labels)
+    if cfg["mcap"]:
+        _closed_loop_mcap(run, reference.t, flown, reference.x, cl_labels)
     run.write_text("report.md", _report(run, nrmse_rows, cl_rows, hover_rows, design, model), at_root=True)
 
     mean_150 = next(r["mean"] for r in nrmse_rows if r["group"] == MEAN_ROW)

@@ -155,9 +155,10 @@ def body(run: StageRun) -> str:
         "jerk_ref": reference.jerk, "u_ref": reference.u, "split": np.array(splits),
         "labels": np.array(labels), "params": json.dumps(meta, sort_keys=True),
     })
-    run.write_mcap("trajectories.mcap", _mcap_channels(labels),
-                   _mcap_messages(reference.t, x, reference.x, u, labels),
-                   metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
+    if cfg["mcap"]:  # sweeps may switch it off: writing it is most of this stage's time
+        run.write_mcap("trajectories.mcap", _mcap_channels(labels),
+                       _mcap_messages(reference.t, x, reference.x, u, labels),
+                       metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
     n_steps = u.shape[0] * u.shape[1]
     return (f"{len(labels)} flights ({cfg['n_trajectories']} train, {cfg['n_test_trajectories']} test), "
             f"{n_steps:,} steps")

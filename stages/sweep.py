@@ -78,8 +78,9 @@ def expand(config: DictConfig) -> tuple[list[list[str]], list[str], list[str]]:
     lines += list(OmegaConf.to_container(config.hydra.overrides.task, resolve=False))
     parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
     overrides = parser.parse_overrides(lines)
-    swept = [o.key_or_group for o in overrides if o.is_sweep_override()]
-    shared = [o.key_or_group for o in overrides if not o.is_sweep_override()]
+    final = {o.get_key_element(): o for o in overrides}  # a later override of a key wins, as there
+    swept = [o.key_or_group for o in final.values() if o.is_sweep_override()]
+    shared = [o.key_or_group for o in final.values() if not o.is_sweep_override()]
     [jobs] = BasicSweeper.split_arguments(overrides, max_batch_size=None)
     return jobs, swept, shared
 

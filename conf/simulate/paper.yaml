@@ -18,6 +18,7 @@ excitation:
   amplitude: 0.0          # N per motor; 0 = off (paper protocol)
   hold_steps: 1
   distribution: uniform   # uniform | gaussian
+mcap: true               # write trajectories.mcap (Foxglove); the studies' sweeps switch it off
 measurement_noise:       # Gaussian noise on the recorded states of the training flights (pipeline.noise)
   level: 0.0              # multiplier of every std below; 0 = off (paper protocol)
   std:                    # per component at level 1; attitude as a body rotation vector
