@@ -157,7 +157,7 @@ class StageRun:
 #: Top-level config keys that decide how a stage runs, never what it computes: left out of every
 #: fingerprint and of the report's config dump, so outputs do not depend on them.
 RUNTIME_KEYS: tuple[str, ...] = (
-    "artifacts_dir", "force", "progress", "cache", "cache_dir", "lock", "lock_timeout",
+    "artifacts_dir", "sweep_name", "force", "progress", "cache", "cache_dir", "lock", "lock_timeout",
     "memory_budget_gib",
 )
 #: Stage config entry meaning "every top-level key but the runtime ones" (evaluate's report

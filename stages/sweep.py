@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 import traceback
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,10 @@ from pipeline.errors import ArtifactError, ConfigError, PipelineError
 
 #: File in the sweep folder that lists the jobs.
 INDEX = "sweep.json"
+#: File in the sweep folder with its stages' execution counts and wall time, written at its end.
+RUNS = "runs.json"
+#: The stage cache's event log in ``cache_dir`` (``stages._store.StageCache.log``).
+EVENTS = "events.jsonl"
 #: Name of a one-job sweep's folder when it has no overrides to be named after.
 DEFAULT_JOB_DIR = "defaults"
 _EXCLUDE_KEY = "hydra.job.config.override_dirname.exclude_keys"
@@ -110,6 +115,62 @@ def _resolve_dirs(config: DictConfig, jobs: list[list[str]]) -> list[Path]:
     return dirs
 
 
+def count_runs(log: Path, offset: int, dirs: list[Path]) -> dict[str, Any]:
+    """Per stage, how often this sweep's jobs executed, restored from the cache or found up to date.
+
+    Reads the stage cache's event log (one JSON line per stage run, ``stages._store``) from byte
+    ``offset`` (its size when the sweep started), keeping the events of the jobs' folders
+    ``dirs``. A restore saved what executing that fingerprint took (its latest execution in the
+    whole log).
+
+    Returns
+    -------
+    dict
+        ``stages``: {stage: {executed, restored, up_to_date, executed_s, saved_s}};
+        ``executed_s``, ``saved_s`` (s of stage time) and ``saved_share`` = saved / (executed + saved).
+    """
+    folders = {str(d) for d in dirs}
+    took: dict[str, float] = {}
+    mine = []
+    with log.open("rb") as fh:
+        for n, line in enumerate(fh):
+            try:
+                event = json.loads(line)
+            except ValueError:
+                continue  # a line torn by a killed writer
+            if event.get("outcome") == "executed":
+                took[event["fingerprint"]] = float(event["seconds"])
+            if fh.tell() > offset and event.get("artifacts_dir") in folders:
+                mine.append(event)
+    stages: dict[str, dict[str, Any]] = {}
+    for event in mine:
+        row = stages.setdefault(event["stage"], {"executed": 0, "restored": 0, "up_to_date": 0,
+                                                 "executed_s": 0.0, "saved_s": 0.0})
+        row[event["outcome"]] = row.get(event["outcome"], 0) + 1
+        if event["outcome"] == "executed":
+            row["executed_s"] += float(event["seconds"])
+        elif event["outcome"] == "restored":
+            row["saved_s"] += took.get(event["fingerprint"], 0.0)
+    executed = sum(r["executed_s"] for r in stages.values())
+    saved = sum(r["saved_s"] for r in stages.values())
+    for row in stages.values():
+        row["executed_s"], row["saved_s"] = round(row["executed_s"], 2), round(row["saved_s"], 2)
+    return {"stages": stages, "executed_s": round(executed, 2), "saved_s": round(saved, 2),
+            "saved_share": round(saved / (executed + saved), 4) if executed + saved > 0 else 0.0}
+
+
+def describe_runs(runs: dict[str, Any]) -> list[str]:
+    """``runs.json`` as lines: per stage its counts, then the stage time the cache saved."""
+    if not runs.get("cache"):
+        return ["stage cache off (cache=false): every job ran every stage"]
+    lines = [f"{stage}: executed {r['executed']}, restored from cache {r['restored']}, up to date {r['up_to_date']}"
+             for stage, r in runs["stages"].items()]
+    total = runs["executed_s"] + runs["saved_s"]
+    lines.append(f"the cache saved {runs['saved_s']:.1f} s of {total:.1f} s of stage time "
+                 f"({100 * runs['saved_share']:.0f} %)")
+    return lines
+
+
 def check_distinct(jobs: list[list[str]], dirs: list[Path]) -> None:
     """Refuse two jobs whose folders are the same, or one inside the other.
 
@@ -182,7 +243,30 @@ def _index(sweep_dir: Path, jobs: list[list[str]], dirs: list[Path], swept: list
 
 
 class SweepCallback(Callback):
-    """Checks a sweep before it runs and records its jobs (see the module docstring)."""
+    """Checks a sweep before it runs and records its jobs (see the module docstring); when it has
+    run, counts its stages' executions and cache restores (``runs.json``, :func:`count_runs`)."""
+
+    sweep_dir: Path | None = None
+
+    def _watch(self, config: DictConfig, sweep_dir: Path, dirs: list[Path]) -> None:
+        """Remember what on_multirun_end needs: the jobs' folders, where the cache log ends now."""
+        self.sweep_dir, self.dirs, self.start = sweep_dir, [d.absolute() for d in dirs], time.time()
+        self.log = Path(str(config.cache_dir)) / EVENTS if config.cache else None
+        self.offset = self.log.stat().st_size if self.log is not None and self.log.is_file() else 0
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        from pipeline import artifacts
+
+        if self.sweep_dir is None:
+            return
+        wall = time.time() - self.start
+        runs = {"wall_s": round(wall, 1), "jobs": len(self.dirs), "cache": self.log is not None,
+                **(count_runs(self.log, self.offset, self.dirs) if self.log is not None else {})}
+        with artifacts.atomic_write(self.sweep_dir / RUNS) as fh:
+            fh.write((json.dumps(runs, indent=2) + "\n").encode())
+        print(f"sweep: {len(self.dirs)} jobs in {wall:.1f} s wall -> {self.sweep_dir}/")
+        for line in describe_runs(runs):
+            print(f"sweep: {line}")
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         from pipeline import artifacts
@@ -205,6 +289,7 @@ class SweepCallback(Callback):
             index = _index(sweep_dir, jobs, dirs, swept, config)
             with artifacts.atomic_write(sweep_dir / INDEX) as fh:
                 fh.write((json.dumps(index, indent=2) + "\n").encode())
+            self._watch(config, sweep_dir, dirs)
         except PipelineError as err:
             print(f"error: {err}", file=sys.stderr)
             sys.exit(2)
