@@ -642,7 +642,8 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
             print("interrupted: nothing was written", file=sys.stderr)
             sys.exit(130)
         except SystemExit as stop:
-            if sys.stderr is captured and stop.code not in (0, None):
+            # Nothing captured: a job of a sweep run elsewhere (joblib) already said what failed.
+            if sys.stderr is captured and stop.code not in (0, None) and captured.getvalue().strip():
                 sys.stderr = real_stderr
                 print(f"error: {_one_line(captured.getvalue())}", file=sys.stderr)
                 sys.exit(2)

@@ -57,9 +57,18 @@ def job_artifacts_dir(default: str) -> str:
     return (Path(hydra_cfg.sweep.dir) / (hydra_cfg.sweep.subdir or DEFAULT_JOB_DIR)).as_posix()
 
 
+def must_set(key: str) -> Any:
+    """The resolver ``must_set``: a launcher preset's value the user has to give (``${must_set:partition}``).
+
+    OmegaConf's ``???`` would not do: merged over the launcher plugin's defaults it leaves them.
+    """
+    raise ConfigError(f"hydra.launcher.{key}", "must be set for this launcher (README \"Sweeps\")")
+
+
 def register_resolvers() -> None:
-    """Register :func:`job_artifacts_dir` (every process that resolves a config needs it)."""
+    """Register :func:`job_artifacts_dir` and :func:`must_set` (every process that resolves a config needs them)."""
     OmegaConf.register_new_resolver("job_artifacts_dir", job_artifacts_dir, replace=True)
+    OmegaConf.register_new_resolver("must_set", must_set, replace=True)
 
 
 def expand(config: DictConfig) -> tuple[list[list[str]], list[str], list[str]]:
@@ -171,6 +180,21 @@ def describe_runs(runs: dict[str, Any]) -> list[str]:
     return lines
 
 
+def check_launcher(config: DictConfig) -> None:
+    """Refuse a launcher preset with a key still to be set (:func:`must_set`: the SLURM partition, time, memory).
+
+    Raises
+    ------
+    ConfigError
+        On the first such key, ``hydra.launcher.<key>``.
+    """
+    unset = [key for key, value in OmegaConf.to_container(config.hydra.launcher, resolve=False).items()
+             if isinstance(value, str) and value.replace(" ", "").startswith("${must_set:")]
+    if unset:
+        also = f" (so must {', '.join(f'hydra.launcher.{k}' for k in unset[1:])})" if unset[1:] else ""
+        raise ConfigError(f"hydra.launcher.{unset[0]}", f"must be set for this launcher{also}; README \"Sweeps\"")
+
+
 def check_distinct(jobs: list[list[str]], dirs: list[Path]) -> None:
     """Refuse two jobs whose folders are the same, or one inside the other.
 
@@ -270,13 +294,12 @@ class SweepCallback(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         from pipeline import artifacts
-        from stages._runner import _CapturedStderr
 
-        # The config is composed: what is printed from here on is ours (one line per error), not
-        # Hydra's report that the entry point condenses.
-        if isinstance(sys.stderr, _CapturedStderr):
-            sys.stderr = sys.stderr.real
+        # While Hydra runs, the entry point holds stderr to condense Hydra's reports into one line
+        # (stages._runner.hydra_entry); ours are one line already.
+        stderr = getattr(sys.stderr, "real", sys.stderr)
         try:
+            check_launcher(config)
             if not str(config.hydra.sweeper._target_).endswith(".BasicSweeper"):
                 return  # other sweepers choose their jobs as they go: nothing to check up front
             jobs, swept, shared = expand(config)
@@ -291,11 +314,11 @@ class SweepCallback(Callback):
                 fh.write((json.dumps(index, indent=2) + "\n").encode())
             self._watch(config, sweep_dir, dirs)
         except PipelineError as err:
-            print(f"error: {err}", file=sys.stderr)
+            print(f"error: {err}", file=stderr)
             sys.exit(2)
         except Exception:
             # Hydra turns a callback's exception into a warning and goes on; a sweep must not
             # start unchecked.
-            traceback.print_exc()
+            traceback.print_exc(file=stderr)
             sys.exit(1)
         print(f"sweep: {len(jobs)} jobs -> {sweep_dir}/ ({', '.join(swept) or 'no swept keys'})")

@@ -1,13 +1,13 @@
 # A sweep's jobs as a SLURM job array (hydra-submitit-launcher, the `sweep` extra). Select with
-# hydra/launcher=slurm and set the three keys marked ??? for your cluster (README "Sweeps"):
+# hydra/launcher=slurm and set the three keys marked must_set for your cluster (README "Sweeps"):
 #   hydra.launcher.partition=<name> hydra.launcher.timeout_min=<minutes> hydra.launcher.mem_gb=<GB>
 # Jobs run in the submitting folder; artifacts/ (and the stage cache) must be on a file system
 # every node sees. Submitit's own logs go to ${hydra.sweep.dir}/.submitit/<job id>/.
 defaults:
   - submitit_slurm
-partition: ???      # SLURM partition (sinfo lists them)
-timeout_min: ???    # minutes each job may run: a full default pipeline takes ~1 min of 2 cores
-mem_gb: ???         # GB of memory per job: 2 is ample for the default sizes
+partition: ${must_set:partition}      # SLURM partition (sinfo lists them)
+timeout_min: ${must_set:timeout_min}  # minutes each job may run: a full default pipeline takes ~1 min of 2 cores
+mem_gb: ${must_set:mem_gb}          # GB of memory per job: 2 is ample for the default sizes
 cpus_per_task: 2    # cores per job; keep OMP_NUM_THREADS in `setup` equal to it
 tasks_per_node: 1
 nodes: 1
