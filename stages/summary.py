@@ -13,7 +13,7 @@ writes into the sweep folder
   ``--by`` and ``--against`` values (over seeds, say), then the per-job table;
 - ``figures/<metric>_vs_<against>.{png,pdf}`` per ``--metric``.
 
-``--against`` defaults to the first numeric swept key other than ``seed``; ``--by`` to the other
+``--against`` defaults to the first numeric swept key other than ``seed`` (else the first swept key); ``--by`` to the other
 swept keys except ``seed``; ``--metric`` to the mean NRMSE at the first horizon.
 """
 
@@ -120,8 +120,12 @@ def build(sweep_dir: Path, metrics: list[str], against: str | None, by: list[str
     if not metrics:
         first = next((c for c in columns if c.startswith("nrmse_mean_h")), None)
         metrics = [first] if first else []
+    unknown = [m for m in metrics if m not in columns]
+    if unknown:
+        raise ConfigError("--metric", f"no column {unknown[0]!r}; columns: {', '.join(columns)}")
     if against is None:
-        against = next((k for k in swept if k != "seed" and all(isinstance(r[k], (int, float)) for r in rows)), None)
+        numeric = [k for k in swept if all(isinstance(r[k], (int, float)) for r in rows)]
+        against = next(iter([k for k in numeric if k != "seed"] + [k for k in swept if k != "seed"] + swept), None)
     if by is None:
         by = [k for k in swept if k not in ("seed", against)]
     with artifacts.atomic_write(sweep_dir / "summary.csv") as fh:

@@ -1,0 +1,178 @@
+"""Hydra multirun: one folder per job, collisions refused up front, nothing in Hydra's folders,
+the joblib and submitit launchers, upstream stages shared through the cache, the sweep summary."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from test_stages import REPO, TINY
+
+#: Tiny flights and the lightest evaluate: the sweep machinery is under test, not the numbers.
+LIGHT = [o for o in TINY if not o.startswith("identify.")] + [
+    "evaluate.figures=false", "evaluate.mcap=false", "simulate.mcap=false",
+    "evaluate.controllers=[koopman_lqr]", "progress=false"]
+
+
+def sweep(cwd: Path, module: str, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
+    """``python -m stages.<module> -m ...`` run from ``cwd`` (a fresh folder: nothing else in it)."""
+    env = dict(os.environ, PYTHONHASHSEED="0", OMP_NUM_THREADS="1", PYTHONPATH=str(REPO))
+    env.pop("HYDRA_FULL_ERROR", None)
+    env.pop("KOOPMAN_QUAD_CACHE", None)
+    proc = subprocess.run([sys.executable, "-m", f"stages.{module}", "-m", *overrides], cwd=cwd,
+                          capture_output=True, text=True, env=env, timeout=600)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"sweep failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def tree(root: Path) -> set[str]:
+    return {p.relative_to(root).as_posix() for p in root.rglob("*")}
+
+
+def test_each_job_gets_its_own_folder_named_by_what_it_sweeps_and_nothing_else_is_written(tmp_path: Path):
+    proc = sweep(tmp_path, "simulate", *LIGHT, "seed=0,1")
+    # Only the artifacts tree (no multirun/, outputs/, .hydra), and in it only the sweep and the cache.
+    assert sorted(os.listdir(tmp_path)) == ["artifacts"]
+    assert sorted(os.listdir(tmp_path / "artifacts")) == [".cache", "sweeps"]
+    sweep_dir = tmp_path / "artifacts" / "sweeps" / "improved"
+    # The overrides every job shares (the tiny config) are not in the folder names.
+    assert sorted(os.listdir(sweep_dir)) == ["multirun.yaml", "runs.json", "seed=0", "seed=1", "sweep.json"]
+    flights = [np.load(sweep_dir / f"seed={s}" / "simulate/trajectories.npz")["x"] for s in (0, 1)]
+    assert not np.array_equal(flights[0], flights[1])  # each job wrote its own seed's flights
+    index = json.loads((sweep_dir / "sweep.json").read_text())
+    assert index["swept"] == ["seed"] and [j["artifacts_dir"] for j in index["jobs"]] == ["seed=0", "seed=1"]
+    assert "sweep: 2 jobs" in proc.stdout
+
+
+@pytest.mark.parametrize("artifacts_dir", ["{tmp}/one", "{tmp}/one/${{seed}}/..", "{tmp}/by_method/${{identify.method}}"])
+def test_jobs_that_would_share_a_folder_are_refused_before_anything_runs(tmp_path: Path, artifacts_dir: str):
+    work = tmp_path / "work"
+    work.mkdir()
+    target = artifacts_dir.format(tmp=tmp_path)
+    proc = sweep(work, "simulate", *LIGHT, f"artifacts_dir={target}", "seed=0,1", check=False)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: artifacts_dir: jobs #0") and "#1" in lines[0], proc.stderr
+    assert os.listdir(work) == [] and sorted(os.listdir(tmp_path)) == ["work"]  # nothing made anywhere
+
+
+def test_a_folder_inside_another_jobs_folder_is_refused(tmp_path: Path):
+    proc = sweep(tmp_path, "simulate", *LIGHT, f"artifacts_dir={tmp_path}/a,{tmp_path}/a/b", check=False)
+    assert proc.returncode == 2 and "writes inside" in proc.stderr and not (tmp_path / "a").exists()
+
+
+def test_one_stage_alone_has_no_inputs_in_new_folders_and_says_what_to_run(tmp_path: Path):
+    proc = sweep(tmp_path, "identify", *LIGHT, "identify.method=ls,tls", check=False)
+    assert proc.returncode == 2
+    assert "lift/lifted.npz: missing in 2 of 2 jobs' folders" in proc.stderr and "stages.reproduce" in proc.stderr
+    assert os.listdir(tmp_path) == []
+
+
+def test_the_slurm_preset_refuses_to_start_without_partition_time_and_memory(tmp_path: Path):
+    proc = sweep(tmp_path, "simulate", *LIGHT, "seed=0,1", "hydra/launcher=slurm", check=False)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    for key in ("partition", "timeout_min", "mem_gb"):
+        assert f"hydra.launcher.{key}" in proc.stderr
+    assert os.listdir(tmp_path) == []
+
+
+def _count(runs: dict, stage: str) -> tuple[int, int]:
+    row = runs["stages"][stage]
+    return row["executed"], row["restored"]
+
+
+@pytest.fixture(scope="module")
+def methods_sweep(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    """A sweep over identify.method through joblib with 2 workers."""
+    cwd = tmp_path_factory.mktemp("methods")
+    proc = sweep(cwd, "reproduce", *LIGHT, "identify.method=ls,tls,l1", "hydra/launcher=local",
+                 "hydra.launcher.n_jobs=2")
+    return cwd / "artifacts" / "sweeps" / "improved", proc
+
+
+def test_a_sweep_over_identify_runs_simulate_and_lift_once_through_joblib(methods_sweep):
+    sweep_dir, proc = methods_sweep
+    runs = json.loads((sweep_dir / "runs.json").read_text())
+    assert _count(runs, "simulate") == (1, 2) and _count(runs, "lift") == (1, 2)
+    assert _count(runs, "identify") == (3, 0) and _count(runs, "evaluate") == (3, 0)
+    assert "sweep: simulate: executed 1, restored from cache 2" in proc.stdout
+    assert proc.stdout.count("simulate: restored from cache") == 2
+    # Restored, not recomputed: the same bytes in every job (hard links into the cache).
+    digests = {(sweep_dir / f"identify.method={m}" / "lift/lifted.npz").read_bytes() for m in ("ls", "tls", "l1")}
+    assert len(digests) == 1
+
+
+def test_no_job_overwrites_another(methods_sweep):
+    sweep_dir, _ = methods_sweep
+    for method in ("ls", "tls", "l1"):
+        model = np.load(sweep_dir / f"identify.method={method}" / "identify/model.npz")
+        assert str(model["method"]) == method
+        manifest = json.loads((sweep_dir / f"identify.method={method}" / "evaluate/manifest.json").read_text())
+        assert manifest["stage"] == "evaluate"
+
+
+def test_the_summary_puts_each_jobs_overrides_beside_its_own_results(methods_sweep):
+    sweep_dir, _ = methods_sweep
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.run([sys.executable, "-m", "stages.summary", str(sweep_dir), "--against", "identify.method",
+                           "--metric", "nrmse_mean_h50", "--metric", "pbh_min_margin", "--log", "pbh_min_margin"],
+                          capture_output=True, text=True, env=env, cwd=REPO, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    with (sweep_dir / "summary.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["identify.method"] for r in rows] == ["ls", "tls", "l1"]
+    for r in rows:
+        job = sweep_dir / f"identify.method={r['identify.method']}"
+        with (job / "evaluate/nrmse.csv").open() as fh:
+            table = {(x["group"], int(x["horizon"])): float(x["mean"]) for x in csv.DictReader(fh)}
+        assert float(r["nrmse_position_h100"]) == table[("position", 100)]
+        assert float(r["nrmse_mean_h50"]) == table[("mean", 50)]
+        report = json.loads(str(np.load(job / "design/lqr.npz")["report"]))
+        # No marginal or unstable mode (the l1 fit can be strictly stable): nothing to control, inf.
+        assert float(r["pbh_min_margin"]) == min((m["controllability_margin"] for m in report["marginal_modes"]),
+                                                 default=float("inf"))
+        assert 0.0 <= float(r["hover_success_koopman_lqr"]) <= 1.0
+    for name in ("nrmse_mean_h50_vs_identify.method", "pbh_min_margin_vs_identify.method"):
+        assert (sweep_dir / "figures" / f"{name}.png").stat().st_size > 0
+    text = (sweep_dir / "summary.md").read_text()
+    assert "`nrmse_mean_h50` against `identify.method`" in text and "## Jobs" in text
+
+
+def test_the_summary_refuses_a_column_that_is_not_there_in_one_line(methods_sweep):
+    sweep_dir, _ = methods_sweep
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.run([sys.executable, "-m", "stages.summary", str(sweep_dir), "--metric", "nrmse_typo"],
+                          capture_output=True, text=True, env=env, cwd=REPO, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.startswith("error: --metric: no column 'nrmse_typo'")
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_submitit_local_executor_runs_the_jobs_in_their_own_processes(tmp_path: Path):
+    sweep(tmp_path, "simulate", *LIGHT, "seed=0,1", "hydra/launcher=local_submitit")
+    sweep_dir = tmp_path / "artifacts" / "sweeps" / "improved"
+    for s in (0, 1):
+        assert (sweep_dir / f"seed={s}" / "simulate/manifest.json").is_file()
+    assert (sweep_dir / ".submitit").is_dir()  # submitit's logs stay inside the sweep folder
+    assert sorted(os.listdir(tmp_path)) == ["artifacts"]
+
+
+@pytest.mark.slow
+def test_the_54_job_noise_sweep_simulates_and_lifts_once_per_noise_level_and_seed(tmp_path: Path):
+    """The study's shape (3 methods x 6 noise levels x 3 seeds) on tiny flights, through joblib."""
+    proc = sweep(tmp_path, "reproduce", *LIGHT, "identify.method=ls,tls,l1",
+                 "simulate.measurement_noise.level=0,1,2,4,8,16", "seed=0,1,2", "hydra/launcher=local",
+                 "evaluate.hover_recovery.n_trials=2")
+    runs = json.loads((tmp_path / "artifacts/sweeps/improved/runs.json").read_text())
+    assert runs["jobs"] == 54
+    assert _count(runs, "simulate") == (18, 36) and _count(runs, "lift") == (18, 36)
+    assert _count(runs, "identify") == (54, 0)
+    assert "sweep: simulate: executed 18, restored from cache 36" in proc.stdout
