@@ -14,7 +14,7 @@ EXPERIMENTS ?= paper improved
 # The experiment a per-stage target (`make identify ARGS=...`) works on.
 EXPERIMENT ?= improved
 
-.PHONY: reproduce test test-slow bench inspect verify clean-artifacts clean-cache simulate lift identify design evaluate report
+.PHONY: reproduce test test-slow bench studies inspect verify clean-artifacts clean-cache simulate lift identify design evaluate report
 
 $(STAMP): requirements.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,10 +22,16 @@ $(STAMP): requirements.lock pyproject.toml
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@touch $@
 
-test: $(STAMP)
+# The `sweep` extra (Hydra's joblib and submitit launchers), on top of the main lock.
+SWEEP_STAMP := $(VENV)/.sweep-installed
+$(SWEEP_STAMP): requirements-sweep.lock $(STAMP)
+	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-sweep.lock
+	@touch $@
+
+test: $(STAMP) $(SWEEP_STAMP)
 	$(PY) -m pytest -m "not slow"
 
-test-slow: $(STAMP)
+test-slow: $(STAMP) $(SWEEP_STAMP)
 	$(PY) -m pytest -m slow
 
 reproduce: $(STAMP)
@@ -43,6 +49,20 @@ bench: $(STAMP)
 	@mkdir -p bench/results
 	$(PY) bench/bench_simulate.py --out bench/results/simulate.json
 	$(PY) bench/bench_identify.py --out bench/results/identify.json
+
+# README "Studies": two sweeps (conf/study/), STUDY_JOBS jobs at a time through joblib, one
+# thread each; then each sweep's table and figures (artifacts/sweeps/<study>/summary.md).
+STUDY_JOBS ?= 2
+studies: $(SWEEP_STAMP)
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m stages.reproduce -m study=noise hydra/launcher=local \
+	  hydra.launcher.n_jobs=$(STUDY_JOBS) $(ARGS)
+	$(PY) -m stages.summary artifacts/sweeps/noise --against simulate.measurement_noise.level \
+	  --by identify.method --metric nrmse_mean_h150 --metric nrmse_velocity_h150 --metric cl_rms_koopman_lqr_position
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m stages.reproduce -m study=data hydra/launcher=local \
+	  hydra.launcher.n_jobs=$(STUDY_JOBS) $(ARGS)
+	$(PY) -m stages.summary artifacts/sweeps/data --against simulate.n_trajectories \
+	  --by simulate.excitation.amplitude --metric nrmse_mean_h150 --metric pbh_min_margin \
+	  --log simulate.n_trajectories --log pbh_min_margin
 
 inspect: $(STAMP)
 	$(PY) -m pipeline.inspect $(or $(FILE),artifacts/$(EXPERIMENT))

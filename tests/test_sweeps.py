@@ -176,3 +176,23 @@ def test_the_54_job_noise_sweep_simulates_and_lifts_once_per_noise_level_and_see
     assert _count(runs, "simulate") == (18, 36) and _count(runs, "lift") == (18, 36)
     assert _count(runs, "identify") == (54, 0)
     assert "sweep: simulate: executed 18, restored from cache 36" in proc.stdout
+
+
+def test_group_stats_run_over_the_keys_left_out_and_count_what_is_not_finite():
+    from pipeline.sweeps import group_stats, override_values
+
+    rows = [{**override_values([f"identify.method={m}", f"level={lv}", f"seed={s}"]),
+             "nrmse": v} for (m, lv, s), v in {
+        ("ls", 0, 0): 1.0, ("ls", 0, 1): 3.0, ("ls", 2, 0): 5.0, ("ls", 2, 1): float("nan"),
+        ("tls", 0, 0): 2.0, ("tls", 0, 1): 2.0, ("tls", 2, 0): 7.0, ("tls", 2, 1): 9.0}.items()]
+    assert rows[0] == {"identify.method": "ls", "level": 0, "seed": 0, "nrmse": 1.0}
+    stats = group_stats(rows, "nrmse", "level", ["identify.method"])
+    got = {(s["identify.method"], s["level"]): s for s in stats}
+    assert [(s["identify.method"], s["level"]) for s in stats] == [("ls", 0), ("ls", 2), ("tls", 0), ("tls", 2)]
+    assert got[("ls", 0)]["mean"] == 2.0 and got[("ls", 0)]["std"] == pytest.approx(np.std([1, 3], ddof=1))
+    assert got[("ls", 2)]["n"] == 1 and got[("ls", 2)]["n_nonfinite"] == 1 and np.isnan(got[("ls", 2)]["std"])
+    assert (got[("tls", 2)]["min"], got[("tls", 2)]["max"]) == (7.0, 9.0)
+    from pipeline.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--by: no column 'method'"):
+        group_stats(rows, "nrmse", "level", ["method"])

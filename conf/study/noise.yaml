@@ -2,20 +2,11 @@
 # Study: measurement noise on the recorded training states against the choice of regression
 # (README "Studies"): 3 methods x 6 noise levels x 3 seeds = 54 jobs on the `improved` data.
 #   python -m stages.reproduce -m study=noise hydra/launcher=local   (what `make studies` runs)
-# simulate and lift run once per (noise level, seed): identify's sweep shares them (stage cache).
+# simulate and lift run once per (noise level, seed); the three methods share them (stage cache).
+defaults:
+  - light
+  - _self_
 sweep_name: noise
-simulate:
-  mcap: false              # 18 recordings nobody opens; writing them is most of simulate's time
-design:
-  uncontrollable: exclude  # score every fit, also one whose marginal modes the inputs do not reach
-evaluate:                  # lighter than the default: NRMSE in full, the Koopman-LQR alone in closed loop
-  n_windows: 50
-  max_horizon: 200
-  controllers: [koopman_lqr]
-  closed_loop_duration: 10.0
-  hover_recovery: {n_trials: 20, duration: 10.0}
-  figures: false
-  mcap: false
 hydra:
   sweeper:
     params:
