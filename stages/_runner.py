@@ -158,7 +158,7 @@ class StageRun:
 #: Top-level config keys that decide how a stage runs, never what it computes: left out of every
 #: fingerprint and of the report's config dump, so outputs do not depend on them.
 RUNTIME_KEYS: tuple[str, ...] = (
-    "artifacts_dir", "force", "progress", "cache", "cache_dir", "lock", "lock_timeout",
+    "artifacts_dir", "sweep_name", "force", "progress", "cache", "cache_dir", "lock", "lock_timeout",
     "memory_budget_gib",
 )
 #: Stage config entry meaning "every top-level key but the runtime ones" (evaluate's report
@@ -662,7 +662,8 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
             print("interrupted: nothing was written", file=sys.stderr)
             sys.exit(130)
         except SystemExit as stop:
-            if sys.stderr is captured and stop.code not in (0, None):
+            # Nothing captured: a job of a sweep run elsewhere (joblib) already said what failed.
+            if sys.stderr is captured and stop.code not in (0, None) and captured.getvalue().strip():
                 sys.stderr = real_stderr
                 print(f"error: {_one_line(captured.getvalue())}", file=sys.stderr)
                 sys.exit(2)

@@ -49,6 +49,12 @@ class ExcitationConfig:
 
 
 @dataclass
+class MeasurementNoiseConfig:
+    level: float = MISSING
+    std: dict[str, float] = MISSING
+
+
+@dataclass
 class SimulateConfig:
     family: str = "helix"
     n_trajectories: int = 5
@@ -59,6 +65,8 @@ class SimulateConfig:
     helix: HelixConfig = field(default_factory=HelixConfig)
     pd: PDConfig = field(default_factory=PDConfig)
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
+    measurement_noise: MeasurementNoiseConfig = field(default_factory=MeasurementNoiseConfig)
+    mcap: bool = MISSING
 
 
 @dataclass
@@ -134,11 +142,14 @@ class EvaluateConfig:
     pid: PIDConfig = field(default_factory=PIDConfig)
     closed_loop_offset: OffsetConfig = field(default_factory=OffsetConfig)
     hover_recovery: HoverRecoveryConfig = field(default_factory=HoverRecoveryConfig)
+    figures: bool = MISSING
+    mcap: bool = MISSING
 
 
 @dataclass
 class Config:
     artifacts_dir: str = "artifacts"
+    sweep_name: str = MISSING
     seed: int = 0
     experiment: str = "improved"
     force: bool = False
@@ -159,3 +170,6 @@ class Config:
 def register() -> None:
     """Register the schema as ``base_config`` (the first entry of ``conf/config.yaml``'s defaults)."""
     ConfigStore.instance().store(name="base_config", node=Config)
+    from stages.sweep import register_resolvers  # the multirun default of artifacts_dir
+
+    register_resolvers()

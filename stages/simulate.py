@@ -15,6 +15,7 @@ from pipeline import artifacts
 from pipeline.controllers import Excitation, GeometricPD
 from pipeline.dynamics import QuadrotorParams
 from pipeline.errors import ConfigError
+from pipeline.noise import MeasurementNoise
 from pipeline.rotation import quat_to_euler
 from pipeline.simulation import simulate
 from pipeline.state import INPUT_NAMES, STATE_NAMES
@@ -105,6 +106,8 @@ def configure(run_cfg: DictConfig) -> tuple[QuadrotorParams, GeometricPD, Excita
         with config_section("excitation"):
             excitation = Excitation(**cfg["excitation"])
             excitation.validate()
+        with config_section("measurement_noise"):
+            MeasurementNoise(**cfg["measurement_noise"]).validate()
         _references(cfg, params, np.random.default_rng(0), 0)  # family, ranges, yaw mode, duration
     return params, controller, excitation
 
@@ -137,6 +140,11 @@ def body(run: StageRun) -> str:
                                                                  labels[cfg["n_trajectories"]:]))]
     x = np.concatenate([f[0] for f in flown])
     u = np.concatenate([f[1] for f in flown])
+    # Noise on the recorded training states only (own seed stream; the flights stay clean and the
+    # held-out flights are scored noise-free).
+    n_train = cfg["n_trajectories"]
+    x[:n_train] = MeasurementNoise(**cfg["measurement_noise"]).apply(
+        x[:n_train], np.random.default_rng(np.random.SeedSequence(int(run.cfg.seed)).spawn(4)[3]))
     meta = {
         **params.to_dict(), "dt": cfg["dt"], "duration": cfg["duration"], "family": cfg["family"],
         "yaw_mode": cfg["yaw_mode"], "controller": {"name": "geometric_pd", **controller.gains()},
@@ -147,9 +155,10 @@ def body(run: StageRun) -> str:
         "jerk_ref": reference.jerk, "u_ref": reference.u, "split": np.array(splits),
         "labels": np.array(labels), "params": json.dumps(meta, sort_keys=True),
     })
-    run.write_mcap("trajectories.mcap", _mcap_channels(labels),
-                   _mcap_messages(reference.t, x, reference.x, u, labels),
-                   metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
+    if cfg["mcap"]:  # sweeps may switch it off: writing it is most of this stage's time
+        run.write_mcap("trajectories.mcap", _mcap_channels(labels),
+                       _mcap_messages(reference.t, x, reference.x, u, labels),
+                       metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
     n_steps = u.shape[0] * u.shape[1]
     return (f"{len(labels)} flights ({cfg['n_trajectories']} train, {cfg['n_test_trajectories']} test), "
             f"{n_steps:,} steps")
