@@ -7,8 +7,12 @@ The paper's EDMDc (eqs. dmdc/edmdc, Algorithm 1) in row-snapshot form: with lift
 All methods see the data only through a small factor of the augmented data
 ``D = [z, u, z_next]`` (M, n), n = q + p: an (n, n) matrix ``R`` with ``R^T R = D^T D``, built by
 streaming over chunks of snapshots, so memory beyond the data is O(n^2) plus one chunk.
-``accumulate="qr"`` (default) keeps the R factor of a streaming QR and is backward stable;
-``accumulate="gram"`` sums ``D^T D`` (several times faster) and squares the condition number,
+``accumulate="refined"`` (default) sums ``D^T D`` and then, in a second pass, recomputes the
+part of it that the sum cannot resolve (its eigenpairs below 1e-2 of the largest, preconditioned
+as in shifted CholeskyQR2): singular values come out as accurate as from QR (to ~1e-15 of the
+largest) at the cost of one Gram plus a product with the ill-resolved directions.
+``accumulate="qr"`` keeps the R factor of a streaming Householder QR (backward stable, about
+four times slower). ``accumulate="gram"`` stops after the sum and squares the condition number,
 so singular values below about ``sqrt(2 q eps)`` (1.3e-7 for q = 39) of the largest are
 unresolvable and are truncated.
 
@@ -19,7 +23,7 @@ reported singular values are those of this column-scaled ``Omega^T``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 import math
 import numbers
@@ -32,7 +36,7 @@ import torch
 from pipeline.errors import ConfigError, DataError
 
 METHODS: tuple[str, ...] = ("l1", "ls", "tls")
-ACCUMULATORS: tuple[str, ...] = ("gram", "qr")
+ACCUMULATORS: tuple[str, ...] = ("gram", "qr", "refined")
 
 _DTYPE = torch.float64
 _EPS = float(np.finfo(np.float64).eps)
@@ -43,6 +47,9 @@ _TLS_MAX_V22_COND = 1e8
 # FISTA evaluates its duality gap every this many iterations; each check costs about one step.
 _GAP_EVERY = 10
 _POLISH_EVERY = 100
+# The refined factor recomputes the Gram's eigenpairs below this fraction of its largest
+# eigenvalue (singular values below a tenth of the largest).
+_REFINE_BELOW = 1e-2
 # Columns whose scaled inner product is this close to +-1 are reported as duplicates.
 _DUPLICATE_TOL = 1e-9
 
@@ -58,8 +65,9 @@ class FitParams:
         row space of Omega) or ``"l1"`` (L1-regularised least squares by FISTA).
     rtol
         Relative singular-value cut-off defining the numerical rank of the column-scaled Omega,
-        in [0, 1). Raised to at least ``q eps`` (``accumulate="qr"``) or ``sqrt(2 q eps)``
-        (``accumulate="gram"``): below that the factor holds only rounding.
+        in [0, 1). Raised to at least ``q eps`` (``accumulate="qr"``), ``max(q, 10) eps``
+        (``"refined"``) or ``sqrt(2 q eps)`` (``"gram"``): below that the factor holds only
+        rounding.
     rank
         Fixed rank of Omega's truncated SVD instead of ``rtol`` (ls, tls; l1's warm start);
         ``None`` uses rtol, and tls may then lower it to a well-posed rank.
@@ -75,7 +83,8 @@ class FitParams:
     device
         ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
     accumulate
-        ``"qr"`` (accurate, default) or ``"gram"`` (faster, squares the condition number).
+        ``"refined"`` (default: Gram plus a refinement pass, as accurate as QR), ``"qr"``
+        (streaming Householder QR) or ``"gram"`` (fastest, squares the condition number).
     """
 
     method: str = "ls"
@@ -86,7 +95,7 @@ class FitParams:
     tol: float = 1e-10
     chunk_size: int = 100_000
     device: str = "cpu"
-    accumulate: str = "qr"
+    accumulate: str = "refined"
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` keyed by the first invalid field's name."""
@@ -157,7 +166,7 @@ def fit(
     tol: float = 1e-10,
     chunk_size: int = 100_000,
     device: str = "cpu",
-    accumulate: str = "qr",
+    accumulate: str = "refined",
     traj: np.ndarray | None = None,
     step: np.ndarray | None = None,
 ) -> FitResult:
@@ -204,8 +213,7 @@ def fit(
     if params.rank is not None and params.rank > q:
         raise ConfigError("rank", f"must be <= q = p + m = {q}, got {params.rank}")
 
-    acc = _accumulate(z, u, z_next, params, torch.device(params.device), traj, step)
-    scaled, scale = _scaled_factor(acc, params.accumulate == "qr", p, q)
+    scaled, scale = _factor(z, u, z_next, params, torch.device(params.device), traj, step)
     x_f, y_f = scaled[:, :q], scaled[:, q:]
     left, sv, right_h = torch.linalg.svd(x_f, full_matrices=False)
 
@@ -314,6 +322,61 @@ def _check_data(
     return z, z_next, u
 
 
+def _factor(
+    z: np.ndarray,
+    u: np.ndarray,
+    z_next: np.ndarray,
+    params: FitParams,
+    dev: torch.device,
+    traj: np.ndarray | None,
+    step: np.ndarray | None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Factor ``F`` (n, n) with ``F^T F = S D^T D S`` (unit-norm columns) and the norms ``1/S``."""
+    p, q = z.shape[1], z.shape[1] + u.shape[1]
+    if params.accumulate == "qr":
+        return _scaled_factor(_accumulate(z, u, z_next, params, dev, traj, step), True, p, q)
+    gram = _accumulate(z, u, z_next, params, dev, traj, step)
+    if not bool(torch.isfinite(gram.diagonal()).all()):
+        # A NaN or inf in the data reaches the diagonal of the Gram, so the data are scanned for
+        # one only when that happens (the error names the first such snapshot); a finite
+        # overflow is reported by _scaled_factor.
+        _find_non_finite(z, u, z_next, params.chunk_size, traj, step)
+    if params.accumulate == "gram":
+        return _scaled_factor(gram, False, p, q)
+    return _refined_factor(z, u, z_next, gram, params, dev, p, q)
+
+
+def _stage_chunks(
+    z: np.ndarray, u: np.ndarray, z_next: np.ndarray, chunk_size: int, extra_rows: int = 0
+) -> Iterator[tuple[int, np.ndarray]]:
+    """``(start, rows)`` with ``rows = [z, u, z_next][start:start + len(rows)]`` copied into one
+    reused host buffer, so the augmented data are never materialised whole."""
+    n_snap, p = z.shape
+    q = p + u.shape[1]
+    chunk = min(chunk_size, n_snap)
+    stage = np.empty((extra_rows + chunk, q + p))
+    for start in range(0, n_snap, chunk):
+        stop = min(start + chunk, n_snap)
+        rows = stage[extra_rows : extra_rows + stop - start]
+        rows[:, :p] = z[start:stop]
+        rows[:, p:q] = u[start:stop]
+        rows[:, q:] = z_next[start:stop]
+        yield start, rows
+
+
+def _find_non_finite(
+    z: np.ndarray,
+    u: np.ndarray,
+    z_next: np.ndarray,
+    chunk_size: int,
+    traj: np.ndarray | None,
+    step: np.ndarray | None,
+) -> None:
+    p, q = z.shape[1], z.shape[1] + u.shape[1]
+    for start, rows in _stage_chunks(z, u, z_next, chunk_size):
+        _check_finite(rows, start, p, q, traj, step)
+
+
 def _accumulate(
     z: np.ndarray,
     u: np.ndarray,
@@ -324,46 +387,107 @@ def _accumulate(
     step: np.ndarray | None,
 ) -> torch.Tensor:
     """``D^T D`` or the R factor of ``D = [z, u, z_next]`` (n, n), one chunk at a time."""
-    n_snap, p = z.shape
-    q = p + u.shape[1]
+    p, q = z.shape[1], z.shape[1] + u.shape[1]
     n = q + p
-    chunk = min(params.chunk_size, n_snap)
-    # Host staging buffer; for QR its first n rows carry the running R so that [R; chunk] is
-    # factorised in place of a concatenated copy.
-    stage = np.empty((n + chunk, n))
-    stage_t = torch.from_numpy(stage)
-    use_qr = params.accumulate == "qr"
     acc = torch.zeros((n, n), dtype=_DTYPE, device=dev)
-    for start in range(0, n_snap, chunk):
-        stop = min(start + chunk, n_snap)
-        rows = stage[n : n + stop - start]
-        rows[:, :p] = z[start:stop]
-        rows[:, p:q] = u[start:stop]
-        rows[:, q:] = z_next[start:stop]
+    if params.accumulate != "qr":
+        # Block products of the three arrays' rows, read in place: assembling D costs as much as
+        # the products. The Gram routes check finiteness once, on the result.
+        spans = ((0, p), (p, q), (q, n))
+        for parts in _row_chunks(z, u, z_next, params.chunk_size, dev):
+            for i, (a0, a1) in enumerate(spans):
+                for j in range(i, 3):
+                    b0, b1 = spans[j]
+                    acc[a0:a1, b0:b1].addmm_(parts[i].T, parts[j])
+        return torch.triu(acc) + torch.triu(acc, 1).T
+    # The buffer's first n rows carry the running R, so that [R; chunk] is factorised in place
+    # of a concatenated copy.
+    for start, rows in _stage_chunks(z, u, z_next, params.chunk_size, extra_rows=n):
         _check_finite(rows, start, p, q, traj, step)
-        if use_qr:
-            stage_t[:n].copy_(acc)
-            acc = torch.linalg.qr(stage_t[: n + stop - start].to(dev), mode="r").R
-        else:
-            block = stage_t[n : n + stop - start].to(dev)
-            acc += block.T @ block
+        stage_t = torch.from_numpy(rows.base)[: n + len(rows)]  # [running R; chunk]
+        stage_t[:n].copy_(acc)
+        acc = torch.linalg.qr(stage_t.to(dev), mode="r").R
     return acc
 
 
-def _scaled_factor(acc: torch.Tensor, is_qr: bool, p: int, q: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Factor ``F`` (n, n) with ``F^T F = S D^T D S`` for unit-norm columns, and the norms ``1/S``."""
-    norms = torch.linalg.norm(acc, dim=0) if is_qr else acc.diagonal().sqrt()
+def _row_chunks(
+    z: np.ndarray, u: np.ndarray, z_next: np.ndarray, chunk_size: int, dev: torch.device
+) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """Consecutive row blocks of ``z``, ``u``, ``z_next`` as float64 tensors on ``dev``."""
+    arrays = [torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64)) for a in (z, u, z_next)]
+    for start in range(0, len(z), chunk_size):
+        yield tuple(a[start : start + chunk_size].to(dev) for a in arrays)
+
+
+def _refined_factor(
+    z: np.ndarray,
+    u: np.ndarray,
+    z_next: np.ndarray,
+    gram: torch.Tensor,
+    params: FitParams,
+    dev: torch.device,
+    p: int,
+    q: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The Gram's factor with its ill-resolved subspace recomputed from the data.
+
+    The eigenvalues of the unit-diagonal Gram carry an absolute error of about ``eps ||G||``,
+    so its eigenpairs below ``_REFINE_BELOW ||G||`` are unreliable and the rest are accurate.
+    A second pass over the data forms ``W = D S V_k C`` for the k unreliable eigenvectors
+    ``V_k``, with ``C = (lambda_k + shift)^(-1/2)`` scaling W to norm ~1 (the preconditioning of
+    shifted CholeskyQR2, Fukaya et al. 2020, restricted to that subspace), and factors ``W^T W``,
+    whose rounding error is now ~eps relative to 1 rather than to ``||G||``. The factor is
+    ``[sqrt(Lambda_L) V_L^T; F_k C^-1 V_k^T]``. Dropping the Gram's coupling between the two
+    subspaces (itself ~eps ||G||) moves a singular value by at most
+    ``eps / sqrt(_REFINE_BELOW)`` of the largest, a hundred rounding units; the second pass costs
+    ``2 M n k`` flops against the Gram's ``2 M n^2``, and nothing when the data are well
+    conditioned (k = 0).
+    """
+    scaled, norms = _scaled_gram(gram, p, q)
+    evals, evecs = torch.linalg.eigh(scaled)
+    top = float(evals[-1].item())
+    k = int((evals < _REFINE_BELOW * top).sum().item())
+    large = evals[k:].clamp(min=0.0).sqrt()[:, None] * evecs[:, k:].T
+    if k == 0:
+        return large, norms
+    n = q + p
+    shift = n * _EPS * top
+    inv_root = (evals[:k].clamp(min=0.0) + shift).rsqrt()
+    project = (evecs[:, :k] * inv_root) / norms[:, None]
+    small_gram = torch.zeros((k, k), dtype=_DTYPE, device=dev)
+    for z_c, u_c, zn_c in _row_chunks(z, u, z_next, params.chunk_size, dev):
+        w = z_c @ project[:p]
+        w.addmm_(u_c, project[p:q]).addmm_(zn_c, project[q:])
+        small_gram.addmm_(w.T, w)
+    mu, vecs = torch.linalg.eigh(small_gram)
+    small = (mu.clamp(min=0.0).sqrt()[:, None] * vecs.T) / inv_root
+    return torch.cat([large, small @ evecs[:, :k].T]), norms
+
+
+def _scaled_gram(gram: torch.Tensor, p: int, q: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The unit-diagonal Gram ``S G S`` and the column norms ``1/S``."""
+    norms = _column_norms(gram.diagonal().sqrt(), p, q)
+    return gram / norms / norms[:, None], norms
+
+
+def _column_norms(norms: torch.Tensor, p: int, q: int) -> torch.Tensor:
     finite = torch.isfinite(norms)
     if not bool(finite.all()):
         name, j = _augmented_column(int(torch.argmin(finite.to(torch.int8)).item()), p, q)
         raise DataError(f"{name}[:, {j}] is too large for float64: its sum of squares overflows; rescale it")
     # An all-zero column keeps norm 1 so it stays exactly zero instead of becoming NaN.
-    norms = torch.where(norms > 0, norms, torch.ones_like(norms))
+    return torch.where(norms > 0, norms, torch.ones_like(norms))
+
+
+def _scaled_factor(acc: torch.Tensor, is_qr: bool, p: int, q: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Factor ``F`` (n, n) with ``F^T F = S D^T D S`` for unit-norm columns, and the norms ``1/S``."""
     if is_qr:
+        norms = _column_norms(torch.linalg.norm(acc, dim=0), p, q)
         return acc / norms, norms
     # Factor the unit-diagonal Gram: eigh's absolute error ~eps ||G|| would otherwise wipe out
     # columns that are orders of magnitude smaller than the largest.
-    evals, evecs = torch.linalg.eigh(acc / norms / norms[:, None])
+    scaled, norms = _scaled_gram(acc, p, q)
+    evals, evecs = torch.linalg.eigh(scaled)
     return evals.clamp(min=0.0).sqrt()[:, None] * evecs.T, norms
 
 
@@ -397,7 +521,8 @@ def _numerical_rank(sv: torch.Tensor, params: FitParams, warnings: list[str]) ->
     # Singular values below the rounding floor carry no information and inverting them yields
     # garbage; D^T D resolves them only down to ~sqrt(q eps) of the largest.
     q = sv.numel()
-    floor = q * _EPS if params.accumulate == "qr" else math.sqrt(2 * q * _EPS)
+    floor = {"qr": q * _EPS, "refined": max(q, 1.0 / math.sqrt(_REFINE_BELOW)) * _EPS,
+             "gram": math.sqrt(2 * q * _EPS)}[params.accumulate]
     rtol = max(params.rtol, floor)
     numerical = int((sv > rtol * sv[0]).sum().item())
     if params.rank is None:

@@ -76,18 +76,18 @@ def redundant_truth() -> np.ndarray:
 
 
 @pytest.mark.parametrize("method", ["ls", "tls", "l1"])
-@pytest.mark.parametrize("accumulate", ["qr", "gram"])
+@pytest.mark.parametrize("accumulate", ["qr", "refined", "gram"])
 def test_exact_recovery_of_random_linear_system(method: str, accumulate: str) -> None:
     rng = np.random.default_rng(1)
     a, b = random_stable_system(rng, 6, 2)
     z, zn, u = simulate_linear(a, b, rng, flights=10, steps=40)
     res = fit(z, zn, u, method, alpha=1e-12, accumulate=accumulate)
-    tol = 1e-9 if accumulate == "qr" else 1e-6
+    tol = 1e-6 if accumulate == "gram" else 1e-9
     np.testing.assert_allclose(res.A, a, atol=tol)
     np.testing.assert_allclose(res.B, b, atol=tol)
     assert res.rank == 8 and res.info["warnings"] == []
     # D^T D carries the residual only to ~sqrt(eps) of the data's size.
-    assert np.all(res.residual_rms < (1e-11 if accumulate == "qr" else 1e-6))
+    assert np.all(res.residual_rms < (1e-6 if accumulate == "gram" else 1e-11))
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -98,7 +98,7 @@ def test_exact_recovery_of_nonlinear_system_with_invariant_lifting(method: str) 
     np.testing.assert_allclose(res.B, NL_LIFTED_B, atol=1e-8)
 
 
-@pytest.mark.parametrize("accumulate", ["qr", "gram"])
+@pytest.mark.parametrize("accumulate", ["qr", "refined", "gram"])
 def test_ls_matches_numpy_lstsq(accumulate: str) -> None:
     rng = np.random.default_rng(3)
     m_snap, p, m = 3000, 7, 3
@@ -110,7 +110,7 @@ def test_ls_matches_numpy_lstsq(accumulate: str) -> None:
     k_ref = np.linalg.lstsq(omega, zn, rcond=None)[0].T
     res = fit(z, zn, u, "ls", accumulate=accumulate)
     k = np.hstack([res.A, res.B])
-    tol = 1e-10 if accumulate == "qr" else 1e-7
+    tol = 1e-7 if accumulate == "gram" else 1e-10
     assert np.linalg.norm(k - k_ref) <= tol * np.linalg.norm(k_ref)
     resid_ref = np.sqrt(np.mean((zn - omega @ k_ref.T) ** 2, axis=0))
     np.testing.assert_allclose(res.residual_rms, resid_ref, rtol=1e-8)
@@ -130,6 +130,54 @@ def test_gram_and_qr_agree_and_chunking_does_not_change_the_fit(method: str) -> 
         part = fit(z, zn, u, method, **kwargs)
         tol = 1e-6 if "accumulate" in kwargs else 1e-11
         assert np.linalg.norm(np.hstack([part.A, part.B]) - k_whole) <= tol * np.linalg.norm(k_whole)
+
+
+def ill_conditioned_regression(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(z, z_next, u) whose column-scaled Omega has singular values from 1 down to 1e-12."""
+    m_snap, p, m = 20_000, 6, 2
+    left, _ = np.linalg.qr(rng.standard_normal((m_snap, p + m)))
+    right, _ = np.linalg.qr(rng.standard_normal((p + m, p + m)))
+    omega = (left * np.logspace(0, -12, p + m)) @ right.T * np.logspace(-2, 2, p + m)
+    zn = omega @ rng.standard_normal((p + m, p)) + 1e-9 * rng.standard_normal((m_snap, p))
+    return omega[:, :p], zn, omega[:, p:]
+
+
+def test_refined_default_matches_qr_on_an_ill_conditioned_regressor() -> None:
+    z, zn, u = ill_conditioned_regression(np.random.default_rng(21))
+    omega = np.hstack([z, u])
+    qr = fit(z, zn, u, "ls", rtol=1e-14, accumulate="qr")
+    default = fit(z, zn, u, "ls", rtol=1e-14)
+    gram = fit(z, zn, u, "ls", rtol=1e-14, accumulate="gram")
+    assert default.info["accumulate"] == "refined"
+
+    def gaps(res: object) -> tuple[float, float]:
+        sv = np.max(np.abs(res.singular_values - qr.singular_values)) / qr.singular_values[0]
+        k = np.hstack([res.A, res.B]) - np.hstack([qr.A, qr.B])
+        return sv, np.linalg.norm(omega @ k.T) / np.linalg.norm(zn)
+
+    # QR resolves every singular value to ~1e-15 of the largest, so the smallest (1e-12) are
+    # kept and fitted; the refined Gram must agree with it to that level...
+    assert qr.rank == default.rank == 8
+    sv_gap, pred_gap = gaps(default)
+    assert sv_gap < 1e-14 and pred_gap < 1e-12
+    np.testing.assert_allclose(default.residual_rms, qr.residual_rms, rtol=1e-6)
+    # ...which the plain Gram cannot (its floor is ~1e-7): the comparison has teeth.
+    sv_gap, pred_gap = gaps(gram)
+    assert gram.rank < 8 and sv_gap > 1e-10 and pred_gap > 1e-11
+
+
+def test_refined_chunking_and_well_conditioned_data() -> None:
+    z, zn, u = ill_conditioned_regression(np.random.default_rng(22))
+    whole = fit(z, zn, u, "ls", rtol=1e-14, chunk_size=len(z))
+    part = fit(z, zn, u, "ls", rtol=1e-14, chunk_size=999)
+    np.testing.assert_allclose(part.singular_values, whole.singular_values, rtol=1e-6, atol=1e-15)
+    # Well conditioned: the plain Gram is accurate too, and both agree to rounding.
+    rng = np.random.default_rng(23)
+    z, u = rng.standard_normal((500, 3)), rng.standard_normal((500, 1))
+    zn = z @ rng.standard_normal((3, 3)) + 0.1 * rng.standard_normal((500, 3))
+    refined, gram = fit(z, zn, u, accumulate="refined"), fit(z, zn, u, accumulate="gram")
+    np.testing.assert_allclose(refined.singular_values, gram.singular_values, rtol=1e-12)
+    np.testing.assert_allclose(refined.A, gram.A, rtol=1e-10, atol=1e-12)
 
 
 def test_fit_is_bitwise_deterministic_on_cpu() -> None:
@@ -221,7 +269,7 @@ def test_l1_finishes_collinear_problems_by_solving_the_kkt_system_on_the_support
 
 
 @pytest.mark.parametrize("method", METHODS)
-@pytest.mark.parametrize("accumulate", ["qr", "gram"])
+@pytest.mark.parametrize("accumulate", ["qr", "refined", "gram"])
 def test_redundant_observables_give_finite_consistent_models(method: str, accumulate: str) -> None:
     x, xn, u, _, _ = nonlinear_flights(np.random.default_rng(8))
     z, zn = lift_redundant(x), lift_redundant(xn)
@@ -379,7 +427,7 @@ def test_mismatched_shapes_are_data_errors(shapes: tuple, message: str) -> None:
         fit(z, zn, u)
 
 
-@pytest.mark.parametrize("accumulate", ["qr", "gram"])
+@pytest.mark.parametrize("accumulate", ["qr", "refined", "gram"])
 def test_overflowing_column_is_a_data_error(accumulate: str) -> None:
     rng = np.random.default_rng(15)
     z, zn, u = rng.standard_normal((50, 3)), rng.standard_normal((50, 3)), rng.standard_normal((50, 1))
