@@ -1,9 +1,10 @@
 """Structured config schema (Hydra ConfigStore) for every stage.
 
 The dataclasses here are the schema: a mistyped key or a wrong-typed value fails when Hydra
-composes the config, before any stage runs. Defaults live in ``conf/*.yaml``; a field's default
-here only matters for keys a yaml file leaves out. Value checks (ranges, names) belong to the
-pipeline objects built from these sections and are reported with the dotted key.
+composes the config, before any stage runs. Every value lives in ``conf/*.yaml`` and nowhere
+else: fields are ``MISSING`` here, so a key that no yaml file sets is an error, not a silent
+second default. Value checks (ranges, names) belong to the pipeline objects built from these
+sections and are reported with the dotted key.
 """
 
 from __future__ import annotations
@@ -12,49 +13,50 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
 
 
 @dataclass
 class VehicleConfig:
-    mass: float = 0.18
-    inertia: list[float] = field(default_factory=lambda: [2.5e-4, 2.32e-4, 3.738e-4])
-    arm_length: float = 0.086
-    c_tau: float = 0.013
-    gravity: float = 9.81
-    motor_thrust_min: float = 0.0
-    motor_thrust_max: Optional[float] = None
+    mass: float = MISSING
+    inertia: list[float] = field(default=MISSING)
+    arm_length: float = MISSING
+    c_tau: float = MISSING
+    gravity: float = MISSING
+    motor_thrust_min: float = MISSING
+    motor_thrust_max: Optional[float] = MISSING
 
 
 @dataclass
 class HelixConfig:
-    radius: list[float] = field(default_factory=lambda: [1.0, 5.0])
-    height: list[float] = field(default_factory=lambda: [1.0, 6.0])
-    angular_rate: list[float] = field(default_factory=lambda: [0.3, 0.8])
+    radius: list[float] = field(default=MISSING)
+    height: list[float] = field(default=MISSING)
+    angular_rate: list[float] = field(default=MISSING)
 
 
 @dataclass
 class PDConfig:
-    position_omega_n: float = 2.0
-    position_zeta: float = 1.0
-    attitude_omega_n: float = 25.0
-    attitude_zeta: float = 0.9
+    position_omega_n: float = MISSING
+    position_zeta: float = MISSING
+    attitude_omega_n: float = MISSING
+    attitude_zeta: float = MISSING
 
 
 @dataclass
 class ExcitationConfig:
-    amplitude: float = 0.0
-    hold_steps: int = 1
-    distribution: str = "uniform"
+    amplitude: float = MISSING
+    hold_steps: int = MISSING
+    distribution: str = MISSING
 
 
 @dataclass
 class SimulateConfig:
-    family: str = "helix"
-    n_trajectories: int = 5
-    n_test_trajectories: int = 3
-    duration: float = 30.0
-    dt: float = 0.01
-    yaw_mode: str = "zero"
+    family: str = MISSING
+    n_trajectories: int = MISSING
+    n_test_trajectories: int = MISSING
+    duration: float = MISSING
+    dt: float = MISSING
+    yaw_mode: str = MISSING
     helix: HelixConfig = field(default_factory=HelixConfig)
     pd: PDConfig = field(default_factory=PDConfig)
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
@@ -62,74 +64,74 @@ class SimulateConfig:
 
 @dataclass
 class LiftConfig:
-    observables: list[Any] = field(default_factory=list)
-    dedup: bool = False
+    observables: list[Any] = field(default=MISSING)
+    dedup: bool = MISSING
 
 
 @dataclass
 class L1Config:
-    alpha: float = 1e-3
-    max_iter: int = 5000
-    tol: float = 1e-10
+    alpha: float = MISSING
+    max_iter: int = MISSING
+    tol: float = MISSING
 
 
 @dataclass
 class IdentifyConfig:
-    method: str = "ls"
-    rtol: float = 1e-10
-    rank: Optional[int] = None
-    accumulate: str = "qr"
-    chunk_size: int = 100_000
-    device: str = "cpu"
+    method: str = MISSING
+    rtol: float = MISSING
+    rank: Optional[int] = MISSING
+    accumulate: str = MISSING
+    chunk_size: int = MISSING
+    device: str = MISSING
     l1: L1Config = field(default_factory=L1Config)
 
 
 @dataclass
 class DesignConfig:
-    q_diag: list[float] = field(default_factory=lambda: [1e3] * 12)
-    r_diag: list[float] = field(default_factory=lambda: [1.0] * 4)
-    pbh_tol: float = 1e-9
-    uncontrollable: str = "error"
+    q_diag: list[float] = field(default=MISSING)
+    r_diag: list[float] = field(default=MISSING)
+    pbh_tol: float = MISSING
+    uncontrollable: str = MISSING
 
 
 @dataclass
 class PIDConfig:
-    position_kp: float = 4.0
-    position_ki: float = 0.5
-    position_kd: float = 4.0
-    attitude_kp: float = 400.0
-    attitude_ki: float = 20.0
-    attitude_kd: float = 36.0
-    position_integral_limit: float = 2.0
-    attitude_integral_limit: float = 0.2
-    max_tilt: float = 0.7
+    position_kp: float = MISSING
+    position_ki: float = MISSING
+    position_kd: float = MISSING
+    attitude_kp: float = MISSING
+    attitude_ki: float = MISSING
+    attitude_kd: float = MISSING
+    position_integral_limit: float = MISSING
+    attitude_integral_limit: float = MISSING
+    max_tilt: float = MISSING
 
 
 @dataclass
 class OffsetConfig:
-    position: float = 0.5
-    velocity: float = 0.0
-    attitude_deg: float = 10.0
-    angular_velocity: float = 0.5
+    position: float = MISSING
+    velocity: float = MISSING
+    attitude_deg: float = MISSING
+    angular_velocity: float = MISSING
 
 
 @dataclass
 class HoverRecoveryConfig:
-    n_trials: int = 100
-    duration: float = 10.0
-    offset: OffsetConfig = field(default_factory=lambda: OffsetConfig(1.0, 0.0, 30.0, 2.0))
-    success_position: float = 0.05
-    success_attitude_deg: float = 2.0
+    n_trials: int = MISSING
+    duration: float = MISSING
+    offset: OffsetConfig = field(default_factory=OffsetConfig)
+    success_position: float = MISSING
+    success_attitude_deg: float = MISSING
 
 
 @dataclass
 class EvaluateConfig:
-    horizons: list[int] = field(default_factory=lambda: [150, 200])
-    n_windows: int = 100
-    split: str = "test"
-    max_horizon: int = 500
-    closed_loop_duration: float = 30.0
-    controllers: list[str] = field(default_factory=lambda: ["koopman_lqr", "pid", "local_lqr"])
+    horizons: list[int] = field(default=MISSING)
+    n_windows: int = MISSING
+    split: str = MISSING
+    max_horizon: int = MISSING
+    closed_loop_duration: float = MISSING
+    controllers: list[str] = field(default=MISSING)
     pid: PIDConfig = field(default_factory=PIDConfig)
     closed_loop_offset: OffsetConfig = field(default_factory=OffsetConfig)
     hover_recovery: HoverRecoveryConfig = field(default_factory=HoverRecoveryConfig)
@@ -137,11 +139,11 @@ class EvaluateConfig:
 
 @dataclass
 class Config:
-    artifacts_dir: str = "artifacts"
-    seed: int = 0
-    experiment: str = "improved"
-    force: bool = False
-    progress: bool = True
+    artifacts_dir: str = MISSING
+    seed: int = MISSING
+    experiment: str = MISSING
+    force: bool = MISSING
+    progress: bool = MISSING
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     simulate: SimulateConfig = field(default_factory=SimulateConfig)
     lift: LiftConfig = field(default_factory=LiftConfig)
