@@ -5,7 +5,7 @@ defaults:
   - vehicle: paper
   - simulate: paper
   - lift: paper
-  - identify: default
+  - identify: ls
   - design: paper
   - evaluate: default
   - experiment: improved

@@ -287,8 +287,16 @@ def _check_device(device: object) -> None:
     if not isinstance(device, str) or not re.fullmatch(r"cpu|cuda(:\d+)?", device):
         raise ConfigError("device", f"unknown device {device!r}; valid: cpu, cuda, cuda:N")
     if device.startswith("cuda"):
+        if torch.version.cuda is None:
+            raise ConfigError(
+                "device",
+                f"CUDA requested but the installed torch {torch.__version__} is a CPU-only build; "
+                f"install the CUDA build of the same version into .venv (`.venv/bin/pip install "
+                f"torch=={torch.__version__.split('+')[0]} --index-url https://download.pytorch.org/whl/cu126`) "
+                "or use device=cpu",
+            )
         if not torch.cuda.is_available():
-            raise ConfigError("device", "CUDA requested but torch.cuda.is_available() is False")
+            raise ConfigError("device", "CUDA requested but torch.cuda.is_available() is False (no usable GPU)")
         index = int(device[5:]) if ":" in device else 0
         if index >= torch.cuda.device_count():
             raise ConfigError("device", f"{device} requested but only {torch.cuda.device_count()} CUDA devices")

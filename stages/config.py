@@ -83,7 +83,8 @@ class IdentifyConfig:
     accumulate: str = MISSING
     chunk_size: int = MISSING
     device: str = MISSING
-    l1: L1Config = field(default_factory=L1Config)
+    # Only conf/identify/l1.yaml carries this section: its hyperparameters belong to that method.
+    l1: Optional[L1Config] = None
 
 
 @dataclass

@@ -1,7 +1,8 @@
 """``identify``: the lifted linear model z+ = A z + B u, x = C z, by EDMD with control (torch).
 
-Reads the training snapshots of ``lift/lifted.npz``; writes ``identify/model.npz``.
-``identify.method=dmdc`` is the nominal DMDc baseline: least squares on the state coordinates
+Reads the training snapshots of ``lift/lifted.npz``; writes ``identify/model.npz``. The method
+is a config group, ``identify=ls|tls|l1|dmdc`` (``conf/identify/<method>.yaml``, each with its own
+hyperparameters). ``identify=dmdc`` is the nominal DMDc baseline: least squares on the state coordinates
 alone (identity observables), whatever the lift stage's observables were.
 """
 
@@ -32,10 +33,14 @@ def configure(run_cfg: DictConfig) -> regression.FitParams:
     with config_section("identify"):
         if cfg["method"] not in METHODS:
             raise ConfigError("method", f"unknown method {cfg['method']!r}; valid: {', '.join(METHODS)}")
+        own = cfg.get(cfg["method"]) or {}
+        if cfg["method"] == "l1" and not own:
+            raise ConfigError("l1", "missing: select the method as identify=l1, whose config "
+                              "(conf/identify/l1.yaml) carries alpha, max_iter and tol")
         params = regression.FitParams(
             method="ls" if cfg["method"] == "dmdc" else cfg["method"], rtol=cfg["rtol"],
             rank=cfg["rank"], chunk_size=cfg["chunk_size"], device=cfg["device"],
-            accumulate=cfg["accumulate"], **cfg["l1"],
+            accumulate=cfg["accumulate"], **own,
         )
         params.validate()
     return params

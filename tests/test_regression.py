@@ -375,11 +375,19 @@ def test_unknown_method_lists_the_valid_ones() -> None:
 
 
 def test_cuda_request_without_cuda_is_a_config_error(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     z, zn, u = np.zeros((10, 2)), np.zeros((10, 2)), np.zeros((10, 1))
+    # The pinned torch is a CPU build: the message says how to get a CUDA one.
+    monkeypatch.setattr(torch.version, "cuda", None)
     with pytest.raises(ConfigError) as err:
         fit(z, zn, u, device="cuda")
-    assert (err.value.key, err.value.message) == ("device", "CUDA requested but torch.cuda.is_available() is False")
+    assert err.value.key == "device"
+    assert "CPU-only build" in err.value.message and "--index-url https://download.pytorch.org/whl/" in err.value.message
+    # A CUDA build on a machine without a usable GPU.
+    monkeypatch.setattr(torch.version, "cuda", "12.6")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(ConfigError) as err:
+        fit(z, zn, u, device="cuda")
+    assert err.value.message.startswith("CUDA requested but torch.cuda.is_available() is False")
     with pytest.raises(ConfigError, match="^device: unknown device 'tpu'"):
         fit(z, zn, u, device="tpu")
 

@@ -3,9 +3,8 @@
 defaults:
   - override /simulate: paper
   - override /lift: paper
+  - override /identify: tls   # the paper's Algorithm 1
 experiment: paper
-identify:
-  method: tls
 design:
   # PD closed-loop data without excitation leaves several lifted modes at |lambda| ~ 1 with
   # numerically zero input coupling (README, Results); design on the stabilisable part.
