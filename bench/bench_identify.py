@@ -19,13 +19,15 @@ computed afterwards in the parent on the full data:
 ``rel_residual = ||z_next - z A^T - u B^T||_F / ||z_next - mean||_F`` and the distance of each
 model's one-step predictions from numpy ``lstsq``'s in the same units.
 
-Cases: ours (``pipeline.regression.fit``: ls with QR and with Gram accumulation, tls, l1), numpy
+Cases: ours (``pipeline.regression.fit``: ls with the default ``refined`` accumulation, with
+Householder QR and with the plain Gram; tls and l1 with the default), numpy
 ``lstsq`` on ``[z, u]``, pykoop ``Edmd`` (``fit(X=[z, u], y=z_next, n_inputs=4)``), and PyDMD's
 DMDc operator (``DMDBUnknownOperator.compute_operator``, the core of ``DMDc.fit``, called directly
 because ``DMDc.fit`` only accepts one consecutive trajectory while the data are many flights),
 with ``svd_rank=-1`` on ``z_next`` and ``svd_rank_omega`` = our numerical rank, since inverting
 the rank deficient Omega's zero singular values would make it meaningless (without the
-``ours_ls_qr`` case it gets 0, PyDMD's optimal hard threshold).
+``ours_ls`` case it gets 0, PyDMD's optimal hard threshold). ``prediction_diff_vs_qr`` is the
+distance of a model's one-step predictions from the QR path's, the accuracy the default claims.
 """
 
 from __future__ import annotations
@@ -44,8 +46,10 @@ from typing import Any
 
 import numpy as np
 
-CASES = ("ours_ls_qr", "ours_ls_gram", "ours_tls", "ours_l1", "numpy_lstsq", "pykoop_edmd", "pydmd_dmdc")
-REFERENCE_CASE = "ours_ls_qr"  # time ratios are taken against it
+CASES = ("ours_ls", "ours_ls_qr", "ours_ls_gram", "ours_tls", "ours_l1", "numpy_lstsq", "pykoop_edmd",
+         "pydmd_dmdc")
+REFERENCE_CASE = "ours_ls"  # the default (accumulate=refined); time ratios are taken against it
+QR_CASE = "ours_ls_qr"  # accuracy of the default is also measured against the Householder QR path
 STEPS_PER_FLIGHT = 3000  # the paper's 30 s at dt = 0.01 s
 DT = 0.01
 WARMUP = 2000
@@ -88,8 +92,9 @@ def _solver(case: str, rank: int) -> Any:
     if case.startswith("ours_"):
         from pipeline.regression import fit
 
-        method, accumulate = {"ours_ls_qr": ("ls", "qr"), "ours_ls_gram": ("ls", "gram"),
-                              "ours_tls": ("tls", "qr"), "ours_l1": ("l1", "qr")}[case]
+        method, accumulate = {"ours_ls": ("ls", "refined"), "ours_ls_qr": ("ls", "qr"),
+                              "ours_ls_gram": ("ls", "gram"), "ours_tls": ("tls", "refined"),
+                              "ours_l1": ("l1", "refined")}[case]
 
         def solve(z: np.ndarray, zn: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, dict]:
             res = fit(z, zn, u, method, accumulate=accumulate)
@@ -165,15 +170,15 @@ def _run_case(case: str, n: int, data_dir: Path, rank: int, repeats: int, timeou
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def _accuracy(k: np.ndarray, k_ref: np.ndarray | None, z: np.ndarray, zn: np.ndarray, u: np.ndarray,
+def _accuracy(k: np.ndarray, refs: dict[str, np.ndarray], z: np.ndarray, zn: np.ndarray, u: np.ndarray,
               spread: float) -> dict[str, float]:
     p = z.shape[1]
     pred = z @ k[:, :p].T + u @ k[:, p:].T
     row = {"rel_residual": float(np.linalg.norm(zn - pred) / spread),
            "spectral_radius": float(np.abs(np.linalg.eigvals(k[:, :p])).max())}
-    if k_ref is not None:
+    for name, k_ref in refs.items():
         pred_ref = z @ k_ref[:, :p].T + u @ k_ref[:, p:].T
-        row["prediction_diff_vs_lstsq"] = float(np.linalg.norm(pred - pred_ref) / spread)
+        row[f"prediction_diff_vs_{name}"] = float(np.linalg.norm(pred - pred_ref) / spread)
     return row
 
 
@@ -199,7 +204,7 @@ def main() -> None:
     if unknown:
         raise SystemExit(f"unknown cases {unknown}; valid: {', '.join(CASES)}")
     # The reference runs first: its rank is PyDMD's truncation, its time the ratios' base.
-    cases = sorted(cases, key=lambda c: (c != REFERENCE_CASE, c != "numpy_lstsq"))
+    cases = sorted(cases, key=lambda c: (c != REFERENCE_CASE, c != QR_CASE, c != "numpy_lstsq"))
     started = time.perf_counter()
     load_before = os.getloadavg()[0]
     rows: list[dict[str, Any]] = []
@@ -210,13 +215,13 @@ def main() -> None:
         print(f"data: {max(sizes):,} snapshots simulated and lifted in {time.perf_counter() - t0:.1f} s")
         z_all, zn_all, u_all = (np.load(data_dir / f"{name}.npy") for name in ("z", "z_next", "u"))
         header = (f"{'N':>9} {'case':<13} {'time s':>9} {'x ours':>7} {'peak MiB':>9} "
-                  f"{'rel resid':>10} {'vs lstsq':>9} {'rho(A)':>9}")
+                  f"{'rel resid':>10} {'vs qr':>9} {'vs lstsq':>9} {'rho(A)':>9}")
         print(header)
         for n in sizes:
             z, zn, u = z_all[:n], zn_all[:n], u_all[:n]
             spread = float(np.linalg.norm(zn - zn.mean(axis=0)))
             repeats = 20 if n <= 10_000 else 5 if n <= 100_000 else 3
-            rank, ref_time, k_lstsq = 0, None, None
+            rank, ref_time, refs = 0, None, {}
             for case in cases:
                 out = _run_case(case, n, data_dir, rank, repeats, args.timeout)
                 row: dict[str, Any] = {"n": n, "case": case}
@@ -229,23 +234,23 @@ def main() -> None:
                 row.update(out)
                 if case == REFERENCE_CASE:
                     rank, ref_time = out["rank"], out["time_s"]
-                if case == "numpy_lstsq":
-                    k_lstsq = k
-                row.update(_accuracy(k, k_lstsq, z, zn, u, spread))
+                row.update(_accuracy(k, refs, z, zn, u, spread))
+                if case in (QR_CASE, "numpy_lstsq"):
+                    refs["qr" if case == QR_CASE else "lstsq"] = k
                 row["time_ratio_vs_ours"] = None if ref_time is None else out["time_s"] / ref_time
                 rows.append(row)
                 ratio = "-" if ref_time is None else f"{row['time_ratio_vs_ours']:.2f}"
-                diff = row.get("prediction_diff_vs_lstsq")
+                diffs = [row.get(f"prediction_diff_vs_{r}") for r in ("qr", "lstsq")]
+                diffs = ["-" if d is None else f"{d:.1e}" for d in diffs]
                 print(f"{n:>9} {case:<13} {out['time_s']:>9.4f} {ratio:>7} {out['peak_rss_delta_mib']:>9.1f} "
-                      f"{row['rel_residual']:>10.3e} {'-' if diff is None else f'{diff:.1e}':>9} "
-                      f"{row['spectral_radius']:>9.5f}")
+                      f"{row['rel_residual']:>10.3e} {diffs[0]:>9} {diffs[1]:>9} {row['spectral_radius']:>9.5f}")
     result = {
         "benchmark": "identify",
         "measurement": ("fresh subprocess per (size, case); time = best wall time of `runs` after a "
                         f"{WARMUP}-snapshot warm-up; memory = VmHWM during the fits - VmRSS before"),
         "data": "GeometricPD helix flights + 0.02 N dither, paper lifting (p = 35), m = 4",
         "accuracy": ("rel_residual = ||z_next - z A^T - u B^T||_F / ||z_next - mean||_F; "
-                     "prediction_diff_vs_lstsq = ||pred - pred_lstsq||_F / ||z_next - mean||_F"),
+                     "prediction_diff_vs_{lstsq,qr} = ||pred - pred_{lstsq,ours_ls_qr}||_F / ||z_next - mean||_F"),
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
                     "cpus": os.cpu_count(), "threads": int(THREADS),
                     # Other processes' load disturbs timings; recorded to judge them.
