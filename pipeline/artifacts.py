@@ -19,6 +19,7 @@ import json
 import os
 import re
 import struct
+import sys
 import zipfile
 import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -34,6 +35,7 @@ from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 from numpy.typing import ArrayLike, NDArray
+from tqdm import tqdm
 
 from pipeline.errors import ArtifactError, DataError
 from pipeline.provenance import (
@@ -634,6 +636,7 @@ def write_mcap(
     attachments: Iterable[McapAttachment] = (),
     *,
     provenance: Mapping[str, Any],
+    progress: bool = False,
 ) -> None:
     """Write a Foxglove-ready MCAP file, atomically and byte-reproducibly.
 
@@ -645,8 +648,10 @@ def write_mcap(
         Channels in the order they are registered; topics must be unique.
     messages
         ``(topic, log_time_ns, message)`` with integer ns from simulation time (see
-        :func:`seconds_to_ns`) and a JSON-ready message. Written sorted by (log time, channel
-        order), ties in the given order; publish time = log time, sequence = per-channel index.
+        :func:`seconds_to_ns`) and a JSON-ready message, or its canonical JSON bytes already
+        encoded (:mod:`pipeline.recording` builds those; no finiteness check is made on bytes).
+        Written sorted by (log time, channel order), ties in the given order; publish time = log
+        time, sequence = per-channel index.
     metadata
         Record name -> {str: str}, e.g. ``{"config": json_record(cfg)}``; written sorted by name.
     attachments
@@ -654,6 +659,8 @@ def write_mcap(
     provenance
         Record from :func:`pipeline.provenance.build_provenance`, stored as the metadata record
         ``"provenance"`` = ``{"json": ...}``.
+    progress
+        Show a tqdm bar over the messages written (only when stderr is a terminal).
 
     Notes
     -----
@@ -682,6 +689,9 @@ def write_mcap(
         if topic not in order:
             raise ValueError(f"message on unregistered topic {topic!r}")
         t = _log_time(topic, log_time)
+        if isinstance(message, bytes):
+            encoded.append((t, order[topic], message))
+            continue
         try:
             data = canonical_json(message).encode()
         except ValueError:
@@ -727,11 +737,16 @@ def write_mcap(
                 )
             )
         sequence = [0] * len(channel_ids)
-        for t, index, data in encoded:
-            writer.add_message(
-                channel_ids[index], log_time=t, data=data, publish_time=t, sequence=sequence[index]
-            )
-            sequence[index] += 1
+        show = progress and sys.stderr.isatty()
+        with tqdm(total=len(encoded), disable=not show, desc=f"write {Path(path).name}", unit="msg",
+                  unit_scale=True, leave=False) as bar:
+            for i, (t, index, data) in enumerate(encoded):
+                writer.add_message(
+                    channel_ids[index], log_time=t, data=data, publish_time=t, sequence=sequence[index]
+                )
+                sequence[index] += 1
+                if i % 4096 == 4095:
+                    bar.update(4096)
         writer.finish()
 
 

@@ -58,6 +58,22 @@ class DivergenceLimits:
         return bound
 
 
+class DivergedFlight(SimulationDiverged):
+    """A :class:`SimulationDiverged` that keeps what was flown before the divergence.
+
+    Attributes
+    ----------
+    x
+        (K, k+1, 13) states of every flight up to the last step where all were within bounds.
+    u
+        (K, k, 4) thrusts applied up to then.
+    """
+
+    def __init__(self, message: str, x: Array, u: Array) -> None:
+        super().__init__(message)
+        self.x, self.u = x, u
+
+
 def _divergence(x: Array, bound: Array, t: float, labels: Sequence[str]) -> SimulationDiverged:
     bad = ~(np.abs(x) <= bound)  # NaN compares False, so it counts as out of bounds
     flight = int(np.flatnonzero(bad.any(axis=1))[0])
@@ -123,8 +139,9 @@ def simulate(
 
     Raises
     ------
-    SimulationDiverged
-        When a state becomes non-finite or leaves ``limits``; names the flight and the time.
+    DivergedFlight
+        When a state becomes non-finite or leaves ``limits``; names the flight and the time, and
+        holds the states and thrusts flown until then.
     """
     n_flights, n_steps = reference.n_flights, reference.n_steps
     if not math.isclose(reference.dt, dt, rel_tol=1e-9):
@@ -150,7 +167,8 @@ def simulate(
     # would only repeat it (and the test suite turns them into errors).
     with bar, np.errstate(all="ignore"):
         if not (np.abs(x) <= bound).all():
-            raise _divergence(x, bound, float(reference.t[0]), labels)
+            err = _divergence(x, bound, float(reference.t[0]), labels)
+            raise DivergedFlight(str(err), xs[:, :0].copy(), us[:, :0].copy())
         # Time-major (step, component, vehicle) blocks: reading one step of the (K, N+1, .)
         # arrays touches K scattered places, so each block is transposed once and every step then
         # reads and writes contiguous (component, vehicle) slices, the integrator's layout.
@@ -169,7 +187,10 @@ def simulate(
                 u = clip_thrusts(u, params)
                 x = rk4_step(x, u, params, dt)
                 if not (np.abs(x) <= bound).all():
-                    raise _divergence(x, bound, float(reference.t[k0 + i + 1]), labels)
+                    err = _divergence(x, bound, float(reference.t[k0 + i + 1]), labels)
+                    xs[:, k0 + 1:k0 + i + 1] = x_block[:i].transpose(2, 0, 1)
+                    us[:, k0:k0 + i] = u_block[:i].transpose(2, 0, 1)
+                    raise DivergedFlight(str(err), xs[:, :k0 + i + 1].copy(), us[:, :k0 + i].copy())
                 u_block[i] = u.T
                 x_block[i] = x.T
             xs[:, k0 + 1:k1 + 1] = x_block.transpose(2, 0, 1)
@@ -215,13 +236,21 @@ def simulate_each(
     labels: Sequence[str] | None = None,
     progress: bool = False,
     limits: DivergenceLimits | None = None,
+    partial: bool = False,
 ) -> tuple[list[tuple[Array, Array] | None], list[str]]:
     """Like :func:`simulate`, but a diverging flight does not void the others.
+
+    Parameters
+    ----------
+    partial
+        Return a diverged flight's states and thrusts up to its divergence instead of ``None``
+        (its note says it diverged).
 
     Returns
     -------
     flown
-        Per flight ``(x (N+1, 13), u (N, 4))``, or ``None`` where it diverged.
+        Per flight ``(x (N+1, 13), u (N, 4))``; where it diverged ``None``, or with ``partial``
+        ``(x (k+1, 13), u (k, 4))`` up to the last step within bounds.
     notes
         Per flight the divergence message, ``""`` where it did not diverge.
     """
@@ -244,7 +273,7 @@ def simulate_each(
             x, u = simulate(params, controller, one, dt, x0=x0[i:i + 1], labels=[label], limits=limits)
             flown.append((x[0], u[0]))
             notes.append("")
-        except SimulationDiverged as err:
-            flown.append(None)
+        except DivergedFlight as err:
+            flown.append((err.x[0], err.u[0]) if partial else None)
             notes.append(str(err))
     return flown, notes

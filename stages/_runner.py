@@ -109,7 +109,8 @@ class StageRun:
         artifacts.save_npz(self._record(rel), arrays, self.provenance)
 
     def write_mcap(self, rel: str, channels: list, messages: Any, metadata: dict | None = None) -> None:
-        artifacts.write_mcap(self._record(rel), channels, messages, metadata, provenance=self.provenance)
+        artifacts.write_mcap(self._record(rel), channels, messages, metadata, provenance=self.provenance,
+                             progress=self.progress)
 
     def write_text(self, rel: str, text: str, at_root: bool = False) -> None:
         """Write ``text`` to ``{stage}/{rel}``, or to ``{artifacts_dir}/{rel}`` with ``at_root``."""

@@ -1,6 +1,7 @@
 """``design``: LQR in the lifted space, with controllability/observability checks and spectra.
 
-Reads ``identify/model.npz``; writes ``design/lqr.npz`` and ``design/figures/spectrum.{png,pdf}``.
+Reads ``identify/model.npz``; writes ``design/lqr.npz``, ``design/figures/spectrum.{png,pdf}`` and
+``design/slow_modes.md`` (the slowest closed-loop modes and the observables they live on).
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import json
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline import plots
+from pipeline import modes, plots, tables
 from pipeline.control_design import UNCONTROLLABLE_POLICIES, check_weight, design_lqr
 from pipeline.errors import ConfigError
 from stages._runner import StageRun, config_section, hydra_entry, section
@@ -55,7 +56,11 @@ def body(run: StageRun) -> str:
         "dare_residual": np.float64(result.dare_residual),
         "report": json.dumps(result.report, sort_keys=True),
     })
-    run.save_figure(plots.plot_spectrum(result.eig_open, result.eig_closed), "figures/spectrum")
+    n_excluded = len(result.report["excluded_modes"])
+    run.save_figure(plots.plot_spectrum(result.eig_open, result.eig_closed, n_excluded), "figures/spectrum")
+    slow = modes.slow_modes(model["A"], model["B"], result.lifted_gain, names,
+                            result.eig_closed[len(result.eig_closed) - n_excluded:], constant_column=lifting.constant_column)
+    run.write_text("slow_modes.md", tables.to_markdown(slow, modes.SLOW_MODE_COLUMNS, digits=6))
     return (f"spectral radius open {result.spectral_radius_open:.6f} -> closed "
             f"{result.spectral_radius_closed:.6f}, DARE residual {result.dare_residual:.2e}")
 

@@ -11,7 +11,7 @@ import json
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from pipeline import artifacts, plots, tables
+from pipeline import plots, recording, tables
 from pipeline.controllers import CascadedPID
 from pipeline.dynamics import hover_state
 from pipeline.errors import ConfigError
@@ -20,7 +20,6 @@ from pipeline.lqr_control import KoopmanLQR, LocalLQR, perturb, sample_offsets
 from pipeline.metrics import MEAN_ROW, nrmse_by_group, nrmse_by_horizon, summarise
 from pipeline.prediction import predict_windows, sample_window_set, sample_windows
 from pipeline.simulation import simulate_each
-from pipeline.state import INPUT_NAMES, STATE_NAMES
 from pipeline.trajectories import Reference
 from stages._runner import StageRun, config_section, hydra_entry, section
 from stages.design import MODEL_SCHEMA
@@ -47,46 +46,15 @@ def _offsets(rng: np.random.Generator, n: int, bounds: dict) -> np.ndarray:
 
 def _prediction_mcap(run: StageRun, t: np.ndarray, x_pred: np.ndarray, x_true: np.ndarray,
                      traj: np.ndarray, start: np.ndarray, labels: np.ndarray) -> None:
-    fields = artifacts.number_fields_schema("state", STATE_NAMES)
-    pose = artifacts.pose_in_frame_schema()
-    channels, messages = [], []
-    for w in range(x_pred.shape[0]):
-        base = f"/window/{w}"
-        meta = {"flight": str(labels[traj[w]]), "start_step": str(int(start[w]))}
-        for kind in ("true", "predicted"):
-            channels += [artifacts.McapChannel(f"{base}/{kind}", "koopman_quad.State", fields, meta),
-                         artifacts.McapChannel(f"{base}/{kind}_pose", artifacts.POSE_IN_FRAME_SCHEMA_NAME, pose, meta)]
-        times = artifacts.seconds_to_ns(t[start[w] + 1: start[w] + 1 + x_pred.shape[1]])
-        for k, tk in enumerate(times.tolist()):
-            for kind, xs in (("true", x_true[w, k]), ("predicted", x_pred[w, k])):
-                q = xs[6:10] / np.linalg.norm(xs[6:10])
-                messages.append((f"{base}/{kind}", tk, dict(zip(STATE_NAMES, xs.tolist()))))
-                messages.append((f"{base}/{kind}_pose", tk, artifacts.pose_in_frame_message(tk, xs[0:3], q)))
-    run.write_mcap("prediction.mcap", channels, messages)
+    windows = recording.prediction_windows(t, x_true, x_pred, start, [str(labels[i]) for i in traj])
+    run.write_mcap("prediction.mcap", windows.channels, windows.messages)
 
 
-def _closed_loop_mcap(run: StageRun, t: np.ndarray, flown: dict, x_ref: np.ndarray, labels: list[str]) -> None:
+def _closed_loop_mcap(run: StageRun, t: np.ndarray, flown: dict, notes: dict, x_ref: np.ndarray,
+                      labels: list[str]) -> None:
     """Reference, and each controller's states and motor commands, per held-out flight."""
-    fields = artifacts.number_fields_schema("state", STATE_NAMES)
-    thrust = artifacts.number_fields_schema("motor_thrusts", INPUT_NAMES)
-    pose = artifacts.pose_in_frame_schema()
-    channels, messages = [], []
-    t_ns = artifacts.seconds_to_ns(t).tolist()
-    for i, label in enumerate(labels):
-        series = {"reference": (x_ref[i], None),
-                  **{c: xu[i] for c, xu in flown.items() if xu[i] is not None}}
-        for name, (xs, us) in series.items():
-            base = f"/closed_loop/{label}/{name}"
-            channels += [artifacts.McapChannel(f"{base}/state", "koopman_quad.State", fields),
-                         artifacts.McapChannel(f"{base}/pose", artifacts.POSE_IN_FRAME_SCHEMA_NAME, pose)]
-            if us is not None:
-                channels.append(artifacts.McapChannel(f"{base}/thrust", "koopman_quad.MotorThrusts", thrust))
-            for k, tk in enumerate(t_ns):
-                messages.append((f"{base}/state", tk, dict(zip(STATE_NAMES, xs[k].tolist()))))
-                messages.append((f"{base}/pose", tk, artifacts.pose_in_frame_message(tk, xs[k, 0:3], xs[k, 6:10])))
-                if us is not None and k < len(us):
-                    messages.append((f"{base}/thrust", tk, dict(zip(INPUT_NAMES, us[k].tolist()))))
-    run.write_mcap("closed_loop.mcap", channels, messages)
+    flights = recording.closed_loop(t, x_ref, labels, flown, notes)
+    run.write_mcap("closed_loop.mcap", flights.channels, flights.messages)
 
 
 def _report(run: StageRun, nrmse_rows: list[dict], cl_rows: list[dict], hover_rows: list[dict],
@@ -237,10 +205,11 @@ def body(run: StageRun) -> str:
     }
     cl_labels = [str(labels[i]) for i in flights]
     x0 = perturb(reference.x[:, 0], _offsets(rng, len(flights), cfg["closed_loop_offset"]))
-    flown, notes, cl_rows = {}, {}, []
+    flown, partial, notes, cl_rows = {}, {}, {}, []
     for name in cfg["controllers"]:
-        flown[name], notes[name] = simulate_each(params, builders[name](), reference, dt, x0=x0,
-                                                 labels=cl_labels, progress=run.progress)
+        partial[name], notes[name] = simulate_each(params, builders[name](), reference, dt, x0=x0,
+                                                   labels=cl_labels, progress=run.progress, partial=True)
+        flown[name] = [None if note else xu for xu, note in zip(partial[name], notes[name])]
         n_diverged = sum(xu is None for xu in flown[name])
         for group, err in tracking_errors(flown[name], reference).items():
             cl_rows.append({"controller": name, "group": group, **err,
@@ -257,14 +226,15 @@ def body(run: StageRun) -> str:
                   "median_final_position_error", "max_final_position_error"]
     run.write_text("hover_recovery.csv", tables.to_csv(hover_rows, hover_cols))
     run.write_text("hover_recovery.md", tables.to_markdown(hover_rows, hover_cols))
-    shown = [(name, flown[name][0][0], STYLES[name]) for name in cfg["controllers"] if flown[name][0] is not None]
+    shown = [(plots.diverged_label(name, notes[name][0], reference.t, len(partial[name][0][0])),
+              partial[name][0][0], STYLES[name]) for name in cfg["controllers"]]
     run.save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
                                           title=f"closed loop, held-out flight {cl_labels[0]}"),
                     "figures/closed_loop")
     run.save_figure(plots.plot_flight_3d([("reference", reference.x[0, :, 0:3], STYLES["reference"])]
                                          + [(n, xs[:, 0:3], s) for n, xs, s in shown],
                                          title=f"held-out flight {cl_labels[0]}"), "figures/flight_3d")
-    _closed_loop_mcap(run, reference.t, flown, reference.x, cl_labels)
+    _closed_loop_mcap(run, reference.t, partial, notes, reference.x, cl_labels)
     run.write_text("report.md", _report(run, nrmse_rows, cl_rows, hover_rows, design, model), at_root=True)
 
     mean_150 = next(r["mean"] for r in nrmse_rows if r["group"] == MEAN_ROW)

@@ -1,7 +1,7 @@
 """The experiments side by side: ``python -m stages.report artifacts/paper artifacts/improved``.
 
-Reads each experiment's ``evaluate/*.csv`` and ``report.md`` (written by ``stages.evaluate``)
-and writes one Markdown page (default ``artifacts/report.md``) with Table II for every
+Reads each experiment's ``evaluate/*.csv``, ``design/slow_modes.md`` and ``report.md`` and writes
+one Markdown page (default ``artifacts/report.md``) with Table II for every
 experiment beside the paper's numbers, the closed-loop and hover-recovery comparisons, and
 links to each experiment's own report and figures.
 """
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import os
 import sys
 from pathlib import Path
@@ -33,6 +34,14 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 def _num(value: str) -> float:
     return float(value)
+
+
+def _rms_cell(row: dict[str, str]) -> float | str:
+    """The mean tracking RMS, or ``diverged n/n`` where no flight survived to be scored."""
+    rms = _num(row["rms_mean"])
+    if math.isnan(rms):
+        return f"diverged {row['n_diverged']}/{row['n_flights']}"
+    return rms
 
 
 def build(experiments: list[Path], out: Path) -> str:
@@ -59,12 +68,18 @@ def build(experiments: list[Path], out: Path) -> str:
     for name in names:
         for r in closed[name]:
             table.append({"experiment": name, "controller": r["controller"], "group": r["group"],
-                          "rms_mean": _num(r["rms_mean"]), "n_diverged": r["n_diverged"]})
+                          "rms_mean": _rms_cell(r), "n_diverged": r["n_diverged"]})
     lines += [tables.to_markdown(table, ["experiment", "controller", "group", "rms_mean", "n_diverged"]),
               "## Hover recovery from random offsets", ""]
     table = [{"experiment": name, **r} for name in names for r in hover[name]]
-    lines += [tables.to_markdown(table, ["experiment", "controller", "n_trials", "success_rate", "n_diverged"]),
-              "## Per-experiment reports", ""]
+    lines += [tables.to_markdown(table, ["experiment", "controller", "n_trials", "success_rate", "n_diverged"])]
+    modes = [(name, e / "design" / "slow_modes.md") for name, e in zip(names, experiments)]
+    if any(path.is_file() for _, path in modes):
+        lines += ["## Slowest closed-loop modes and the observables they live on", ""]
+        for name, path in modes:
+            if path.is_file():
+                lines += [f"### {name}", "", path.read_text()]
+    lines += ["## Per-experiment reports", ""]
     lines += [f"- [{name}]({os.path.relpath(e / 'report.md', out.parent)})" for name, e in zip(names, experiments)]
     return "\n".join(lines) + "\n"
 

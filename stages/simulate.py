@@ -11,13 +11,11 @@ import math
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline import artifacts
+from pipeline import artifacts, recording
 from pipeline.controllers import Excitation, GeometricPD
 from pipeline.dynamics import QuadrotorParams
 from pipeline.errors import ConfigError
-from pipeline.rotation import quat_to_euler
 from pipeline.simulation import simulate
-from pipeline.state import INPUT_NAMES, STATE_NAMES
 from pipeline.trajectories import Reference, sample_references
 from stages._runner import StageRun, config_section, hydra_entry, section
 
@@ -35,45 +33,6 @@ def _flights(cfg: dict, params: QuadrotorParams, rng: np.random.Generator, n: in
         cfg["family"], n, rng, duration=cfg["duration"], dt=cfg["dt"], params=params,
         yaw_mode=cfg["yaw_mode"], **cfg.get(cfg["family"], {}),
     )
-
-
-def _mcap_messages(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.ndarray, labels: list[str]):
-    t_ns = artifacts.seconds_to_ns(t)
-    euler = quat_to_euler(x[..., 6:10])
-    for i, label in enumerate(labels):
-        base = f"/flight/{label}"
-        for k, tk in enumerate(t_ns):
-            tk = int(tk)
-            state = dict(zip(STATE_NAMES, x[i, k].tolist()))
-            state.update(zip(("roll", "pitch", "yaw"), euler[i, k].tolist()))
-            yield f"{base}/state", tk, state
-            yield f"{base}/reference", tk, dict(zip(STATE_NAMES, x_ref[i, k].tolist()))
-            if k < u.shape[1]:
-                yield f"{base}/thrust", tk, dict(zip(INPUT_NAMES, u[i, k].tolist()))
-            yield "/tf", tk, artifacts.frame_transform_message(
-                tk, x[i, k, 0:3], x[i, k, 6:10], child_frame_id=f"{label}/body")
-            yield f"{base}/pose", tk, artifacts.pose_in_frame_message(tk, x[i, k, 0:3], x[i, k, 6:10])
-            yield f"{base}/reference_pose", tk, artifacts.pose_in_frame_message(
-                tk, x_ref[i, k, 0:3], x_ref[i, k, 6:10])
-
-
-def _mcap_channels(labels: list[str]) -> list[artifacts.McapChannel]:
-    state = artifacts.number_fields_schema("state", STATE_NAMES + ("roll", "pitch", "yaw"))
-    ref = artifacts.number_fields_schema("reference_state", STATE_NAMES)
-    thrust = artifacts.number_fields_schema("motor_thrusts", INPUT_NAMES)
-    pose = artifacts.pose_in_frame_schema()
-    channels = [artifacts.McapChannel("/tf", artifacts.FRAME_TRANSFORM_SCHEMA_NAME,
-                                      artifacts.frame_transform_schema())]
-    for label in labels:
-        base = f"/flight/{label}"
-        channels += [
-            artifacts.McapChannel(f"{base}/state", "koopman_quad.State", state),
-            artifacts.McapChannel(f"{base}/reference", "koopman_quad.ReferenceState", ref),
-            artifacts.McapChannel(f"{base}/thrust", "koopman_quad.MotorThrusts", thrust),
-            artifacts.McapChannel(f"{base}/pose", artifacts.POSE_IN_FRAME_SCHEMA_NAME, pose),
-            artifacts.McapChannel(f"{base}/reference_pose", artifacts.POSE_IN_FRAME_SCHEMA_NAME, pose),
-        ]
-    return channels
 
 
 def _references(cfg: dict, params: QuadrotorParams, rng: np.random.Generator, n: int) -> Reference:
@@ -147,8 +106,8 @@ def body(run: StageRun) -> str:
         "jerk_ref": reference.jerk, "u_ref": reference.u, "split": np.array(splits),
         "labels": np.array(labels), "params": json.dumps(meta, sort_keys=True),
     })
-    run.write_mcap("trajectories.mcap", _mcap_channels(labels),
-                   _mcap_messages(reference.t, x, reference.x, u, labels),
+    flights = recording.flights(reference.t, x, reference.x, u, labels)
+    run.write_mcap("trajectories.mcap", flights.channels, flights.messages,
                    metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
     n_steps = u.shape[0] * u.shape[1]
     return (f"{len(labels)} flights ({cfg['n_trajectories']} train, {cfg['n_test_trajectories']} test), "

@@ -51,7 +51,7 @@ def tree(tmp_path_factory) -> Path:
 EXPECTED = [
     "simulate/trajectories.npz", "simulate/trajectories.mcap", "lift/lifted.npz",
     "identify/model.npz", "design/lqr.npz", "design/figures/spectrum.png",
-    "design/figures/spectrum.pdf", "evaluate/nrmse.csv", "evaluate/nrmse.md", "evaluate/nrmse.tex",
+    "design/figures/spectrum.pdf", "design/slow_modes.md", "evaluate/nrmse.csv", "evaluate/nrmse.md", "evaluate/nrmse.tex",
     "evaluate/windows.npz", "evaluate/closed_loop.csv", "evaluate/hover_recovery.csv",
     "evaluate/prediction.mcap", "evaluate/closed_loop.mcap", "report.md",
 ] + [f"evaluate/figures/{f}.{ext}" for f in ("nrmse_horizon", "prediction", "closed_loop", "flight_3d")
@@ -144,25 +144,41 @@ def test_missing_upstream_names_the_stage_to_run(tmp_path: Path):
 
 def test_flight_mcap_reads_back_equal_to_the_npz(tree: Path):
     from pipeline.artifacts import read_mcap
+    from pipeline.recording import REFERENCE_PREFIX
+    from pipeline.rotation import quat_to_euler
     from pipeline.state import INPUT_NAMES, STATE_NAMES
 
     sim = np.load(tree / "simulate/trajectories.npz")
     content = read_mcap(tree / "simulate/trajectories.mcap")
     assert content.provenance["stage"] == "simulate"
     assert "config" in content.metadata
+    n_steps = sim["x"].shape[1]
     for i, label in enumerate(sim["labels"]):
         states = content.messages[f"/flight/{label}/state"]
         times = np.array([t for t, _ in states]) / 1e9
         np.testing.assert_allclose(times, sim["t"], atol=1e-9)
         x = np.array([[msg[n] for n in STATE_NAMES] for _, msg in states])
         np.testing.assert_array_equal(x, sim["x"][i])  # JSON round-trips float64 exactly
-        u = np.array([[msg[n] for n in INPUT_NAMES] for _, msg in content.messages[f"/flight/{label}/thrust"]])
-        np.testing.assert_array_equal(u, sim["u"][i])
-        ref = np.array([[msg[n] for n in STATE_NAMES] for _, msg in content.messages[f"/flight/{label}/reference"]])
+        euler = np.array([[msg[n] for n in ("roll", "pitch", "yaw")] for _, msg in states])
+        np.testing.assert_array_equal(euler, quat_to_euler(sim["x"][i, :, 6:10]))
+        ref = np.array([[msg[REFERENCE_PREFIX + n] for n in STATE_NAMES] for _, msg in states])
         np.testing.assert_array_equal(ref, sim["x_ref"][i])
-        pose = content.messages[f"/flight/{label}/pose"][5][1]["pose"]
-        assert pose["position"]["x"] == sim["x"][i, 5, 0] and pose["orientation"]["w"] == sim["x"][i, 5, 6]
-    assert len(content.messages["/tf"]) == sim["x"].shape[0] * sim["x"].shape[1]
+        # Thrust k acts between states k and k+1: the last state has none.
+        u = np.array([[msg[n] for n in INPUT_NAMES] for _, msg in states[:-1]])
+        np.testing.assert_array_equal(u, sim["u"][i])
+        assert not set(INPUT_NAMES) & set(states[-1][1])
+        (_, path), = content.messages[f"/flight/{label}/reference_path"]
+        first, last = path["poses"][0], path["poses"][-1]
+        assert first["position"]["x"] == sim["x_ref"][i, 0, 0] and last["position"]["z"] == sim["x_ref"][i, -1, 2]
+    # One /tf message per step, with every flight's body and reference frame.
+    tf = content.messages["/tf"]
+    assert len(tf) == n_steps
+    frames = {f["child_frame_id"]: f for f in tf[5][1]["transforms"]}
+    assert set(frames) == {f"{label}/{kind}" for label in sim["labels"] for kind in ("body", "reference")}
+    body = frames[f"{sim['labels'][1]}/body"]
+    q = sim["x"][1, 5, 6:10] / np.linalg.norm(sim["x"][1, 5, 6:10])
+    assert body["parent_frame_id"] == "world" and body["translation"]["x"] == sim["x"][1, 5, 0]
+    assert body["rotation"]["w"] == q[0] and body["timestamp"] == {"sec": 0, "nsec": 50_000_000}
 
 
 def test_cfg_job_prints_the_resolved_config(tmp_path: Path):
