@@ -2,9 +2,8 @@
 
 One message per flight and step holds everything a Plot panel compares (the state, its Euler
 angles, and optionally the reference and the motor thrusts, as flat named numbers), and one
-``/tf`` message per step (``foxglove.FrameTransforms``) places every body frame, and every
-reference frame, in ``world`` for the 3D panel; each reference path is one
-``foxglove.PosesInFrame`` message. That is ``K + 1`` messages per step instead of six per flight
+``/tf`` message per step (``foxglove.FrameTransforms``) places every body frame in ``world`` for
+the 3D panel; each reference path is one ``foxglove.PosesInFrame`` message. That is ``K + 1`` messages per step instead of six per flight
 and step, which made encoding the dominant cost of writing.
 
 Messages are encoded here, with per-layout templates, into exactly the bytes
@@ -194,8 +193,8 @@ def path(topic: str, t_ns: int, x: NDArray[np.float64], frame_id: str = "world")
 def flights(t: NDArray[np.float64], x: NDArray[np.float64], x_ref: NDArray[np.float64],
             u: NDArray[np.float64], labels: Sequence[str]) -> Recording:
     """The simulate stage's recording: per flight ``/flight/<label>/state`` (state, reference,
-    thrusts) and ``/flight/<label>/reference_path``; ``/tf`` with frames ``<label>/body`` and
-    ``<label>/reference``.
+    thrusts) and ``/flight/<label>/reference_path``; ``/tf`` with the frames ``<label>/body``
+    (the reference is a path, not a frame: float-to-text conversion is what writing costs).
 
     ``t`` (N+1,) s; ``x``, ``x_ref`` (K, N+1, 13); ``u`` (K, N, 4) N.
     """
@@ -204,7 +203,6 @@ def flights(t: NDArray[np.float64], x: NDArray[np.float64], x_ref: NDArray[np.fl
     rec = Recording([], [])
     for i, label in enumerate(labels):
         frames[f"{label}/body"] = (t_ns, x[i])
-        frames[f"{label}/reference"] = (t_ns, x_ref[i])
         rec += states(f"/flight/{label}/state", t_ns, x[i], x_ref[i], u[i])
         rec += path(f"/flight/{label}/reference_path", int(t_ns[0]), x_ref[i])
     return frame_transforms(frames) + rec
@@ -238,7 +236,7 @@ def closed_loop(t: NDArray[np.float64], x_ref: NDArray[np.float64], labels: Sequ
     ``/closed_loop/<label>/<controller>/state`` (state and motor thrusts; a diverged flight up to
     its divergence, the message in the channel's ``diverged`` metadata), the reference as
     ``/closed_loop/<label>/reference/state`` and ``.../reference_path``; ``/tf`` frames
-    ``<label>/<controller>`` and ``<label>/reference``.
+    ``<label>/<controller>``.
 
     ``t`` (N+1,) s; ``x_ref`` (K, N+1, 13); ``flown[controller][k]`` = ``(x (T', 13), u (T'-1, 4))``.
     """
@@ -246,7 +244,6 @@ def closed_loop(t: NDArray[np.float64], x_ref: NDArray[np.float64], labels: Sequ
     frames = {}
     rec = Recording([], [])
     for i, label in enumerate(labels):
-        frames[f"{label}/reference"] = (t_ns, x_ref[i])
         rec += states(f"/closed_loop/{label}/reference/state", t_ns, x_ref[i])
         rec += path(f"/closed_loop/{label}/reference_path", int(t_ns[0]), x_ref[i])
         for name, per_flight in flown.items():

@@ -170,11 +170,11 @@ def test_flight_mcap_reads_back_equal_to_the_npz(tree: Path):
         (_, path), = content.messages[f"/flight/{label}/reference_path"]
         first, last = path["poses"][0], path["poses"][-1]
         assert first["position"]["x"] == sim["x_ref"][i, 0, 0] and last["position"]["z"] == sim["x_ref"][i, -1, 2]
-    # One /tf message per step, with every flight's body and reference frame.
+    # One /tf message per step, with every flight's body frame.
     tf = content.messages["/tf"]
     assert len(tf) == n_steps
     frames = {f["child_frame_id"]: f for f in tf[5][1]["transforms"]}
-    assert set(frames) == {f"{label}/{kind}" for label in sim["labels"] for kind in ("body", "reference")}
+    assert set(frames) == {f"{label}/body" for label in sim["labels"]}
     body = frames[f"{sim['labels'][1]}/body"]
     q = sim["x"][1, 5, 6:10] / np.linalg.norm(sim["x"][1, 5, 6:10])
     assert body["parent_frame_id"] == "world" and body["translation"]["x"] == sim["x"][1, 5, 0]
@@ -201,3 +201,24 @@ def test_a_stage_refuses_inputs_whose_upstream_changed(tree: Path, tmp_path: Pat
     assert "design/lqr.npz: stale: identify/model.npz changed" in proc.stderr
     assert "python -m stages.design" in proc.stderr
     assert (root / "evaluate/nrmse.csv").read_bytes() == before
+
+
+def test_foxglove_layout_refers_to_topics_and_fields_the_flight_mcap_has(tree: Path):
+    import json
+
+    from pipeline.artifacts import read_mcap
+
+    content = read_mcap(tree / "simulate/trajectories.mcap")
+    layout = json.loads((REPO / "foxglove" / "flights.json").read_text())
+    panels = layout["configById"]
+    plotted = [p["value"] for key, cfg in panels.items() if key.startswith("Plot!") for p in cfg["paths"]]
+    assert plotted
+    for value in plotted:
+        topic, field = value.rsplit(".", 1)
+        assert field in content.messages[topic][0][1], value
+    shown = [t for key, cfg in panels.items() if key.startswith("3D!") for t in cfg["topics"]]
+    # The tiny tree flies two held-out flights; the layout names those of the default three.
+    present = [t for t in shown if t in content.messages]
+    assert len(present) == 2 and all(content.messages[t][0][1]["poses"] for t in present)
+    assert panels["3D!flights"]["followTf"] == "world"
+    assert {f["child_frame_id"] for f in content.messages["/tf"][0][1]["transforms"]} >= {"test/0/body"}
