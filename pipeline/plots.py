@@ -1,60 +1,29 @@
 """Figures of the paper, built as matplotlib :class:`~matplotlib.figure.Figure` objects.
 
-Plot functions return a Figure and know nothing about where it goes; :func:`save_figure` writes
-it as PNG and PDF with fixed size, resolution and metadata so that reruns are byte-identical.
+Plot functions return a Figure and know nothing about where it goes;
+:func:`pipeline.figure_files.save_figure` writes it as PNG and PDF with fixed size, resolution
+and metadata so that reruns are byte-identical.
 Figures are rendered with the Agg canvas directly (no pyplot, hence no global backend state
 and no figure registry that would keep figures alive).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
-from pipeline.artifacts import atomic_write
 from pipeline.control_design import UNIT_CIRCLE_SLACK
 
-#: Resolution of saved raster images (dots per inch).
-DPI = 150
+from pipeline.figure_files import DPI
 
-# Timestamps and version strings are what differs between two saves of the same figure.
-_PNG_METADATA: dict[str, str | None] = {"Software": None}
-_PDF_METADATA: dict[str, str | None] = {"CreationDate": None, "Creator": None, "Producer": None}
 
 
 def _new_figure(width_in: float, height_in: float) -> Figure:
     fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
-
-
-def save_figure(fig: Figure, path_without_ext: str | Path) -> tuple[Path, Path]:
-    """Write ``fig`` as ``<path>.png`` and ``<path>.pdf``, deterministically.
-
-    Parameters
-    ----------
-    fig
-        Figure to save.
-    path_without_ext
-        Destination without extension; its folder is created if needed. Each file is written
-        atomically (:func:`pipeline.artifacts.atomic_write`).
-
-    Returns
-    -------
-    (Path, Path)
-        The PNG and PDF paths written.
-    """
-    base = Path(path_without_ext)
-    png = base.with_name(base.name + ".png")
-    pdf = base.with_name(base.name + ".pdf")
-    for path, fmt, metadata in ((png, "png", _PNG_METADATA), (pdf, "pdf", _PDF_METADATA)):
-        with atomic_write(path) as fh:
-            fig.savefig(fh, format=fmt, dpi=DPI, metadata=metadata)
-    return png, pdf
 
 
 def plot_spectrum(eig_open: ArrayLike, eig_closed: ArrayLike, n_excluded: int = 0) -> Figure:

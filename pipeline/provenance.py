@@ -7,6 +7,7 @@ condenses the part of it that decides whether a stage must rerun.
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 import math
@@ -29,6 +30,8 @@ KNOWN_SCHEMA_VERSIONS: frozenset[int] = frozenset({1})
 #: Folders (relative to the project root) and suffixes whose contents make up ``source_hash``.
 SOURCE_FOLDERS: tuple[str, ...] = ("pipeline", "stages", "conf")
 SOURCE_SUFFIXES: tuple[str, ...] = (".py", ".yaml")
+#: The project's packages, whose modules a stage's source hash follows.
+PACKAGES: tuple[str, ...] = ("pipeline", "stages")
 
 #: Distributions whose versions are recorded. zstandard decides the bytes of MCAP chunks.
 TRACKED_PACKAGES: tuple[str, ...] = (
@@ -104,25 +107,79 @@ def os_error_reason(exc: OSError) -> str:
     return (exc.strerror or str(exc)).lower()
 
 
-def source_hash(root: str | os.PathLike[str]) -> str:
-    """SHA-256 over the project's sources: every ``.py``/``.yaml`` file below
-    ``pipeline/``, ``stages/`` and ``conf/`` of ``root``, in sorted relative-path order.
+def source_hash(root: str | os.PathLike[str], module: str | None = None) -> str:
+    """SHA-256 over the project's sources, in sorted relative-path order.
+
+    Parameters
+    ----------
+    root
+        Project root.
+    module
+        A dotted module (``"stages.identify"``): hash only the ``.py`` files it runs, i.e. its
+        file and every module of ``pipeline``/``stages`` it imports, directly or through others,
+        at module level or inside functions (:func:`import_closure`), so that editing a module
+        reruns only the stages that use it. Its config is hashed with the stage's config
+        values, not as files. ``None`` (or a module not found under ``root``): every
+        ``.py``/``.yaml`` file below ``pipeline/``, ``stages/`` and ``conf/``.
 
     Each file contributes its relative POSIX path and the hash of its bytes, so renaming a file
     changes the result as much as editing it does.
     """
     root = Path(root)
-    files = sorted(
-        path.relative_to(root).as_posix()
-        for folder in SOURCE_FOLDERS
-        if (root / folder).is_dir()
-        for path in (root / folder).rglob("*")
-        if path.suffix in SOURCE_SUFFIXES and path.is_file()
-    )
+    closure = import_closure(root, module) if module else None
+    if closure:
+        files = sorted(closure)
+    else:
+        files = sorted(
+            path.relative_to(root).as_posix()
+            for folder in SOURCE_FOLDERS
+            if (root / folder).is_dir()
+            for path in (root / folder).rglob("*")
+            if path.suffix in SOURCE_SUFFIXES and path.is_file()
+        )
     digest = hashlib.sha256()
     for rel in files:
         digest.update(rel.encode() + b"\0" + sha256_file(root / rel).encode() + b"\n")
     return digest.hexdigest()
+
+
+def _module_file(root: Path, name: str) -> str | None:
+    """Relative path of module ``name``'s source under ``root``, if it is one of ours."""
+    if name.split(".")[0] not in PACKAGES:
+        return None
+    base = root.joinpath(*name.split("."))
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate.relative_to(root).as_posix()
+    return None
+
+
+def import_closure(root: str | os.PathLike[str], module: str) -> set[str]:
+    """Relative paths of ``module``'s file and of every project module it imports, transitively.
+
+    Imports are read from the syntax tree (every ``import`` statement, wherever it is), so a
+    lazy import inside a function counts as much as one at the top. The packages' ``__init__``
+    files are included with their modules. Empty when ``module`` is not a file under ``root``.
+    """
+    root = Path(root)
+    seen: set[str] = set()
+    todo = [module]
+    while todo:
+        name = todo.pop()
+        rel = _module_file(root, name)
+        if rel is None or rel in seen:
+            continue
+        seen.add(rel)
+        parts = name.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts))]  # parent packages
+        tree = ast.parse((root / rel).read_bytes(), filename=rel)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                todo += [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                # `from pipeline import plots` imports a module; `from x.y import name` a name.
+                todo += [node.module] + [f"{node.module}.{alias.name}" for alias in node.names]
+    return seen
 
 
 def _git(root: Path, *args: str) -> str | None:
@@ -142,13 +199,15 @@ def _git(root: Path, *args: str) -> str | None:
     return done.stdout.strip() if done.returncode == 0 else None
 
 
-def code_version(root: str | os.PathLike[str]) -> dict[str, Any]:
+def code_version(root: str | os.PathLike[str], module: str | None = None) -> dict[str, Any]:
     """Which code is running.
 
     Parameters
     ----------
     root
         Project root (the folder holding ``pipeline/``).
+    module
+        The stage module whose sources ``source_hash`` covers (:func:`source_hash`).
 
     Returns
     -------
@@ -163,7 +222,7 @@ def code_version(root: str | os.PathLike[str]) -> dict[str, Any]:
         commit = _git(root, "rev-parse", "--verify", "-q", "HEAD")
         status = _git(root, "status", "--porcelain", "--untracked-files=no")
         dirty = None if status is None else bool(status)
-    return {"commit": commit, "dirty": dirty, "source_hash": source_hash(root)}
+    return {"commit": commit, "dirty": dirty, "source_hash": source_hash(root, module)}
 
 
 def package_versions() -> dict[str, str | None]:
@@ -221,7 +280,8 @@ def build_provenance(
     seed
         Random seed the stage used, ``None`` if it is deterministic without one.
     root
-        Project root, for :func:`code_version`.
+        Project root, for :func:`code_version` (whose source hash covers the modules that
+        ``stages.<stage>`` runs).
 
     Returns
     -------
@@ -255,7 +315,7 @@ def build_provenance(
         # so what is hashed equals what is read back.
         "config": json.loads(canonical_json(dict(config))),
         "inputs": dict(sorted(hashed.items())),
-        "code": code_version(root),
+        "code": code_version(root, f"stages.{stage}"),
         "versions": package_versions(),
         "seed": None if seed is None else int(seed),
     }

@@ -119,12 +119,11 @@ class StageRun:
 
     def save_figure(self, fig: Any, rel_stem: str) -> None:
         """Write ``fig`` as ``{rel_stem}.png`` and ``.pdf`` (deterministic bytes)."""
-        from pipeline import plots  # matplotlib only for the stages that draw
-
+        from pipeline import figure_files
 
         self._record(rel_stem + ".png")
         self._record(rel_stem + ".pdf")
-        plots.save_figure(fig, self.path(rel_stem))
+        figure_files.save_figure(fig, self.path(rel_stem))
 
 
 def _check_writable(root: Path) -> None:

@@ -23,7 +23,8 @@ from pipeline.control_design import (
     physical_state_map,
 )
 from pipeline.errors import ConfigError, ModelError
-from pipeline.plots import plot_spectrum, save_figure
+from pipeline.figure_files import save_figure
+from pipeline.plots import plot_spectrum
 from pipeline.rotation import euler_to_quat
 from pipeline.state import STATE_DIM, STATE_NAMES
 

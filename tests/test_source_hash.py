@@ -1,0 +1,57 @@
+"""Each stage's source hash covers the modules that stage runs, and only those."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from pipeline.provenance import import_closure, source_hash
+
+REPO = Path(__file__).resolve().parent.parent
+STAGES = ("simulate", "lift", "identify", "design", "evaluate")
+
+
+def copy_sources(dest: Path) -> Path:
+    for package in ("pipeline", "stages"):
+        shutil.copytree(REPO / package, dest / package, ignore=shutil.ignore_patterns("__pycache__"))
+    return dest
+
+
+def hashes(root: Path) -> dict[str, str]:
+    return {s: source_hash(root, f"stages.{s}") for s in STAGES}
+
+
+def test_editing_the_plots_reruns_only_the_stages_that_draw(tmp_path: Path):
+    root = copy_sources(tmp_path)
+    before = hashes(root)
+    with open(root / "pipeline" / "plots.py", "a") as fh:
+        fh.write("# a comment\n")
+    after = hashes(root)
+    assert {s for s in STAGES if before[s] != after[s]} == {"design", "evaluate"}
+    with open(root / "pipeline" / "regression.py", "a") as fh:
+        fh.write("# a comment\n")
+    again = hashes(root)
+    assert {s for s in STAGES if after[s] != again[s]} == {"identify", "evaluate"}
+    with open(root / "stages" / "_runner.py", "a") as fh:
+        fh.write("# a comment\n")
+    assert all(again[s] != h for s, h in hashes(root).items())  # every stage runs through it
+
+
+def test_imports_inside_functions_and_parent_packages_count(tmp_path: Path):
+    (tmp_path / "stages").mkdir()
+    (tmp_path / "pipeline").mkdir()
+    (tmp_path / "stages" / "__init__.py").write_text("")
+    (tmp_path / "pipeline" / "__init__.py").write_text("")
+    (tmp_path / "stages" / "one.py").write_text("def body():\n    from pipeline import heavy\n")
+    (tmp_path / "pipeline" / "heavy.py").write_text("import numpy\nfrom pipeline.light import f\n")
+    (tmp_path / "pipeline" / "light.py").write_text("f = 1\n")
+    (tmp_path / "pipeline" / "unused.py").write_text("g = 1\n")
+    assert import_closure(tmp_path, "stages.one") == {
+        "stages/__init__.py", "stages/one.py", "pipeline/__init__.py", "pipeline/heavy.py", "pipeline/light.py"}
+    h = source_hash(tmp_path, "stages.one")
+    (tmp_path / "pipeline" / "unused.py").write_text("g = 2\n")
+    assert source_hash(tmp_path, "stages.one") == h
+    (tmp_path / "pipeline" / "light.py").write_text("f = 2\n")
+    assert source_hash(tmp_path, "stages.one") != h
+    # A module that is not there falls back to the whole tree.
+    assert source_hash(tmp_path, "stages.missing") == source_hash(tmp_path)
