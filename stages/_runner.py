@@ -277,6 +277,9 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
         guard(run)
 
     def main() -> None:
+        if "--help" in sys.argv[1:] or "-h" in sys.argv[1:]:
+            # Each entry point has its own help text (conf/hydra/help/<stage>.yaml).
+            sys.argv.insert(1, f"hydra/help={stages[0] if len(stages) == 1 else 'reproduce'}")
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             _main()
             return
