@@ -26,14 +26,17 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import control
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import schur
 
 from pipeline.errors import ConfigError, ModelError
 from pipeline.rotation import quat_conjugate, quat_multiply
 from pipeline.state import ANGULAR_VELOCITY, POSITION, QUATERNION, STATE_DIM, VELOCITY
+from pipeline.lazy import lazy_import
+
+# Imported on first use: a stage that is up to date never needs them.
+control = lazy_import("control")
+scipy_linalg = lazy_import("scipy.linalg")
 
 Array = NDArray[np.float64]
 
@@ -726,7 +729,7 @@ def _schur_split(A: Array, modes: Sequence[ModeMargin]) -> tuple[Array, Array, N
         return bool(drop[np.argmin(np.abs(eigs - complex(re, im)))])
 
     try:
-        S, Z, sdim = schur(A, output="real", sort=leading)
+        S, Z, sdim = scipy_linalg.schur(A, output="real", sort=leading)
     except np.linalg.LinAlgError as exc:
         raise ModelError(f"cannot separate the uncontrollable modes by an ordered Schur form "
                          f"({exc})") from exc

@@ -9,18 +9,25 @@ and no figure registry that would keep figures alive).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
 from pipeline.control_design import UNIT_CIRCLE_SLACK
 
 from pipeline.figure_files import DPI
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 
 
 def _new_figure(width_in: float, height_in: float) -> Figure:
+    # matplotlib only when a figure is drawn (it is most of a stage's import time).
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained")
     FigureCanvasAgg(fig)
     return fig

@@ -8,6 +8,7 @@ condenses the part of it that decides whether a stage must rerun.
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import json
 import math
@@ -172,14 +173,25 @@ def import_closure(root: str | os.PathLike[str], module: str) -> set[str]:
         seen.add(rel)
         parts = name.split(".")
         todo += [".".join(parts[:i]) for i in range(1, len(parts))]  # parent packages
-        tree = ast.parse((root / rel).read_bytes(), filename=rel)
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Import):
-                todo += [alias.name for alias in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
-                # `from pipeline import plots` imports a module; `from x.y import name` a name.
-                todo += [node.module] + [f"{node.module}.{alias.name}" for alias in node.names]
+        stat = (root / rel).stat()
+        todo += _imported_names(str(root / rel), stat.st_mtime_ns, stat.st_size)
     return seen
+
+
+@functools.lru_cache(maxsize=512)
+def _imported_names(path: str, mtime_ns: int, size: int) -> tuple[str, ...]:
+    """Every name an ``import`` statement of the file mentions (cached while the file is unchanged:
+    the stages of one run share most of their modules)."""
+    names: list[str] = []
+    with open(path, "rb") as fh:
+        tree = ast.parse(fh.read(), filename=path)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            # `from pipeline import plots` imports a module; `from x.y import name` a name.
+            names += [node.module] + [f"{node.module}.{alias.name}" for alias in node.names]
+    return tuple(names)
 
 
 def _git(root: Path, *args: str) -> str | None:

@@ -31,14 +31,15 @@ import re
 from typing import Any
 
 import numpy as np
-import torch
 
 from pipeline.errors import ConfigError, DataError
+from pipeline.lazy import lazy_import
+
+torch = lazy_import("torch")
 
 METHODS: tuple[str, ...] = ("l1", "ls", "tls")
 ACCUMULATORS: tuple[str, ...] = ("gram", "qr", "refined")
 
-_DTYPE = torch.float64
 _EPS = float(np.finfo(np.float64).eps)
 # Beyond this V22 is numerically singular: the scaled TLS solution has norm sqrt(1 - s^2) / s,
 # s = sigma_min(V22) >= 1 / cond(V22), so K would be dominated by rounding in the last singular
@@ -397,7 +398,7 @@ def _accumulate(
     """``D^T D`` or the R factor of ``D = [z, u, z_next]`` (n, n), one chunk at a time."""
     p, q = z.shape[1], z.shape[1] + u.shape[1]
     n = q + p
-    acc = torch.zeros((n, n), dtype=_DTYPE, device=dev)
+    acc = torch.zeros((n, n), dtype=torch.float64, device=dev)
     if params.accumulate != "qr":
         # Block products of the three arrays' rows, read in place: assembling D costs as much as
         # the products. The Gram routes check finiteness once, on the result.
@@ -462,7 +463,7 @@ def _refined_factor(
     shift = n * _EPS * top
     inv_root = (evals[:k].clamp(min=0.0) + shift).rsqrt()
     project = (evecs[:, :k] * inv_root) / norms[:, None]
-    small_gram = torch.zeros((k, k), dtype=_DTYPE, device=dev)
+    small_gram = torch.zeros((k, k), dtype=torch.float64, device=dev)
     for z_c, u_c, zn_c in _row_chunks(z, u, z_next, params.chunk_size, dev):
         w = z_c @ project[:p]
         w.addmm_(u_c, project[p:q]).addmm_(zn_c, project[q:])
@@ -590,9 +591,10 @@ def _dependent_columns(
     return {"duplicates": [[int(i), int(j)] for i, j in pairs], "other": other}
 
 
+# A string, so that defining the alias does not import torch.
 _Solver = Callable[
-    [torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int, FitParams, list[str]],
-    tuple[torch.Tensor, int, dict[str, Any]],
+    ["torch.Tensor", "torch.Tensor", "torch.Tensor", "torch.Tensor", "torch.Tensor", int, FitParams, list[str]],
+    "tuple[torch.Tensor, int, dict[str, Any]]",
 ]
 
 
