@@ -28,11 +28,21 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
 
+# The experiments run side by side, one process each (they share nothing but the two cores, and
+# each process keeps its own thread count, so the bytes do not change). The last experiment keeps
+# the terminal and its progress bars; the others' lines come prefixed with their name.
+LAST_EXPERIMENT := $(lastword $(EXPERIMENTS))
 reproduce: $(STAMP)
-	@set -e; for e in $(EXPERIMENTS); do \
-	  echo "== experiment $$e -> artifacts/$$e"; \
-	  $(PY) -m stages.reproduce experiment=$$e artifacts_dir=artifacts/$$e $(ARGS); \
-	done
+	@echo "== experiments $(EXPERIMENTS) -> artifacts/<experiment>/, side by side"
+	@status=0; pids=""; \
+	for e in $(filter-out $(LAST_EXPERIMENT),$(EXPERIMENTS)); do \
+	  ( set -o pipefail; $(PY) -m stages.reproduce experiment=$$e artifacts_dir=artifacts/$$e $(ARGS) 2>&1 \
+	    | sed -u "s|^|[$$e] |" ) & pids="$$pids $$!"; \
+	done; \
+	$(PY) -m stages.reproduce experiment=$(LAST_EXPERIMENT) artifacts_dir=artifacts/$(LAST_EXPERIMENT) $(ARGS) \
+	  || status=$$?; \
+	for p in $$pids; do wait $$p || status=$$?; done; \
+	exit $$status
 	$(PY) -m stages.report $(addprefix artifacts/,$(EXPERIMENTS)) --out artifacts/report.md
 
 simulate lift identify design evaluate: $(STAMP)
