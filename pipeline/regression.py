@@ -8,9 +8,9 @@ All methods see the data only through a small factor of the augmented data
 ``D = [z, u, z_next]`` (M, n), n = q + p: an (n, n) matrix ``R`` with ``R^T R = D^T D``, built by
 streaming over chunks of snapshots, so memory beyond the data is O(n^2) plus one chunk.
 ``accumulate="refined"`` (default) sums ``D^T D`` and then, in a second pass, recomputes the
-part of it that the sum cannot resolve (its eigenpairs below 1e-2 of the largest, preconditioned
-as in shifted CholeskyQR2): singular values come out as accurate as from QR (to ~1e-15 of the
-largest) at the cost of one Gram plus a product with the ill-resolved directions.
+part of it that the sum cannot resolve (its eigenpairs below 1e-4 of the largest, preconditioned
+as in shifted CholeskyQR2): singular values come out about as accurate as from QR (to ~1e-14 of
+the largest) at the cost of one Gram plus a product with the ill-resolved directions.
 ``accumulate="qr"`` keeps the R factor of a streaming Householder QR (backward stable, about
 four times slower). ``accumulate="gram"`` stops after the sum and squares the condition number,
 so singular values below about ``sqrt(2 q eps)`` (1.3e-7 for q = 39) of the largest are
@@ -49,8 +49,11 @@ _TLS_MAX_V22_COND = 1e8
 _GAP_EVERY = 10
 _POLISH_EVERY = 100
 # The refined factor recomputes the Gram's eigenpairs below this fraction of its largest
-# eigenvalue (singular values below a tenth of the largest).
-_REFINE_BELOW = 1e-2
+# eigenvalue (singular values below 1e-2 of the largest); the rest are accurate to
+# eps / (2 sqrt(_REFINE_BELOW)) = 50 eps of the largest singular value.
+_REFINE_BELOW = 1e-4
+# Rows per block of the Gram routes' products on the CPU (a block and its products fit in cache).
+_CPU_BLOCK_ROWS = 4096
 # Columns whose scaled inner product is this close to +-1 are reported as duplicates.
 _DUPLICATE_TOL = 1e-9
 
@@ -66,7 +69,7 @@ class FitParams:
         row space of Omega) or ``"l1"`` (L1-regularised least squares by FISTA).
     rtol
         Relative singular-value cut-off defining the numerical rank of the column-scaled Omega,
-        in [0, 1). Raised to at least ``q eps`` (``accumulate="qr"``), ``max(q, 10) eps``
+        in [0, 1). Raised to at least ``q eps`` (``accumulate="qr"``), ``max(q, 100) eps``
         (``"refined"``) or ``sqrt(2 q eps)`` (``"gram"``): below that the factor holds only
         rounding.
     rank
@@ -422,10 +425,15 @@ def _accumulate(
 def _row_chunks(
     z: np.ndarray, u: np.ndarray, z_next: np.ndarray, chunk_size: int, dev: torch.device
 ) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-    """Consecutive row blocks of ``z``, ``u``, ``z_next`` as float64 tensors on ``dev``."""
+    """Consecutive row blocks of ``z``, ``u``, ``z_next`` as float64 tensors on ``dev``.
+
+    On the CPU the blocks are at most ``_CPU_BLOCK_ROWS`` long, whatever ``chunk_size``: the
+    products of a block and its results then stay in cache (about a third faster at p = 35).
+    """
     arrays = [torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64)) for a in (z, u, z_next)]
-    for start in range(0, len(z), chunk_size):
-        yield tuple(a[start : start + chunk_size].to(dev) for a in arrays)
+    step = chunk_size if dev.type != "cpu" else min(chunk_size, _CPU_BLOCK_ROWS)
+    for start in range(0, len(z), step):
+        yield tuple(a[start : start + step].to(dev) for a in arrays)
 
 
 def _refined_factor(
