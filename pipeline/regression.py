@@ -53,7 +53,7 @@ _POLISH_EVERY = 100
 # eps / (2 sqrt(_REFINE_BELOW)) = 50 eps of the largest singular value.
 _REFINE_BELOW = 1e-4
 # Rows per block of the Gram routes' products on the CPU (a block and its products fit in cache).
-_CPU_BLOCK_ROWS = 4096
+_CPU_BLOCK_ROWS = 8192
 # Columns whose scaled inner product is this close to +-1 are reported as duplicates.
 _DUPLICATE_TOL = 1e-9
 
