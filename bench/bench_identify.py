@@ -221,7 +221,7 @@ def main() -> None:
             z, zn, u = z_all[:n], zn_all[:n], u_all[:n]
             spread = float(np.linalg.norm(zn - zn.mean(axis=0)))
             repeats = 20 if n <= 10_000 else 5 if n <= 100_000 else 3
-            rank, ref_time, refs = 0, None, {}
+            rank, ref_time, refs, models = 0, None, {}, {}
             for case in cases:
                 out = _run_case(case, n, data_dir, rank, repeats, args.timeout)
                 row: dict[str, Any] = {"n": n, "case": case}
@@ -244,6 +244,14 @@ def main() -> None:
                 diffs = ["-" if d is None else f"{d:.1e}" for d in diffs]
                 print(f"{n:>9} {case:<13} {out['time_s']:>9.4f} {ratio:>7} {out['peak_rss_delta_mib']:>9.1f} "
                       f"{row['rel_residual']:>10.3e} {diffs[0]:>9} {diffs[1]:>9} {row['spectral_radius']:>9.5f}")
+                models[case] = k
+            # The default runs first (its time is the ratios' base): its distance from the QR
+            # path, the accuracy it claims, is filled in once that has run.
+            for row in rows:
+                if row["n"] == n and "error" not in row and "prediction_diff_vs_qr" not in row and "qr" in refs:
+                    row.update(_accuracy(models[row["case"]], {"qr": refs["qr"]}, z, zn, u, spread))
+                    print(f"{n:>9} {row['case']:<13} prediction difference from {QR_CASE}: "
+                          f"{row['prediction_diff_vs_qr']:.1e}")
     result = {
         "benchmark": "identify",
         "measurement": ("fresh subprocess per (size, case); time = best wall time of `runs` after a "
