@@ -20,6 +20,7 @@ import json
 import os
 import re
 import struct
+import sys
 import zipfile
 import zlib
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -35,6 +36,7 @@ from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 from numpy.typing import ArrayLike, NDArray
+from tqdm import tqdm
 
 from pipeline.errors import ArtifactError, DataError
 from pipeline.files import open_regular, read_regular
@@ -677,6 +679,7 @@ def write_mcap(
     attachments: Iterable[McapAttachment] = (),
     *,
     provenance: Mapping[str, Any],
+    progress: bool = False,
 ) -> None:
     """Write a Foxglove-ready MCAP file, atomically and byte-reproducibly.
 
@@ -688,8 +691,10 @@ def write_mcap(
         Channels in the order they are registered; topics must be unique.
     messages
         ``(topic, log_time_ns, message)`` with integer ns from simulation time (see
-        :func:`seconds_to_ns`) and a JSON-ready message. Written sorted by (log time, channel
-        order), ties in the given order; publish time = log time, sequence = per-channel index.
+        :func:`seconds_to_ns`) and a JSON-ready message, or its canonical JSON bytes already
+        encoded (:mod:`pipeline.recording` builds those; no finiteness check is made on bytes).
+        Written sorted by (log time, channel order), ties in the given order; publish time = log
+        time, sequence = per-channel index.
     metadata
         Record name -> {str: str}, e.g. ``{"config": json_record(cfg)}``; written sorted by name.
     attachments
@@ -697,6 +702,8 @@ def write_mcap(
     provenance
         Record from :func:`pipeline.provenance.build_provenance`, stored as the metadata record
         ``"provenance"`` = ``{"json": ...}``.
+    progress
+        Show a tqdm bar over the messages written (only when stderr is a terminal).
 
     Notes
     -----
@@ -725,6 +732,9 @@ def write_mcap(
         if topic not in order:
             raise ValueError(f"message on unregistered topic {topic!r}")
         t = _log_time(topic, log_time)
+        if isinstance(message, bytes):
+            encoded.append((t, order[topic], message))
+            continue
         try:
             data = canonical_json(message).encode()
         except ValueError:
@@ -770,11 +780,16 @@ def write_mcap(
                 )
             )
         sequence = [0] * len(channel_ids)
-        for t, index, data in encoded:
-            writer.add_message(
-                channel_ids[index], log_time=t, data=data, publish_time=t, sequence=sequence[index]
-            )
-            sequence[index] += 1
+        show = progress and sys.stderr.isatty()
+        with tqdm(total=len(encoded), disable=not show, desc=f"write {Path(path).name}", unit="msg",
+                  unit_scale=True, leave=False) as bar:
+            for i, (t, index, data) in enumerate(encoded):
+                writer.add_message(
+                    channel_ids[index], log_time=t, data=data, publish_time=t, sequence=sequence[index]
+                )
+                sequence[index] += 1
+                if i % 4096 == 4095:
+                    bar.update(4096)
         writer.finish()
 
 

@@ -139,7 +139,8 @@ class StageRun:
         artifacts.save_npz(self._record(rel), arrays, self.provenance)
 
     def write_mcap(self, rel: str, channels: list, messages: Any, metadata: dict | None = None) -> None:
-        artifacts.write_mcap(self._record(rel), channels, messages, metadata, provenance=self.provenance)
+        artifacts.write_mcap(self._record(rel), channels, messages, metadata, provenance=self.provenance,
+                             progress=self.progress)
 
     def write_text(self, rel: str, text: str, at_root: bool = False) -> None:
         """Write ``text`` to ``{stage}/{rel}``, or to ``{artifacts_dir}/{rel}`` with ``at_root``."""
@@ -148,11 +149,11 @@ class StageRun:
 
     def save_figure(self, fig: Any, rel_stem: str) -> None:
         """Write ``fig`` as ``{rel_stem}.png`` and ``.pdf`` (deterministic bytes)."""
-        from pipeline import plots  # matplotlib only for the stages that draw
+        from pipeline import figure_files
 
         self._record(rel_stem + ".png")
         self._record(rel_stem + ".pdf")
-        plots.save_figure(fig, self.path(rel_stem))
+        figure_files.save_figure(fig, self.path(rel_stem))
 
 
 #: Top-level config keys that decide how a stage runs, never what it computes: left out of every
@@ -647,6 +648,9 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
         # From here on Ctrl-C raises KeyboardInterrupt, so staged outputs are cleaned up on the
         # way out (stages/__init__.py ended the process at once while it was importing).
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        if "--help" in sys.argv[1:] or "-h" in sys.argv[1:]:
+            # Each entry point has its own help text (conf/hydra/help/<stage>.yaml).
+            sys.argv.insert(1, f"hydra/help={stages[0] if len(stages) == 1 else 'reproduce'}")
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             _main()
             return
