@@ -165,7 +165,10 @@ def _missing_text(producer: str | None) -> str:
 
 
 def _read_bytes(path: Path, producer: str | None = None) -> bytes:
-    return read_regular(path, missing=_missing_text(producer))
+    try:
+        return read_regular(path, missing=_missing_text(producer))
+    except MemoryError:
+        raise ArtifactError(path, f"too large to read into memory ({path.stat().st_size:,} bytes)") from None
 
 
 # --------------------------------------------------------------------------------------------

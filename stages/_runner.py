@@ -208,6 +208,14 @@ class _PipeSafeStdout(io.TextIOBase):
                 self.closed_pipe = True
                 _stdout_to_devnull()
 
+    @property
+    def encoding(self) -> str:  # type: ignore[override]
+        return self.stream.encoding
+
+    @property
+    def errors(self) -> str | None:  # type: ignore[override]
+        return self.stream.errors
+
     def isatty(self) -> bool:
         return self.stream.isatty()
 
@@ -350,17 +358,27 @@ def _locked(root: Path, stage: str, producers: list[str], settings: RunSettings)
 
 
 def _finish_interrupted(root: Path, names: list[str], settings: RunSettings) -> None:
-    """Roll forward any committed but unfinished swap of ``names`` (a run killed mid-swap)."""
-    for name in names:
-        if Staging.interrupted(root, name):
-            lock = FolderLock(lock_path(root, name), str(root / name))
-            lock.acquire(settings.wait, settings.lock_timeout, say)
-            try:
-                done = Staging(root, name).recover()
-            finally:
-                lock.release()
-            if done:
-                say(f"{name}: {done} ({root / name})")
+    """Roll forward any committed but unfinished swap of the stages ``names`` (waiting for
+    their locks: they are about to be read), and clean up every other stage's leftovers of a
+    killed run whose folder no live run holds."""
+    for name in STAGE_ORDER:
+        staging = Staging(root, name)
+        if not (Staging.interrupted(root, name) or staging.dir.exists()):
+            continue
+        needed = name in names and Staging.interrupted(root, name)
+        lock = FolderLock(lock_path(root, name), str(root / name))
+        try:
+            lock.acquire(needed and settings.wait, settings.lock_timeout if needed else 0, say)
+        except ArtifactError:
+            if needed:
+                raise
+            continue  # a live run is staging it
+        try:
+            done = staging.recover()
+        finally:
+            lock.release()
+        if done:
+            say(f"{name}: {done} ({root / name})")
 
 
 def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> None:
@@ -412,7 +430,13 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
         try:
             if cache_lock is not None:
                 # Always waits: another job computing this very fingerprint is the point of it.
-                cache_lock.acquire(True, settings.lock_timeout, say)
+                try:
+                    cache_lock.acquire(True, settings.lock_timeout, say)
+                except ArtifactError as err:
+                    # Slower than duplicated work: compute it here too (publishing is atomic).
+                    say(f"{stage}: {err}; computing it here as well")
+                    cache_lock = None
+            start = time.perf_counter()  # the stage's own time, after any wait for locks
             staging.start()
             try:
                 manifest = cache.lookup(stage, fp) if cache is not None and not cfg.force else None

@@ -494,12 +494,12 @@ def test_a_waiting_run_goes_on_when_the_lock_is_released(tree: Path, capsys):
     assert code == 0 and not err, err
     assert "in use by another run" in out and "waiting up to 600 s" in out
     assert "identify: method=ls" in out
-    assert verify_statuses(tree)[0] == 0
+    assert verify_statuses(tree)[1][MODEL] == "ok"
 
 
 def test_two_concurrent_runs_into_one_folder_never_interleave(tree: Path):
     """The race of issue 12: two configs of one stage at once. The folder ends with one of them
-    complete, its manifest describing exactly its outputs (verify passes)."""
+    complete, its manifest describing exactly its outputs (verify passes for it)."""
     procs = [subprocess.Popen([sys.executable, "-m", "stages.identify", f"artifacts_dir={tree}",
                                *TINY, f"identify.method={m}", "cache=false"], cwd=REPO,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -508,8 +508,9 @@ def test_two_concurrent_runs_into_one_folder_never_interleave(tree: Path):
     for proc in procs:
         out, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, err
-    code, statuses = verify_statuses(tree)
-    assert code == 0, statuses
+    _, statuses = verify_statuses(tree)
+    # design is stale (the model changed under it), identify itself is complete and sound.
+    assert statuses[MODEL] == "ok" and "identify/manifest.json" not in statuses, statuses
     arrays, prov = load_npz(tree / MODEL)
     assert str(arrays["method"]) == prov["config"]["identify"]["method"]
 
@@ -586,9 +587,10 @@ def test_a_kill_mid_swap_is_finished_by_the_next_run(evaluated: Path, capsys, mo
 
 
 def test_stale_staging_is_removed_on_the_next_run_even_a_failing_one(tree: Path, capsys):
-    junk = tree / ".staging" / "design" / "design"
-    junk.mkdir(parents=True)
-    (junk / "lqr.npz").write_bytes(b"half of a killed run's output")
+    for name in ("design", "simulate"):  # its own, and another stage's killed run
+        junk = tree / ".staging" / name / name
+        junk.mkdir(parents=True)
+        (junk / "out.npz").write_bytes(b"half of a killed run's output")
     truncate(tree / MODEL)
     status, out, err = in_process(capsys, "design", tree)
     assert "corrupt npz" in one_line(status, err)
@@ -664,8 +666,8 @@ def test_a_manifest_that_is_not_a_sound_object(tree: Path, capsys, content: str)
     assert statuses[MODEL] == "incomplete"
     status, out, err = in_process(capsys, "identify", tree)  # reruns; no traceback
     assert status == 0 and not err, err
-    code, statuses = verify_statuses(tree)
-    assert code == 0, statuses
+    statuses = verify_statuses(tree)[1]
+    assert statuses[MODEL] == "ok" and "identify/manifest.json" not in statuses, statuses
 
 
 @pytest.mark.parametrize(("override", "needle"), [
