@@ -330,7 +330,8 @@ def verify_tree(artifacts_dir: str | Path, *, deep: bool = True) -> list[VerifyR
         results[result.path] = result
         folder_of[result.path] = folder
 
-    for folder, tree in sorted(_stage_folders(root).items()):
+    stage_folders = _stage_folders(root)
+    for folder, tree in sorted(stage_folders.items()):
         stage = folder.name
         manifest_path = folder / MANIFEST
         manifest: dict[str, Any] | None = None
@@ -379,6 +380,13 @@ def verify_tree(artifacts_dir: str | Path, *, deep: bool = True) -> list[VerifyR
                                           f"(sha256 differs from {_relative(manifest_path, root)})",
                                           result.stage, result.inputs, result.sha256)
             add(result, folder)
+    # A file at the root of a tree belongs to a stage (report.md to evaluate) or is documentation.
+    for tree in sorted(set(stage_folders.values())):
+        for path in sorted(p for p in tree.iterdir() if not p.is_dir() and _visible(p, tree)):
+            shown = _relative(path, root)
+            if shown not in results and not path.name.upper().startswith("README"):
+                add(VerifyResult(shown, INCOMPLETE, "listed in no stage manifest (its stage's "
+                                 "folder or manifest is gone)", None, (), ""), tree)
     ordered = dag_order(results.values())
     for result in ordered:
         if results[result.path].ok:

@@ -1,12 +1,14 @@
 """What every stage entry point shares: config to pipeline objects, inputs, outputs, caching, errors.
 
 A stage is a function ``body(run: StageRun) -> str`` (it returns its one-line summary). It reads
-inputs through ``run.load_npz`` and writes every output through ``run``'s writers, which add
-provenance and write atomically. After the body returns, the stage's manifest
-(``{artifacts_dir}/{stage}/manifest.json``) records the fingerprint of what decided the outputs
-(stage config, input hashes, source hash, schema version, seed) and each output's sha256. A
-later run whose fingerprint matches and whose outputs still hash the same is skipped, which is
-how ``make reproduce`` reruns only what changed.
+inputs through ``run.load_npz`` (checked against :mod:`pipeline.schemas`) and writes every
+output through ``run``'s writers, which add provenance and write into a staging area.
+:func:`execute` runs a stage as a transaction (``stages._store``): under a lock per stage
+folder, it skips a stage whose manifest (``{artifacts_dir}/{stage}/manifest.json``: the
+fingerprint of what decided the outputs, and each output's sha256) is fresh, restores one whose
+fingerprint is in the stage cache, or runs the body, and swaps the outputs and the manifest in
+together. :class:`StageTask` is the picklable Hydra task function; :func:`hydra_entry` builds
+a stage's ``main``, with every user error as one line (exit 2) and Ctrl-C as one line (130).
 """
 
 from __future__ import annotations

@@ -10,12 +10,12 @@ import json
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline import plots
+from pipeline import plots, schemas
 from pipeline.control_design import UNCONTROLLABLE_POLICIES, check_weight, design_lqr
 from pipeline.errors import ConfigError
 from stages._runner import StageRun, config_section, hydra_entry, section
 
-MODEL_SCHEMA = {"A": ("p", "p"), "B": ("p", 4), "C": (13, "p"), "names": ("p",)}
+MODEL_SCHEMA = schemas.MODEL
 
 
 def _diag(key: str, values: list[float], n: int) -> np.ndarray:

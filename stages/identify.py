@@ -13,17 +13,14 @@ import json
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline import regression
+from pipeline import regression, schemas
 from pipeline.errors import ConfigError, DataError
 from pipeline.observables import Lifting
 from stages._runner import StageRun, config_section, hydra_entry, section
 
 METHODS: tuple[str, ...] = tuple(sorted(("dmdc",) + regression.METHODS))
 
-LIFTED_SCHEMA = {
-    "z": ("M", "p"), "z_next": ("M", "p"), "u": ("M", 4), "traj": ("M",), "step": ("M",),
-    "split": ("M",), "names": ("p",), "C": (13, "p"),
-}
+LIFTED_SCHEMA = schemas.LIFTED
 
 
 def configure(run_cfg: DictConfig) -> regression.FitParams:

@@ -383,3 +383,12 @@ def test_fifo_and_device_never_hang(tree: Path, tmp_path: Path) -> None:
         proc = _cli(str(path))
         assert proc.returncode == 2 and "not a regular file" in proc.stderr, proc.stderr
         assert proc.stderr.count("\n") == 1
+
+
+def test_a_root_file_whose_stage_is_gone(tree: Path) -> None:
+    _with_report(tree)
+    shutil.rmtree(tree / "evaluate")
+    (tree / "README.md").write_text("notes\n")  # documentation is not an output
+    results = {r.path: r for r in verify_tree(tree)}
+    assert results["report.md"].status == INCOMPLETE
+    assert "README.md" not in results
