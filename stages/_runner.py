@@ -346,7 +346,7 @@ def _log(cache: StageCache | None, stage: str, outcome: str, fp: str, root: Path
 @contextmanager
 def _locked(root: Path, stage: str, producers: list[str], settings: RunSettings) -> Iterator[None]:
     """Hold ``stage``'s folder lock exclusively and its inputs' shared, taken in pipeline order."""
-    wanted = sorted({*producers, stage}, key=STAGE_ORDER.index)
+    wanted = sorted({*producers, stage}, key=list(STAGES).index)
     held: list[FolderLock] = []
     try:
         for name in wanted:
@@ -363,7 +363,7 @@ def _finish_interrupted(root: Path, names: list[str], settings: RunSettings) -> 
     """Roll forward any committed but unfinished swap of the stages ``names`` (waiting for
     their locks: they are about to be read), and clean up every other stage's leftovers of a
     killed run whose folder no live run holds."""
-    for name in STAGE_ORDER:
+    for name in STAGES:
         staging = Staging(root, name)
         if not (Staging.interrupted(root, name) or staging.dir.exists()):
             continue
@@ -398,7 +398,7 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
     for rel, producer in input_specs.items():
         if not os.path.lexists(root / rel) and not Staging.interrupted(root, producer):
             raise ArtifactError(root / rel, f"missing; run `python -m stages.{producer}` first")
-    producers = sorted(set(input_specs.values()), key=STAGE_ORDER.index)
+    producers = sorted(set(input_specs.values()), key=list(STAGES).index)
     _finish_interrupted(root, producers, settings)
     cache = StageCache(settings.cache_dir) if settings.cache else None
     start = time.perf_counter()

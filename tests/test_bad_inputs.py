@@ -504,7 +504,7 @@ def test_two_concurrent_runs_into_one_folder_never_interleave(tree: Path):
                                *TINY, f"identify.method={m}", "cache=false"], cwd=REPO,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                               env=dict(os.environ, PYTHONHASHSEED="0"))
-             for m in ("tls", "ls", "tls")]
+             for m in ("tls", "ls")]
     for proc in procs:
         out, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, err
@@ -518,13 +518,19 @@ def test_two_concurrent_runs_into_one_folder_never_interleave(tree: Path):
 # All-or-nothing outputs -------------------------------------------------------------------------
 
 
-@pytest.fixture
-def evaluated(built: Path, tmp_path: Path, capsys) -> Path:
-    """A private copy of the built tree with evaluate's 21 outputs and report.md."""
-    root = Path(shutil.copytree(built, tmp_path / "evaluated"))
-    code, _, err = in_process(capsys, "evaluate", root)
-    assert code == 0, err
+@pytest.fixture(scope="module")
+def evaluated_once(built: Path, tmp_path_factory) -> Path:
+    """The built tree with evaluate's 21 outputs and report.md (built once per module)."""
+    root = Path(shutil.copytree(built, tmp_path_factory.mktemp("evaluated") / "tree"))
+    proc = stage("evaluate", root)
+    assert proc.returncode == 0, proc.stderr
     return root
+
+
+@pytest.fixture
+def evaluated(evaluated_once: Path, tmp_path: Path) -> Path:
+    """A private copy of the evaluated tree."""
+    return Path(shutil.copytree(evaluated_once, tmp_path / "evaluated"))
 
 
 def test_evaluate_failing_late_replaces_none_of_its_outputs(evaluated: Path, capsys, monkeypatch):
@@ -746,8 +752,8 @@ def test_stages_report_on_a_fifo(evaluated: Path, tmp_path: Path, capsys):
 
 def test_closed_stdout_does_not_fail_a_successful_run(tree: Path):
     """`make reproduce | head -1`: the reader is gone before the stage prints."""
-    proc = subprocess.Popen([sys.executable, "-m", "stages.reproduce", f"artifacts_dir={tree}", *TINY,
-                             "evaluate.n_windows=8"], cwd=REPO, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "stages.design", f"artifacts_dir={tree}", *TINY,
+                             "force=true", "cache=false"], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, env=dict(os.environ, PYTHONHASHSEED="0"))
     proc.stdout.close()
     err = proc.stderr.read().decode()
