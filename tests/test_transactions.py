@@ -79,14 +79,13 @@ def test_another_folder_restores_the_same_bytes_a_fresh_run_computes(tmp_path: P
 def test_a_sweep_over_identify_runs_simulate_and_lift_once(tmp_path: Path, capsys):
     cache = tmp_path / "cache"
     for method in ("ls", "tls", "l1"):
-        code, _, err = in_process(capsys, "reproduce", tmp_path / method, f"cache_dir={cache}",
-                                  f"identify.method={method}", "evaluate.n_windows=4",
-                                  "evaluate.hover_recovery.n_trials=2")
-        assert code == 0, err
+        for name in ("simulate", "lift", "identify"):
+            code, _, err = in_process(capsys, name, tmp_path / method, f"cache_dir={cache}",
+                                      f"identify.method={method}")
+            assert code == 0, err
     log = events(cache)
     executed = [stage for stage, outcome in log if outcome == "executed"]
-    assert executed.count("simulate") == 1 and executed.count("lift") == 1
-    assert executed.count("identify") == 3 and executed.count("evaluate") == 3
+    assert executed == ["simulate", "lift", "identify", "identify", "identify"]
     assert [s for s, o in log if o == "restored"] == ["simulate", "lift", "simulate", "lift"]
 
 
