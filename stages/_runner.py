@@ -1,12 +1,14 @@
 """What every stage entry point shares: config to pipeline objects, inputs, outputs, caching, errors.
 
 A stage is a function ``body(run: StageRun) -> str`` (it returns its one-line summary). It reads
-inputs through ``run.load_npz`` and writes every output through ``run``'s writers, which add
-provenance and write atomically. After the body returns, the stage's manifest
-(``{artifacts_dir}/{stage}/manifest.json``) records the fingerprint of what decided the outputs
-(stage config, input hashes, source hash, schema version, seed) and each output's sha256. A
-later run whose fingerprint matches and whose outputs still hash the same is skipped, which is
-how ``make reproduce`` reruns only what changed.
+inputs through ``run.load_npz`` (checked against :mod:`pipeline.schemas`) and writes every
+output through ``run``'s writers, which add provenance and write into a staging area.
+:func:`execute` runs a stage as a transaction (``stages._store``): under a lock per stage
+folder, it skips a stage whose manifest (``{artifacts_dir}/{stage}/manifest.json``: the
+fingerprint of what decided the outputs, and each output's sha256) is fresh, restores one whose
+fingerprint is in the stage cache, or runs the body, and swaps the outputs and the manifest in
+together. :class:`StageTask` is the picklable Hydra task function; :func:`hydra_entry` builds
+a stage's ``main``, with every user error as one line (exit 2) and Ctrl-C as one line (130).
 """
 
 from __future__ import annotations
@@ -209,6 +211,14 @@ class _PipeSafeStdout(io.TextIOBase):
                 self.closed_pipe = True
                 _stdout_to_devnull()
 
+    @property
+    def encoding(self) -> str:  # type: ignore[override]
+        return self.stream.encoding
+
+    @property
+    def errors(self) -> str | None:  # type: ignore[override]
+        return self.stream.errors
+
     def isatty(self) -> bool:
         return self.stream.isatty()
 
@@ -337,7 +347,7 @@ def _log(cache: StageCache | None, stage: str, outcome: str, fp: str, root: Path
 @contextmanager
 def _locked(root: Path, stage: str, producers: list[str], settings: RunSettings) -> Iterator[None]:
     """Hold ``stage``'s folder lock exclusively and its inputs' shared, taken in pipeline order."""
-    wanted = sorted({*producers, stage}, key=STAGE_ORDER.index)
+    wanted = sorted({*producers, stage}, key=list(STAGES).index)
     held: list[FolderLock] = []
     try:
         for name in wanted:
@@ -351,17 +361,27 @@ def _locked(root: Path, stage: str, producers: list[str], settings: RunSettings)
 
 
 def _finish_interrupted(root: Path, names: list[str], settings: RunSettings) -> None:
-    """Roll forward any committed but unfinished swap of ``names`` (a run killed mid-swap)."""
-    for name in names:
-        if Staging.interrupted(root, name):
-            lock = FolderLock(lock_path(root, name), str(root / name))
-            lock.acquire(settings.wait, settings.lock_timeout, say)
-            try:
-                done = Staging(root, name).recover()
-            finally:
-                lock.release()
-            if done:
-                say(f"{name}: {done} ({root / name})")
+    """Roll forward any committed but unfinished swap of the stages ``names`` (waiting for
+    their locks: they are about to be read), and clean up every other stage's leftovers of a
+    killed run whose folder no live run holds."""
+    for name in STAGES:
+        staging = Staging(root, name)
+        if not (Staging.interrupted(root, name) or staging.dir.exists()):
+            continue
+        needed = name in names and Staging.interrupted(root, name)
+        lock = FolderLock(lock_path(root, name), str(root / name))
+        try:
+            lock.acquire(needed and settings.wait, settings.lock_timeout if needed else 0, say)
+        except ArtifactError:
+            if needed:
+                raise
+            continue  # a live run is staging it
+        try:
+            done = staging.recover()
+        finally:
+            lock.release()
+        if done:
+            say(f"{name}: {done} ({root / name})")
 
 
 def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> None:
@@ -379,7 +399,7 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
     for rel, producer in input_specs.items():
         if not os.path.lexists(root / rel) and not Staging.interrupted(root, producer):
             raise ArtifactError(root / rel, f"missing; run `python -m stages.{producer}` first")
-    producers = sorted(set(input_specs.values()), key=STAGE_ORDER.index)
+    producers = sorted(set(input_specs.values()), key=list(STAGES).index)
     _finish_interrupted(root, producers, settings)
     cache = StageCache(settings.cache_dir) if settings.cache else None
     start = time.perf_counter()
@@ -413,7 +433,13 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
         try:
             if cache_lock is not None:
                 # Always waits: another job computing this very fingerprint is the point of it.
-                cache_lock.acquire(True, settings.lock_timeout, say)
+                try:
+                    cache_lock.acquire(True, settings.lock_timeout, say)
+                except ArtifactError as err:
+                    # Slower than duplicated work: compute it here too (publishing is atomic).
+                    say(f"{stage}: {err}; computing it here as well")
+                    cache_lock = None
+            start = time.perf_counter()  # the stage's own time, after any wait for locks
             staging.start()
             try:
                 manifest = cache.lookup(stage, fp) if cache is not None and not cfg.force else None

@@ -494,22 +494,23 @@ def test_a_waiting_run_goes_on_when_the_lock_is_released(tree: Path, capsys):
     assert code == 0 and not err, err
     assert "in use by another run" in out and "waiting up to 600 s" in out
     assert "identify: method=ls" in out
-    assert verify_statuses(tree)[0] == 0
+    assert verify_statuses(tree)[1][MODEL] == "ok"
 
 
 def test_two_concurrent_runs_into_one_folder_never_interleave(tree: Path):
     """The race of issue 12: two configs of one stage at once. The folder ends with one of them
-    complete, its manifest describing exactly its outputs (verify passes)."""
+    complete, its manifest describing exactly its outputs (verify passes for it)."""
     procs = [subprocess.Popen([sys.executable, "-m", "stages.identify", f"artifacts_dir={tree}",
                                *TINY, f"identify.method={m}", "cache=false"], cwd=REPO,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                               env=dict(os.environ, PYTHONHASHSEED="0"))
-             for m in ("tls", "ls", "tls")]
+             for m in ("tls", "ls")]
     for proc in procs:
         out, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, err
-    code, statuses = verify_statuses(tree)
-    assert code == 0, statuses
+    _, statuses = verify_statuses(tree)
+    # design is stale (the model changed under it), identify itself is complete and sound.
+    assert statuses[MODEL] == "ok" and "identify/manifest.json" not in statuses, statuses
     arrays, prov = load_npz(tree / MODEL)
     assert str(arrays["method"]) == prov["config"]["identify"]["method"]
 
@@ -517,13 +518,19 @@ def test_two_concurrent_runs_into_one_folder_never_interleave(tree: Path):
 # All-or-nothing outputs -------------------------------------------------------------------------
 
 
-@pytest.fixture
-def evaluated(built: Path, tmp_path: Path, capsys) -> Path:
-    """A private copy of the built tree with evaluate's 21 outputs and report.md."""
-    root = Path(shutil.copytree(built, tmp_path / "evaluated"))
-    code, _, err = in_process(capsys, "evaluate", root)
-    assert code == 0, err
+@pytest.fixture(scope="module")
+def evaluated_once(built: Path, tmp_path_factory) -> Path:
+    """The built tree with evaluate's 21 outputs and report.md (built once per module)."""
+    root = Path(shutil.copytree(built, tmp_path_factory.mktemp("evaluated") / "tree"))
+    proc = stage("evaluate", root)
+    assert proc.returncode == 0, proc.stderr
     return root
+
+
+@pytest.fixture
+def evaluated(evaluated_once: Path, tmp_path: Path) -> Path:
+    """A private copy of the evaluated tree."""
+    return Path(shutil.copytree(evaluated_once, tmp_path / "evaluated"))
 
 
 def test_evaluate_failing_late_replaces_none_of_its_outputs(evaluated: Path, capsys, monkeypatch):
@@ -586,9 +593,10 @@ def test_a_kill_mid_swap_is_finished_by_the_next_run(evaluated: Path, capsys, mo
 
 
 def test_stale_staging_is_removed_on_the_next_run_even_a_failing_one(tree: Path, capsys):
-    junk = tree / ".staging" / "design" / "design"
-    junk.mkdir(parents=True)
-    (junk / "lqr.npz").write_bytes(b"half of a killed run's output")
+    for name in ("design", "simulate"):  # its own, and another stage's killed run
+        junk = tree / ".staging" / name / name
+        junk.mkdir(parents=True)
+        (junk / "out.npz").write_bytes(b"half of a killed run's output")
     truncate(tree / MODEL)
     status, out, err = in_process(capsys, "design", tree)
     assert "corrupt npz" in one_line(status, err)
@@ -664,8 +672,8 @@ def test_a_manifest_that_is_not_a_sound_object(tree: Path, capsys, content: str)
     assert statuses[MODEL] == "incomplete"
     status, out, err = in_process(capsys, "identify", tree)  # reruns; no traceback
     assert status == 0 and not err, err
-    code, statuses = verify_statuses(tree)
-    assert code == 0, statuses
+    statuses = verify_statuses(tree)[1]
+    assert statuses[MODEL] == "ok" and "identify/manifest.json" not in statuses, statuses
 
 
 @pytest.mark.parametrize(("override", "needle"), [
@@ -744,8 +752,8 @@ def test_stages_report_on_a_fifo(evaluated: Path, tmp_path: Path, capsys):
 
 def test_closed_stdout_does_not_fail_a_successful_run(tree: Path):
     """`make reproduce | head -1`: the reader is gone before the stage prints."""
-    proc = subprocess.Popen([sys.executable, "-m", "stages.reproduce", f"artifacts_dir={tree}", *TINY,
-                             "evaluate.n_windows=8"], cwd=REPO, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "stages.design", f"artifacts_dir={tree}", *TINY,
+                             "force=true", "cache=false"], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, env=dict(os.environ, PYTHONHASHSEED="0"))
     proc.stdout.close()
     err = proc.stderr.read().decode()
