@@ -10,7 +10,8 @@ writes into the sweep folder
   smallest PBH controllability margin over the marginal and unstable modes) and
   ``excluded_modes`` (modes the design left out as uncontrollable);
 - ``summary.md``: per ``--metric``, its mean, std, min and max over the jobs that share the
-  ``--by`` and ``--against`` values (over seeds, say), then the per-job table;
+  ``--by`` and ``--against`` values (over seeds, say), the stage runs (``runs.json``: executed or
+  restored from the cache, wall time), then the per-job table;
 - ``figures/<metric>_vs_<against>.{png,pdf}`` per ``--metric``.
 
 ``--against`` defaults to the first numeric swept key other than ``seed`` (else the first swept key); ``--by`` to the other
@@ -26,10 +27,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pipeline import artifacts, plots, sweeps, tables
+from pipeline import artifacts, plots, schemas, sweeps, tables
 from pipeline.errors import ArtifactError, ConfigError, PipelineError
-from stages.report import _rows as read_csv
-from stages.sweep import INDEX
+from stages.report import CLOSED_LOOP_COLUMNS, HOVER_COLUMNS, NRMSE_COLUMNS
+from stages.sweep import INDEX, RUNS, describe_runs
 
 
 def load_index(sweep_dir: Path) -> dict[str, Any]:
@@ -49,28 +50,22 @@ def load_index(sweep_dir: Path) -> dict[str, Any]:
     return index
 
 
-def _num(path: Path, row: dict[str, str], key: str) -> float:
-    try:
-        return float(row[key])
-    except (KeyError, TypeError, ValueError):
-        raise ArtifactError(path, f"column {key!r}: not a number in row {row}") from None
+def _table(root: Path, rel: str, columns: dict[str, str]) -> list[dict[str, str]]:
+    return artifacts.read_csv(root / rel, columns, missing="missing: the job did not finish (rerun the sweep)")
 
 
 def job_results(root: Path) -> dict[str, Any]:
     """Every result of the job whose ``artifacts_dir`` is ``root``, flat (see the module docstring)."""
     out: dict[str, Any] = {}
-    path = root / "evaluate" / "nrmse.csv"
-    for r in read_csv(path):
-        out[f"nrmse_{r['group']}_h{int(_num(path, r, 'horizon'))}"] = _num(path, r, "mean")
-    path = root / "evaluate" / "closed_loop.csv"
-    for r in read_csv(path):
-        out[f"cl_rms_{r['controller']}_{r['group']}"] = _num(path, r, "rms_mean")
-        out[f"cl_diverged_{r['controller']}"] = int(_num(path, r, "n_diverged"))
-    path = root / "evaluate" / "hover_recovery.csv"
-    for r in read_csv(path):
-        out[f"hover_success_{r['controller']}"] = _num(path, r, "success_rate")
+    for r in _table(root, "evaluate/nrmse.csv", NRMSE_COLUMNS):
+        out[f"nrmse_{r['group']}_h{int(r['horizon'])}"] = float(r["mean"])
+    for r in _table(root, "evaluate/closed_loop.csv", CLOSED_LOOP_COLUMNS):
+        out[f"cl_rms_{r['controller']}_{r['group']}"] = float(r["rms_mean"])
+        out[f"cl_diverged_{r['controller']}"] = int(r["n_diverged"])
+    for r in _table(root, "evaluate/hover_recovery.csv", HOVER_COLUMNS):
+        out[f"hover_success_{r['controller']}"] = float(r["success_rate"])
     path = root / "design" / "lqr.npz"
-    arrays, _ = artifacts.load_npz(path, {"report": ()}, producer="design")
+    arrays, _ = artifacts.load_npz(path, schemas.schema_for("design/lqr.npz"), producer="design")
     try:
         report = json.loads(str(arrays["report"]))
         margins = [float(m["controllability_margin"]) for m in report["marginal_modes"]]
@@ -98,6 +93,20 @@ def _columns(rows: list[dict[str, Any]]) -> list[str]:
     for row in rows:
         columns += [c for c in row if c not in columns]
     return columns
+
+
+def _runs(sweep_dir: Path) -> dict[str, Any] | None:
+    """The sweep's ``runs.json`` (written when it ended), ``None`` if it has none."""
+    path = sweep_dir / RUNS
+    if not path.is_file():
+        return None
+    try:
+        runs = json.loads(path.read_text())
+        describe_runs(runs)
+        float(runs["wall_s"]), int(runs["jobs"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ArtifactError(path, f"unreadable or corrupt: {err}") from None
+    return runs
 
 
 def _shown(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -144,6 +153,10 @@ def build(sweep_dir: Path, metrics: list[str], against: str | None, by: list[str
                   "", f"Statistics over {', '.join(f'`{k}`' for k in rest) or 'single jobs'}.", "",
                   tables.to_markdown(_shown(stats), [*by, against, "n", "mean", "std", "min", "max"]),
                   f"![{name}](figures/{name}.png)", ""]
+    runs = _runs(sweep_dir)
+    if runs is not None:
+        lines += ["## Stage runs", "", f"{runs['jobs']} jobs in {runs['wall_s']:.0f} s wall (`runs.json`):", "",
+                  *[f"- {line}" for line in describe_runs(runs)], ""]
     shown = [*swept, *[c for c in columns if c.startswith(("nrmse_mean_h", "hover_success_", "pbh_min_margin"))]]
     lines += ["## Jobs", "", tables.to_markdown(_shown(rows), [c for c in columns if c in shown])]
     text = "\n".join(lines)
