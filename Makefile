@@ -67,7 +67,7 @@ studies: $(SWEEP_STAMP)
 	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m stages.reproduce -m study=noise hydra/launcher=local \
 	  hydra.launcher.n_jobs=$(STUDY_JOBS) $(ARGS)
 	$(PY) -m stages.summary artifacts/sweeps/noise --against simulate.measurement_noise.level \
-	  --by identify.method --metric nrmse_mean_h150 --metric nrmse_position_h150 --metric hover_success_koopman_lqr \
+	  --by identify --metric nrmse_mean_h150 --metric nrmse_position_h150 --metric hover_success_koopman_lqr \
 	  --log simulate.measurement_noise.level --log nrmse_mean_h150 --log nrmse_position_h150
 	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m stages.reproduce -m study=data hydra/launcher=local \
 	  hydra.launcher.n_jobs=$(STUDY_JOBS) $(ARGS)

@@ -27,7 +27,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pipeline import artifacts, plots, schemas, sweeps, tables
+from pipeline import artifacts, figure_files, schemas, sweeps, tables
 from pipeline.errors import ArtifactError, ConfigError, PipelineError
 from stages.report import CLOSED_LOOP_COLUMNS, HOVER_COLUMNS, NRMSE_COLUMNS
 from stages.sweep import INDEX, RUNS, describe_runs
@@ -147,7 +147,7 @@ def build(sweep_dir: Path, metrics: list[str], against: str | None, by: list[str
         stats = sweeps.group_stats(rows, metric, against, by)
         name = _figure_name(metric, against)
         fig = sweeps.plot_against(stats, metric, against, by, logx=against in log, logy=metric in log)
-        plots.save_figure(fig, sweep_dir / "figures" / name)
+        figure_files.save_figure(fig, sweep_dir / "figures" / name)
         rest = [k for k in swept if k not in (*by, against)]
         lines += [f"## `{metric}` against `{against}`" + (f" per {', '.join(f'`{k}`' for k in by)}" if by else ""),
                   "", f"Statistics over {', '.join(f'`{k}`' for k in rest) or 'single jobs'}.", "",

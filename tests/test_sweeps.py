@@ -70,7 +70,7 @@ def test_a_folder_inside_another_jobs_folder_is_refused(tmp_path: Path):
 
 
 def test_one_stage_alone_has_no_inputs_in_new_folders_and_says_what_to_run(tmp_path: Path):
-    proc = sweep(tmp_path, "identify", *LIGHT, "identify.method=ls,tls", check=False)
+    proc = sweep(tmp_path, "identify", *LIGHT, "identify=ls,tls", check=False)
     assert proc.returncode == 2
     assert "lift/lifted.npz: missing in 2 of 2 jobs' folders" in proc.stderr and "stages.reproduce" in proc.stderr
     assert os.listdir(tmp_path) == []
@@ -93,7 +93,7 @@ def _count(runs: dict, stage: str) -> tuple[int, int]:
 def methods_sweep(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
     """A sweep over identify.method through joblib with 2 workers."""
     cwd = tmp_path_factory.mktemp("methods")
-    proc = sweep(cwd, "reproduce", *LIGHT, "identify.method=ls,tls,l1", "hydra/launcher=local",
+    proc = sweep(cwd, "reproduce", *LIGHT, "identify=ls,tls,l1", "hydra/launcher=local",
                  "hydra.launcher.n_jobs=2")
     return cwd / "artifacts" / "sweeps" / "improved", proc
 
@@ -106,31 +106,31 @@ def test_a_sweep_over_identify_runs_simulate_and_lift_once_through_joblib(method
     assert "sweep: simulate: executed 1, restored from cache 2" in proc.stdout
     assert proc.stdout.count("simulate: restored from cache") == 2
     # Restored, not recomputed: the same bytes in every job (hard links into the cache).
-    digests = {(sweep_dir / f"identify.method={m}" / "lift/lifted.npz").read_bytes() for m in ("ls", "tls", "l1")}
+    digests = {(sweep_dir / f"identify={m}" / "lift/lifted.npz").read_bytes() for m in ("ls", "tls", "l1")}
     assert len(digests) == 1
 
 
 def test_no_job_overwrites_another(methods_sweep):
     sweep_dir, _ = methods_sweep
     for method in ("ls", "tls", "l1"):
-        model = np.load(sweep_dir / f"identify.method={method}" / "identify/model.npz")
+        model = np.load(sweep_dir / f"identify={method}" / "identify/model.npz")
         assert str(model["method"]) == method
-        manifest = json.loads((sweep_dir / f"identify.method={method}" / "evaluate/manifest.json").read_text())
+        manifest = json.loads((sweep_dir / f"identify={method}" / "evaluate/manifest.json").read_text())
         assert manifest["stage"] == "evaluate"
 
 
 def test_the_summary_puts_each_jobs_overrides_beside_its_own_results(methods_sweep):
     sweep_dir, _ = methods_sweep
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.run([sys.executable, "-m", "stages.summary", str(sweep_dir), "--against", "identify.method",
+    proc = subprocess.run([sys.executable, "-m", "stages.summary", str(sweep_dir), "--against", "identify",
                            "--metric", "nrmse_mean_h50", "--metric", "pbh_min_margin", "--log", "pbh_min_margin"],
                           capture_output=True, text=True, env=env, cwd=REPO, timeout=120)
     assert proc.returncode == 0, proc.stderr
     with (sweep_dir / "summary.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert [r["identify.method"] for r in rows] == ["ls", "tls", "l1"]
+    assert [r["identify"] for r in rows] == ["ls", "tls", "l1"]
     for r in rows:
-        job = sweep_dir / f"identify.method={r['identify.method']}"
+        job = sweep_dir / f"identify={r['identify']}"
         with (job / "evaluate/nrmse.csv").open() as fh:
             table = {(x["group"], int(x["horizon"])): float(x["mean"]) for x in csv.DictReader(fh)}
         assert float(r["nrmse_position_h100"]) == table[("position", 100)]
@@ -140,10 +140,10 @@ def test_the_summary_puts_each_jobs_overrides_beside_its_own_results(methods_swe
         assert float(r["pbh_min_margin"]) == min((m["controllability_margin"] for m in report["marginal_modes"]),
                                                  default=float("inf"))
         assert 0.0 <= float(r["hover_success_koopman_lqr"]) <= 1.0
-    for name in ("nrmse_mean_h50_vs_identify.method", "pbh_min_margin_vs_identify.method"):
+    for name in ("nrmse_mean_h50_vs_identify", "pbh_min_margin_vs_identify"):
         assert (sweep_dir / "figures" / f"{name}.png").stat().st_size > 0
     text = (sweep_dir / "summary.md").read_text()
-    assert "`nrmse_mean_h50` against `identify.method`" in text and "## Jobs" in text
+    assert "`nrmse_mean_h50` against `identify`" in text and "## Jobs" in text
 
 
 def test_the_summary_refuses_a_column_that_is_not_there_in_one_line(methods_sweep):
@@ -168,7 +168,7 @@ def test_submitit_local_executor_runs_the_jobs_in_their_own_processes(tmp_path: 
 @pytest.mark.slow
 def test_the_54_job_noise_sweep_simulates_and_lifts_once_per_noise_level_and_seed(tmp_path: Path):
     """The study's shape (3 methods x 6 noise levels x 3 seeds) on tiny flights, through joblib."""
-    proc = sweep(tmp_path, "reproduce", *LIGHT, "identify.method=ls,tls,l1",
+    proc = sweep(tmp_path, "reproduce", *LIGHT, "identify=ls,tls,l1",
                  "simulate.measurement_noise.level=0,1,2,4,8,16", "seed=0,1,2", "hydra/launcher=local",
                  "evaluate.hover_recovery.n_trials=2")
     runs = json.loads((tmp_path / "artifacts/sweeps/improved/runs.json").read_text())
@@ -181,14 +181,14 @@ def test_the_54_job_noise_sweep_simulates_and_lifts_once_per_noise_level_and_see
 def test_group_stats_run_over_the_keys_left_out_and_count_what_is_not_finite():
     from pipeline.sweeps import group_stats, override_values
 
-    rows = [{**override_values([f"identify.method={m}", f"level={lv}", f"seed={s}"]),
+    rows = [{**override_values([f"identify={m}", f"level={lv}", f"seed={s}"]),
              "nrmse": v} for (m, lv, s), v in {
         ("ls", 0, 0): 1.0, ("ls", 0, 1): 3.0, ("ls", 2, 0): 5.0, ("ls", 2, 1): float("nan"),
         ("tls", 0, 0): 2.0, ("tls", 0, 1): 2.0, ("tls", 2, 0): 7.0, ("tls", 2, 1): 9.0}.items()]
-    assert rows[0] == {"identify.method": "ls", "level": 0, "seed": 0, "nrmse": 1.0}
-    stats = group_stats(rows, "nrmse", "level", ["identify.method"])
-    got = {(s["identify.method"], s["level"]): s for s in stats}
-    assert [(s["identify.method"], s["level"]) for s in stats] == [("ls", 0), ("ls", 2), ("tls", 0), ("tls", 2)]
+    assert rows[0] == {"identify": "ls", "level": 0, "seed": 0, "nrmse": 1.0}
+    stats = group_stats(rows, "nrmse", "level", ["identify"])
+    got = {(s["identify"], s["level"]): s for s in stats}
+    assert [(s["identify"], s["level"]) for s in stats] == [("ls", 0), ("ls", 2), ("tls", 0), ("tls", 2)]
     assert got[("ls", 0)]["mean"] == 2.0 and got[("ls", 0)]["std"] == pytest.approx(np.std([1, 3], ddof=1))
     assert got[("ls", 2)]["n"] == 1 and got[("ls", 2)]["n_nonfinite"] == 1 and np.isnan(got[("ls", 2)]["std"])
     assert (got[("tls", 2)]["min"], got[("tls", 2)]["max"]) == (7.0, 9.0)

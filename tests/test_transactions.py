@@ -81,7 +81,7 @@ def test_a_sweep_over_identify_runs_simulate_and_lift_once(tmp_path: Path, capsy
     for method in ("ls", "tls", "l1"):
         for name in ("simulate", "lift", "identify"):
             code, _, err = in_process(capsys, name, tmp_path / method, f"cache_dir={cache}",
-                                      f"identify.method={method}")
+                                      f"identify={method}")
             assert code == 0, err
     log = events(cache)
     executed = [stage for stage, outcome in log if outcome == "executed"]

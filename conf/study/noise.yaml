@@ -10,6 +10,6 @@ sweep_name: noise
 hydra:
   sweeper:
     params:
-      identify.method: ls,tls,l1
+      identify: ls,tls,l1
       simulate.measurement_noise.level: 0,1,2,4,8,16   # x (5 mm, 1 cm/s, 5 mrad, 0.01 rad/s)
       seed: 0,1,2
