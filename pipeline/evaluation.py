@@ -1,26 +1,243 @@
-"""Closed-loop scores of any controller: hover recovery and reference tracking."""
+"""The evaluation: open-loop NRMSE tables, closed-loop tracking and hover recovery of any controllers.
+
+:func:`evaluate` is the whole evaluation of one experiment (which tables, which flights, which
+controllers); the ``evaluate`` stage only reads its inputs, calls it and writes what it returns.
+Controllers come in as a mapping ``name -> zero-argument builder`` (a controller registry plugs
+in there); each builder is called once per closed-loop experiment, so a stateful controller
+starts fresh.
+"""
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.controllers import Controller
-from pipeline.dynamics import QuadrotorParams, hover_state
-from pipeline.lqr_control import state_error
-from pipeline.metrics import rms_error_by_group
-from pipeline.simulation import simulate_each
+from pipeline.dynamics import QuadrotorParams
+from pipeline.errors import ConfigError, SimulationDiverged
+from pipeline.lqr_control import perturb, sample_offsets, state_error
+from pipeline.metrics import (
+    MEAN_ROW, bootstrap_mean_ci, nrmse_by_group, nrmse_by_horizon, rms_error_by_group, signal_rms_by_group,
+)
+from pipeline.observables import Lifting
+from pipeline.prediction import predict_windows, sample_windows_per_flight
+from pipeline.simulation import simulate
 from pipeline.state import STATE_GROUPS
+from pipeline.tables import PAPER_NRMSE
 from pipeline.trajectories import Reference, hover_reference
 
 Array = NDArray[np.float64]
+#: A controller to evaluate: built on demand, once per closed-loop experiment.
+ControllerBuilder = Callable[[], Controller]
+#: Units of each state group's absolute errors.
+GROUP_UNITS: dict[str, str] = {"position": "m", "velocity": "m/s", "euler": "rad", "angular_velocity": "rad/s"}
+# Seed streams of the evaluation, below the run's seed.
+_WINDOW_STREAM, _CURVE_STREAM, _OFFSET_STREAM, _HOVER_STREAM, _BOOTSTRAP_STREAM = range(5)
+
+
+@dataclass(frozen=True)
+class Offsets:
+    """Bounds of random initial errors: uniform direction, magnitude ~ U(0, bound) per block.
+
+    Attributes
+    ----------
+    position, velocity, attitude, angular_velocity
+        m, m/s, rad (rotation about a random axis), rad/s.
+    """
+
+    position: float
+    velocity: float
+    attitude: float
+    angular_velocity: float
+
+    def sample(self, rng: np.random.Generator, n: int) -> Array:
+        """Error states (n, 12)."""
+        return sample_offsets(rng, n, self.position, self.velocity, self.attitude, self.angular_velocity)
+
+
+@dataclass(frozen=True)
+class EvaluationSettings:
+    """What the evaluation computes.
+
+    Attributes
+    ----------
+    horizons
+        Open-loop prediction horizons of the NRMSE tables, steps.
+    windows_per_flight
+        Prediction windows per held-out flight and horizon (random starts).
+    max_horizon
+        Length of the NRMSE-against-horizon curve, steps.
+    closed_loop_duration
+        Seconds of each held-out flight flown in closed loop.
+    closed_loop_offset
+        Random initial error of each closed-loop flight.
+    hover_trials, hover_duration
+        Hover-recovery trials and their length, s.
+    hover_offset
+        Random initial offset of each hover trial.
+    hover_random_heading
+        Draw each trial's hover heading from U[-pi, pi) (else heading 0).
+    success_position, success_attitude
+        Final position error (m) and attitude error angle (rad) of a successful hover recovery.
+    n_bootstrap, confidence
+        Bootstrap resamples and coverage of the confidence intervals on the means.
+    small_signal
+        Group -> RMS of the true signal (group units) below which a row's NRMSE is flagged as
+        inflated by its small denominator.
+    """
+
+    horizons: tuple[int, ...]
+    windows_per_flight: int
+    max_horizon: int
+    closed_loop_duration: float
+    closed_loop_offset: Offsets
+    hover_trials: int
+    hover_duration: float
+    hover_offset: Offsets
+    hover_random_heading: bool
+    success_position: float
+    success_attitude: float
+    n_bootstrap: int
+    confidence: float
+    small_signal: Mapping[str, float] = field(default_factory=dict)
+
+    def validate(self, n_steps: int, dt: float) -> None:
+        """Raise ConfigError (key = field name) for values that do not fit flights of ``n_steps`` steps of ``dt`` s."""
+        if not self.horizons or any(not 1 <= int(h) <= n_steps for h in self.horizons):
+            raise ConfigError("horizons", f"each must be in [1, {n_steps}] (flight length), got {list(self.horizons)}")
+        if not 1 <= self.max_horizon <= n_steps:
+            raise ConfigError("max_horizon", f"must be in [1, {n_steps}], got {self.max_horizon}")
+        if self.windows_per_flight < 1:
+            raise ConfigError("windows_per_flight", f"must be >= 1, got {self.windows_per_flight}")
+        if not 1 <= round(self.closed_loop_duration / dt) <= n_steps:
+            raise ConfigError("closed_loop_duration", f"must be in (0, {n_steps * dt:g}] s, "
+                              f"got {self.closed_loop_duration}")
+        if self.hover_trials < 1:
+            raise ConfigError("hover_recovery.n_trials", f"must be >= 1, got {self.hover_trials}")
+        if round(self.hover_duration / dt) < 1:
+            raise ConfigError("hover_recovery.duration", f"must be >= dt = {dt:g} s, got {self.hover_duration}")
+        if self.n_bootstrap < 1:
+            raise ConfigError("n_bootstrap", f"must be >= 1, got {self.n_bootstrap}")
+        if not 0.0 < self.confidence < 1.0:
+            raise ConfigError("confidence", f"must be in (0, 1), got {self.confidence}")
+        unknown = sorted(set(self.small_signal) - set(STATE_GROUPS))
+        if unknown:
+            raise ConfigError(f"small_signal.{unknown[0]}", f"not a state group; valid: {', '.join(STATE_GROUPS)}")
+
+
+@dataclass(frozen=True)
+class Flights:
+    """Recorded held-out flights and their references (a selection of ``simulate/trajectories.npz``).
+
+    Attributes
+    ----------
+    t
+        (N+1,) time, s.
+    x, u
+        (F, N+1, 13) states and (F, N, 4) motor thrusts, N.
+    reference
+        The references flown (:class:`~pipeline.trajectories.Reference`, F flights).
+    labels, family, yaw_mode
+        (F,) names: flight label, family configuration, heading mode.
+    """
+
+    t: Array
+    x: Array
+    u: Array
+    reference: Reference
+    labels: Sequence[str]
+    family: Sequence[str]
+    yaw_mode: Sequence[str]
+
+
+@dataclass
+class EvaluationResult:
+    """Everything :func:`evaluate` computed; rows are JSON/CSV-ready dicts.
+
+    Attributes
+    ----------
+    nrmse_rows
+        Table II over all held-out flights per horizon: ``horizon, group, mean, std, paper_mean,
+        paper_std, ci_low, ci_high, rms_error, signal_rms, unit, inflated, n_flights, n_windows``.
+    scoped_rows
+        ``"family"``, ``"yaw_mode"``, ``"case"`` -> the same rows per family, per heading mode and
+        per (family, heading mode) (with the scope's column).
+    windows
+        ``traj``, ``start``, ``horizon`` (W,) of every prediction window.
+    predictions
+        Horizon -> ``(x_pred, x_true, traj, start)`` of its windows.
+    curve_steps, curve
+        Steps 1..max_horizon and group -> (W, max_horizon) NRMSE of the curve's windows.
+    closed_loop_reference
+        The references flown in closed loop (cut to ``closed_loop_duration``).
+    flown, notes
+        Controller -> per flight ``(x, u)`` or ``None`` (diverged), and its divergence message.
+    closed_loop_rows, closed_loop_scoped_rows
+        Tracking RMS per controller and group, overall and per ``family`` / ``yaw_mode``.
+    hover_rows
+        Hover recovery per controller (:func:`hover_recovery`).
+    """
+
+    nrmse_rows: list[dict[str, Any]]
+    scoped_rows: dict[str, list[dict[str, Any]]]
+    windows: dict[str, NDArray[np.int64]]
+    predictions: dict[int, tuple[Array, Array, NDArray[np.int64], NDArray[np.int64]]]
+    curve_steps: NDArray[np.int64]
+    curve: dict[str, Array]
+    closed_loop_reference: Reference
+    flown: dict[str, list[tuple[Array, Array] | None]]
+    notes: dict[str, list[str]]
+    closed_loop_rows: list[dict[str, Any]]
+    closed_loop_scoped_rows: dict[str, list[dict[str, Any]]]
+    hover_rows: list[dict[str, Any]]
+
+
+def fly_batch(params: QuadrotorParams, controller: Controller, reference: Reference, dt: float, x0: Array,
+              labels: Sequence[str], progress: bool = False) -> tuple[list[tuple[Array, Array] | None], list[str]]:
+    """Fly every reference in one batch; a diverging flight is isolated by bisection, not one by one.
+
+    A batch that diverges is split in halves and each half flown again, so ``d`` divergent
+    flights out of ``K`` cost ``O(d log K)`` batched reflights and the others still fly batched.
+
+    Returns
+    -------
+    flown
+        Per flight ``(x (N+1, 13), u (N, 4))``, or ``None`` where it diverged.
+    notes
+        Per flight the divergence message, ``""`` where it did not diverge.
+    """
+    n = reference.n_flights
+    flown: list[tuple[Array, Array] | None] = [None] * n
+    notes = [""] * n
+
+    def fly(idx: NDArray[np.int64], show: bool) -> None:
+        sub = Reference(reference.t, *(a[idx] for a in (reference.x, reference.acc, reference.jerk, reference.u)))
+        try:
+            x, u = simulate(params, controller, sub, dt, x0=x0[idx], labels=[labels[i] for i in idx], progress=show)
+        except SimulationDiverged as err:
+            if idx.size == 1:
+                notes[int(idx[0])] = str(err)
+                return
+            half = idx.size // 2
+            fly(idx[:half], False)
+            fly(idx[half:], False)
+            return
+        for j, i in enumerate(idx):
+            flown[int(i)] = (x[j], u[j])
+
+    if n:
+        fly(np.arange(n), progress)
+    return flown, notes
 
 
 def hover_recovery(
     params: QuadrotorParams, controllers: Mapping[str, Controller], x0: Array, n_steps: int, dt: float,
-    success_position: float, success_attitude: float, progress: bool = False,
+    success_position: float, success_attitude: float, progress: bool = False, yaw: Array | float = 0.0,
 ) -> list[dict[str, Any]]:
     """How often each controller brings the vehicle from ``x0`` back to hover at the origin.
 
@@ -31,12 +248,16 @@ def hover_recovery(
     controllers
         Name -> controller, each flown from every initial state.
     x0 : (n, 13) array
-        Initial states (offsets from hover).
+        Initial states (offsets from the hover states).
     n_steps, dt
         Flight length in steps of ``dt`` s.
     success_position, success_attitude
         A trial succeeds when, at the end, the position error is at most ``success_position``
         (m) and the attitude error angle at most ``success_attitude`` (rad), without diverging.
+    progress
+        Show progress bars.
+    yaw : float or (n,) array
+        Heading of each trial's hover reference, rad.
 
     Returns
     -------
@@ -45,13 +266,14 @@ def hover_recovery(
         max final position error (m; NaN when every trial diverged).
     """
     n = x0.shape[0]
-    ref = hover_reference(n, n_steps, dt, params)
+    ref = hover_reference(n, n_steps, dt, params, yaw=yaw)
     labels = [f"hover/{i}" for i in range(n)]
     rows = []
     for name, controller in controllers.items():
-        flown, _ = simulate_each(params, controller, ref, dt, x0=x0, labels=labels, progress=progress)
-        final = np.array([x[-1] for x, _ in filter(None, flown)]).reshape(-1, x0.shape[1])
-        err = state_error(final, np.broadcast_to(hover_state(), final.shape))
+        flown, _ = fly_batch(params, controller, ref, dt, x0, labels, progress)
+        ok = np.array([xu is not None for xu in flown], dtype=bool)
+        final = np.array([xu[0][-1] for xu in flown if xu is not None]).reshape(-1, x0.shape[1])
+        err = state_error(final, ref.x[ok, -1])
         pos = np.linalg.norm(err[:, 0:3], axis=1)
         # |2 vec(q_err)| = 2 sin(angle / 2): the exact error angle, whatever its size.
         angle = 2.0 * np.arcsin(np.clip(np.linalg.norm(err[:, 6:9], axis=1) / 2.0, 0.0, 1.0))
@@ -71,7 +293,7 @@ def tracking_errors(flown: list[tuple[Array, Array] | None], reference: Referenc
     Parameters
     ----------
     flown
-        Per flight ``(x (N+1, 13), u)`` or ``None`` (diverged), as :func:`simulate_each` returns.
+        Per flight ``(x (N+1, 13), u)`` or ``None`` (diverged), as :func:`fly_batch` returns.
     reference
         The references flown.
     """
@@ -82,3 +304,149 @@ def tracking_errors(flown: list[tuple[Array, Array] | None], reference: Referenc
         out[group] = {"rms_mean": float(vals.mean()) if rms else float("nan"),
                       "rms_max": float(vals.max()) if rms else float("nan")}
     return out
+
+
+def _ci(values: Array, clusters: Array | None, settings: EvaluationSettings, rng: np.random.Generator) -> tuple[float, float]:
+    return bootstrap_mean_ci(values, clusters, settings.n_bootstrap, settings.confidence, rng)
+
+
+def _nrmse_rows(horizon: int, sel: NDArray[np.bool_], nrmse: dict[str, Array], rms: dict[str, Array],
+                signal: dict[str, Array], traj: NDArray[np.int64], settings: EvaluationSettings,
+                rng: np.random.Generator, scope: dict[str, str]) -> list[dict[str, Any]]:
+    """Table II rows of the windows ``sel``: one per group, then the Mean row (paper's rule)."""
+    rows = []
+    for group in STATE_GROUPS:
+        v = nrmse[group][sel]
+        low, high = _ci(v, traj[sel], settings, rng)
+        sig = float(np.sqrt(np.mean(signal[group][sel] ** 2)))
+        paper_mean, paper_std = PAPER_NRMSE[group]
+        rows.append({"horizon": horizon, **scope, "group": group, "mean": float(v.mean()), "std": float(v.std()),
+                     "ci_low": low, "ci_high": high, "paper_mean": paper_mean, "paper_std": paper_std,
+                     "rms_error": float(np.sqrt(np.mean(rms[group][sel] ** 2))), "signal_rms": sig,
+                     "unit": GROUP_UNITS[group], "inflated": bool(sig < settings.small_signal.get(group, 0.0)),
+                     "n_flights": int(np.unique(traj[sel]).size), "n_windows": int(sel.sum())})
+    per_window = np.mean([nrmse[g][sel] for g in STATE_GROUPS], axis=0)
+    low, high = _ci(per_window, traj[sel], settings, rng)
+    paper_mean, paper_std = PAPER_NRMSE[MEAN_ROW]
+    rows.append({"horizon": horizon, **scope, "group": MEAN_ROW, "mean": float(per_window.mean()),
+                 "std": float(np.mean([r["std"] for r in rows])), "ci_low": low, "ci_high": high,
+                 "paper_mean": paper_mean, "paper_std": paper_std, "rms_error": "", "signal_rms": "", "unit": "",
+                 "inflated": any(r["inflated"] for r in rows), "n_flights": rows[0]["n_flights"],
+                 "n_windows": int(sel.sum())})
+    return rows
+
+
+def _scopes(flights: Flights) -> dict[str, NDArray[np.str_]]:
+    family, yaw = np.asarray(flights.family, dtype=str), np.asarray(flights.yaw_mode, dtype=str)
+    return {"family": family, "yaw_mode": yaw, "case": np.char.add(np.char.add(family, "/"), yaw)}
+
+
+def _tracking_rows(name: str, flown: list[tuple[Array, Array] | None], reference: Reference,
+                   members: NDArray[np.bool_], settings: EvaluationSettings, rng: np.random.Generator,
+                   scope: dict[str, str]) -> list[dict[str, Any]]:
+    idx = [i for i in np.flatnonzero(members) if flown[i] is not None]
+    per_flight = [rms_error_by_group(flown[i][0], reference.x[i]) for i in idx]
+    rows = []
+    for group in STATE_GROUPS:
+        vals = np.array([r[group] for r in per_flight])
+        low, high = _ci(vals, None, settings, rng) if vals.size else (math.nan, math.nan)
+        rows.append({"controller": name, **scope, "group": group,
+                     "rms_mean": float(vals.mean()) if vals.size else math.nan,
+                     "ci_low": low, "ci_high": high, "rms_max": float(vals.max()) if vals.size else math.nan,
+                     "unit": GROUP_UNITS[group], "n_flights": int(members.sum()),
+                     "n_diverged": int(members.sum()) - len(idx)})
+    return rows
+
+
+def evaluate(
+    A: Array, B: Array, C: Array, lifting: Lifting, flights: Flights, params: QuadrotorParams, dt: float,
+    settings: EvaluationSettings, controllers: Mapping[str, ControllerBuilder], seed: int, progress: bool = False,
+) -> EvaluationResult:
+    """The whole evaluation of an identified model and of the controllers on held-out flights.
+
+    Parameters
+    ----------
+    A, B, C
+        Identified model ``z+ = A z + B u``, ``x = C z``; ``lifting`` its observables.
+    flights
+        Held-out flights (states, thrusts, references, family and heading labels).
+    params
+        Vehicle parameters; ``dt`` the step, s.
+    settings
+        What to compute (validated here against the flights).
+    controllers
+        Name -> zero-argument builder of a :class:`~pipeline.controllers.Controller`, flown on
+        every held-out flight and in every hover trial, in this order.
+    seed
+        The run's seed; windows, offsets, hover trials and bootstrap draw from their own streams.
+    progress
+        Progress bars for the simulations.
+
+    Returns
+    -------
+    EvaluationResult
+    """
+    n_steps = flights.u.shape[1]
+    settings.validate(n_steps, dt)
+    stream = lambda k: np.random.default_rng([int(seed), 5, k])  # noqa: E731
+    boot = stream(_BOOTSTRAP_STREAM)
+    ids = np.arange(flights.x.shape[0])
+    scopes = _scopes(flights)
+
+    # Open loop: every flight gets the same number of windows at each horizon.
+    win_rng = stream(_WINDOW_STREAM)
+    parts, predictions, nrmse_rows = [], {}, []
+    scoped: dict[str, list[dict[str, Any]]] = {k: [] for k in scopes}
+    for h in (int(h) for h in settings.horizons):
+        traj, start = sample_windows_per_flight(win_rng, ids, n_steps, h, settings.windows_per_flight)
+        parts.append((traj, start, np.full(traj.shape, h)))
+        x_pred, x_true = predict_windows(A, B, C, lifting, flights.x, flights.u, traj, start, h)
+        predictions[h] = (x_pred, x_true, traj, start)
+        nrmse = nrmse_by_group(x_pred, x_true)
+        rms = rms_error_by_group(x_pred, x_true)
+        signal = signal_rms_by_group(x_true)
+        everything = np.ones(traj.shape, dtype=bool)
+        nrmse_rows += _nrmse_rows(h, everything, nrmse, rms, signal, traj, settings, boot, {})
+        for key, names in scopes.items():
+            for value in dict.fromkeys(names.tolist()):
+                scoped[key] += _nrmse_rows(h, names[traj] == value, nrmse, rms, signal, traj, settings, boot,
+                                           {key: value})
+    windows = dict(zip(("traj", "start", "horizon"), (np.concatenate(a) for a in zip(*parts))))
+
+    # How far the model is useful: NRMSE against horizon, one window per flight.
+    c_traj, c_start = sample_windows_per_flight(stream(_CURVE_STREAM), ids, n_steps, settings.max_horizon, 1)
+    x_pred, x_true = predict_windows(A, B, C, lifting, flights.x, flights.u, c_traj, c_start, settings.max_horizon)
+    curve = nrmse_by_horizon(x_pred, x_true)
+
+    # Closed loop on every held-out reference, from random initial errors.
+    n_cl = int(round(settings.closed_loop_duration / dt))
+    ref = flights.reference
+    reference = Reference(ref.t[: n_cl + 1], *(a[:, : n_cl + 1] for a in (ref.x, ref.acc, ref.jerk, ref.u)),
+                          describe=ref.describe)
+    x0 = perturb(reference.x[:, 0], settings.closed_loop_offset.sample(stream(_OFFSET_STREAM), len(ids)))
+    labels = [str(s) for s in flights.labels]
+    flown, notes, cl_rows = {}, {}, []
+    cl_scoped: dict[str, list[dict[str, Any]]] = {k: [] for k in ("family", "yaw_mode")}
+    for name, build in controllers.items():
+        flown[name], notes[name] = fly_batch(params, build(), reference, dt, x0, labels, progress)
+        cl_rows += _tracking_rows(name, flown[name], reference, np.ones(len(ids), dtype=bool), settings, boot, {})
+        for key in cl_scoped:
+            for value in dict.fromkeys(scopes[key].tolist()):
+                cl_scoped[key] += _tracking_rows(name, flown[name], reference, scopes[key] == value, settings,
+                                                 boot, {key: value})
+
+    # Hover recovery from random offsets, at a random heading.
+    hover_rng = stream(_HOVER_STREAM)
+    n_hover = settings.hover_trials
+    yaw = hover_rng.uniform(-np.pi, np.pi, size=n_hover) if settings.hover_random_heading else np.zeros(n_hover)
+    hover_x0 = perturb(hover_reference(n_hover, 0, dt, params, yaw=yaw).x[:, 0],
+                       settings.hover_offset.sample(hover_rng, n_hover))
+    hover_rows = hover_recovery(params, {name: build() for name, build in controllers.items()}, hover_x0,
+                                int(round(settings.hover_duration / dt)), dt, settings.success_position,
+                                settings.success_attitude, progress, yaw=yaw)
+    return EvaluationResult(
+        nrmse_rows=nrmse_rows, scoped_rows=scoped, windows=windows, predictions=predictions,
+        curve_steps=np.arange(1, settings.max_horizon + 1), curve=curve, closed_loop_reference=reference,
+        flown=flown, notes=notes, closed_loop_rows=cl_rows, closed_loop_scoped_rows=cl_scoped,
+        hover_rows=hover_rows,
+    )

@@ -128,7 +128,8 @@ class KoopmanLQR:
         """Stateless: nothing to reset."""
 
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:
-        e = self.lifting(align_quaternions(x, ref.x)) - self.lifting(ref.x)
+        # A heading-frame lifting is evaluated in the frame of the current reference.
+        e = self.lifting.lift(align_quaternions(x, ref.x), ref.x) - self.lifting.lift(ref.x, ref.x)
         return clip_thrusts(ref.u - e @ self.gain.T, self.params)
 
 

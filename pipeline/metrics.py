@@ -247,3 +247,76 @@ def rms_error_by_group(x: Any, x_ref: Any) -> dict[str, Array | float]:
         rms = np.sqrt(np.mean(err**2, axis=(-2, -1)))
         out[name] = float(rms) if rms.ndim == 0 else rms
     return out
+
+
+def signal_rms_by_group(x_true: Any) -> dict[str, Array]:
+    """RMS of the true signal per window and group (the NRMSE's denominator over ``sqrt(3 H)``).
+
+    Parameters
+    ----------
+    x_true : array_like, shape (W, H, 13)
+        True states of ``W`` windows.
+
+    Returns
+    -------
+    dict of str to ndarray, each shape (W,)
+        In the group's units (m, m/s, rad with yaw unwrapped along the window, rad/s). Where it
+        is small against the error, the NRMSE of that group is inflated by its denominator.
+    """
+    x_true = _as_states(x_true, "signal_rms_by_group", 3)
+    return {name: np.sqrt(np.mean(g**2, axis=(1, 2)))
+            for name, g in state_groups(x_true, unwrap_yaw=True).items()}
+
+
+def bootstrap_mean_ci(values: Any, clusters: Any | None = None, n_boot: int = 2000, level: float = 0.95,
+                      rng: np.random.Generator | None = None) -> tuple[float, float]:
+    """Percentile bootstrap confidence interval of the mean of ``values``.
+
+    With ``clusters`` (one label per value, e.g. the flight a window came from) whole clusters
+    are resampled with replacement, so windows of one flight, which are correlated, count as
+    one draw: the interval is about the mean over flights like these, not over windows.
+
+    Parameters
+    ----------
+    values : array_like, shape (n,)
+        Finite samples.
+    clusters : array_like, shape (n,), optional
+        Cluster label of each value.
+    n_boot : int
+        Bootstrap resamples.
+    level : float
+        Coverage in (0, 1).
+    rng
+        Seeded generator (default ``default_rng(0)``).
+
+    Returns
+    -------
+    (low, high) : floats
+        ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles of the resampled means.
+
+    Raises
+    ------
+    DataError
+        Empty or non-finite values, mismatched clusters, ``n_boot < 1`` or ``level`` outside (0, 1).
+    """
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    if v.size == 0 or not np.all(np.isfinite(v)):
+        raise DataError(f"bootstrap_mean_ci: needs finite values, got {v.size} with non-finite "
+                        f"{int(np.sum(~np.isfinite(v)))}")
+    if not (isinstance(n_boot, (int, np.integer)) and n_boot >= 1):
+        raise DataError(f"bootstrap_mean_ci: n_boot must be >= 1, got {n_boot!r}")
+    if not 0.0 < level < 1.0:
+        raise DataError(f"bootstrap_mean_ci: level must be in (0, 1), got {level!r}")
+    rng = rng if rng is not None else np.random.default_rng(0)
+    if clusters is None:
+        sums, counts = v, np.ones_like(v)
+    else:
+        labels = np.asarray(clusters).reshape(-1)
+        if labels.shape != v.shape:
+            raise DataError(f"bootstrap_mean_ci: {labels.size} cluster labels for {v.size} values")
+        _, inverse = np.unique(labels, return_inverse=True)
+        sums, counts = np.bincount(inverse, weights=v), np.bincount(inverse).astype(np.float64)
+    pick = rng.integers(0, sums.size, size=(int(n_boot), sums.size))
+    means = sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
+    low, high = np.quantile(means, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
+    return float(low), float(high)

@@ -50,7 +50,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.errors import ArtifactError, ConfigError, DataError
-from pipeline.rotation import hat, quat_to_rotmat
+from pipeline.rotation import hat, quat_conjugate, quat_multiply, quat_to_rotmat
 from pipeline.state import ANGULAR_VELOCITY, POSITION, QUATERNION, STATE_DIM, STATE_NAMES, VELOCITY
 
 Array = NDArray[np.float64]
@@ -59,6 +59,66 @@ _CONFIG_KEY = "observables"
 _JSON_FORMAT = "koopman-quad/lifting"
 _JSON_VERSION = 1
 RBF_KERNELS: tuple[str, ...] = ("gaussian", "thin_plate")
+#: Frames a lifting evaluates states in: ``world`` as recorded, or ``heading`` (see :func:`to_frame`).
+FRAMES: tuple[str, ...] = ("world", "heading")
+
+
+def _heading_twist(anchor: Array) -> Array:
+    """Unit quaternion (..., 4) of the anchor attitude's rotation about the world z axis.
+
+    The twist of the swing-twist split ``q = t (x) s`` about world z: ``t ~ [q_w, 0, 0, q_z]``.
+    Rotating the world by ``qz(a)`` maps ``t`` to ``qz(a) (x) t`` exactly (no angle wraps, and
+    ``q -> -q`` flips ``t`` with it), which is what makes :func:`to_frame` equivariant.
+    """
+    q = anchor[..., QUATERNION]
+    t = np.zeros(q.shape)
+    t[..., 0], t[..., 3] = q[..., 0], q[..., 3]
+    norm = np.sqrt(t[..., 0] ** 2 + t[..., 3] ** 2)[..., None]
+    # Only an upside-down anchor (roll = 180 deg) has no heading; it gets the identity.
+    return np.where(norm > 1e-9, t / np.where(norm > 1e-9, norm, 1.0), [1.0, 0.0, 0.0, 0.0])
+
+
+def _yaw_rotation(twist: Array) -> Array:
+    """Rotation matrices (..., 3, 3) of twist quaternions about z (..., 4)."""
+    w, z = twist[..., 0], twist[..., 3]
+    c, s = w * w - z * z, 2.0 * w * z
+    out = np.zeros(twist.shape[:-1] + (3, 3))
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1], out[..., 2, 2] = c, -s, s, c, 1.0
+    return out
+
+
+def to_frame(x: Any, anchor: Any) -> Array:
+    """States ``x`` (..., 13) in the frame that sits at ``anchor`` (..., 13) and turns with its heading.
+
+    With ``t`` the anchor's heading twist (rotation ``R_t`` about world z) and ``p_a`` its
+    position: ``p' = R_t^T (p - p_a)``, ``v' = R_t^T v``, ``q' = t^* (x) q``, ``omega' = omega``
+    (body rates do not change). The quadrotor's dynamics are invariant under rotations about
+    the world vertical and translations, so a model identified in this frame serves every
+    heading and place; a flight and the same flight rotated about z and translated give the
+    same frame coordinates (to rounding). ``anchor`` broadcasts against ``x``.
+    """
+    x, anchor = np.asarray(x, dtype=np.float64), np.asarray(anchor, dtype=np.float64)
+    twist = _heading_twist(anchor)
+    rot_t = np.swapaxes(_yaw_rotation(twist), -1, -2)
+    out = np.empty(np.broadcast_shapes(x.shape, anchor.shape))
+    out[..., POSITION] = np.einsum("...ij,...j->...i", rot_t, x[..., POSITION] - anchor[..., POSITION])
+    out[..., VELOCITY] = np.einsum("...ij,...j->...i", rot_t, x[..., VELOCITY])
+    out[..., QUATERNION] = quat_multiply(quat_conjugate(twist), x[..., QUATERNION])
+    out[..., ANGULAR_VELOCITY] = x[..., ANGULAR_VELOCITY]
+    return out
+
+
+def from_frame(x_frame: Any, anchor: Any) -> Array:
+    """Inverse of :func:`to_frame`: world states (..., 13) of frame states anchored at ``anchor``."""
+    x, anchor = np.asarray(x_frame, dtype=np.float64), np.asarray(anchor, dtype=np.float64)
+    twist = _heading_twist(anchor)
+    rot = _yaw_rotation(twist)
+    out = np.empty(np.broadcast_shapes(x.shape, anchor.shape))
+    out[..., POSITION] = np.einsum("...ij,...j->...i", rot, x[..., POSITION]) + anchor[..., POSITION]
+    out[..., VELOCITY] = np.einsum("...ij,...j->...i", rot, x[..., VELOCITY])
+    out[..., QUATERNION] = quat_multiply(twist, x[..., QUATERNION])
+    out[..., ANGULAR_VELOCITY] = x[..., ANGULAR_VELOCITY]
+    return out
 
 
 def paper_observables() -> list[dict[str, Any]]:
@@ -169,6 +229,38 @@ class _RotationRate(_Family):
         return _vec(r @ hat(x[..., ANGULAR_VELOCITY]))
 
 
+class _RotationRate2(_Family):
+    """vec(R hat(omega)^2) (1/s^2): the next term of the rotation's Taylor series after ``R_omega``.
+
+    ``d/dt (R hat(omega)) = R hat(omega)^2 + R hat(omegadot)``: with these coordinates the
+    rotation's second derivative is linear in the lifted state plus the input (through
+    ``omegadot``), which the ``R`` / ``R_omega`` pair alone leaves to the regression.
+    """
+
+    family = "R_omega2"
+
+    def names(self) -> list[str]:
+        return _matrix_names("R_omega2")
+
+    def evaluate(self, x: Array) -> Array:
+        r = quat_to_rotmat(x[..., QUATERNION])
+        w = hat(x[..., ANGULAR_VELOCITY])
+        return _vec(r @ w @ w)
+
+
+class _BodyVelocity(_Family):
+    """Velocity in the body frame, ``R^T v`` (m/s): what rotor drag and the thrust axis act along."""
+
+    family = "v_body"
+
+    def names(self) -> list[str]:
+        return [f"v_body_{a}" for a in "xyz"]
+
+    def evaluate(self, x: Array) -> Array:
+        r = quat_to_rotmat(x[..., QUATERNION])
+        return np.einsum("...ji,...j->...i", r, x[..., VELOCITY])
+
+
 class _Poly(_Family):
     """All monomials of ``coords`` with total degree 2..``degree``."""
 
@@ -260,6 +352,8 @@ _FIXED_FAMILIES: dict[str, Callable[[], _Family]] = {
     "cos_p": lambda: _PositionTrig("cos_p", "cos", np.cos),
     "R": _Rotation,
     "R_omega": _RotationRate,
+    "R_omega2": _RotationRate2,
+    "v_body": _BodyVelocity,
 }
 _PARAMETRIC_FAMILIES: dict[str, dict[str, Any]] = {
     # family -> {param: default}; a default of None marks a required parameter.
@@ -356,10 +450,11 @@ class Lifting:
         Column of the constant ``1``, if the lifting has one.
     """
 
-    def __init__(self, families: list[_Family], dedup: bool, seed: int) -> None:
+    def __init__(self, families: list[_Family], dedup: bool, seed: int, frame: str = "world") -> None:
         self._families = families
         self.dedup = dedup
         self.seed = seed
+        self.frame = frame
         raw = [n for f in families for n in f.names()]
         seen: dict[str, int] = {}
         names, keep = [], []
@@ -384,7 +479,7 @@ class Lifting:
 
     @classmethod
     def from_config(cls, entries: Sequence[Mapping[str, Any]], dedup: bool = False,
-                    seed: int = 0) -> "Lifting":
+                    seed: int = 0, frame: str = "world") -> "Lifting":
         """Build a lifting from config entries ``[{"name": family, ...params}, ...]``.
 
         Parameters
@@ -398,6 +493,9 @@ class Lifting:
             Drop coordinates whose name already occurred instead of suffixing them ``#2``...
         seed
             Seed of the RBF centre draws; entry ``i`` uses the stream ``(seed, i)``.
+        frame
+            ``world`` (lift states as they are) or ``heading`` (:meth:`lift` evaluates them in
+            the frame of an anchor state, :func:`to_frame`).
 
         Raises
         ------
@@ -415,7 +513,9 @@ class Lifting:
             if isinstance(family, _Rbf):
                 next_rbf += family.n_centres
             families.append(family)
-        return cls(families, bool(dedup), seed)
+        if frame not in FRAMES:
+            raise ConfigError("frame", f"unknown frame {frame!r}; valid: {', '.join(FRAMES)}")
+        return cls(families, bool(dedup), seed, frame)
 
     @property
     def dim(self) -> int:
@@ -474,6 +574,25 @@ class Lifting:
         z = np.concatenate([f.evaluate(x) for f in self._families], axis=-1)
         return z[..., self._keep]
 
+    def lift(self, x: Any, anchor: Any) -> Array:
+        """Lift states in this lifting's frame: ``Xi(to_frame(x, anchor))``, or ``Xi(x)`` for ``world``.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 13)
+            States.
+        anchor : array_like, broadcastable to ``x``
+            The state that fixes the frame: a prediction window's first state, or the current
+            reference of a controller. Ignored by a ``world`` lifting.
+        """
+        if self.frame == "world":
+            return self(x)
+        return self(to_frame(_as_states(x, "Lifting.lift"), _as_states(anchor, "Lifting.lift anchor")))
+
+    def to_world(self, x: Any, anchor: Any) -> Array:
+        """States (..., 13) in this lifting's frame anchored at ``anchor`` back in the world frame."""
+        return np.asarray(x, dtype=np.float64) if self.frame == "world" else from_frame(x, anchor)
+
     def to_json(self) -> str:
         """Serialise the lifting, fitted RBF centres included, as a JSON string.
 
@@ -487,7 +606,7 @@ class Lifting:
                 entry["centres"] = family.centres.tolist()
             entries.append(entry)
         return json.dumps({"format": _JSON_FORMAT, "version": _JSON_VERSION, "dedup": self.dedup,
-                           "seed": self.seed, "observables": entries})
+                           "seed": self.seed, "frame": self.frame, "observables": entries})
 
     @classmethod
     def from_json(cls, text: str, source: str = "lifting") -> "Lifting":
@@ -522,7 +641,8 @@ class Lifting:
         try:
             lifting = cls.from_config([{k: v for k, v in e.items() if k != "centres"}
                                        for e in entries],
-                                      dedup=bool(doc.get("dedup", False)), seed=doc.get("seed", 0))
+                                      dedup=bool(doc.get("dedup", False)), seed=doc.get("seed", 0),
+                                      frame=doc.get("frame", "world"))
         except ConfigError as exc:
             raise ArtifactError(source, str(exc)) from None
         for i, (family, c) in enumerate(zip(lifting._families, centres)):

@@ -96,9 +96,40 @@ def predict_windows(
     Returns
     -------
     x_pred, x_true : (W, horizon, 13) arrays
-        Predicted and recorded states at steps ``start + 1 .. start + horizon``.
+        Predicted and recorded states at steps ``start + 1 .. start + horizon``, world frame. A
+        ``heading``-frame lifting predicts in the frame of each window's first state
+        (:meth:`~pipeline.observables.Lifting.lift`) and maps the prediction back.
     """
     traj, start = np.asarray(traj), np.asarray(start)
     steps = start[:, None] + np.arange(horizon + 1)[None]
     x_win, u_win = x[traj[:, None], steps], u[traj[:, None], steps[:, :-1]]
-    return predict(A, B, C, lifting(x_win[:, 0]), u_win), x_win[:, 1:]
+    x0 = x_win[:, 0]
+    x_pred = predict(A, B, C, lifting.lift(x0, x0), u_win)
+    return lifting.to_world(x_pred, x0[:, None]), x_win[:, 1:]
+
+
+def sample_windows_per_flight(
+    rng: np.random.Generator, flights: ArrayLike, n_steps: int, horizon: int, per_flight: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``per_flight`` random windows on every flight: flight indices and start steps, each (F * per_flight,).
+
+    Every flight contributes equally, so statistics per family or heading cover all of its
+    flights. Starts are uniform in ``[0, n_steps - horizon]``.
+
+    Raises
+    ------
+    ConfigError
+        Key ``horizons`` for a horizon outside ``[1, n_steps]``; ``windows_per_flight`` < 1.
+    DataError
+        ``flights`` is empty.
+    """
+    flights = np.asarray(flights, dtype=np.int64)
+    if flights.size == 0:
+        raise DataError("no flights to draw prediction windows from")
+    if not 1 <= horizon <= n_steps:
+        raise ConfigError("horizons", f"each must be in [1, {n_steps}] (flight length), got {horizon}")
+    if isinstance(per_flight, bool) or not isinstance(per_flight, (int, np.integer)) or per_flight < 1:
+        raise ConfigError("windows_per_flight", f"must be an integer >= 1, got {per_flight!r}")
+    traj = np.repeat(flights, per_flight)
+    start = rng.integers(0, n_steps - horizon, size=traj.size, endpoint=True)
+    return traj, start

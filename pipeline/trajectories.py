@@ -9,7 +9,8 @@ feedforward motor thrusts, so controllers and models can be compared on every st
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import zlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
@@ -22,7 +23,9 @@ from pipeline.rotation import rotmat_to_quat, vee
 
 Array = NDArray[np.float64]
 
-YAW_MODES: tuple[str, ...] = ("zero", "tangent")
+#: Heading references (see :func:`heading`): the nose fixed at 0, at a constant heading drawn
+#: from [-pi, pi), along the horizontal path tangent, or turning slowly at a constant rate.
+YAW_MODES: tuple[str, ...] = ("zero", "constant", "tangent", "sweep")
 
 
 class ReferenceSample(NamedTuple):
@@ -165,11 +168,7 @@ class HelixFamily:
     name: str = field(default="helix", init=False)
 
     def __post_init__(self) -> None:
-        # Configs hand over lists; tuples keep the instance hashable and immutable.
-        for key in ("radius", "height", "angular_rate"):
-            value = getattr(self, key)
-            if not isinstance(value, tuple) and isinstance(value, Sequence):
-                object.__setattr__(self, key, tuple(value))
+        _tuple_fields(self, ("radius", "height", "angular_rate"))
 
     def validate(self) -> None:
         """Raise ConfigError (key = field name) for a malformed, non-finite, inverted or negative range."""
@@ -204,8 +203,169 @@ class HelixFamily:
         return FlatOutputs(p, v, a, j, snap)
 
 
+def _tuple_fields(obj: Any, keys: Sequence[str]) -> None:
+    # Configs hand over lists; tuples keep the instance hashable and immutable.
+    for key in keys:
+        value = getattr(obj, key)
+        if not isinstance(value, tuple) and isinstance(value, Sequence) and not isinstance(value, str):
+            object.__setattr__(obj, key, tuple(value))
+
+
+@dataclass(frozen=True)
+class LemniscateFamily:
+    """Figure-8 flights (lemniscate of Gerono) in a randomly oriented horizontal plane, climbing.
+
+    With ``s = w t + phi`` the path is ``a sin(s)`` along the axis at angle ``theta`` and
+    ``(b / 2) sin(2 s)`` across it, ``b = aspect * a``, plus a climb ``h t / T``. The speed never
+    vanishes (``cos s`` and ``cos 2 s`` are not zero together), so the tangent heading is defined
+    everywhere; unlike a helix, the turn rate reverses sign twice per period.
+
+    Attributes
+    ----------
+    size
+        ``(lo, hi)`` half-length ``a`` of the figure along its long axis, m.
+    aspect
+        ``(lo, hi)`` width-to-length ratio ``b / a``.
+    height
+        ``(lo, hi)`` climb over the flight, m.
+    angular_rate
+        ``(lo, hi)`` parameter rate ``w``, rad/s (one figure-8 per ``2 pi / w`` s).
+    """
+
+    size: tuple[float, float] = (1.5, 4.0)
+    aspect: tuple[float, float] = (0.5, 1.0)
+    height: tuple[float, float] = (0.0, 3.0)
+    angular_rate: tuple[float, float] = (0.3, 0.7)
+    name: str = field(default="lemniscate", init=False)
+
+    def __post_init__(self) -> None:
+        _tuple_fields(self, ("size", "aspect", "height", "angular_rate"))
+
+    def validate(self) -> None:
+        """Raise ConfigError (key = field name) for a malformed, non-finite, inverted or negative range."""
+        for key in ("size", "aspect", "height", "angular_rate"):
+            _range(key, getattr(self, key), 0.0)
+
+    def sample_params(self, n: int, rng: np.random.Generator) -> list[dict[str, float]]:
+        """Draw ``n`` flights: ``size``, ``aspect``, ``height``, ``angular_rate``, ``phase``, ``orientation``."""
+        size = rng.uniform(*self.size, size=n)
+        aspect = rng.uniform(*self.aspect, size=n)
+        height = rng.uniform(*self.height, size=n)
+        rate = rng.uniform(*self.angular_rate, size=n)
+        phase = rng.uniform(0.0, 2.0 * np.pi, size=n)
+        orientation = rng.uniform(-np.pi, np.pi, size=n)
+        return [{"size": float(a), "aspect": float(b), "height": float(h), "angular_rate": float(w),
+                 "phase": float(f), "orientation": float(o)}
+                for a, b, h, w, f, o in zip(size, aspect, height, rate, phase, orientation)]
+
+    def flat_outputs(self, t: Array, flights: list[dict[str, float]], duration: float) -> FlatOutputs:
+        """Analytic position, velocity, acceleration, jerk and snap, each (K, N+1, 3)."""
+        col = lambda key: np.array([f[key] for f in flights])[:, None]  # noqa: E731
+        a, w = col("size"), col("angular_rate")
+        b = a * col("aspect")
+        s = w * t[None, :] + col("phase")
+        s1, c1, s2, c2 = np.sin(s), np.cos(s), np.sin(2 * s), np.cos(2 * s)
+        # d^k/dt^k of (a sin s, (b/2) sin 2s), k = 0..4.
+        along = [a * s1, a * w * c1, -a * w**2 * s1, -a * w**3 * c1, a * w**4 * s1]
+        across = [0.5 * b * s2, b * w * c2, -2 * b * w**2 * s2, -4 * b * w**3 * c2, 8 * b * w**4 * s2]
+        climb = col("height") / duration
+        vertical = [climb * t[None, :], np.broadcast_to(climb, s.shape)] + [np.zeros_like(s)] * 3
+        co, so = np.cos(col("orientation")), np.sin(col("orientation"))
+        outs = [np.stack([co * p - so * q, so * p + co * q, z], axis=-1)
+                for p, q, z in zip(along, across, vertical)]
+        return FlatOutputs(*outs)
+
+
+@dataclass(frozen=True)
+class MultisineFamily:
+    """Random smooth 3-D flights: a horizontal cruise plus a sum of sines on every axis.
+
+    ``p(t) = v0 t + sum_i A_i sin(w_i t + phi_i)`` per axis, with ``n_components`` sines per
+    axis. It stresses the model where helices and figure-8s do not: vertical accelerations (the
+    collective thrust varies), several frequencies at once, no periodic path, and a drift away
+    from the start. The horizontal sines' velocity amplitude is scaled to at most
+    ``max_wobble`` times the cruise speed, so the horizontal speed stays above
+    ``(1 - max_wobble) |v0|`` and the tangent heading is defined everywhere.
+
+    Attributes
+    ----------
+    cruise_speed
+        ``(lo, hi)`` horizontal drift speed ``|v0|``, m/s (direction uniform).
+    horizontal_amplitude
+        ``(lo, hi)`` amplitude of each horizontal sine before the wobble cap, m.
+    vertical_amplitude
+        ``(lo, hi)`` amplitude of each vertical sine, m.
+    frequency
+        ``(lo, hi)`` angular frequency of each sine, rad/s.
+    n_components
+        Sines per axis (>= 1).
+    max_wobble
+        Cap on the horizontal sines' speed as a fraction of the cruise speed, in [0, 1).
+    """
+
+    cruise_speed: tuple[float, float] = (0.8, 2.0)
+    horizontal_amplitude: tuple[float, float] = (0.3, 2.0)
+    vertical_amplitude: tuple[float, float] = (0.2, 1.0)
+    frequency: tuple[float, float] = (0.2, 1.2)
+    n_components: int = 2
+    max_wobble: float = 0.7
+    name: str = field(default="multisine", init=False)
+
+    def __post_init__(self) -> None:
+        _tuple_fields(self, ("cruise_speed", "horizontal_amplitude", "vertical_amplitude", "frequency"))
+
+    def validate(self) -> None:
+        """Raise ConfigError (key = field name) for a bad range, component count or wobble cap."""
+        lo, _ = _range("cruise_speed", self.cruise_speed, 0.0)
+        if lo <= 0:
+            raise ConfigError("cruise_speed", f"must be > 0 (the tangent heading needs motion), got {lo:g}")
+        for key in ("horizontal_amplitude", "vertical_amplitude", "frequency"):
+            _range(key, getattr(self, key), 0.0)
+        n = self.n_components
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ConfigError("n_components", f"must be an integer >= 1, got {n!r}")
+        if not (isinstance(self.max_wobble, (int, float)) and 0.0 <= self.max_wobble < 1.0):
+            raise ConfigError("max_wobble", f"must be in [0, 1), got {self.max_wobble!r}")
+
+    def sample_params(self, n: int, rng: np.random.Generator) -> list[dict[str, Any]]:
+        """Draw ``n`` flights: ``v0`` (3,), and per axis ``amplitude``, ``frequency``, ``phase`` (3, n_components)."""
+        out = []
+        m = int(self.n_components)
+        for _ in range(n):
+            speed = rng.uniform(*self.cruise_speed)
+            direction = rng.uniform(-np.pi, np.pi)
+            amp = np.concatenate([rng.uniform(*self.horizontal_amplitude, size=(2, m)),
+                                  rng.uniform(*self.vertical_amplitude, size=(1, m))])
+            freq = rng.uniform(*self.frequency, size=(3, m))
+            phase = rng.uniform(0.0, 2.0 * np.pi, size=(3, m))
+            # |horizontal sine velocity| <= hypot(sum |A w| over x, over y): cap it.
+            wobble = np.hypot(*np.sum(np.abs(amp[:2] * freq[:2]), axis=1))
+            cap = self.max_wobble * speed
+            if wobble > cap:
+                amp[:2] *= cap / wobble
+            out.append({"v0": [speed * math.cos(direction), speed * math.sin(direction), 0.0],
+                        "amplitude": amp.tolist(), "frequency": freq.tolist(), "phase": phase.tolist()})
+        return out
+
+    def flat_outputs(self, t: Array, flights: list[dict[str, Any]], duration: float) -> FlatOutputs:
+        """Analytic position, velocity, acceleration, jerk and snap, each (K, N+1, 3)."""
+        v0 = np.array([f["v0"] for f in flights])[:, None, :]                  # (K, 1, 3)
+        amp, freq, phase = (np.array([f[k] for f in flights])[:, None]          # (K, 1, 3, m)
+                            for k in ("amplitude", "frequency", "phase"))
+        arg = freq * t[None, :, None, None] + phase                             # (K, N+1, 3, m)
+        sin, cos = np.sin(arg), np.cos(arg)
+        # d^k/dt^k of A sin(w t + phi) cycles sin, cos, -sin, -cos with a factor w^k.
+        derivs = [sin, cos, -sin, -cos, sin]
+        outs = [np.sum(amp * freq**k * d, axis=-1) for k, d in enumerate(derivs)]
+        outs[0] = outs[0] + v0 * t[None, :, None]
+        outs[1] = outs[1] + v0
+        return FlatOutputs(*outs)
+
+
 #: Registered families: frozen dataclasses whose fields are their parameter ranges.
-TRAJECTORY_FAMILIES: dict[str, type[TrajectoryFamily]] = {"helix": HelixFamily}
+TRAJECTORY_FAMILIES: dict[str, type[TrajectoryFamily]] = {
+    "helix": HelixFamily, "lemniscate": LemniscateFamily, "multisine": MultisineFamily,
+}
 
 
 def get_family(name: str) -> type[TrajectoryFamily]:
@@ -237,20 +397,42 @@ def _sign_continuous(q: Array) -> Array:
     return q * np.cumprod(flips, axis=-1)[..., None]
 
 
-def heading(flat: FlatOutputs, yaw_mode: str) -> tuple[Array, Array, Array]:
+def heading(flat: FlatOutputs, yaw_mode: str, t: ArrayLike | None = None, yaw0: ArrayLike | None = None,
+            yaw_rate: ArrayLike | None = None) -> tuple[Array, Array, Array]:
     """Reference heading ``psi`` (rad) and its first two derivatives, each (K, N+1).
 
-    ``"zero"``: ``psi = 0``. ``"tangent"``: the nose follows the horizontal velocity,
+    ``"zero"``: ``psi = 0``. ``"constant"``: ``psi = yaw0``. ``"sweep"``: ``psi = yaw0 + yaw_rate t``
+    (a slow constant turn). ``"tangent"``: the nose follows the horizontal velocity,
     ``psi = atan2(v_y, v_x)``, so ``psi_dot = (v_x a_y - v_y a_x) / s2`` and
     ``psi_ddot = (v_x j_y - v_y j_x) / s2 - 2 psi_dot (v_x a_x + v_y a_y) / s2`` with
     ``s2 = v_x^2 + v_y^2``; where the vehicle has no horizontal speed all three are 0.
+
+    Parameters
+    ----------
+    flat
+        Flat outputs, each (K, N+1, 3).
+    yaw_mode
+        One of :data:`YAW_MODES`.
+    t
+        (N+1,) time, s; needed by ``"sweep"``.
+    yaw0, yaw_rate
+        (K,) heading offset (rad) and turn rate (rad/s) of ``"constant"`` / ``"sweep"``; default 0.
     """
     if yaw_mode not in YAW_MODES:
         raise ConfigError("yaw_mode", f"unknown yaw mode {yaw_mode!r}; valid: {', '.join(YAW_MODES)}")
     v, a, j = flat.v, flat.a, flat.j
     shape = v.shape[:-1]
-    if yaw_mode == "zero":
-        return np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    if yaw_mode in ("zero", "constant", "sweep"):
+        zeros = np.zeros(shape)
+        if yaw_mode == "zero":
+            return zeros, zeros.copy(), zeros.copy()
+        offset = np.zeros(shape[0]) if yaw0 is None else np.asarray(yaw0, dtype=np.float64)
+        rate = np.zeros(shape[0]) if yaw_mode == "constant" or yaw_rate is None else np.asarray(yaw_rate, dtype=np.float64)
+        if yaw_mode == "sweep" and t is None:
+            raise ValueError("heading: yaw_mode 'sweep' needs the time grid t")
+        tt = np.zeros(shape[1]) if t is None else np.asarray(t, dtype=np.float64)
+        psi = offset[:, None] + rate[:, None] * tt[None, :]
+        return psi, np.broadcast_to(rate[:, None], shape).copy(), zeros
     speed2 = v[..., 0] ** 2 + v[..., 1] ** 2
     moving = speed2 > 1e-12
     psi = np.where(moving, np.arctan2(v[..., 1], v[..., 0]), 0.0)
@@ -387,6 +569,7 @@ def sample_references(
     dt: float = 0.01,
     params: QuadrotorParams | None = None,
     yaw_mode: str = "zero",
+    sweep_rate: Sequence[float] = (0.1, 0.3),
     **ranges: ArrayLike,
 ) -> Reference:
     """Draw ``n`` random reference flights of a registered family.
@@ -394,11 +577,13 @@ def sample_references(
     Parameters
     ----------
     family_name
-        Registered family (``"helix"``).
+        Registered family (:data:`TRAJECTORY_FAMILIES`).
     n
         Number of flights ``K``.
     rng
-        Seeded generator; the only source of randomness.
+        Seeded generator; the only source of randomness. The path parameters are drawn first,
+        then the heading's (``yaw0`` ~ U[-pi, pi), the sweep rate's magnitude ~ U(sweep_rate)
+        with a random sign), so a yaw mode never changes the paths.
     duration
         Flight length ``T``, s (the grid has ``round(T / dt) + 1`` points).
     dt
@@ -406,14 +591,17 @@ def sample_references(
     params
         Vehicle parameters (default :class:`QuadrotorParams`).
     yaw_mode
-        ``"zero"`` or ``"tangent"`` (see :func:`heading`); the paper does not say.
+        One of :data:`YAW_MODES` (see :func:`heading`); the paper does not say.
+    sweep_rate
+        ``(lo, hi)`` magnitude of the ``"sweep"`` turn rate, rad/s.
     **ranges
         Family parameter ranges overriding its defaults (``radius=(1, 5)``, ...).
 
     Returns
     -------
     Reference
-        ``describe`` holds the family name, yaw mode and each flight's drawn parameters.
+        ``describe`` holds the family name, yaw mode, heading parameters (``yaw0`` rad,
+        ``yaw_rate`` rad/s) and each flight's drawn path parameters.
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
         raise ConfigError("n", f"must be an integer >= 0, got {n!r}")
@@ -425,22 +613,157 @@ def sample_references(
         unknown = ", ".join(sorted(set(ranges) - set(family_cls.__dataclass_fields__)))
         raise ConfigError(unknown or "family", f"not a {family_name} parameter; valid: {known}") from None
     family.validate()
+    if yaw_mode not in YAW_MODES:
+        raise ConfigError("yaw_mode", f"unknown yaw mode {yaw_mode!r}; valid: {', '.join(YAW_MODES)}")
+    rate_lo, rate_hi = _range("sweep_rate", sweep_rate, 0.0)
     params = params if params is not None else QuadrotorParams()
     t = time_grid(duration, dt)
     flights = family.sample_params(n, rng)
+    yaw0 = np.zeros(n)
+    yaw_rate = np.zeros(n)
+    if yaw_mode in ("constant", "sweep"):
+        yaw0 = rng.uniform(-np.pi, np.pi, size=n)
+    if yaw_mode == "sweep":
+        yaw_rate = rng.uniform(rate_lo, rate_hi, size=n) * rng.choice([-1.0, 1.0], size=n)
     flat = family.flat_outputs(t, flights, float(t[-1]))
-    psi, psi_dot, psi_ddot = heading(flat, yaw_mode)
-    describe = [{"family": family.name, "yaw_mode": yaw_mode, **f} for f in flights]
+    psi, psi_dot, psi_ddot = heading(flat, yaw_mode, t, yaw0, yaw_rate)
+    describe = [{"family": family.name, "yaw_mode": yaw_mode, "yaw0": float(y0), "yaw_rate": float(yr), **f}
+                for f, y0, yr in zip(flights, yaw0, yaw_rate)]
     return reference_from_flat_outputs(t, flat, psi, psi_dot, psi_ddot, params, describe)
 
 
 def hover_reference(n: int, n_steps: int, dt: float, params: QuadrotorParams,
-                    position: ArrayLike = (0.0, 0.0, 0.0)) -> Reference:
-    """``n`` identical references holding hover at ``position`` (m) for ``n_steps`` steps of ``dt`` s."""
-    x = hover_state(position)
+                    position: ArrayLike = (0.0, 0.0, 0.0), yaw: ArrayLike = 0.0) -> Reference:
+    """``n`` references holding hover at ``position`` (m) for ``n_steps`` steps of ``dt`` s.
+
+    ``yaw`` (rad) is one heading for all, or (n,) one per reference.
+    """
+    yaws = np.broadcast_to(np.asarray(yaw, dtype=np.float64), (n,))
+    x = np.stack([hover_state(position, float(y)) for y in yaws]) if n else np.zeros((0, 13))
     return Reference(
-        np.arange(n_steps + 1) * dt, np.broadcast_to(x, (n, n_steps + 1, x.size)),
+        np.arange(n_steps + 1) * dt, np.broadcast_to(x[:, None], (n, n_steps + 1, x.shape[-1])),
         np.zeros((n, n_steps + 1, 3)), np.zeros((n, n_steps + 1, 3)),
         np.full((n, n_steps + 1, 4), params.hover_thrust),
-        describe=[{"family": "hover", "position": [float(c) for c in x[:3]]} for _ in range(n)],
+        describe=[{"family": "hover", "position": [float(c) for c in x[i, :3]], "yaw": float(yaws[i])}
+                  for i in range(n)],
     )
+
+
+@dataclass(frozen=True)
+class FlightCase:
+    """``n`` flights of one named family configuration at one heading mode.
+
+    Attributes
+    ----------
+    name
+        The family configuration's name (``"fast_helix"``), as in the config and the labels.
+    family
+        Registered family it samples (:data:`TRAJECTORY_FAMILIES`, ``"helix"``).
+    params
+        Parameter ranges of the family.
+    yaw_mode
+        One of :data:`YAW_MODES`.
+    n
+        Number of flights.
+    """
+
+    name: str
+    family: str
+    params: Mapping[str, Any]
+    yaw_mode: str
+    n: int
+
+
+def flight_cases(families: Mapping[str, Mapping[str, Any]], names: Sequence[str], yaw_modes: Sequence[str],
+                 n_per_case: int, counts: Mapping[str, int] | None = None) -> list[FlightCase]:
+    """The cross product ``names x yaw_modes`` as cases, ``counts[name]`` (else ``n_per_case``) flights each.
+
+    Parameters
+    ----------
+    families
+        Name -> ``{"family": registered family, "params": {range: [lo, hi], ...}}``.
+    names
+        Family configuration names to use, keys of ``families``.
+    yaw_modes
+        Heading modes, each in :data:`YAW_MODES`.
+    n_per_case
+        Flights per case (>= 0).
+    counts
+        Optional name -> flights per heading mode for that family (the mixture's weights).
+
+    Raises
+    ------
+    ConfigError
+        Keys ``families``, ``yaw_modes``, ``n_per_case``, ``counts``: unknown names, repeats, negative
+        counts; the family's own parameter key (``<name>.<param>``) for an invalid range.
+    """
+    counts = dict(counts or {})
+    if isinstance(n_per_case, bool) or not isinstance(n_per_case, (int, np.integer)) or n_per_case < 0:
+        raise ConfigError("n_per_case", f"must be an integer >= 0, got {n_per_case!r}")
+    for key, values, valid in (("families", names, list(families)), ("yaw_modes", yaw_modes, list(YAW_MODES))):
+        if isinstance(values, str) or not values:
+            raise ConfigError(key, f"must be a non-empty list, got {values!r}")
+        for v in values:
+            if v not in valid:
+                raise ConfigError(key, f"unknown {key[:-1].replace('_', ' ')} {v!r}; valid: {', '.join(valid)}")
+        if len(set(values)) != len(values):
+            raise ConfigError(key, f"lists a value twice: {list(values)}")
+    for name, c in counts.items():
+        if name not in names:
+            raise ConfigError(f"counts.{name}", f"not one of the families used: {', '.join(names)}")
+        if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 0:
+            raise ConfigError(f"counts.{name}", f"must be an integer >= 0, got {c!r}")
+    cases = []
+    for name in names:
+        spec = families[name]
+        family, params = spec.get("family"), dict(spec.get("params") or {})
+        try:
+            get_family(str(family))
+        except ConfigError as err:
+            raise ConfigError(f"families.{name}.family", err.message) from None
+        for mode in yaw_modes:
+            cases.append(FlightCase(name, str(family), params, str(mode), int(counts.get(name, n_per_case))))
+    return cases
+
+
+def sample_flight_set(cases: Sequence[FlightCase], seed: int, stream: int, duration: float, dt: float,
+                      params: QuadrotorParams, sweep_rate: Sequence[float] = (0.1, 0.3)) -> Reference:
+    """The references of every case, flight ``i`` of a case drawn from its own seed stream.
+
+    Flight ``i`` of case ``(name, yaw_mode)`` uses ``SeedSequence([seed, stream, crc32(name),
+    YAW_MODES.index(yaw_mode), i])``: adding a case or more flights to a case never changes
+    the flights already there (the paper's three held-out helices are the first three of any
+    larger held-out helix set with the same seed).
+
+    Returns
+    -------
+    Reference
+        Flights in case order; ``describe`` per flight: ``family`` (the case name),
+        ``generator`` (the registered family), ``yaw_mode``, ``yaw0``, ``yaw_rate`` and the
+        drawn parameters.
+
+    Raises
+    ------
+    ConfigError
+        Key ``families.<name>.params.<param>`` for an invalid family parameter or range,
+        ``yaw.sweep_rate`` for an invalid sweep range.
+    """
+    refs = []
+    for case in cases:
+        for i in range(case.n):
+            rng = np.random.default_rng(np.random.SeedSequence(
+                [int(seed), int(stream), zlib.crc32(case.name.encode()), YAW_MODES.index(case.yaw_mode), i]))
+            try:
+                ref = sample_references(case.family, 1, rng, duration=duration, dt=dt, params=params,
+                                        yaw_mode=case.yaw_mode, sweep_rate=sweep_rate, **case.params)
+            except ConfigError as err:
+                raise err.prefixed("yaw" if err.key == "sweep_rate" else f"families.{case.name}.params") from None
+            ref.describe[0] = {"family": case.name, "generator": case.family, **{
+                k: v for k, v in ref.describe[0].items() if k != "family"}}
+            refs.append(ref)
+    t = time_grid(duration, dt)
+    if not refs:
+        empty = np.zeros((0, t.size))
+        return Reference(t, empty[..., None].repeat(13, -1), *(empty[..., None].repeat(d, -1) for d in (3, 3, 4)))
+    return Reference(t, *(np.concatenate([getattr(r, k) for r in refs]) for k in ("x", "acc", "jerk", "u")),
+                     describe=[r.describe[0] for r in refs])

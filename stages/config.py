@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
 
 
 @dataclass
@@ -26,10 +27,22 @@ class VehicleConfig:
 
 
 @dataclass
-class HelixConfig:
-    radius: list[float] = field(default_factory=lambda: [1.0, 5.0])
-    height: list[float] = field(default_factory=lambda: [1.0, 6.0])
-    angular_rate: list[float] = field(default_factory=lambda: [0.3, 0.8])
+class FamilyConfig:
+    family: str = MISSING
+    params: dict[str, Any] = MISSING
+
+
+@dataclass
+class FlightSetConfig:
+    families: list[str] = MISSING
+    yaw_modes: list[str] = MISSING
+    n_per_case: int = MISSING
+    counts: dict[str, int] = MISSING
+
+
+@dataclass
+class YawConfig:
+    sweep_rate: list[float] = MISSING
 
 
 @dataclass
@@ -49,13 +62,12 @@ class ExcitationConfig:
 
 @dataclass
 class SimulateConfig:
-    family: str = "helix"
-    n_trajectories: int = 5
-    n_test_trajectories: int = 3
+    families: dict[str, FamilyConfig] = MISSING
+    train: FlightSetConfig = MISSING
+    test: FlightSetConfig = MISSING
+    yaw: YawConfig = MISSING
     duration: float = 30.0
     dt: float = 0.01
-    yaw_mode: str = "zero"
-    helix: HelixConfig = field(default_factory=HelixConfig)
     pd: PDConfig = field(default_factory=PDConfig)
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
 
@@ -64,6 +76,8 @@ class SimulateConfig:
 class LiftConfig:
     observables: list[Any] = field(default_factory=list)
     dedup: bool = False
+    frame: str = MISSING
+    frame_window: int = MISSING
 
 
 @dataclass
@@ -120,12 +134,17 @@ class HoverRecoveryConfig:
     offset: OffsetConfig = field(default_factory=lambda: OffsetConfig(1.0, 0.0, 30.0, 2.0))
     success_position: float = 0.05
     success_attitude_deg: float = 2.0
+    random_heading: bool = MISSING
 
 
 @dataclass
 class EvaluateConfig:
-    horizons: list[int] = field(default_factory=lambda: [150, 200])
-    n_windows: int = 100
+    horizons: list[int] = field(default_factory=lambda: [150, 500])
+    windows_per_flight: int = MISSING
+    n_bootstrap: int = MISSING
+    confidence: float = MISSING
+    small_signal: dict[str, float] = MISSING
+    mcap_flights: int = MISSING
     split: str = "test"
     max_horizon: int = 500
     closed_loop_duration: float = 30.0

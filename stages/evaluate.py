@@ -1,7 +1,9 @@
 """``evaluate``: open-loop NRMSE (Table II), NRMSE against horizon, closed-loop comparison, report.
 
-Reads every upstream artifact; writes ``evaluate/`` (tables, ``windows.npz``, figures,
-``prediction.mcap``, ``closed_loop.mcap``) and ``report.md`` at the root of ``artifacts_dir``.
+Reads every upstream artifact, runs :func:`pipeline.evaluation.evaluate` on the held-out flights
+with the configured controllers, and writes ``evaluate/`` (tables overall, per family and per
+heading mode, ``windows.npz``, figures, ``prediction.mcap``, ``closed_loop.mcap``) and
+``report.md`` at the root of ``artifacts_dir``.
 """
 
 from __future__ import annotations
@@ -13,13 +15,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from pipeline import artifacts, plots, tables
 from pipeline.controllers import CascadedPID
-from pipeline.dynamics import hover_state
 from pipeline.errors import ConfigError
-from pipeline.evaluation import hover_recovery, tracking_errors
-from pipeline.lqr_control import KoopmanLQR, LocalLQR, perturb, sample_offsets
-from pipeline.metrics import MEAN_ROW, nrmse_by_group, nrmse_by_horizon, summarise
-from pipeline.prediction import predict_windows, sample_window_set, sample_windows
-from pipeline.simulation import simulate_each
+from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate
+from pipeline.lqr_control import KoopmanLQR, LocalLQR
+from pipeline.metrics import MEAN_ROW
 from pipeline.state import INPUT_NAMES, STATE_NAMES
 from pipeline.trajectories import Reference
 from stages._runner import StageRun, config_section, hydra_entry, section
@@ -36,13 +35,12 @@ STYLES = {
     "koopman_lqr": {"color": "black"},
     "local_lqr": {"color": "tab:green", "linestyle": "-."},
 }
-# Window starts use their own stream of the run's seed.
-_WINDOW_STREAM = 5
-
-
-def _offsets(rng: np.random.Generator, n: int, bounds: dict) -> np.ndarray:
-    return sample_offsets(rng, n, bounds["position"], bounds["velocity"],
-                          np.radians(bounds["attitude_deg"]), bounds["angular_velocity"])
+NRMSE_COLUMNS = ["horizon", "group", "mean", "std", "ci_low", "ci_high", "paper_mean", "paper_std",
+                 "rms_error", "signal_rms", "unit", "inflated", "n_flights", "n_windows"]
+CLOSED_LOOP_COLUMNS = ["controller", "group", "rms_mean", "ci_low", "ci_high", "rms_max", "unit", "n_flights",
+                       "n_diverged"]
+HOVER_COLUMNS = ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
+                 "median_final_position_error", "max_final_position_error"]
 
 
 def _prediction_mcap(run: StageRun, t: np.ndarray, x_pred: np.ndarray, x_true: np.ndarray,
@@ -89,12 +87,12 @@ def _closed_loop_mcap(run: StageRun, t: np.ndarray, flown: dict, x_ref: np.ndarr
     run.write_mcap("closed_loop.mcap", channels, messages)
 
 
-def _report(run: StageRun, nrmse_rows: list[dict], cl_rows: list[dict], hover_rows: list[dict],
-            design: dict, model: dict) -> str:
+def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) -> str:
     prov = run.provenance
-    cols = ["horizon", "group", "mean", "std", "paper_mean", "paper_std"]
-    cl_cols = ["controller", "group", "rms_mean", "rms_max", "n_flights", "n_diverged"]
     figures = ["nrmse_horizon", "prediction", "closed_loop", "flight_3d"]
+    inflated = sorted({f"{r.get('family', r.get('yaw_mode', 'all'))}/{r['group']} (H={r['horizon']})"
+                       for rows in ([result.nrmse_rows], result.scoped_rows.values()) for rs in rows
+                       for r in rs if r["inflated"] and r["group"] != MEAN_ROW})
     lines = [
         f"# koopman-quad report: experiment `{run.cfg.experiment}`", "",
         f"Code: commit `{prov['code'].get('commit')}` (dirty: {prov['code'].get('dirty')}), "
@@ -103,12 +101,21 @@ def _report(run: StageRun, nrmse_rows: list[dict], cl_rows: list[dict], hover_ro
         f"{design['spectral_radius_open']:.6f}, of A - BK {design['spectral_radius_closed']:.6f} "
         f"(DARE residual {design['dare_residual']:.2e}).", "",
         "## Open-loop prediction NRMSE (%) on held-out flights (paper Table II beside ours)", "",
-        tables.to_markdown(nrmse_rows, cols),
+        f"Mean ± std over windows, 95 % bootstrap CI of the mean (flights resampled), absolute RMS error "
+        f"and RMS of the true signal in the group's unit; `inflated` marks rows whose true signal is "
+        f"below `evaluate.small_signal` (a small denominator inflates the NRMSE).", "",
+        tables.to_markdown(result.nrmse_rows, NRMSE_COLUMNS),
+        "### Per family", "", tables.to_markdown(result.scoped_rows["family"], ["family"] + NRMSE_COLUMNS),
+        "### Per heading mode", "", tables.to_markdown(result.scoped_rows["yaw_mode"], ["yaw_mode"] + NRMSE_COLUMNS),
+        "Rows inflated by a small denominator: " + (", ".join(inflated) if inflated else "none") + ".", "",
         "## Closed-loop tracking RMS error per state group (m, m/s, rad, rad/s)", "",
-        tables.to_markdown(cl_rows, cl_cols),
-        "## Hover recovery from random offsets", "",
-        tables.to_markdown(hover_rows, ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
-                                        "median_final_position_error"]),
+        tables.to_markdown(result.closed_loop_rows, CLOSED_LOOP_COLUMNS),
+        "### Per family", "",
+        tables.to_markdown(result.closed_loop_scoped_rows["family"], ["family"] + CLOSED_LOOP_COLUMNS),
+        "### Per heading mode", "",
+        tables.to_markdown(result.closed_loop_scoped_rows["yaw_mode"], ["yaw_mode"] + CLOSED_LOOP_COLUMNS),
+        "## Hover recovery from random offsets (random heading)", "",
+        tables.to_markdown(result.hover_rows, HOVER_COLUMNS),
         "## Figures", "",
         "![spectrum](design/figures/spectrum.png)", "",
         *[f"![{f}](evaluate/figures/{f}.png)\n" for f in figures],
@@ -117,6 +124,25 @@ def _report(run: StageRun, nrmse_rows: list[dict], cl_rows: list[dict], hover_ro
             indent=2, sort_keys=True), "```", "",
     ]
     return "\n".join(lines)
+
+
+def _offsets(bounds: dict) -> Offsets:
+    return Offsets(bounds["position"], bounds["velocity"], np.radians(bounds["attitude_deg"]),
+                   bounds["angular_velocity"])
+
+
+def settings(cfg: dict) -> EvaluationSettings:
+    """The evaluation settings of the ``evaluate`` config section."""
+    hover = cfg["hover_recovery"]
+    return EvaluationSettings(
+        horizons=tuple(int(h) for h in cfg["horizons"]), windows_per_flight=int(cfg["windows_per_flight"]),
+        max_horizon=int(cfg["max_horizon"]), closed_loop_duration=float(cfg["closed_loop_duration"]),
+        closed_loop_offset=_offsets(cfg["closed_loop_offset"]), hover_trials=int(hover["n_trials"]),
+        hover_duration=float(hover["duration"]), hover_offset=_offsets(hover["offset"]),
+        hover_random_heading=bool(hover["random_heading"]), success_position=float(hover["success_position"]),
+        success_attitude=float(np.radians(hover["success_attitude_deg"])), n_bootstrap=int(cfg["n_bootstrap"]),
+        confidence=float(cfg["confidence"]), small_signal=dict(cfg["small_signal"]),
+    )
 
 
 def configure(run_cfg: DictConfig) -> None:
@@ -128,9 +154,9 @@ def configure(run_cfg: DictConfig) -> None:
         unknown = sorted(set(cfg["controllers"]) - set(CONTROLLERS))
         if unknown:
             raise ConfigError("controllers", f"unknown {unknown}; valid: {', '.join(CONTROLLERS)}")
-        for key in ("n_windows", "max_horizon"):
-            if cfg[key] < 1:
-                raise ConfigError(key, f"must be >= 1, got {cfg[key]}")
+        for key in ("windows_per_flight", "max_horizon", "n_bootstrap", "mcap_flights"):
+            if cfg[key] < (0 if key == "mcap_flights" else 1):
+                raise ConfigError(key, f"must be >= {0 if key == 'mcap_flights' else 1}, got {cfg[key]}")
         if not cfg["horizons"] or min(cfg["horizons"]) < 1:
             raise ConfigError("horizons", f"must be a non-empty list of steps >= 1, got {cfg['horizons']}")
         if not cfg["closed_loop_duration"] > 0:
@@ -145,10 +171,18 @@ def configure(run_cfg: DictConfig) -> None:
             for key, value in bounds.items():
                 if not value >= 0:
                     raise ConfigError(f"{name}.{key}", f"must be >= 0, got {value}")
+        # Bootstrap level and group names; the flights' length is checked once they are read.
+        settings(cfg).validate(10**12, 1e-6)
         with config_section("pid"):
             # The control period is the flights' dt, known once they are read; any positive value
             # checks the gains.
             CascadedPID(vehicle_params(run_cfg), 1.0, **cfg["pid"]).validate()
+
+
+def _mcap_subset(family: np.ndarray, n: int) -> list[int]:
+    """Up to ``n`` flight indices: the first of each family, then the next of each, in order."""
+    order = sorted(range(len(family)), key=lambda i: (int(np.sum(family[:i] == family[i])), i))
+    return sorted(order[:n])
 
 
 def body(run: StageRun) -> str:
@@ -160,117 +194,86 @@ def body(run: StageRun) -> str:
     model, _ = run.load_npz("identify/model.npz", MODEL_SCHEMA)
     design, _ = run.load_npz("design/lqr.npz", {"K_lifted": (4, "p"), "Q_physical": (12, 12), "R": (4, 4)})
     lifting = run.load_lifting("identify/model.npz", model)
-    sim_params = json.loads(str(traj_data["params"]))
-    dt = float(sim_params["dt"])
-    t, x, u = traj_data["t"], traj_data["x"], traj_data["u"]
+    dt = float(json.loads(str(traj_data["params"]))["dt"])
     labels = traj_data["labels"]
-    n_steps = u.shape[1]
-
+    n_flights = labels.shape[0]
+    # Files written before the envelope's families carry no family / heading columns.
+    family = traj_data.get("family", np.full(n_flights, "helix"))
+    yaw_mode = traj_data.get("yaw_mode", np.full(n_flights, "zero"))
     with config_section("evaluate"):
-        flights = np.flatnonzero(traj_data["split"] == cfg["split"])
-        if flights.size == 0:
+        sel = np.flatnonzero(traj_data["split"] == cfg["split"])
+        if sel.size == 0:
             raise ConfigError("split", f"no {cfg['split']} flights in simulate/trajectories.npz")
-        rng = np.random.default_rng([int(run.cfg.seed), _WINDOW_STREAM])
-        w_traj, w_start, w_horizon = sample_window_set(rng, flights, n_steps, cfg["horizons"], cfg["n_windows"])
-        max_h = int(cfg["max_horizon"])
-        if not 1 <= max_h <= n_steps:
-            raise ConfigError("max_horizon", f"must be in [1, {n_steps}], got {max_h}")
-        c_traj, c_start = sample_windows(rng, flights, n_steps, max_h, cfg["n_windows"])
-        n_cl = int(round(cfg["closed_loop_duration"] / dt))
-        if not 1 <= n_cl <= n_steps:
-            raise ConfigError("closed_loop_duration", f"must be in (0, {n_steps * dt:g}] s, "
-                              f"got {cfg['closed_loop_duration']}")
-        hover = cfg["hover_recovery"]
-        hover_steps = int(round(hover["duration"] / dt))
-        if hover_steps < 1:
-            raise ConfigError("hover_recovery.duration", f"must be >= dt = {dt:g} s, got {hover['duration']}")
         pid = CascadedPID(params, dt, **cfg["pid"])
         with config_section("pid"):
             pid.validate()
+        flights = Flights(
+            t=traj_data["t"], x=traj_data["x"][sel], u=traj_data["u"][sel],
+            reference=Reference(traj_data["t"], *(traj_data[k][sel] for k in ("x_ref", "acc_ref", "jerk_ref", "u_ref"))),
+            labels=[str(s) for s in labels[sel]], family=[str(s) for s in family[sel]],
+            yaw_mode=[str(s) for s in yaw_mode[sel]],
+        )
+        builders = {
+            "koopman_lqr": lambda: KoopmanLQR(params, lifting, design["K_lifted"]),
+            "local_lqr": lambda: LocalLQR(params, dt, design["Q_physical"], design["R"]),
+            "pid": lambda: CascadedPID(params, dt, **cfg["pid"]),
+        }
+        result = evaluate(model["A"], model["B"], model["C"], lifting, flights, params, dt, settings(cfg),
+                          {name: builders[name] for name in cfg["controllers"]}, int(run.cfg.seed), run.progress)
 
-    # Table II: NRMSE per group at each horizon.
-    nrmse_rows, predictions = [], {}
-    for h in cfg["horizons"]:
-        sel = w_horizon == h
-        x_pred, x_true = predict_windows(model["A"], model["B"], model["C"], lifting, x, u,
-                                         w_traj[sel], w_start[sel], int(h))
-        predictions[int(h)] = (x_pred, x_true, w_traj[sel], w_start[sel])
-        for row in summarise(nrmse_by_group(x_pred, x_true)):
-            paper_mean, paper_std = tables.PAPER_NRMSE[row["group"]]
-            nrmse_rows.append({"group": row["group"], "mean": row["mean"], "std": row["std"],
-                               "horizon": int(h), "paper_mean": paper_mean, "paper_std": paper_std})
-    nrmse_cols = ["group", "mean", "std", "horizon", "paper_mean", "paper_std"]
-    run.write_text("nrmse.csv", tables.to_csv(nrmse_rows, nrmse_cols))
-    run.write_text("nrmse.md", tables.to_markdown(nrmse_rows, nrmse_cols))
+    run.write_text("nrmse.csv", tables.to_csv(result.nrmse_rows, NRMSE_COLUMNS))
+    run.write_text("nrmse.md", tables.to_markdown(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.tex", tables.to_latex(
-        nrmse_rows, nrmse_cols, caption="Average NRMSE (%) of open-loop predictions, ours and the paper's"))
-    run.save_npz("windows.npz", {"traj": w_traj, "start": w_start, "horizon": w_horizon,
-                                 "split": cfg["split"]})
+        result.nrmse_rows, NRMSE_COLUMNS, caption="Average NRMSE (%) of open-loop predictions, ours and the paper's"))
+    for scope, rows in result.scoped_rows.items():
+        run.write_text(f"nrmse_by_{scope}.csv", tables.to_csv(rows, [scope] + NRMSE_COLUMNS))
+        run.write_text(f"nrmse_by_{scope}.md", tables.to_markdown(rows, [scope] + NRMSE_COLUMNS))
+    run.save_npz("windows.npz", {**result.windows, "split": cfg["split"], "flights": sel})
 
-    # How far is the model useful: NRMSE against horizon.
-    x_pred, x_true = predict_windows(model["A"], model["B"], model["C"], lifting, x, u, c_traj, c_start, max_h)
-    curve = nrmse_by_horizon(x_pred, x_true)
-    steps = np.arange(1, max_h + 1)
+    curve = result.curve
     run.save_figure(plots.plot_nrmse_horizon(
-        steps, {g: (np.nanmean(c, axis=0), np.nanstd(c, axis=0)) for g, c in curve.items()}, dt,
+        result.curve_steps, {g: (np.nanmean(c, axis=0), np.nanstd(c, axis=0)) for g, c in curve.items()}, dt,
         marks=tuple(int(h) for h in cfg["horizons"]), paper_mean=tables.PAPER_NRMSE[MEAN_ROW][0]),
         "figures/nrmse_horizon")
-    run.save_npz("nrmse_horizon.npz", {"steps": steps, **{f"{g}_mean": np.nanmean(c, axis=0)
-                                                           for g, c in curve.items()}})
+    run.save_npz("nrmse_horizon.npz", {"steps": result.curve_steps,
+                                       **{f"{g}_mean": np.nanmean(c, axis=0) for g, c in curve.items()}})
 
-    h_fig = max(predictions)
-    x_pred, x_true, p_traj, p_start = predictions[h_fig]
+    h_fig = min(result.predictions)
+    x_pred, x_true, p_traj, p_start = result.predictions[h_fig]
+    t = flights.t
     t_win = t[p_start[0] + 1: p_start[0] + 1 + h_fig]
     run.save_figure(plots.plot_state_grid(t_win, [
         ("true", x_true[0], STYLES["reference"]), ("Koopman prediction", x_pred[0], STYLES["koopman_lqr"])],
-        title=f"{h_fig}-step open-loop prediction, flight {labels[p_traj[0]]}"), "figures/prediction")
+        title=f"{h_fig}-step open-loop prediction, flight {flights.labels[p_traj[0]]}"), "figures/prediction")
     n_mcap = min(5, x_pred.shape[0])
-    _prediction_mcap(run, t, x_pred[:n_mcap], x_true[:n_mcap], p_traj, p_start, labels)
+    _prediction_mcap(run, t, x_pred[:n_mcap], x_true[:n_mcap], p_traj, p_start, np.array(flights.labels))
 
-    # Closed loop on the held-out references.
-    reference = Reference(t[: n_cl + 1], *(traj_data[k][flights, : n_cl + 1]
-                                           for k in ("x_ref", "acc_ref", "jerk_ref", "u_ref")))
-    builders = {
-        "koopman_lqr": lambda: KoopmanLQR(params, lifting, design["K_lifted"]),
-        "local_lqr": lambda: LocalLQR(params, dt, design["Q_physical"], design["R"]),
-        "pid": lambda: pid,
-    }
-    cl_labels = [str(labels[i]) for i in flights]
-    x0 = perturb(reference.x[:, 0], _offsets(rng, len(flights), cfg["closed_loop_offset"]))
-    flown, notes, cl_rows = {}, {}, []
-    for name in cfg["controllers"]:
-        flown[name], notes[name] = simulate_each(params, builders[name](), reference, dt, x0=x0,
-                                                 labels=cl_labels, progress=run.progress)
-        n_diverged = sum(xu is None for xu in flown[name])
-        for group, err in tracking_errors(flown[name], reference).items():
-            cl_rows.append({"controller": name, "group": group, **err,
-                            "n_flights": len(cl_labels), "n_diverged": n_diverged})
-    cl_cols = ["controller", "group", "rms_mean", "rms_max", "n_flights", "n_diverged"]
-    run.write_text("closed_loop.csv", tables.to_csv(cl_rows, cl_cols))
-    run.write_text("closed_loop.md", tables.to_markdown(cl_rows, cl_cols))
-    run.write_text("closed_loop_notes.json", json.dumps(notes, indent=2, sort_keys=True) + "\n")
-    hover_rows = hover_recovery(
-        params, {n: builders[n]() for n in cfg["controllers"]},
-        perturb(hover_state(), _offsets(rng, hover["n_trials"], hover["offset"])),
-        hover_steps, dt, hover["success_position"], np.radians(hover["success_attitude_deg"]), run.progress)
-    hover_cols = ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
-                  "median_final_position_error", "max_final_position_error"]
-    run.write_text("hover_recovery.csv", tables.to_csv(hover_rows, hover_cols))
-    run.write_text("hover_recovery.md", tables.to_markdown(hover_rows, hover_cols))
-    shown = [(name, flown[name][0][0], STYLES[name]) for name in cfg["controllers"] if flown[name][0] is not None]
+    notes = {name: dict(zip(flights.labels, n)) for name, n in result.notes.items()}
+    run.write_text("closed_loop.csv", tables.to_csv(result.closed_loop_rows, CLOSED_LOOP_COLUMNS))
+    run.write_text("closed_loop.md", tables.to_markdown(result.closed_loop_rows, CLOSED_LOOP_COLUMNS))
+    for scope, rows in result.closed_loop_scoped_rows.items():
+        run.write_text(f"closed_loop_by_{scope}.csv", tables.to_csv(rows, [scope] + CLOSED_LOOP_COLUMNS))
+    run.write_text("closed_loop_notes.json", json.dumps(
+        {name: {k: v for k, v in n.items() if v} for name, n in notes.items()}, indent=2, sort_keys=True) + "\n")
+    run.write_text("hover_recovery.csv", tables.to_csv(result.hover_rows, HOVER_COLUMNS))
+    run.write_text("hover_recovery.md", tables.to_markdown(result.hover_rows, HOVER_COLUMNS))
+    reference, flown = result.closed_loop_reference, result.flown
+    shown = [(name, flown[name][0][0], STYLES[name]) for name in flown if flown[name][0] is not None]
     run.save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
-                                          title=f"closed loop, held-out flight {cl_labels[0]}"),
+                                          title=f"closed loop, held-out flight {flights.labels[0]}"),
                     "figures/closed_loop")
     run.save_figure(plots.plot_flight_3d([("reference", reference.x[0, :, 0:3], STYLES["reference"])]
                                          + [(n, xs[:, 0:3], s) for n, xs, s in shown],
-                                         title=f"held-out flight {cl_labels[0]}"), "figures/flight_3d")
-    _closed_loop_mcap(run, reference.t, flown, reference.x, cl_labels)
-    run.write_text("report.md", _report(run, nrmse_rows, cl_rows, hover_rows, design, model), at_root=True)
+                                         title=f"held-out flight {flights.labels[0]}"), "figures/flight_3d")
+    keep = _mcap_subset(np.array(flights.family), int(cfg["mcap_flights"]))
+    _closed_loop_mcap(run, reference.t, {name: [f[i] for i in keep] for name, f in flown.items()},
+                      reference.x[keep], [flights.labels[i] for i in keep])
+    run.write_text("report.md", _report(run, result, design, model), at_root=True)
 
-    mean_150 = next(r["mean"] for r in nrmse_rows if r["group"] == MEAN_ROW)
-    diverged = sum(r["n_diverged"] for r in cl_rows if r["group"] == "position")
-    return (f"{len(w_traj)} windows, mean NRMSE {mean_150:.3f} % at H={cfg['horizons'][0]}; "
-            f"closed loop {len(cfg['controllers'])} controllers x {len(cl_labels)} flights, {diverged} diverged")
+    mean_h = next(r["mean"] for r in result.nrmse_rows if r["group"] == MEAN_ROW)
+    diverged = sum(r["n_diverged"] for r in result.closed_loop_rows if r["group"] == "position")
+    return (f"{len(result.windows['traj'])} windows on {sel.size} flights, mean NRMSE {mean_h:.3f} % at "
+            f"H={cfg['horizons'][0]}; closed loop {len(flown)} controllers x {sel.size} flights, {diverged} diverged")
 
 
 main = hydra_entry(("evaluate",), {"evaluate": body}, {"evaluate": configure})

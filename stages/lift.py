@@ -1,6 +1,8 @@
 """``lift``: snapshots of every flight lifted by the configured observables.
 
-Reads ``simulate/trajectories.npz``; writes ``lift/lifted.npz`` (see README, Artifacts).
+Reads ``simulate/trajectories.npz``; writes ``lift/lifted.npz`` (see README, Artifacts). With
+``lift.frame=heading`` every snapshot pair is lifted in the frame of its anchor state
+(``anchor_step``), see :func:`anchor_steps`.
 """
 
 from __future__ import annotations
@@ -8,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline.errors import DataError
-from pipeline.observables import Lifting
+from pipeline.errors import ConfigError, DataError
+from pipeline.observables import Lifting, to_frame
 from stages._runner import StageRun, config_section, hydra_entry, section
 
 #: What the lift stage needs of ``simulate/trajectories.npz``.
@@ -31,33 +33,53 @@ def configure(run_cfg: DictConfig) -> Lifting:
     """The (unfitted) lifting of the config, every entry checked."""
     cfg = section(run_cfg, "lift")
     with config_section("lift"):
-        return Lifting.from_config(cfg["observables"], dedup=cfg["dedup"], seed=int(run_cfg.seed))
+        window = cfg["frame_window"]
+        if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+            raise ConfigError("frame_window", f"must be an integer >= 1 (steps), got {window!r}")
+        return Lifting.from_config(cfg["observables"], dedup=cfg["dedup"], seed=int(run_cfg.seed),
+                                   frame=cfg["frame"])
+
+
+def anchor_steps(n_steps: int, window: int) -> np.ndarray:
+    """Step (n_steps,) whose state anchors each snapshot's frame: the last multiple of ``window``.
+
+    A heading-frame model is used from an anchor on for up to a prediction horizon, so its
+    training pairs ``(x_k, x_k+1)`` are expressed in the frame of a state up to ``window`` steps
+    earlier, covering the frame coordinates such a rollout visits.
+    """
+    return (np.arange(n_steps) // window) * window
 
 
 def body(run: StageRun) -> str:
     lifting = configure(run.cfg)
+    window = int(section(run.cfg, "lift")["frame_window"])
     data, _ = run.load_npz("simulate/trajectories.npz", TRAJECTORIES_SCHEMA)
     x, u, split, labels = data["x"], data["u"], data["split"], data["labels"]
     source = run.inputs["simulate/trajectories.npz"]
     check_finite(x, labels, f"{source} x")
     check_finite(u, labels, f"{source} u")
-    with config_section("lift"):
-        lifting.fit(x[split == "train", :-1].reshape(-1, x.shape[-1]))
     n_flights, n_steps = u.shape[:2]
-    z_all = lifting(x)
+    anchor = anchor_steps(n_steps, window) if lifting.frame == "heading" else np.zeros(n_steps, dtype=np.int64)
+    frame_x = to_frame(x[:, :-1], x[:, anchor]) if lifting.frame == "heading" else x[:, :-1]
+    with config_section("lift"):
+        lifting.fit(frame_x[split == "train"].reshape(-1, x.shape[-1]))
+    z = lifting(frame_x)
+    z_next = lifting.lift(x[:, 1:], x[:, anchor])
     run.save_npz("lifted.npz", {
-        "z": z_all[:, :-1].reshape(-1, lifting.dim),
-        "z_next": z_all[:, 1:].reshape(-1, lifting.dim),
+        "z": z.reshape(-1, lifting.dim),
+        "z_next": z_next.reshape(-1, lifting.dim),
         "u": u.reshape(-1, u.shape[-1]),
         "traj": np.repeat(np.arange(n_flights), n_steps),
         "step": np.tile(np.arange(n_steps), n_flights),
+        "anchor_step": np.tile(anchor, n_flights),
         "split": np.repeat(split, n_steps),
         "names": np.array(lifting.names),
         "C": lifting.C,
         "lifting": lifting.to_json(),
     })
     n_train = int((split == "train").sum()) * n_steps
-    return f"{n_flights * n_steps:,} snapshots ({n_train:,} train) lifted to p = {lifting.dim}"
+    return (f"{n_flights * n_steps:,} snapshots ({n_train:,} train) lifted to p = {lifting.dim}, "
+            f"frame {lifting.frame}")
 
 
 main = hydra_entry(("lift",), {"lift": body}, {"lift": configure})

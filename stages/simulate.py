@@ -5,6 +5,7 @@ Writes ``simulate/trajectories.npz`` and ``simulate/trajectories.mcap`` (see REA
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -18,8 +19,13 @@ from pipeline.errors import ConfigError
 from pipeline.rotation import quat_to_euler
 from pipeline.simulation import simulate
 from pipeline.state import INPUT_NAMES, STATE_NAMES
-from pipeline.trajectories import Reference, sample_references
+from pipeline.trajectories import FlightCase, Reference, flight_cases, sample_flight_set, time_grid
 from stages._runner import StageRun, config_section, hydra_entry, section
+
+
+# Seed streams of the training and held-out flights (sample_flight_set) and of the dither.
+_STREAMS = {"train": 1, "test": 2}
+_DITHER_STREAM = 3
 
 
 def vehicle_params(cfg: DictConfig) -> QuadrotorParams:
@@ -28,13 +34,6 @@ def vehicle_params(cfg: DictConfig) -> QuadrotorParams:
         params = QuadrotorParams(**section(cfg, "vehicle"))
         params.validate()
     return params
-
-
-def _flights(cfg: dict, params: QuadrotorParams, rng: np.random.Generator, n: int) -> Reference:
-    return sample_references(
-        cfg["family"], n, rng, duration=cfg["duration"], dt=cfg["dt"], params=params,
-        yaw_mode=cfg["yaw_mode"], **cfg.get(cfg["family"], {}),
-    )
 
 
 def _mcap_messages(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.ndarray, labels: list[str]):
@@ -76,14 +75,16 @@ def _mcap_channels(labels: list[str]) -> list[artifacts.McapChannel]:
     return channels
 
 
-def _references(cfg: dict, params: QuadrotorParams, rng: np.random.Generator, n: int) -> Reference:
-    try:
-        return _flights(cfg, params, rng, n)
-    except ConfigError as err:
-        # Range errors name the family's own key (`radius`); it lives under `simulate.helix`.
-        if err.key in cfg.get(cfg["family"], {}):
-            raise err.prefixed(cfg["family"]) from None
-        raise
+def _cases(cfg: dict, split: str) -> list[FlightCase]:
+    spec = cfg[split]
+    with config_section(split):
+        return flight_cases(cfg["families"], spec["families"], spec["yaw_modes"], spec["n_per_case"],
+                            spec.get("counts"))
+
+
+def _flight_set(cfg: dict, split: str, params: QuadrotorParams, seed: int) -> Reference:
+    return sample_flight_set(_cases(cfg, split), seed, _STREAMS[split], cfg["duration"], cfg["dt"], params,
+                             cfg["yaw"]["sweep_rate"])
 
 
 def configure(run_cfg: DictConfig) -> tuple[QuadrotorParams, GeometricPD, Excitation]:
@@ -95,64 +96,73 @@ def configure(run_cfg: DictConfig) -> tuple[QuadrotorParams, GeometricPD, Excita
             raise ConfigError("dt", f"must be finite, got {cfg['dt']}")
         if not cfg["dt"] > 0:
             raise ConfigError("dt", f"must be > 0, got {cfg['dt']}")
-        if cfg["n_trajectories"] < 1:
-            raise ConfigError("n_trajectories", f"must be >= 1, got {cfg['n_trajectories']}")
-        if cfg["n_test_trajectories"] < 0:
-            raise ConfigError("n_test_trajectories", f"must be >= 0, got {cfg['n_test_trajectories']}")
+        time_grid(cfg["duration"], cfg["dt"])
+        n_train = sum(c.n for c in _cases(cfg, "train"))
+        if n_train < 1:
+            raise ConfigError("train.n_per_case", f"the training mixture has no flights ({n_train})")
+        _cases(cfg, "test")
         with config_section("pd"):
             controller = GeometricPD(params, **cfg["pd"])
             controller.validate()
         with config_section("excitation"):
             excitation = Excitation(**cfg["excitation"])
             excitation.validate()
-        _references(cfg, params, np.random.default_rng(0), 0)  # family, ranges, yaw mode, duration
+        # Family ranges and the sweep rate: one one-step flight per case.
+        sample_flight_set([dataclasses.replace(c, n=1) for c in _cases(cfg, "train") + _cases(cfg, "test")],
+                          0, 0, cfg["dt"], cfg["dt"], params, cfg["yaw"]["sweep_rate"])
     return params, controller, excitation
 
 
 def body(run: StageRun) -> str:
     cfg = section(run.cfg, "simulate")
     params, controller, excitation = configure(run.cfg)
+    seed = int(run.cfg.seed)
     with config_section("simulate"):
-        # Train and test flights come from independent streams of one seed, so adding test
-        # flights never changes the training data.
-        train_seq, test_seq = np.random.SeedSequence(int(run.cfg.seed)).spawn(2)
-        train_rng, test_rng = np.random.default_rng(train_seq), np.random.default_rng(test_seq)
-        refs = [_references(cfg, params, train_rng, cfg["n_trajectories"])]
-        if cfg["n_test_trajectories"]:
-            refs.append(_references(cfg, params, test_rng, cfg["n_test_trajectories"]))
-    splits = ["train"] * cfg["n_trajectories"] + ["test"] * cfg["n_test_trajectories"]
-    labels = [f"{s}/{i}" for s, n in (("train", cfg["n_trajectories"]), ("test", cfg["n_test_trajectories"]))
-              for i in range(n)]
+        # Every flight has its own seed stream (sample_flight_set), so adding flights or cases
+        # never changes the others.
+        refs = [_flight_set(cfg, split, params, seed) for split in ("train", "test")]
+    splits = [s for s, r in zip(("train", "test"), refs) for _ in range(r.n_flights)]
+    describe = [d for r in refs for d in r.describe]
+    counters: dict[tuple[str, str, str], int] = {}
+    labels = []
+    for s, d in zip(splits, describe):
+        key = (s, d["family"], d["yaw_mode"])
+        labels.append(f"{s}/{d['family']}/{d['yaw_mode']}/{counters.setdefault(key, 0)}")
+        counters[key] += 1
     reference = Reference(
         t=refs[0].t, **{k: np.concatenate([getattr(r, k) for r in refs]) for k in ("x", "acc", "jerk", "u")},
-        describe=[d for r in refs for d in r.describe],
+        describe=describe,
     )
     # Only training flights are excited (from their own stream of the seed, so switching it on
-    # changes neither the helices nor the held-out flights): every experiment with the same seed
-    # is then scored on the same test flights, flown by the paper's protocol.
-    dither_rng = np.random.default_rng(np.random.SeedSequence(int(run.cfg.seed)).spawn(3)[2])
+    # changes neither the references nor the held-out flights): every experiment with the same seed
+    # is then scored on held-out flights flown by the paper's protocol.
+    dither_rng = np.random.default_rng(np.random.SeedSequence([seed, _DITHER_STREAM]))
+    n_train = refs[0].n_flights
     flown = [simulate(params, controller, ref, cfg["dt"], excitation=exc, rng=dither_rng,
                       labels=labs, progress=run.progress)
-             for ref, exc, labs in zip(refs, (excitation, None), (labels[:cfg["n_trajectories"]],
-                                                                 labels[cfg["n_trajectories"]:]))]
+             for ref, exc, labs in zip(refs, (excitation, None), (labels[:n_train], labels[n_train:]))
+             if ref.n_flights]
     x = np.concatenate([f[0] for f in flown])
     u = np.concatenate([f[1] for f in flown])
     meta = {
-        **params.to_dict(), "dt": cfg["dt"], "duration": cfg["duration"], "family": cfg["family"],
-        "yaw_mode": cfg["yaw_mode"], "controller": {"name": "geometric_pd", **controller.gains()},
+        **params.to_dict(), "dt": cfg["dt"], "duration": cfg["duration"], "families": cfg["families"],
+        "train": cfg["train"], "test": cfg["test"], "yaw": cfg["yaw"],
+        "controller": {"name": "geometric_pd", **controller.gains()},
         "excitation": cfg["excitation"], "flights": reference.describe,
     }
     run.save_npz("trajectories.npz", {
         "t": reference.t, "x": x, "u": u, "x_ref": reference.x, "acc_ref": reference.acc,
         "jerk_ref": reference.jerk, "u_ref": reference.u, "split": np.array(splits),
-        "labels": np.array(labels), "params": json.dumps(meta, sort_keys=True),
+        "labels": np.array(labels), "family": np.array([d["family"] for d in describe]),
+        "yaw_mode": np.array([d["yaw_mode"] for d in describe]),
+        "params": json.dumps(meta, sort_keys=True),
     })
     run.write_mcap("trajectories.mcap", _mcap_channels(labels),
                    _mcap_messages(reference.t, x, reference.x, u, labels),
                    metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
     n_steps = u.shape[0] * u.shape[1]
-    return (f"{len(labels)} flights ({cfg['n_trajectories']} train, {cfg['n_test_trajectories']} test), "
-            f"{n_steps:,} steps")
+    n_test = len(labels) - n_train
+    return f"{len(labels)} flights ({n_train} train, {n_test} test), {n_steps:,} steps"
 
 
 main = hydra_entry(("simulate",), {"simulate": body}, {"simulate": configure})

@@ -1,8 +1,16 @@
-horizons: [150, 200]   # open-loop prediction windows: 1.5 s (paper's text) and 200 steps (its figure)
-n_windows: 100         # windows per horizon, seeded random starts
-split: test            # which flights the NRMSE compares: test (held out) | train
-max_horizon: 500       # NRMSE-vs-horizon curve, 1..max_horizon steps
-closed_loop_duration: 30.0   # s of each held-out helix flown in closed loop
+horizons: [150, 500]   # open-loop prediction windows: 1.5 s (paper's Table II) and 5 s
+windows_per_flight: 4  # prediction windows per held-out flight and horizon, seeded random starts
+split: test            # which flights are scored: test (held out) | train
+max_horizon: 500       # NRMSE-vs-horizon curve, 1..max_horizon steps (one window per flight)
+n_bootstrap: 2000      # bootstrap resamples (flights resampled, not windows) for the 95 % CIs
+confidence: 0.95       # coverage of the confidence intervals on the means
+small_signal:          # true-signal RMS below which a row's NRMSE is flagged "inflated" (small denominator)
+  position: 0.5        # m
+  velocity: 0.5        # m/s
+  euler: 0.1           # rad
+  angular_velocity: 0.1  # rad/s
+mcap_flights: 4        # held-out flights written to closed_loop.mcap (the first of each family, then more)
+closed_loop_duration: 30.0   # s of each held-out flight flown in closed loop
 controllers: [koopman_lqr, pid, local_lqr]
 pid:                   # cascaded PID baseline (pipeline.controllers.CascadedPID)
   position_kp: 4.0     # 1/s^2
@@ -14,7 +22,7 @@ pid:                   # cascaded PID baseline (pipeline.controllers.CascadedPID
   position_integral_limit: 2.0   # m s
   attitude_integral_limit: 0.2   # rad s
   max_tilt: 0.7        # rad
-closed_loop_offset:    # random initial error of each held-out helix flight (uniform direction, magnitude U(0, bound))
+closed_loop_offset:    # random initial error of each held-out flight (uniform direction, magnitude U(0, bound))
   position: 0.5        # m
   velocity: 0.0        # m/s
   attitude_deg: 10.0   # deg, rotation about a random axis
@@ -22,6 +30,7 @@ closed_loop_offset:    # random initial error of each held-out helix flight (uni
 hover_recovery:        # stabilise hover at the origin from random offsets
   n_trials: 100
   duration: 10.0       # s (yaw, the least actuated axis, needs the time)
+  random_heading: true # hover heading of each trial ~ U[-pi, pi) (false: heading 0)
   offset: {position: 1.0, velocity: 0.0, attitude_deg: 30.0, angular_velocity: 2.0}
   success_position: 0.05     # m, final position error for a success
   success_attitude_deg: 2.0  # deg, final attitude error for a success

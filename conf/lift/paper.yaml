@@ -8,3 +8,5 @@ observables:
   - {name: cos_p}
   - {name: R_omega}
 dedup: false
+frame: world        # world (as recorded) | heading (frame at an anchor state, turning with its heading)
+frame_window: 200   # steps: with frame=heading, each training pair is lifted in the frame of the state up to this many steps before it

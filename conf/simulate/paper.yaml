@@ -1,14 +1,21 @@
 # The paper's data protocol: five PD-tracked helices, 30 s at dt = 0.01 s, no input excitation.
-family: helix
-n_trajectories: 5        # training flights
-n_test_trajectories: 3   # held-out flights, drawn from a separate seed stream
-duration: 30.0           # s
+defaults:
+  - family@families.helix: helix   # simulate.families.<name>: {family, params}, one file each in family/
+  - _self_
+duration: 30.0           # s, every flight
 dt: 0.01                 # s
-yaw_mode: zero           # zero | tangent (paper does not say)
-helix:
-  radius: [1.0, 5.0]        # m, uniform
-  height: [1.0, 6.0]        # m climbed over the flight, uniform
-  angular_rate: [0.3, 0.8]  # rad/s, uniform (paper does not say)
+train:                   # training mixture: every family x yaw mode below, n_per_case flights each
+  families: [helix]      # names in simulate.families
+  yaw_modes: [zero]      # zero | constant | tangent | sweep (paper does not say; zero)
+  n_per_case: 5          # flights per (family, yaw mode)
+  counts: {}             # family name -> flights per yaw mode, overriding n_per_case (mixture weights)
+test:                    # held-out flights, each from its own seed stream (never excited)
+  families: [helix]
+  yaw_modes: [zero]
+  n_per_case: 3
+  counts: {}
+yaw:
+  sweep_rate: [0.1, 0.3] # rad/s, |turn rate| of the sweep heading (random sign); yaw0 ~ U[-pi, pi)
 pd:
   position_omega_n: 2.0   # rad/s
   position_zeta: 1.0

@@ -1,0 +1,15 @@
+# The whole flight envelope: four families x four heading modes, trained with motor dither.
+defaults:
+  - excited
+  - family@families.fast_helix: fast_helix
+  - family@families.lemniscate: lemniscate
+  - family@families.multisine: multisine
+  - _self_
+train:
+  families: [helix, fast_helix, lemniscate, multisine]
+  yaw_modes: [zero, constant, tangent, sweep]
+  n_per_case: 2          # 32 training flights
+test:
+  families: [helix, fast_helix, lemniscate, multisine]
+  yaw_modes: [zero, constant, tangent, sweep]
+  n_per_case: 5          # 80 held-out flights: 20 per family, 20 per heading mode
