@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from pipeline.control_design import PHYSICAL_DIM, dlqr
 from pipeline.controllers import clip_thrusts
 from pipeline.dynamics import QuadrotorParams, hover_state, rk4_step
-from pipeline.observables import Lifting
+from pipeline.observables import Lifting, to_frame
 from pipeline.rotation import axis_angle_to_quat, quat_conjugate, quat_multiply
 from pipeline.state import ANGULAR_VELOCITY, INPUT_DIM, POSITION, QUATERNION, VELOCITY
 from pipeline.trajectories import ReferenceSample
@@ -157,4 +157,7 @@ class LocalLQR:
         """Stateless: nothing to reset."""
 
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:
-        return clip_thrusts(ref.u - state_error(x, ref.x) @ self.gain.T, self.params)
+        # The hover linearisation at heading psi is the one at heading 0 turned by psi: express the
+        # error in the frame of the reference heading, so the gain serves every heading.
+        e = state_error(to_frame(x, ref.x), to_frame(ref.x, ref.x))
+        return clip_thrusts(ref.u - e @ self.gain.T, self.params)

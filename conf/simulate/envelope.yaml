@@ -5,10 +5,10 @@ defaults:
   - family@families.lemniscate: lemniscate
   - family@families.multisine: multisine
   - _self_
-train:
+train:                   # yaw-rate modes (tangent, sweep) are left out: they cost accuracy (README, Symmetry)
   families: [helix, fast_helix, lemniscate, multisine]
-  yaw_modes: [zero, constant, tangent, sweep]
-  n_per_case: 2          # 32 training flights
+  yaw_modes: [zero, constant]
+  n_per_case: 4          # 32 training flights
 test:
   families: [helix, fast_helix, lemniscate, multisine]
   yaw_modes: [zero, constant, tangent, sweep]
