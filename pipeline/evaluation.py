@@ -87,8 +87,8 @@ class EvaluationSettings:
     n_bootstrap, confidence
         Bootstrap resamples and coverage of the confidence intervals on the means.
     small_signal
-        Group -> RMS of the true signal (group units) below which a row's NRMSE is flagged as
-        inflated by its small denominator.
+        Group -> RMS of the true signal (group units): a row whose median window's true signal
+        is below it is flagged as inflated by its small denominator.
     """
 
     horizons: tuple[int, ...]
@@ -163,7 +163,9 @@ class EvaluationResult:
     ----------
     nrmse_rows
         Table II over all held-out flights per horizon: ``horizon, group, mean, std, paper_mean,
-        paper_std, ci_low, ci_high, rms_error, signal_rms, unit, inflated, n_flights, n_windows``.
+        paper_std, ci_low, ci_high, rms_error`` (RMS over the windows of the absolute error),
+        ``signal_rms`` (median over windows of the true signal's RMS), ``unit, inflated, n_flights,
+        n_windows``.
     scoped_rows
         ``"family"``, ``"yaw_mode"``, ``"case"`` -> the same rows per family, per heading mode and
         per (family, heading mode) (with the scope's column).
@@ -318,7 +320,8 @@ def _nrmse_rows(horizon: int, sel: NDArray[np.bool_], nrmse: dict[str, Array], r
     for group in STATE_GROUPS:
         v = nrmse[group][sel]
         low, high = _ci(v, traj[sel], settings, rng)
-        sig = float(np.sqrt(np.mean(signal[group][sel] ** 2)))
+        # The median window's signal: a few large windows must not hide many tiny denominators.
+        sig = float(np.median(signal[group][sel]))
         paper_mean, paper_std = PAPER_NRMSE[group]
         rows.append({"horizon": horizon, **scope, "group": group, "mean": float(v.mean()), "std": float(v.std()),
                      "ci_low": low, "ci_high": high, "paper_mean": paper_mean, "paper_std": paper_std,
@@ -450,3 +453,60 @@ def evaluate(
         flown=flown, notes=notes, closed_loop_rows=cl_rows, closed_loop_scoped_rows=cl_scoped,
         hover_rows=hover_rows,
     )
+
+
+def leave_one_family_out(
+    fit: Callable[[NDArray[np.bool_]], tuple[Array, Array, Array, Lifting]], x: Array, u: Array,
+    family: NDArray[np.str_], train: NDArray[np.bool_], test: NDArray[np.bool_], settings: EvaluationSettings,
+    seed: int,
+) -> list[dict[str, Any]]:
+    """Out-of-family generalisation: fit without one family, score on that family's held-out flights.
+
+    Parameters
+    ----------
+    fit
+        Training-flight mask (K,) -> ``(A, B, C, lifting)`` fitted on those flights.
+    x, u
+        (K, N+1, 13) states and (K, N, 4) thrusts of every flight.
+    family
+        (K,) family name of each flight.
+    train, test
+        (K,) masks of the training and held-out flights.
+    settings
+        Horizons, windows per flight, bootstrap (:class:`EvaluationSettings`).
+    seed
+        The run's seed (windows and bootstrap streams as in :func:`evaluate`).
+
+    Returns
+    -------
+    list of dict
+        Per left-out family, horizon and group (and the Mean row): ``left_out_mean`` and its CI,
+        ``in_distribution_mean`` (the model fitted on every family, same windows), their
+        ``ratio``, ``n_train_flights`` (without the family) and ``n_flights`` (scored).
+    """
+    n_steps = u.shape[1]
+    everything = fit(train)
+    boot = np.random.default_rng([int(seed), 5, _BOOTSTRAP_STREAM])
+    rows = []
+    for left in dict.fromkeys(family[train].tolist()):
+        scored = np.flatnonzero(test & (family == left))
+        if scored.size == 0:
+            continue
+        without = fit(train & (family != left))
+        win_rng = np.random.default_rng([int(seed), 5, _WINDOW_STREAM])
+        for h in (int(h) for h in settings.horizons):
+            traj, start = sample_windows_per_flight(win_rng, scored, n_steps, h, settings.windows_per_flight)
+            scores = {}
+            for name, (A, B, C, lifting) in (("left_out", without), ("in_distribution", everything)):
+                x_pred, x_true = predict_windows(A, B, C, lifting, x, u, traj, start, h)
+                nrmse = nrmse_by_group(x_pred, x_true)
+                scores[name] = {**nrmse, MEAN_ROW: np.mean([nrmse[g] for g in STATE_GROUPS], axis=0)}
+            for group in (*STATE_GROUPS, MEAN_ROW):
+                out, ind = scores["left_out"][group], scores["in_distribution"][group]
+                low, high = bootstrap_mean_ci(out, traj, settings.n_bootstrap, settings.confidence, boot)
+                rows.append({"left_out": left, "horizon": h, "group": group, "left_out_mean": float(out.mean()),
+                             "left_out_ci_low": low, "left_out_ci_high": high,
+                             "in_distribution_mean": float(ind.mean()), "ratio": float(out.mean() / ind.mean()),
+                             "n_train_flights": int((train & (family != left)).sum()),
+                             "n_flights": int(scored.size)})
+    return rows

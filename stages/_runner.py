@@ -50,8 +50,10 @@ STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
             "design/lqr.npz": "design",
         },
     ),
+    # Leave one family out (`make lofo`): its own experiment, not one of the five stages.
+    "lofo": (("seed", "lift", "identify", "evaluate"), {"simulate/trajectories.npz": "simulate"}),
 }
-STAGE_ORDER: tuple[str, ...] = tuple(STAGES)
+STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s != "lofo")
 
 
 @contextmanager

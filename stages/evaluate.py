@@ -90,9 +90,8 @@ def _closed_loop_mcap(run: StageRun, t: np.ndarray, flown: dict, x_ref: np.ndarr
 def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) -> str:
     prov = run.provenance
     figures = ["nrmse_horizon", "prediction", "closed_loop", "flight_3d"]
-    inflated = sorted({f"{r.get('family', r.get('yaw_mode', 'all'))}/{r['group']} (H={r['horizon']})"
-                       for rows in ([result.nrmse_rows], result.scoped_rows.values()) for rs in rows
-                       for r in rs if r["inflated"] and r["group"] != MEAN_ROW})
+    inflated = [f"{scope} {r[scope]}: {r['group']} (H={r['horizon']})" for scope, rows in result.scoped_rows.items()
+                for r in rows if r["inflated"] and r["group"] != MEAN_ROW]
     lines = [
         f"# koopman-quad report: experiment `{run.cfg.experiment}`", "",
         f"Code: commit `{prov['code'].get('commit')}` (dirty: {prov['code'].get('dirty')}), "
@@ -107,7 +106,8 @@ def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) 
         tables.to_markdown(result.nrmse_rows, NRMSE_COLUMNS),
         "### Per family", "", tables.to_markdown(result.scoped_rows["family"], ["family"] + NRMSE_COLUMNS),
         "### Per heading mode", "", tables.to_markdown(result.scoped_rows["yaw_mode"], ["yaw_mode"] + NRMSE_COLUMNS),
-        "Rows inflated by a small denominator: " + (", ".join(inflated) if inflated else "none") + ".", "",
+        "### Per family and heading mode", "", tables.to_markdown(result.scoped_rows["case"], ["case"] + NRMSE_COLUMNS),
+        "Rows inflated by a small denominator: " + ("; ".join(inflated) if inflated else "none") + ".", "",
         "## Closed-loop tracking RMS error per state group (m, m/s, rad, rad/s)", "",
         tables.to_markdown(result.closed_loop_rows, CLOSED_LOOP_COLUMNS),
         "### Per family", "",

@@ -50,6 +50,21 @@ def anchor_steps(n_steps: int, window: int) -> np.ndarray:
     return (np.arange(n_steps) // window) * window
 
 
+def lift_snapshots(lifting: Lifting, x: np.ndarray, window: int,
+                   fit_on: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fit ``lifting`` on the flights ``fit_on`` (K,) and lift every snapshot pair of ``x`` (K, N+1, 13).
+
+    Returns ``z``, ``z_next`` (K, N, p) and the anchor step (N,) of each pair's frame (0 for a
+    ``world`` lifting).
+    """
+    n_steps = x.shape[1] - 1
+    heading = lifting.frame == "heading"
+    anchor = anchor_steps(n_steps, window) if heading else np.zeros(n_steps, dtype=np.int64)
+    frame_x = to_frame(x[:, :-1], x[:, anchor]) if heading else x[:, :-1]
+    lifting.fit(frame_x[fit_on].reshape(-1, x.shape[-1]))
+    return lifting(frame_x), lifting.lift(x[:, 1:], x[:, anchor]), anchor
+
+
 def body(run: StageRun) -> str:
     lifting = configure(run.cfg)
     window = int(section(run.cfg, "lift")["frame_window"])
@@ -59,12 +74,8 @@ def body(run: StageRun) -> str:
     check_finite(x, labels, f"{source} x")
     check_finite(u, labels, f"{source} u")
     n_flights, n_steps = u.shape[:2]
-    anchor = anchor_steps(n_steps, window) if lifting.frame == "heading" else np.zeros(n_steps, dtype=np.int64)
-    frame_x = to_frame(x[:, :-1], x[:, anchor]) if lifting.frame == "heading" else x[:, :-1]
     with config_section("lift"):
-        lifting.fit(frame_x[split == "train"].reshape(-1, x.shape[-1]))
-    z = lifting(frame_x)
-    z_next = lifting.lift(x[:, 1:], x[:, anchor])
+        z, z_next, anchor = lift_snapshots(lifting, x, window, split == "train")
     run.save_npz("lifted.npz", {
         "z": z.reshape(-1, lifting.dim),
         "z_next": z_next.reshape(-1, lifting.dim),

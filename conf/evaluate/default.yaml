@@ -7,8 +7,8 @@ confidence: 0.95       # coverage of the confidence intervals on the means
 small_signal:          # true-signal RMS below which a row's NRMSE is flagged "inflated" (small denominator)
   position: 0.5        # m
   velocity: 0.5        # m/s
-  euler: 0.1           # rad
-  angular_velocity: 0.1  # rad/s
+  euler: 0.2           # rad (zero heading: only the tilt, ~0.1 rad, is in the denominator)
+  angular_velocity: 0.2  # rad/s (the helices turn at ~0.1 rad/s)
 mcap_flights: 4        # held-out flights written to closed_loop.mcap (the first of each family, then more)
 closed_loop_duration: 30.0   # s of each held-out flight flown in closed loop
 controllers: [koopman_lqr, pid, local_lqr]
