@@ -14,7 +14,7 @@ EXPERIMENTS ?= paper improved
 # The experiment a per-stage target (`make identify ARGS=...`) works on.
 EXPERIMENT ?= improved
 
-.PHONY: reproduce test test-slow bench inspect verify clean-artifacts simulate lift identify design evaluate report
+.PHONY: lofo reproduce test test-slow bench inspect verify clean-artifacts simulate lift identify design evaluate report
 
 $(STAMP): requirements.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -52,3 +52,7 @@ verify: $(STAMP)
 
 clean-artifacts:
 	find artifacts -mindepth 1 -maxdepth 1 ! -name README.md -exec rm -rf {} +
+
+# Leave one family out (README, "Leave one family out"): after `make reproduce` (reads its flights).
+lofo: $(STAMP)
+	$(PY) -m stages.lofo experiment=$(EXPERIMENT) artifacts_dir=artifacts/$(EXPERIMENT) $(ARGS)

@@ -229,38 +229,6 @@ class _RotationRate(_Family):
         return _vec(r @ hat(x[..., ANGULAR_VELOCITY]))
 
 
-class _RotationRate2(_Family):
-    """vec(R hat(omega)^2) (1/s^2): the next term of the rotation's Taylor series after ``R_omega``.
-
-    ``d/dt (R hat(omega)) = R hat(omega)^2 + R hat(omegadot)``: with these coordinates the
-    rotation's second derivative is linear in the lifted state plus the input (through
-    ``omegadot``), which the ``R`` / ``R_omega`` pair alone leaves to the regression.
-    """
-
-    family = "R_omega2"
-
-    def names(self) -> list[str]:
-        return _matrix_names("R_omega2")
-
-    def evaluate(self, x: Array) -> Array:
-        r = quat_to_rotmat(x[..., QUATERNION])
-        w = hat(x[..., ANGULAR_VELOCITY])
-        return _vec(r @ w @ w)
-
-
-class _BodyVelocity(_Family):
-    """Velocity in the body frame, ``R^T v`` (m/s): what rotor drag and the thrust axis act along."""
-
-    family = "v_body"
-
-    def names(self) -> list[str]:
-        return [f"v_body_{a}" for a in "xyz"]
-
-    def evaluate(self, x: Array) -> Array:
-        r = quat_to_rotmat(x[..., QUATERNION])
-        return np.einsum("...ji,...j->...i", r, x[..., VELOCITY])
-
-
 class _Poly(_Family):
     """All monomials of ``coords`` with total degree 2..``degree``."""
 
@@ -352,8 +320,6 @@ _FIXED_FAMILIES: dict[str, Callable[[], _Family]] = {
     "cos_p": lambda: _PositionTrig("cos_p", "cos", np.cos),
     "R": _Rotation,
     "R_omega": _RotationRate,
-    "R_omega2": _RotationRate2,
-    "v_body": _BodyVelocity,
 }
 _PARAMETRIC_FAMILIES: dict[str, dict[str, Any]] = {
     # family -> {param: default}; a default of None marks a required parameter.

@@ -700,12 +700,13 @@ def flight_cases(families: Mapping[str, Mapping[str, Any]], names: Sequence[str]
     counts = dict(counts or {})
     if isinstance(n_per_case, bool) or not isinstance(n_per_case, (int, np.integer)) or n_per_case < 0:
         raise ConfigError("n_per_case", f"must be an integer >= 0, got {n_per_case!r}")
-    for key, values, valid in (("families", names, list(families)), ("yaw_modes", yaw_modes, list(YAW_MODES))):
+    for key, what, values, valid in (("families", "family", names, list(families)),
+                                     ("yaw_modes", "yaw mode", yaw_modes, list(YAW_MODES))):
         if isinstance(values, str) or not values:
             raise ConfigError(key, f"must be a non-empty list, got {values!r}")
         for v in values:
             if v not in valid:
-                raise ConfigError(key, f"unknown {key[:-1].replace('_', ' ')} {v!r}; valid: {', '.join(valid)}")
+                raise ConfigError(key, f"unknown {what} {v!r}; valid: {', '.join(valid)}")
         if len(set(values)) != len(values):
             raise ConfigError(key, f"lists a value twice: {list(values)}")
     for name, c in counts.items():

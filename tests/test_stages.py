@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from pipeline.metrics import nrmse_by_group, summarise
-from pipeline.observables import Lifting
+from pipeline.observables import Lifting, from_frame, to_frame
 from pipeline.prediction import predict
 from pipeline.state import STATE_GROUPS
 
@@ -21,10 +21,12 @@ REPO = Path(__file__).resolve().parent.parent
 
 #: Small enough for seconds, large enough that every stage has real work.
 TINY = [
-    "simulate.n_trajectories=3", "simulate.n_test_trajectories=2", "simulate.duration=4.0",
-    "evaluate.horizons=[50,100]", "evaluate.n_windows=12", "evaluate.max_horizon=120",
+    "simulate.train.families=[helix,lemniscate]", "simulate.train.yaw_modes=[zero]",
+    "simulate.train.n_per_case=2", "simulate.test.families=[helix,lemniscate]",
+    "simulate.test.yaw_modes=[zero,tangent]", "simulate.test.n_per_case=1", "simulate.duration=4.0",
+    "evaluate.horizons=[50,100]", "evaluate.windows_per_flight=3", "evaluate.max_horizon=120",
     "evaluate.closed_loop_duration=2.0", "evaluate.hover_recovery.n_trials=6",
-    "evaluate.hover_recovery.duration=2.0", "identify.method=ls",
+    "evaluate.hover_recovery.duration=2.0", "evaluate.n_bootstrap=200", "identify.method=ls",
 ]
 
 
@@ -65,7 +67,10 @@ def test_every_artifact_exists_and_loads(tree: Path):
     k, n1 = sim["x"].shape[:2]
     assert sim["x"].shape == (k, n1, 13) and sim["x_ref"].shape == (k, n1, 13)
     assert sim["u"].shape == (k, n1 - 1, 4) and sim["t"].shape == (n1,)
-    assert list(sim["split"]) == ["train"] * 3 + ["test"] * 2
+    assert list(sim["split"]) == ["train"] * 4 + ["test"] * 4
+    assert list(sim["family"]) == ["helix", "helix", "lemniscate", "lemniscate"] * 2
+    assert list(sim["yaw_mode"][4:]) == ["zero", "tangent"] * 2
+    assert sim["labels"][5] == "test/helix/tangent/0"
     params = json.loads(str(sim["params"]))
     assert {"mass", "inertia", "arm_length", "c_tau", "gravity", "dt", "motor_thrust_max"} <= set(params)
 
@@ -73,8 +78,8 @@ def test_every_artifact_exists_and_loads(tree: Path):
     m, p = lifted["z"].shape
     assert m == k * (n1 - 1) and lifted["z_next"].shape == (m, p) and lifted["names"].shape == (p,)
     assert lifted["C"].shape == (13, p)
-    # x = C z reproduces the flights, snapshot by snapshot.
-    x_back = lifted["z"] @ lifted["C"].T
+    # x = C z reproduces the flights, snapshot by snapshot, in the frame of each pair's anchor.
+    x_back = from_frame(lifted["z"] @ lifted["C"].T, sim["x"][lifted["traj"], lifted["anchor_step"]])
     np.testing.assert_allclose(x_back, sim["x"][lifted["traj"], lifted["step"]], atol=1e-12)
 
     model = np.load(tree / "identify/model.npz")
@@ -87,34 +92,43 @@ def test_every_artifact_exists_and_loads(tree: Path):
 def test_nrmse_table_rows_and_columns(tree: Path):
     with (tree / "evaluate/nrmse.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert list(rows[0]) == ["group", "mean", "std", "horizon", "paper_mean", "paper_std"]
+    assert list(rows[0])[:4] == ["horizon", "group", "mean", "std"]
+    assert {"ci_low", "ci_high", "rms_error", "signal_rms", "unit", "inflated", "n_flights"} <= set(rows[0])
     groups = list(STATE_GROUPS) + ["mean"]
     for h in (50, 100):
         assert [r["group"] for r in rows if int(r["horizon"]) == h] == groups
+    for r in rows:
+        assert float(r["ci_low"]) <= float(r["mean"]) <= float(r["ci_high"]), r
+        assert int(r["n_flights"]) == 4 and int(r["n_windows"]) == 12
     paper = {r["group"]: float(r["paper_mean"]) for r in rows}
     assert paper["position"] == 3.2529 and paper["mean"] == 4.5895
+    with (tree / "evaluate/nrmse_by_family.csv").open() as fh:
+        fam = list(csv.DictReader(fh))
+    assert {r["family"] for r in fam} == {"helix", "lemniscate"} and all(int(r["n_flights"]) == 2 for r in fam)
+    with (tree / "evaluate/nrmse_by_yaw_mode.csv").open() as fh:
+        assert {r["yaw_mode"] for r in csv.DictReader(fh)} == {"zero", "tangent"}
     report = (tree / "report.md").read_text()
-    assert "Table II" in report and "evaluate/figures/prediction.png" in report
+    assert "Table II" in report and "evaluate/figures/prediction.png" in report and "Per heading mode" in report
 
 
-def test_table_recomputed_from_windows_and_lifted_snapshots(tree: Path):
-    """windows.npz + lift/lifted.npz + identify/model.npz give the same numbers as nrmse.csv."""
+def test_table_recomputed_from_windows_and_flights(tree: Path):
+    """windows.npz + simulate/trajectories.npz + identify/model.npz give the same numbers as nrmse.csv."""
     windows = np.load(tree / "evaluate/windows.npz")
-    lifted = np.load(tree / "lift/lifted.npz")
+    sim = np.load(tree / "simulate/trajectories.npz")
     model = np.load(tree / "identify/model.npz")
     lifting = Lifting.from_json(str(model["lifting"]))
-    index = {(int(t), int(s)): i for i, (t, s) in enumerate(zip(lifted["traj"], lifted["step"]))}
-    x_of = lambda rows: lifted["z"][rows] @ lifted["C"].T  # noqa: E731
+    assert lifting.frame == "heading"
+    x, u = sim["x"][windows["flights"]], sim["u"][windows["flights"]]
     with (tree / "evaluate/nrmse.csv").open() as fh:
         table = {(int(r["horizon"]), r["group"]): float(r["mean"]) for r in csv.DictReader(fh)}
     for h in np.unique(windows["horizon"]):
         sel = windows["horizon"] == h
-        rows = np.array([[index[(t, s + k)] for k in range(h)]
-                         for t, s in zip(windows["traj"][sel], windows["start"][sel])])
-        x0 = x_of(rows[:, 0])
-        x_true = lifted["z_next"][rows] @ lifted["C"].T
-        x_pred = predict(model["A"], model["B"], model["C"], lifting(x0), lifted["u"][rows])
-        for row in summarise(nrmse_by_group(x_pred, x_true)):
+        steps = windows["start"][sel][:, None] + np.arange(h + 1)
+        x_win, u_win = x[windows["traj"][sel][:, None], steps], u[windows["traj"][sel][:, None], steps[:, :-1]]
+        # Independently of predict_windows: lift in the first state's frame, roll, map back.
+        z0 = lifting(to_frame(x_win[:, 0], x_win[:, 0]))
+        x_pred = from_frame(predict(model["A"], model["B"], model["C"], z0, u_win), x_win[:, :1])
+        for row in summarise(nrmse_by_group(x_pred, x_win[:, 1:])):
             assert row["mean"] == pytest.approx(table[(int(h), row["group"])], rel=1e-9)
 
 

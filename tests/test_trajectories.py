@@ -10,8 +10,14 @@ from pipeline.errors import ConfigError, DataError
 from pipeline.rotation import quat_to_rotmat, vee
 from pipeline.simulation import rollout
 from pipeline.trajectories import (
+    YAW_MODES,
     FlatOutputs,
     HelixFamily,
+    LemniscateFamily,
+    MultisineFamily,
+    flight_cases,
+    hover_reference,
+    sample_flight_set,
     get_family,
     heading,
     reference_from_flat_outputs,
@@ -168,8 +174,21 @@ def test_free_fall_reference_is_rejected() -> None:
         (lambda: HelixFamily(height=(-1.0, 2.0)).validate(), "height", "must be >= 0"),
         (lambda: HelixFamily(angular_rate=(0.1, float("inf"))).validate(), "angular_rate", "finite"),
         (lambda: HelixFamily(radius=(1.0,)).validate(), "radius", "range [lo, hi]"),
-        (lambda: get_family("lemniscate"), "family", "unknown trajectory family 'lemniscate'; valid: helix"),
-        (lambda: sample_references("helix", 1, np.random.default_rng(0), yaw_mode="spin"), "yaw_mode", "valid: zero, tangent"),
+        (lambda: get_family("spiral"), "family", "unknown trajectory family 'spiral'; valid: helix, lemniscate, multisine"),
+        (lambda: sample_references("helix", 1, np.random.default_rng(0), yaw_mode="spin"), "yaw_mode",
+         "valid: zero, constant, tangent, sweep"),
+        (lambda: sample_references("helix", 1, np.random.default_rng(0), yaw_mode="sweep", sweep_rate=(0.3, 0.1)),
+         "sweep_rate", "inverted"),
+        (lambda: MultisineFamily(cruise_speed=(0.0, 1.0)).validate(), "cruise_speed", "must be > 0"),
+        (lambda: MultisineFamily(n_components=0).validate(), "n_components", ">= 1"),
+        (lambda: MultisineFamily(max_wobble=1.0).validate(), "max_wobble", "[0, 1)"),
+        (lambda: LemniscateFamily(aspect=(1.0, 0.5)).validate(), "aspect", "inverted"),
+        (lambda: flight_cases({"helix": {"family": "helix", "params": {}}}, ["helx"], ["zero"], 1), "families",
+         "unknown family 'helx'; valid: helix"),
+        (lambda: flight_cases({"helix": {"family": "helix", "params": {}}}, ["helix"], ["zero", "zero"], 1),
+         "yaw_modes", "twice"),
+        (lambda: flight_cases({"h": {"family": "spiral", "params": {}}}, ["h"], ["zero"], 1), "families.h.family",
+         "unknown trajectory family"),
         (lambda: sample_references("helix", 1, np.random.default_rng(0), radius=(3, 2)), "radius", "inverted"),
         (lambda: sample_references("helix", 1, np.random.default_rng(0), pitch=(1, 2)), "pitch", "valid: radius"),
         (lambda: time_grid(0.0, DT), "duration", "must be > 0"),
@@ -181,3 +200,96 @@ def test_validation_errors(call, key, text) -> None:
         call()
     assert info.value.key == key
     assert text in info.value.message
+
+
+FAMILY_RANGES = {
+    "helix": {}, "fast_helix": {"radius": (1.0, 3.0), "angular_rate": (1.0, 1.5)}, "lemniscate": {}, "multisine": {},
+}
+
+
+def _rk4_with_varying_input(x, u0, uh, u1, dt):
+    f = lambda x, u: state_derivative(x, u, P)  # noqa: E731
+    k1 = f(x, u0)
+    k2 = f(x + 0.5 * dt * k1, uh)
+    k3 = f(x + 0.5 * dt * k2, uh)
+    k4 = f(x + dt * k3, u1)
+    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+@pytest.mark.parametrize("yaw_mode", YAW_MODES)
+@pytest.mark.parametrize("name", list(FAMILY_RANGES))
+def test_every_family_is_differentially_flat(name, yaw_mode) -> None:
+    """The feedforward thrusts fly the model along the reference: one RK4 step from x_ref(t_k) with
+    u_ref at t_k, t_k + dt/2, t_k + dt lands on x_ref(t_k + dt) to O(dt^5), every state component
+    (snap and the heading's second derivative enter through the torque)."""
+    family = "helix" if name == "fast_helix" else name
+    ref = sample_references(family, 3, np.random.default_rng(4), duration=4.0, dt=DT / 2, yaw_mode=yaw_mode,
+                            **FAMILY_RANGES[name])
+    x, u = ref.x.reshape(-1, 13), None
+    x0, x1 = ref.x[:, :-2:2].reshape(-1, 13), ref.x[:, 2::2].reshape(-1, 13)
+    u0, uh, u1 = (ref.u[:, k::2][:, : ref.x[:, :-2:2].shape[1]].reshape(-1, 4) for k in (0, 1, 2))
+    step = _rk4_with_varying_input(x0, u0, uh, u1, DT)
+    assert np.max(np.abs(step - x1)) < 1e-8
+    assert np.max(np.abs(ref.x[..., 3:6])) > 0.3  # it moves
+    del x, u
+
+
+def test_heading_modes() -> None:
+    t = time_grid(20.0, DT)
+    refs = {m: sample_references("lemniscate", 4, np.random.default_rng(9), duration=20.0, dt=DT, yaw_mode=m,
+                                 sweep_rate=(0.1, 0.3)) for m in YAW_MODES}
+    # The path never depends on the heading mode; the heading follows its rule.
+    for m in YAW_MODES:
+        np.testing.assert_array_equal(refs[m].x[..., 0:6], refs["zero"].x[..., 0:6])
+    rot = {m: quat_to_rotmat(r.x[..., 6:10]) for m, r in refs.items()}
+    heading_of = lambda m: np.unwrap(np.arctan2(rot[m][..., 1, 0], rot[m][..., 0, 0]), axis=-1)  # noqa: E731
+    yaw0 = np.array([d["yaw0"] for d in refs["constant"].describe])
+    assert np.all((-np.pi <= yaw0) & (yaw0 < np.pi)) and np.ptp(yaw0) > 0.5
+    # Lee's heading: the body x axis is b1c projected, so the heading of R is psi up to the tilt term.
+    np.testing.assert_allclose(np.sin(heading_of("constant") - yaw0[:, None]), 0, atol=0.1)
+    rates = np.array([d["yaw_rate"] for d in refs["sweep"].describe])
+    assert np.all((0.1 <= np.abs(rates)) & (np.abs(rates) <= 0.3))
+    turned = heading_of("sweep")[:, -1] - heading_of("sweep")[:, 0]
+    np.testing.assert_allclose(turned, rates * t[-1], atol=0.1)
+    np.testing.assert_allclose(refs["sweep"].x[..., 12].mean(axis=1), rates, atol=0.02)
+    v = refs["tangent"].x[..., 3:5]
+    body_x = rot["tangent"][..., 0:2, 0]
+    cos = np.sum(body_x * v, axis=-1) / np.linalg.norm(v, axis=-1) / np.linalg.norm(body_x, axis=-1)
+    assert np.all(cos > 0.99)
+
+
+def test_multisine_speed_never_vanishes_and_lemniscate_is_a_figure_eight() -> None:
+    ref = sample_references("multisine", 20, np.random.default_rng(1), duration=30.0, dt=DT)
+    speed = np.hypot(ref.x[..., 3], ref.x[..., 4])
+    v0 = np.array([np.hypot(*d["v0"][:2]) for d in ref.describe])
+    assert np.all(speed >= (1 - 0.7) * v0[:, None] - 1e-12)
+    assert np.ptp(ref.x[..., 2], axis=1).min() > 0.1  # it climbs and sinks
+    lem = sample_references("lemniscate", 3, np.random.default_rng(2), duration=30.0, dt=DT, height=(0.0, 0.0))
+    for i, d in enumerate(lem.describe):
+        c, s = np.cos(d["orientation"]), np.sin(d["orientation"])
+        along = c * lem.x[i, :, 0] + s * lem.x[i, :, 1]
+        across = -s * lem.x[i, :, 0] + c * lem.x[i, :, 1]
+        # Gerono: across = (b / 2) sin 2s = (b / a^2) along * a cos s, so across^2 = (b/a)^2 along^2 (1 - along^2/a^2).
+        a, b = d["size"], d["size"] * d["aspect"]
+        np.testing.assert_allclose(across**2, (b / a) ** 2 * along**2 * (1 - along**2 / a**2), atol=1e-12)
+
+
+def test_flight_sets_draw_each_flight_from_its_own_stream() -> None:
+    families = {"helix": {"family": "helix", "params": {}}, "fig8": {"family": "lemniscate", "params": {}}}
+    small = sample_flight_set(flight_cases(families, ["helix"], ["zero"], 3), 0, 2, 2.0, DT, P)
+    large = sample_flight_set(flight_cases(families, ["fig8", "helix"], ["zero", "tangent"], 5,
+                                           counts={"fig8": 2}), 0, 2, 2.0, DT, P)
+    assert [d["family"] for d in large.describe] == ["fig8"] * 4 + ["helix"] * 10
+    assert large.describe[0]["generator"] == "lemniscate"
+    # The first three helix/zero flights are the same whatever else is in the set.
+    np.testing.assert_array_equal(large.x[4:7], small.x)
+    other = sample_flight_set(flight_cases(families, ["helix"], ["zero"], 3), 1, 2, 2.0, DT, P)
+    assert not np.allclose(other.x, small.x)
+
+
+def test_hover_reference_per_trial_heading() -> None:
+    yaw = np.array([0.0, 1.0, -3.0])
+    ref = hover_reference(3, 5, DT, P, yaw=yaw)
+    rot = quat_to_rotmat(ref.x[:, 0, 6:10])
+    np.testing.assert_allclose(np.arctan2(rot[:, 1, 0], rot[:, 0, 0]), yaw, atol=1e-15)
+    assert ref.x.shape == (3, 6, 13) and np.all(ref.x[:, :, 0:6] == 0)
