@@ -243,10 +243,10 @@ def test_unknown_schema_version(tree: Path):
 
 
 @pytest.mark.parametrize(("key", "value", "needle"), [
-    ("x", np.nan, "x: flight train/1 step 17 "), ("u", np.inf, "u: flight test/0 step 17 "),
+    ("x", np.nan, "x: flight train/helix/zero/1 step 17 "), ("u", np.inf, "u: flight test/helix/zero/0 step 17 "),
 ])
 def test_non_finite_flight_data(tree: Path, key: str, value: float, needle: str):
-    flight = 1 if key == "x" else 3  # train/1, test/0
+    flight = 1 if key == "x" else 4  # train/helix/zero/1, test/helix/zero/0
 
     def poison(arrays: dict) -> None:
         arrays[key] = arrays[key].copy()
@@ -273,12 +273,12 @@ def test_non_finite_flight_data(tree: Path, key: str, value: float, needle: str)
     ("vehicle.inertia=[2.5e-4,0.0,3.738e-4]", "vehicle.inertia: must be positive definite"),
     ("vehicle.inertia=[2.5e-4,2.32e-4]", "vehicle.inertia: must be positive definite"),
     ("simulate.dt=fast", "simulate.dt=fast"),
-    ("simulate.n_trajectories=2.5", "simulate.n_trajectories"),
+    ("simulate.train.n_per_case=2.5", "simulate.train.n_per_case"),
     ("simulate.n_trajectorie=3", "simulate.n_trajectorie"),
-    ("simulate.family=spiral", "simulate.family: unknown trajectory family 'spiral'"),
+    ("simulate.families.helix.family=spiral", "simulate.train.families.helix.family: unknown trajectory family 'spiral'"),
     ("+simulate.nonsense=3", "simulate.nonsense: Key 'nonsense' not in 'SimulateConfig'"),
-    ("simulate.n_trajectories=0", "simulate.n_trajectories: must be >= 1"),
-    ("simulate.helix.radius=[5.0,1.0]", "simulate.helix.radius: inverted range"),
+    ("simulate.train.n_per_case=0", "simulate.train.n_per_case: the training mixture has no flights"),
+    ("simulate.families.helix.params.radius=[5.0,1.0]", "simulate.families.helix.params.radius: inverted range"),
     ("vehicle.motor_thrust_max=0.3", "vehicle.motor_thrust_max: below hover thrust"),
 ])
 def test_bad_simulate_config(tmp_path: Path, override: str, needle: str):
@@ -330,11 +330,11 @@ BIG_RBF = "lift.observables=[{name:const},{name:x},{name:rbf,coords:[p_x,p_y,p_z
 
 
 @pytest.mark.parametrize(("overrides", "failing", "needle"), [
-    # 3 training flights of 10 steps: 30 snapshots for p + m = 29 + 4 regressors.
-    (("simulate.duration=0.1",), "identify", "too few snapshots: M = 30 < q = p + m = 33"),
-    # 150 training states, 140 RBF centres: p + m = 158 regressors.
-    (("simulate.duration=0.5", BIG_RBF % 140), "identify", "too few snapshots: M = 150 < q = p + m = 158"),
-    (("simulate.duration=0.5", BIG_RBF % 200), "lift", "n_centres=200 exceeds the 150 training states"),
+    # 4 training flights of 8 steps: 32 snapshots for p + m = 29 + 4 regressors.
+    (("simulate.duration=0.08",), "identify", "too few snapshots: M = 32 < q = p + m = 33"),
+    # 140 training states, 140 RBF centres: p + m = 158 regressors.
+    (("simulate.duration=0.35", BIG_RBF % 140), "identify", "too few snapshots: M = 140 < q = p + m = 158"),
+    (("simulate.duration=0.35", BIG_RBF % 200), "lift", "n_centres=200 exceeds the 140 training states"),
 ])
 def test_too_few_snapshots_for_the_lifted_dimension(tmp_path: Path, overrides, failing: str,
                                                     needle: str):

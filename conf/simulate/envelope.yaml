@@ -1,9 +1,6 @@
 # The whole flight envelope: four families x four heading modes, trained with motor dither.
 defaults:
   - excited
-  - family@families.fast_helix: fast_helix
-  - family@families.lemniscate: lemniscate
-  - family@families.multisine: multisine
   - _self_
 train:                   # yaw-rate modes (tangent, sweep) are left out: they cost accuracy (README, Symmetry)
   families: [helix, fast_helix, lemniscate, multisine]

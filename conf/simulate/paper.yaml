@@ -1,6 +1,9 @@
 # The paper's data protocol: five PD-tracked helices, 30 s at dt = 0.01 s, no input excitation.
-defaults:
-  - family@families.helix: helix   # simulate.families.<name>: {family, params}, one file each in family/
+defaults:   # simulate.families.<name>: {family, params}, one file each in family/; train/test pick from them
+  - family@families.helix: helix
+  - family@families.fast_helix: fast_helix
+  - family@families.lemniscate: lemniscate
+  - family@families.multisine: multisine
   - _self_
 duration: 30.0           # s, every flight
 dt: 0.01                 # s
