@@ -605,6 +605,12 @@ def sample_references(
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
         raise ConfigError("n", f"must be an integer >= 0, got {n!r}")
+    family = _family(family_name, ranges)
+    draws = _draw(family, yaw_mode, sweep_rate, n, rng)
+    return _build(family, yaw_mode, draws, duration, dt, params if params is not None else QuadrotorParams())
+
+
+def _family(family_name: str, ranges: Mapping[str, Any]) -> TrajectoryFamily:
     family_cls = get_family(family_name)
     try:
         family = family_cls(**ranges)
@@ -613,11 +619,15 @@ def sample_references(
         unknown = ", ".join(sorted(set(ranges) - set(family_cls.__dataclass_fields__)))
         raise ConfigError(unknown or "family", f"not a {family_name} parameter; valid: {known}") from None
     family.validate()
+    return family
+
+
+def _draw(family: TrajectoryFamily, yaw_mode: str, sweep_rate: Sequence[float], n: int,
+          rng: np.random.Generator) -> tuple[list[dict[str, Any]], Array, Array]:
+    """``n`` flights' path parameters, then their heading offsets (rad) and turn rates (rad/s)."""
     if yaw_mode not in YAW_MODES:
         raise ConfigError("yaw_mode", f"unknown yaw mode {yaw_mode!r}; valid: {', '.join(YAW_MODES)}")
     rate_lo, rate_hi = _range("sweep_rate", sweep_rate, 0.0)
-    params = params if params is not None else QuadrotorParams()
-    t = time_grid(duration, dt)
     flights = family.sample_params(n, rng)
     yaw0 = np.zeros(n)
     yaw_rate = np.zeros(n)
@@ -625,6 +635,14 @@ def sample_references(
         yaw0 = rng.uniform(-np.pi, np.pi, size=n)
     if yaw_mode == "sweep":
         yaw_rate = rng.uniform(rate_lo, rate_hi, size=n) * rng.choice([-1.0, 1.0], size=n)
+    return flights, yaw0, yaw_rate
+
+
+def _build(family: TrajectoryFamily, yaw_mode: str, draws: tuple[list[dict[str, Any]], Array, Array],
+           duration: float, dt: float, params: QuadrotorParams) -> Reference:
+    """The references of drawn flights, all in one vectorised flatness map."""
+    flights, yaw0, yaw_rate = draws
+    t = time_grid(duration, dt)
     flat = family.flat_outputs(t, flights, float(t[-1]))
     psi, psi_dot, psi_ddot = heading(flat, yaw_mode, t, yaw0, yaw_rate)
     describe = [{"family": family.name, "yaw_mode": yaw_mode, "yaw0": float(y0), "yaw_rate": float(yr), **f}
@@ -751,20 +769,23 @@ def sample_flight_set(cases: Sequence[FlightCase], seed: int, stream: int, durat
     """
     refs = []
     for case in cases:
-        for i in range(case.n):
-            rng = np.random.default_rng(np.random.SeedSequence(
-                [int(seed), int(stream), zlib.crc32(case.name.encode()), YAW_MODES.index(case.yaw_mode), i]))
-            try:
-                ref = sample_references(case.family, 1, rng, duration=duration, dt=dt, params=params,
-                                        yaw_mode=case.yaw_mode, sweep_rate=sweep_rate, **case.params)
-            except ConfigError as err:
-                raise err.prefixed("yaw" if err.key == "sweep_rate" else f"families.{case.name}.params") from None
-            ref.describe[0] = {"family": case.name, "generator": case.family, **{
-                k: v for k, v in ref.describe[0].items() if k != "family"}}
-            refs.append(ref)
+        try:
+            family = _family(case.family, case.params)
+            draws = [_draw(family, case.yaw_mode, sweep_rate, 1, np.random.default_rng(np.random.SeedSequence(
+                [int(seed), int(stream), zlib.crc32(case.name.encode()), YAW_MODES.index(case.yaw_mode), i])))
+                for i in range(case.n)]
+        except ConfigError as err:
+            raise err.prefixed("yaw" if err.key == "sweep_rate" else f"families.{case.name}.params") from None
+        if not draws:
+            continue
+        ref = _build(family, case.yaw_mode, ([d[0][0] for d in draws], np.concatenate([d[1] for d in draws]),
+                                            np.concatenate([d[2] for d in draws])), duration, dt, params)
+        ref.describe[:] = [{"family": case.name, "generator": case.family,
+                            **{k: v for k, v in d.items() if k != "family"}} for d in ref.describe]
+        refs.append(ref)
     t = time_grid(duration, dt)
     if not refs:
         empty = np.zeros((0, t.size))
         return Reference(t, empty[..., None].repeat(13, -1), *(empty[..., None].repeat(d, -1) for d in (3, 3, 4)))
     return Reference(t, *(np.concatenate([getattr(r, k) for r in refs]) for k in ("x", "acc", "jerk", "u")),
-                     describe=[r.describe[0] for r in refs])
+                     describe=[d for r in refs for d in r.describe])
