@@ -19,14 +19,14 @@ from numpy.typing import NDArray
 
 from pipeline.controllers import Controller
 from pipeline.dynamics import QuadrotorParams
-from pipeline.errors import ConfigError, SimulationDiverged
+from pipeline.errors import ConfigError
 from pipeline.lqr_control import perturb, sample_offsets, state_error
 from pipeline.metrics import (
     MEAN_ROW, bootstrap_mean_ci, nrmse_by_group, nrmse_by_horizon, rms_error_by_group, signal_rms_by_group,
 )
 from pipeline.observables import Lifting
 from pipeline.prediction import predict_windows, sample_windows_per_flight
-from pipeline.simulation import simulate
+from pipeline.simulation import simulate_each
 from pipeline.state import STATE_GROUPS
 from pipeline.tables import PAPER_NRMSE
 from pipeline.trajectories import Reference, hover_reference
@@ -199,44 +199,6 @@ class EvaluationResult:
     hover_rows: list[dict[str, Any]]
 
 
-def fly_batch(params: QuadrotorParams, controller: Controller, reference: Reference, dt: float, x0: Array,
-              labels: Sequence[str], progress: bool = False) -> tuple[list[tuple[Array, Array] | None], list[str]]:
-    """Fly every reference in one batch; a diverging flight is isolated by bisection, not one by one.
-
-    A batch that diverges is split in halves and each half flown again, so ``d`` divergent
-    flights out of ``K`` cost ``O(d log K)`` batched reflights and the others still fly batched.
-
-    Returns
-    -------
-    flown
-        Per flight ``(x (N+1, 13), u (N, 4))``, or ``None`` where it diverged.
-    notes
-        Per flight the divergence message, ``""`` where it did not diverge.
-    """
-    n = reference.n_flights
-    flown: list[tuple[Array, Array] | None] = [None] * n
-    notes = [""] * n
-
-    def fly(idx: NDArray[np.int64], show: bool) -> None:
-        sub = Reference(reference.t, *(a[idx] for a in (reference.x, reference.acc, reference.jerk, reference.u)))
-        try:
-            x, u = simulate(params, controller, sub, dt, x0=x0[idx], labels=[labels[i] for i in idx], progress=show)
-        except SimulationDiverged as err:
-            if idx.size == 1:
-                notes[int(idx[0])] = str(err)
-                return
-            half = idx.size // 2
-            fly(idx[:half], False)
-            fly(idx[half:], False)
-            return
-        for j, i in enumerate(idx):
-            flown[int(i)] = (x[j], u[j])
-
-    if n:
-        fly(np.arange(n), progress)
-    return flown, notes
-
-
 def hover_recovery(
     params: QuadrotorParams, controllers: Mapping[str, Controller], x0: Array, n_steps: int, dt: float,
     success_position: float, success_attitude: float, progress: bool = False, yaw: Array | float = 0.0,
@@ -272,7 +234,7 @@ def hover_recovery(
     labels = [f"hover/{i}" for i in range(n)]
     rows = []
     for name, controller in controllers.items():
-        flown, _ = fly_batch(params, controller, ref, dt, x0, labels, progress)
+        flown, _ = simulate_each(params, controller, ref, dt, x0=x0, labels=labels, progress=progress)
         ok = np.array([xu is not None for xu in flown], dtype=bool)
         final = np.array([xu[0][-1] for xu in flown if xu is not None]).reshape(-1, x0.shape[1])
         err = state_error(final, ref.x[ok, -1])
@@ -295,7 +257,7 @@ def tracking_errors(flown: list[tuple[Array, Array] | None], reference: Referenc
     Parameters
     ----------
     flown
-        Per flight ``(x (N+1, 13), u)`` or ``None`` (diverged), as :func:`fly_batch` returns.
+        Per flight ``(x (N+1, 13), u)`` or ``None`` (diverged), as :func:`~pipeline.simulation.simulate_each` returns.
     reference
         The references flown.
     """
@@ -431,7 +393,7 @@ def evaluate(
     flown, notes, cl_rows = {}, {}, []
     cl_scoped: dict[str, list[dict[str, Any]]] = {k: [] for k in ("family", "yaw_mode")}
     for name, build in controllers.items():
-        flown[name], notes[name] = fly_batch(params, build(), reference, dt, x0, labels, progress)
+        flown[name], notes[name] = simulate_each(params, build(), reference, dt, x0=x0, labels=labels, progress=progress)
         cl_rows += _tracking_rows(name, flown[name], reference, np.ones(len(ids), dtype=bool), settings, boot, {})
         for key in cl_scoped:
             for value in dict.fromkeys(scopes[key].tolist()):

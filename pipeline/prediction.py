@@ -11,33 +11,6 @@ from pipeline.observables import Lifting
 Array = NDArray[np.float64]
 
 
-def sample_windows(
-    rng: np.random.Generator, flights: ArrayLike, n_steps: int, horizon: int, n_windows: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Random prediction windows: flight indices and start steps, each (n_windows,).
-
-    A window covers steps ``start .. start + horizon`` of its flight, so ``start`` is drawn
-    uniformly from ``[0, n_steps - horizon]`` and the flight uniformly from ``flights``.
-
-    Raises
-    ------
-    ConfigError
-        Key ``horizons`` when ``horizon`` is < 1 or longer than a flight; ``n_windows`` < 1.
-    DataError
-        ``flights`` is empty.
-    """
-    flights = np.asarray(flights, dtype=np.int64)
-    if flights.size == 0:
-        raise DataError("no flights to draw prediction windows from")
-    if not 1 <= horizon <= n_steps:
-        raise ConfigError("horizons", f"each must be in [1, {n_steps}] (flight length), got {horizon}")
-    if n_windows < 1:
-        raise ConfigError("n_windows", f"must be >= 1, got {n_windows}")
-    traj = rng.choice(flights, size=n_windows)
-    start = rng.integers(0, n_steps - horizon, size=n_windows, endpoint=True)
-    return traj, start
-
-
 def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLike) -> Array:
     """Roll ``z+ = A z + B u`` from ``z0`` and map back with ``x = C z``.
 
@@ -63,17 +36,6 @@ def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLik
         z = z @ A.T + u[:, k] @ B.T
         out[:, k] = z @ C.T
     return out
-
-
-def sample_window_set(
-    rng: np.random.Generator, flights: ArrayLike, n_steps: int, horizons: list[int], n_windows: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-    """``n_windows`` windows per horizon (:func:`sample_windows`): flight, start, horizon, each (W,)."""
-    parts = []
-    for h in horizons:
-        traj, start = sample_windows(rng, flights, n_steps, int(h), n_windows)
-        parts.append((traj, start, np.full(traj.shape, int(h))))
-    return tuple(np.concatenate(arrays) for arrays in zip(*parts))  # type: ignore[return-value]
 
 
 def predict_windows(

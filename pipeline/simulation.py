@@ -228,23 +228,26 @@ def simulate_each(
     n = reference.n_flights
     labels = [str(i) for i in range(n)] if labels is None else [str(s) for s in labels]
     x0 = np.array(reference.x[:, 0] if x0 is None else x0, dtype=np.float64).reshape(n, STATE_DIM)
-    try:
-        x, u = simulate(params, controller, reference, dt, x0=x0, labels=labels, progress=progress,
-                        limits=limits)
-        return list(zip(x, u)), [""] * n
-    except SimulationDiverged:
-        pass
-    # Fly one at a time: the batch stops at the first divergence.
-    flown: list[tuple[Array, Array] | None] = []
-    notes = []
-    for i, label in enumerate(labels):
-        one = Reference(reference.t, *(a[i:i + 1] for a in (reference.x, reference.acc,
-                                                              reference.jerk, reference.u)))
+    flown: list[tuple[Array, Array] | None] = [None] * n
+    notes = [""] * n
+
+    # The batch stops at the first divergence: split it in halves and fly each again, so d
+    # divergent flights out of K cost O(d log K) batched reflights, not K single ones.
+    def fly(idx: NDArray[np.intp], show: bool) -> None:
+        sub = Reference(reference.t, *(a[idx] for a in (reference.x, reference.acc, reference.jerk, reference.u)))
         try:
-            x, u = simulate(params, controller, one, dt, x0=x0[i:i + 1], labels=[label], limits=limits)
-            flown.append((x[0], u[0]))
-            notes.append("")
+            x, u = simulate(params, controller, sub, dt, x0=x0[idx], labels=[labels[i] for i in idx],
+                            progress=show, limits=limits)
         except SimulationDiverged as err:
-            flown.append(None)
-            notes.append(str(err))
+            if idx.size == 1:
+                notes[int(idx[0])] = str(err)
+                return
+            fly(idx[: idx.size // 2], False)
+            fly(idx[idx.size // 2:], False)
+            return
+        for j, i in enumerate(idx):
+            flown[int(i)] = (x[j], u[j])
+
+    if n:
+        fly(np.arange(n), progress)
     return flown, notes

@@ -7,13 +7,13 @@ import pytest
 
 from pipeline.controllers import CascadedPID, GeometricPD
 from pipeline.dynamics import QuadrotorParams
-from pipeline.evaluation import EvaluationSettings, Flights, Offsets, evaluate, fly_batch
+from pipeline.evaluation import EvaluationSettings, Flights, Offsets, evaluate
 from pipeline.lqr_control import KoopmanLQR, LocalLQR
 from pipeline.metrics import bootstrap_mean_ci, signal_rms_by_group
 from pipeline.observables import Lifting, from_frame, paper_observables, to_frame
 from pipeline.prediction import predict_windows
 from pipeline.rotation import quat_multiply
-from pipeline.simulation import simulate
+from pipeline.simulation import simulate, simulate_each
 from pipeline.trajectories import Reference, hover_reference, sample_references
 
 P = QuadrotorParams()
@@ -152,12 +152,12 @@ class Runaway:
         return u
 
 
-def test_fly_batch_isolates_divergent_flights_by_bisection():
+def test_simulate_each_isolates_divergent_flights_by_bisection():
     ref = hover_reference(7, 1500, DT, P)
     x = np.array(ref.x)
     x[[2, 5], :, 0] = 1.0  # their references sit at p_x = 1 m
     ref = Reference(ref.t, x, ref.acc, ref.jerk, ref.u)
-    flown, notes = fly_batch(P, Runaway(), ref, DT, ref.x[:, 0], [f"f{i}" for i in range(7)])
+    flown, notes = simulate_each(P, Runaway(), ref, DT, labels=[f"f{i}" for i in range(7)])
     assert [f is None for f in flown] == [False, False, True, False, False, True, False]
     assert "flight f2 diverged at t=14." in notes[2] and notes[0] == ""
     np.testing.assert_allclose(flown[6][0][-1], ref.x[6, -1], atol=1e-9)

@@ -29,12 +29,20 @@ def rows(path: Path) -> list[dict[str, str]]:
 
 
 @pytest.mark.slow
-def test_improved_beats_table_ii_in_every_row_and_its_koopman_lqr_flies(tmp_path: Path):
+def test_improved_flies_the_whole_envelope(tmp_path: Path):
+    """README "The flight envelope": 80 held-out flights of 4 families x 4 heading modes."""
     out = reproduce(tmp_path, "improved")
-    at_150 = [r for r in rows(out / "evaluate/nrmse.csv") if int(r["horizon"]) == 150]
-    assert len(at_150) == 5
-    for r in at_150:
-        assert float(r["mean"]) < float(r["paper_mean"]), r
+    overall = {r["group"]: r for r in rows(out / "evaluate/nrmse.csv") if int(r["horizon"]) == 150}
+    assert int(overall["mean"]["n_flights"]) == 80
+    assert float(overall["mean"]["mean"]) < 10.0 and float(overall["position"]["mean"]) < 5.0
+    for r in rows(out / "evaluate/nrmse_by_family.csv"):
+        assert int(r["n_flights"]) == 20
+        if int(r["horizon"]) == 150 and r["group"] == "mean":
+            assert float(r["mean"]) < 15.0, r
+    heading = {r["yaw_mode"]: float(r["mean"]) for r in rows(out / "evaluate/nrmse_by_yaw_mode.csv")
+               if int(r["horizon"]) == 150 and r["group"] == "mean"}
+    # The symmetric lifting: a constant heading is no harder than heading zero.
+    assert heading["constant"] <= heading["zero"]
     hover = {r["controller"]: r for r in rows(out / "evaluate/hover_recovery.csv")}
     assert float(hover["koopman_lqr"]["success_rate"]) >= 0.95
     closed = [r for r in rows(out / "evaluate/closed_loop.csv") if r["controller"] == "koopman_lqr"]
