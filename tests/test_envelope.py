@@ -197,3 +197,36 @@ def test_evaluate_orchestration_takes_controller_builders():
     np.testing.assert_allclose(x_pred, np.broadcast_to(x[traj, start][:, None], x_pred.shape), atol=1e-12)
     assert result.hover_rows[0]["controller"] == "pid" and result.hover_rows[0]["n_trials"] == 3
     assert result.flown["pid"][0][0].shape == (101, 13)
+
+
+def test_leave_one_family_out_fits_without_the_family_and_scores_it():
+    from pipeline.evaluation import leave_one_family_out
+
+    refs = [sample_references(f, 2, np.random.default_rng(i), duration=2.0, dt=DT) for i, f in
+            enumerate(["helix", "lemniscate", "helix", "lemniscate"])]
+    ref = Reference(refs[0].t, *(np.concatenate([getattr(r, k) for r in refs]) for k in ("x", "acc", "jerk", "u")))
+    x, u = simulate(P, GeometricPD(P), ref, DT)
+    family = np.array(["helix"] * 2 + ["lemniscate"] * 2 + ["helix"] * 2 + ["lemniscate"] * 2)
+    train = np.arange(8) < 4
+    lifting = Lifting.from_config([{"name": "const"}, {"name": "x"}])
+    seen = []
+
+    def fit(mask):
+        seen.append(sorted(set(family[mask])))
+        # A model that knows which families it saw: identity plus a family-dependent drift.
+        A = np.eye(lifting.dim)
+        A[1, 4] = 0.01 * len(seen[-1])  # p_x += 0.01 n v_x
+        return A, np.zeros((lifting.dim, 4)), lifting.C, lifting
+
+    settings = EvaluationSettings((20,), 2, 20, 1.0, Offsets(0, 0, 0, 0), 1, 1.0, Offsets(0, 0, 0, 0), False,
+                                  1.0, 1.0, 100, 0.95, {})
+    rows = leave_one_family_out(fit, x, u, family, train, ~train, settings, seed=0)
+    assert seen == [["helix", "lemniscate"], ["lemniscate"], ["helix"]]
+    assert {r["left_out"] for r in rows} == {"helix", "lemniscate"}
+    for r in rows:
+        assert r["n_train_flights"] == 2 and r["n_flights"] == 2
+        assert r["ratio"] == pytest.approx(r["left_out_mean"] / r["in_distribution_mean"])
+    # Different models on the same windows: the position rows differ, the rate rows (untouched) agree.
+    pos = next(r for r in rows if r["left_out"] == "helix" and r["group"] == "position")
+    rates = next(r for r in rows if r["left_out"] == "helix" and r["group"] == "angular_velocity")
+    assert pos["ratio"] != pytest.approx(1.0) and rates["ratio"] == pytest.approx(1.0)

@@ -199,3 +199,14 @@ def test_a_stage_refuses_inputs_whose_upstream_changed(tree: Path, tmp_path: Pat
     assert "design/lqr.npz: stale: identify/model.npz changed" in proc.stderr
     assert "python -m stages.design" in proc.stderr
     assert (root / "evaluate/nrmse.csv").read_bytes() == before
+
+
+def test_leave_one_family_out_stage(tree: Path):
+    run_stage("lofo", tree)
+    with (tree / "lofo/lofo.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["left_out"] for r in rows} == {"helix", "lemniscate"}
+    assert {int(r["horizon"]) for r in rows} == {50, 100}
+    for r in rows:
+        assert int(r["n_train_flights"]) == 2 and int(r["n_flights"]) == 2
+        assert float(r["left_out_ci_low"]) <= float(r["left_out_mean"]) <= float(r["left_out_ci_high"])
