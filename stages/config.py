@@ -66,6 +66,7 @@ class SimulateConfig:
     train: FlightSetConfig = MISSING
     test: FlightSetConfig = MISSING
     yaw: YawConfig = MISSING
+    mcap_flights_per_case: Optional[int] = MISSING
     duration: float = 30.0
     dt: float = 0.01
     pd: PDConfig = field(default_factory=PDConfig)

@@ -97,6 +97,9 @@ def configure(run_cfg: DictConfig) -> tuple[QuadrotorParams, GeometricPD, Excita
         if not cfg["dt"] > 0:
             raise ConfigError("dt", f"must be > 0, got {cfg['dt']}")
         time_grid(cfg["duration"], cfg["dt"])
+        per_case = cfg["mcap_flights_per_case"]
+        if per_case is not None and (isinstance(per_case, bool) or per_case < 0):
+            raise ConfigError("mcap_flights_per_case", f"must be an integer >= 0 or null (all), got {per_case!r}")
         n_train = sum(c.n for c in _cases(cfg, "train"))
         if n_train < 1:
             raise ConfigError("train.n_per_case", f"the training mixture has no flights ({n_train})")
@@ -157,8 +160,13 @@ def body(run: StageRun) -> str:
         "yaw_mode": np.array([d["yaw_mode"] for d in describe]),
         "params": json.dumps(meta, sort_keys=True),
     })
-    run.write_mcap("trajectories.mcap", _mcap_channels(labels),
-                   _mcap_messages(reference.t, x, reference.x, u, labels),
+    # The MCAP is for looking at flights (Foxglove); every number is in the npz. Writing every
+    # flight of a large envelope would dominate the whole pipeline's time.
+    per_case = cfg["mcap_flights_per_case"]
+    keep = [j for j, label in enumerate(labels) if per_case is None or int(label.rsplit("/", 1)[1]) < per_case]
+    shown = [labels[j] for j in keep]
+    run.write_mcap("trajectories.mcap", _mcap_channels(shown),
+                   _mcap_messages(reference.t, x[keep], reference.x[keep], u[keep], shown),
                    metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
     n_steps = u.shape[0] * u.shape[1]
     n_test = len(labels) - n_train

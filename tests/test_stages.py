@@ -164,7 +164,13 @@ def test_flight_mcap_reads_back_equal_to_the_npz(tree: Path):
     content = read_mcap(tree / "simulate/trajectories.mcap")
     assert content.provenance["stage"] == "simulate"
     assert "config" in content.metadata
-    for i, label in enumerate(sim["labels"]):
+    # simulate.mcap_flights_per_case = 1: the first flight of each (split, family, heading).
+    shown = [i for i, label in enumerate(sim["labels"]) if label.endswith("/0")]
+    assert len(shown) == 6
+    assert {c.split("/flight/")[1].rsplit("/", 1)[0] for c in content.messages if c.startswith("/flight/")} == {
+        str(sim["labels"][i]) for i in shown}
+    for i in shown:
+        label = sim["labels"][i]
         states = content.messages[f"/flight/{label}/state"]
         times = np.array([t for t, _ in states]) / 1e9
         np.testing.assert_allclose(times, sim["t"], atol=1e-9)
@@ -176,7 +182,7 @@ def test_flight_mcap_reads_back_equal_to_the_npz(tree: Path):
         np.testing.assert_array_equal(ref, sim["x_ref"][i])
         pose = content.messages[f"/flight/{label}/pose"][5][1]["pose"]
         assert pose["position"]["x"] == sim["x"][i, 5, 0] and pose["orientation"]["w"] == sim["x"][i, 5, 6]
-    assert len(content.messages["/tf"]) == sim["x"].shape[0] * sim["x"].shape[1]
+    assert len(content.messages["/tf"]) == len(shown) * sim["x"].shape[1]
 
 
 def test_cfg_job_prints_the_resolved_config(tmp_path: Path):

@@ -17,6 +17,7 @@ test:                    # held-out flights, each from its own seed stream (neve
   yaw_modes: [zero]
   n_per_case: 3
   counts: {}
+mcap_flights_per_case: 1 # flights of each (split, family, heading) written to trajectories.mcap; null = all (the npz has all)
 yaw:
   sweep_rate: [0.1, 0.3] # rad/s, |turn rate| of the sweep heading (random sign); yaw0 ~ U[-pi, pi)
 pd:
