@@ -62,7 +62,8 @@ def body(run: StageRun) -> str:
     worst = max((r for r in rows if r["group"] == "mean"), key=lambda r: r["ratio"])
     return (f"{len({r['left_out'] for r in rows})} families left out in turn; worst left-out/in-distribution "
             f"ratio {worst['ratio']:.2f} ({worst['left_out']}, H={worst['horizon']}); "
-            + json.dumps({r["left_out"]: round(r["ratio"], 2) for r in rows if r["group"] == "mean"}))
+            + "; mean-row ratios per horizon " + json.dumps(
+                {f"{r['left_out']}@{r['horizon']}": round(r["ratio"], 2) for r in rows if r["group"] == "mean"}))
 
 
 main = hydra_entry(("lofo",), {"lofo": body}, {"lofo": configure})
