@@ -61,7 +61,7 @@ def body(run: StageRun) -> str:
     run.write_text("lofo.md", tables.to_markdown(rows, COLUMNS))
     worst = max((r for r in rows if r["group"] == "mean"), key=lambda r: r["ratio"])
     return (f"{len({r['left_out'] for r in rows})} families left out in turn; worst left-out/in-distribution "
-            f"ratio {worst['ratio']:.2f} ({worst['left_out']}, H={worst['horizon']}); "
+            f"ratio {worst['ratio']:.2f} ({worst['left_out']}, H={worst['horizon']})"
             + "; mean-row ratios per horizon " + json.dumps(
                 {f"{r['left_out']}@{r['horizon']}": round(r["ratio"], 2) for r in rows if r["group"] == "mean"}))
 
