@@ -89,6 +89,9 @@ class EvaluationSettings:
     small_signal
         Group -> RMS of the true signal (group units): a row whose median window's true signal
         is below it is flagged as inflated by its small denominator.
+    relift_steps
+        Open-loop prediction re-lifts its own predicted state every this many steps (``None``:
+        lifts the window's first state once), see :func:`~pipeline.prediction.predict_windows`.
     """
 
     horizons: tuple[int, ...]
@@ -105,6 +108,7 @@ class EvaluationSettings:
     n_bootstrap: int
     confidence: float
     small_signal: Mapping[str, float] = field(default_factory=dict)
+    relift_steps: int | None = None
 
     def validate(self, n_steps: int, dt: float) -> None:
         """Raise ConfigError (key = field name) for values that do not fit flights of ``n_steps`` steps of ``dt`` s."""
@@ -128,6 +132,8 @@ class EvaluationSettings:
         unknown = sorted(set(self.small_signal) - set(STATE_GROUPS))
         if unknown:
             raise ConfigError(f"small_signal.{unknown[0]}", f"not a state group; valid: {', '.join(STATE_GROUPS)}")
+        if self.relift_steps is not None and (isinstance(self.relift_steps, bool) or self.relift_steps < 1):
+            raise ConfigError("relift_steps", f"must be null or an integer >= 1 (steps), got {self.relift_steps!r}")
 
 
 @dataclass(frozen=True)
@@ -365,7 +371,8 @@ def evaluate(
     for h in (int(h) for h in settings.horizons):
         traj, start = sample_windows_per_flight(win_rng, ids, n_steps, h, settings.windows_per_flight)
         parts.append((traj, start, np.full(traj.shape, h)))
-        x_pred, x_true = predict_windows(A, B, C, lifting, flights.x, flights.u, traj, start, h)
+        x_pred, x_true = predict_windows(A, B, C, lifting, flights.x, flights.u, traj, start, h,
+                                         settings.relift_steps)
         predictions[h] = (x_pred, x_true, traj, start)
         nrmse = nrmse_by_group(x_pred, x_true)
         rms = rms_error_by_group(x_pred, x_true)
@@ -380,7 +387,8 @@ def evaluate(
 
     # How far the model is useful: NRMSE against horizon, one window per flight.
     c_traj, c_start = sample_windows_per_flight(stream(_CURVE_STREAM), ids, n_steps, settings.max_horizon, 1)
-    x_pred, x_true = predict_windows(A, B, C, lifting, flights.x, flights.u, c_traj, c_start, settings.max_horizon)
+    x_pred, x_true = predict_windows(A, B, C, lifting, flights.x, flights.u, c_traj, c_start, settings.max_horizon,
+                                     settings.relift_steps)
     curve = nrmse_by_horizon(x_pred, x_true)
 
     # Closed loop on every held-out reference, from random initial errors.
@@ -460,7 +468,7 @@ def leave_one_family_out(
             traj, start = sample_windows_per_flight(win_rng, scored, n_steps, h, settings.windows_per_flight)
             scores = {}
             for name, (A, B, C, lifting) in (("left_out", without), ("in_distribution", everything)):
-                x_pred, x_true = predict_windows(A, B, C, lifting, x, u, traj, start, h)
+                x_pred, x_true = predict_windows(A, B, C, lifting, x, u, traj, start, h, settings.relift_steps)
                 nrmse = nrmse_by_group(x_pred, x_true)
                 scores[name] = {**nrmse, MEAN_ROW: np.mean([nrmse[g] for g in STATE_GROUPS], axis=0)}
             for group in (*STATE_GROUPS, MEAN_ROW):

@@ -7,6 +7,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pipeline.errors import ConfigError, DataError
 from pipeline.observables import Lifting
+from pipeline.state import QUATERNION
 
 Array = NDArray[np.float64]
 
@@ -40,7 +41,7 @@ def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLik
 
 def predict_windows(
     A: ArrayLike, B: ArrayLike, C: ArrayLike, lifting: Lifting, x: Array, u: Array,
-    traj: ArrayLike, start: ArrayLike, horizon: int,
+    traj: ArrayLike, start: ArrayLike, horizon: int, relift_steps: int | None = None,
 ) -> tuple[Array, Array]:
     """Open-loop predictions of recorded windows and the truth they are scored against.
 
@@ -54,20 +55,43 @@ def predict_windows(
         Flight index and start step of each window.
     horizon : int
         Steps predicted after each start.
+    relift_steps : int or None
+        ``None``: lift the window's first state once and roll the linear model over the whole
+        horizon. ``k``: roll ``k`` steps, map the prediction back to a state and lift that
+        predicted state again (in a ``heading`` lifting, in the frame anchored at it; its
+        quaternion normalised), and so on.
+        Only the first recorded state and the recorded inputs are used either way.
 
     Returns
     -------
     x_pred, x_true : (W, horizon, 13) arrays
         Predicted and recorded states at steps ``start + 1 .. start + horizon``, world frame. A
-        ``heading``-frame lifting predicts in the frame of each window's first state
+        ``heading``-frame lifting predicts in the frame of each segment's first state
         (:meth:`~pipeline.observables.Lifting.lift`) and maps the prediction back.
+
+    Raises
+    ------
+    ConfigError
+        Key ``relift_steps`` for a value that is not ``None`` or an integer >= 1.
     """
+    if relift_steps is not None and (isinstance(relift_steps, bool) or not isinstance(relift_steps, (int, np.integer))
+                                     or relift_steps < 1):
+        raise ConfigError("relift_steps", f"must be null or an integer >= 1 (steps), got {relift_steps!r}")
     traj, start = np.asarray(traj), np.asarray(start)
     steps = start[:, None] + np.arange(horizon + 1)[None]
     x_win, u_win = x[traj[:, None], steps], u[traj[:, None], steps[:, :-1]]
+    segment = horizon if relift_steps is None else int(relift_steps)
+    x_pred = np.empty(x_win[:, 1:].shape)
     x0 = x_win[:, 0]
-    x_pred = predict(A, B, C, lifting.lift(x0, x0), u_win)
-    return lifting.to_world(x_pred, x0[:, None]), x_win[:, 1:]
+    for k in range(0, horizon, segment):
+        part = predict(A, B, C, lifting.lift(x0, x0), u_win[:, k:k + segment])
+        x_pred[:, k:k + segment] = lifting.to_world(part, x0[:, None])
+        # A predicted quaternion is only nearly unit; lifting it again as it is compounds the
+        # error through the quadratic R terms (the rollout blows up), so it goes back onto the
+        # unit sphere, where every state the model was fitted on lies.
+        x0 = x_pred[:, k + part.shape[1] - 1].copy()
+        x0[:, QUATERNION] /= np.linalg.norm(x0[:, QUATERNION], axis=-1, keepdims=True)
+    return x_pred, x_win[:, 1:]
 
 
 def sample_windows_per_flight(

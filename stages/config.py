@@ -146,6 +146,7 @@ class EvaluateConfig:
     confidence: float = MISSING
     small_signal: dict[str, float] = MISSING
     mcap_flights: int = MISSING
+    relift_steps: Optional[int] = MISSING
     split: str = "test"
     max_horizon: int = 500
     closed_loop_duration: float = 30.0

@@ -142,6 +142,7 @@ def settings(cfg: dict) -> EvaluationSettings:
         hover_random_heading=bool(hover["random_heading"]), success_position=float(hover["success_position"]),
         success_attitude=float(np.radians(hover["success_attitude_deg"])), n_bootstrap=int(cfg["n_bootstrap"]),
         confidence=float(cfg["confidence"]), small_signal=dict(cfg["small_signal"]),
+        relift_steps=cfg["relift_steps"],
     )
 
 

@@ -7,6 +7,7 @@ import pytest
 
 from pipeline.controllers import CascadedPID, GeometricPD
 from pipeline.dynamics import QuadrotorParams
+from pipeline.errors import ConfigError
 from pipeline.evaluation import EvaluationSettings, Flights, Offsets, evaluate
 from pipeline.lqr_control import KoopmanLQR, LocalLQR
 from pipeline.metrics import bootstrap_mean_ci, signal_rms_by_group
@@ -230,3 +231,52 @@ def test_leave_one_family_out_fits_without_the_family_and_scores_it():
     pos = next(r for r in rows if r["left_out"] == "helix" and r["group"] == "position")
     rates = next(r for r in rows if r["left_out"] == "helix" and r["group"] == "angular_velocity")
     assert pos["ratio"] != pytest.approx(1.0) and rates["ratio"] == pytest.approx(1.0)
+
+
+def test_relifted_prediction_restarts_from_its_own_normalised_state(flights):
+    """relift_steps = k: each k-step segment is the plain rollout from the previous segment's last
+    predicted state (quaternion normalised), lifted in that state's own frame; no recorded state
+    after the first is used, and the heading-frame symmetry survives."""
+    _, x, u = flights
+    lifting = Lifting.from_config(paper_observables() + [{"name": "R"}], dedup=True, frame="heading")
+    rng = np.random.default_rng(4)
+    p = lifting.dim
+    A = np.eye(p) + 0.01 * rng.normal(size=(p, p)) / np.sqrt(p)
+    B = 0.01 * rng.normal(size=(p, 4))
+    traj, start = np.array([0, 2, 1]), np.array([10, 200, 330])
+    once, truth = predict_windows(A, B, lifting.C, lifting, x, u, traj, start, 150)
+    for k in (150, 1000):
+        np.testing.assert_array_equal(predict_windows(A, B, lifting.C, lifting, x, u, traj, start, 150, k)[0], once)
+    relifted, truth_k = predict_windows(A, B, lifting.C, lifting, x, u, traj, start, 150, 40)
+    np.testing.assert_array_equal(truth_k, truth)
+    np.testing.assert_array_equal(relifted[:, :40], once[:, :40])
+    # The second segment by hand: normalise, lift in its own frame, roll, map back.
+    x0 = relifted[:, 39].copy()
+    x0[:, 6:10] /= np.linalg.norm(x0[:, 6:10], axis=-1, keepdims=True)
+    z = lifting(to_frame(x0, x0))
+    manual = []
+    for j in range(40):
+        z = z @ A.T + u[traj, start + 40 + j] @ B.T
+        manual.append(from_frame(z @ lifting.C.T, x0))
+    np.testing.assert_allclose(relifted[:, 40:80], np.stack(manual, axis=1), rtol=1e-12, atol=1e-12)
+    assert np.max(np.abs(relifted[:, 40:] - once[:, 40:])) > 1e-6
+    # Recorded states after each window's first do not enter the prediction.
+    scrambled = x.copy()
+    for t, s in zip(traj, start):
+        scrambled[t, s + 1:] += 1.0
+    np.testing.assert_array_equal(predict_windows(A, B, lifting.C, lifting, scrambled, u, traj, start, 150, 40)[0],
+                                  relifted)
+    y = rotate_translate(x, 2.1, [-4.0, 1.0, 0.5])
+    expected = rotate_translate(relifted, 2.1, [-4.0, 1.0, 0.5])
+    pred_y, _ = predict_windows(A, B, lifting.C, lifting, y, u, traj, start, 150, 40)
+    np.testing.assert_allclose(pred_y[..., 0:6], expected[..., 0:6], atol=1e-9)
+    np.testing.assert_allclose(pred_y[..., 10:13], expected[..., 10:13], atol=1e-9)
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True])
+def test_relift_steps_must_be_a_positive_integer(flights, bad):
+    _, x, u = flights
+    lifting = Lifting.from_config(paper_observables(), dedup=True, frame="heading")
+    A, B = np.eye(lifting.dim), np.zeros((lifting.dim, 4))
+    with pytest.raises(ConfigError, match="relift_steps"):
+        predict_windows(A, B, lifting.C, lifting, x, u, np.array([0]), np.array([0]), 50, bad)

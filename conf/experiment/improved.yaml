@@ -6,3 +6,5 @@ defaults:
 experiment: improved
 identify:
   method: ls
+evaluate:
+  relift_steps: 10   # steps: open-loop prediction lifts its own predicted state again every 0.1 s (README, Results)
