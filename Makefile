@@ -10,7 +10,7 @@ export MKL_NUM_THREADS ?= 2
 export PYTHONHASHSEED := 0
 ARGS ?=
 # Experiments `make reproduce` runs (conf/experiment/*.yaml), each into artifacts/<name>/.
-EXPERIMENTS ?= paper improved
+EXPERIMENTS ?= paper improved helix
 # The experiment a per-stage target (`make identify ARGS=...`) works on.
 EXPERIMENT ?= improved
 

@@ -34,11 +34,11 @@ def test_improved_flies_the_whole_envelope(tmp_path: Path):
     out = reproduce(tmp_path, "improved")
     overall = {r["group"]: r for r in rows(out / "evaluate/nrmse.csv") if int(r["horizon"]) == 150}
     assert int(overall["mean"]["n_flights"]) == 80
-    assert float(overall["mean"]["mean"]) < 10.0 and float(overall["position"]["mean"]) < 5.0
+    assert float(overall["mean"]["mean"]) < 7.0 and float(overall["position"]["mean"]) < 3.0
     for r in rows(out / "evaluate/nrmse_by_family.csv"):
         assert int(r["n_flights"]) == 20
         if int(r["horizon"]) == 150 and r["group"] == "mean":
-            assert float(r["mean"]) < 15.0, r
+            assert float(r["mean"]) < 10.0, r
     heading = {r["yaw_mode"]: float(r["mean"]) for r in rows(out / "evaluate/nrmse_by_yaw_mode.csv")
                if int(r["horizon"]) == 150 and r["group"] == "mean"}
     # The symmetric lifting: a constant heading is no harder than heading zero.
@@ -47,6 +47,20 @@ def test_improved_flies_the_whole_envelope(tmp_path: Path):
     assert float(hover["koopman_lqr"]["success_rate"]) >= 0.95
     closed = [r for r in rows(out / "evaluate/closed_loop.csv") if r["controller"] == "koopman_lqr"]
     assert all(int(r["n_diverged"]) == 0 for r in closed)
+
+
+@pytest.mark.slow
+def test_helix_experiment_beats_table_ii_on_20_held_out_helices(tmp_path: Path):
+    """README "Results": every group at most half the paper's row, the CI of the mean below 1.5 %;
+    and its Koopman-LQR does not fly (a prediction model only)."""
+    out = reproduce(tmp_path, "helix")
+    overall = {r["group"]: r for r in rows(out / "evaluate/nrmse.csv") if int(r["horizon"]) == 150}
+    assert int(overall["mean"]["n_flights"]) == 20
+    assert float(overall["mean"]["ci_high"]) < 1.6 and float(overall["mean"]["mean"]) <= 1.5
+    for group, r in overall.items():
+        assert float(r["mean"]) <= 0.5 * float(r["paper_mean"]), r
+    hover = {r["controller"]: r for r in rows(out / "evaluate/hover_recovery.csv")}
+    assert float(hover["koopman_lqr"]["success_rate"]) < 0.5
 
 
 @pytest.mark.slow
