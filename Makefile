@@ -10,11 +10,11 @@ export MKL_NUM_THREADS ?= 2
 export PYTHONHASHSEED := 0
 ARGS ?=
 # Experiments `make reproduce` runs (conf/experiment/*.yaml), each into artifacts/<name>/.
-EXPERIMENTS ?= paper improved
+EXPERIMENTS ?= paper improved helix
 # The experiment a per-stage target (`make identify ARGS=...`) works on.
 EXPERIMENT ?= improved
 
-.PHONY: reproduce test test-slow bench studies inspect verify clean-artifacts clean-cache simulate lift identify design evaluate report
+.PHONY: lofo reproduce test test-slow bench studies inspect verify clean-artifacts clean-cache simulate lift identify design evaluate report
 
 $(STAMP): requirements.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -87,3 +87,7 @@ clean-artifacts:
 # The stage cache (config key cache_dir; README "Caching").
 clean-cache:
 	rm -rf -- "$${KOOPMAN_QUAD_CACHE:-artifacts/.cache}"
+
+# Leave one family out (README, "Leave one family out"): after `make reproduce` (reads its flights).
+lofo: $(STAMP)
+	$(PY) -m stages.lofo experiment=$(EXPERIMENT) artifacts_dir=artifacts/$(EXPERIMENT) $(ARGS)

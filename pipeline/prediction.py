@@ -7,35 +7,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from pipeline.errors import ConfigError, DataError
 from pipeline.observables import Lifting
+from pipeline.state import QUATERNION
 
 Array = NDArray[np.float64]
-
-
-def sample_windows(
-    rng: np.random.Generator, flights: ArrayLike, n_steps: int, horizon: int, n_windows: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Random prediction windows: flight indices and start steps, each (n_windows,).
-
-    A window covers steps ``start .. start + horizon`` of its flight, so ``start`` is drawn
-    uniformly from ``[0, n_steps - horizon]`` and the flight uniformly from ``flights``.
-
-    Raises
-    ------
-    ConfigError
-        Key ``horizons`` when ``horizon`` is < 1 or longer than a flight; ``n_windows`` < 1.
-    DataError
-        ``flights`` is empty.
-    """
-    flights = np.asarray(flights, dtype=np.int64)
-    if flights.size == 0:
-        raise DataError("no flights to draw prediction windows from")
-    if not 1 <= horizon <= n_steps:
-        raise ConfigError("horizons", f"each must be in [1, {n_steps}] (flight length), got {horizon}")
-    if n_windows < 1:
-        raise ConfigError("n_windows", f"must be >= 1, got {n_windows}")
-    traj = rng.choice(flights, size=n_windows)
-    start = rng.integers(0, n_steps - horizon, size=n_windows, endpoint=True)
-    return traj, start
 
 
 def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLike) -> Array:
@@ -65,20 +39,9 @@ def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLik
     return out
 
 
-def sample_window_set(
-    rng: np.random.Generator, flights: ArrayLike, n_steps: int, horizons: list[int], n_windows: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-    """``n_windows`` windows per horizon (:func:`sample_windows`): flight, start, horizon, each (W,)."""
-    parts = []
-    for h in horizons:
-        traj, start = sample_windows(rng, flights, n_steps, int(h), n_windows)
-        parts.append((traj, start, np.full(traj.shape, int(h))))
-    return tuple(np.concatenate(arrays) for arrays in zip(*parts))  # type: ignore[return-value]
-
-
 def predict_windows(
     A: ArrayLike, B: ArrayLike, C: ArrayLike, lifting: Lifting, x: Array, u: Array,
-    traj: ArrayLike, start: ArrayLike, horizon: int,
+    traj: ArrayLike, start: ArrayLike, horizon: int, relift_steps: int | None = None,
 ) -> tuple[Array, Array]:
     """Open-loop predictions of recorded windows and the truth they are scored against.
 
@@ -92,13 +55,67 @@ def predict_windows(
         Flight index and start step of each window.
     horizon : int
         Steps predicted after each start.
+    relift_steps : int or None
+        ``None``: lift the window's first state once and roll the linear model over the whole
+        horizon. ``k``: roll ``k`` steps, map the prediction back to a state and lift that
+        predicted state again (in a ``heading`` lifting, in the frame anchored at it; its
+        quaternion normalised), and so on.
+        Only the first recorded state and the recorded inputs are used either way.
 
     Returns
     -------
     x_pred, x_true : (W, horizon, 13) arrays
-        Predicted and recorded states at steps ``start + 1 .. start + horizon``.
+        Predicted and recorded states at steps ``start + 1 .. start + horizon``, world frame. A
+        ``heading``-frame lifting predicts in the frame of each segment's first state
+        (:meth:`~pipeline.observables.Lifting.lift`) and maps the prediction back.
+
+    Raises
+    ------
+    ConfigError
+        Key ``relift_steps`` for a value that is not ``None`` or an integer >= 1.
     """
+    if relift_steps is not None and (isinstance(relift_steps, bool) or not isinstance(relift_steps, (int, np.integer))
+                                     or relift_steps < 1):
+        raise ConfigError("relift_steps", f"must be null or an integer >= 1 (steps), got {relift_steps!r}")
     traj, start = np.asarray(traj), np.asarray(start)
     steps = start[:, None] + np.arange(horizon + 1)[None]
     x_win, u_win = x[traj[:, None], steps], u[traj[:, None], steps[:, :-1]]
-    return predict(A, B, C, lifting(x_win[:, 0]), u_win), x_win[:, 1:]
+    segment = horizon if relift_steps is None else int(relift_steps)
+    x_pred = np.empty(x_win[:, 1:].shape)
+    x0 = x_win[:, 0]
+    for k in range(0, horizon, segment):
+        part = predict(A, B, C, lifting.lift(x0, x0), u_win[:, k:k + segment])
+        x_pred[:, k:k + segment] = lifting.to_world(part, x0[:, None])
+        # A predicted quaternion is only nearly unit; lifting it again as it is compounds the
+        # error through the quadratic R terms (the rollout blows up), so it goes back onto the
+        # unit sphere, where every state the model was fitted on lies.
+        x0 = x_pred[:, k + part.shape[1] - 1].copy()
+        x0[:, QUATERNION] /= np.linalg.norm(x0[:, QUATERNION], axis=-1, keepdims=True)
+    return x_pred, x_win[:, 1:]
+
+
+def sample_windows_per_flight(
+    rng: np.random.Generator, flights: ArrayLike, n_steps: int, horizon: int, per_flight: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``per_flight`` random windows on every flight: flight indices and start steps, each (F * per_flight,).
+
+    Every flight contributes equally, so statistics per family or heading cover all of its
+    flights. Starts are uniform in ``[0, n_steps - horizon]``.
+
+    Raises
+    ------
+    ConfigError
+        Key ``horizons`` for a horizon outside ``[1, n_steps]``; ``windows_per_flight`` < 1.
+    DataError
+        ``flights`` is empty.
+    """
+    flights = np.asarray(flights, dtype=np.int64)
+    if flights.size == 0:
+        raise DataError("no flights to draw prediction windows from")
+    if not 1 <= horizon <= n_steps:
+        raise ConfigError("horizons", f"each must be in [1, {n_steps}] (flight length), got {horizon}")
+    if isinstance(per_flight, bool) or not isinstance(per_flight, (int, np.integer)) or per_flight < 1:
+        raise ConfigError("windows_per_flight", f"must be an integer >= 1, got {per_flight!r}")
+    traj = np.repeat(flights, per_flight)
+    start = rng.integers(0, n_steps - horizon, size=traj.size, endpoint=True)
+    return traj, start
