@@ -28,10 +28,22 @@ class VehicleConfig:
 
 
 @dataclass
-class HelixConfig:
-    radius: list[float] = field(default=MISSING)
-    height: list[float] = field(default=MISSING)
-    angular_rate: list[float] = field(default=MISSING)
+class FamilyConfig:
+    family: str = MISSING
+    params: dict[str, Any] = MISSING
+
+
+@dataclass
+class FlightSetConfig:
+    families: list[str] = MISSING
+    yaw_modes: list[str] = MISSING
+    n_per_case: int = MISSING
+    counts: dict[str, int] = MISSING
+
+
+@dataclass
+class YawConfig:
+    sweep_rate: list[float] = MISSING
 
 
 @dataclass
@@ -57,13 +69,13 @@ class MeasurementNoiseConfig:
 
 @dataclass
 class SimulateConfig:
-    family: str = MISSING
-    n_trajectories: int = MISSING
-    n_test_trajectories: int = MISSING
+    families: dict[str, FamilyConfig] = MISSING
+    train: FlightSetConfig = MISSING
+    test: FlightSetConfig = MISSING
+    yaw: YawConfig = MISSING
+    mcap_flights_per_case: Optional[int] = MISSING
     duration: float = MISSING
     dt: float = MISSING
-    yaw_mode: str = MISSING
-    helix: HelixConfig = field(default_factory=HelixConfig)
     pd: PDConfig = field(default_factory=PDConfig)
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
     measurement_noise: MeasurementNoiseConfig = field(default_factory=MeasurementNoiseConfig)
@@ -74,6 +86,8 @@ class SimulateConfig:
 class LiftConfig:
     observables: list[Any] = field(default=MISSING)
     dedup: bool = MISSING
+    frame: str = MISSING
+    frame_window: int = MISSING
 
 
 @dataclass
@@ -131,12 +145,18 @@ class HoverRecoveryConfig:
     offset: OffsetConfig = field(default_factory=OffsetConfig)
     success_position: float = MISSING
     success_attitude_deg: float = MISSING
+    random_heading: bool = MISSING
 
 
 @dataclass
 class EvaluateConfig:
     horizons: list[int] = field(default=MISSING)
-    n_windows: int = MISSING
+    windows_per_flight: int = MISSING
+    n_bootstrap: int = MISSING
+    confidence: float = MISSING
+    small_signal: dict[str, float] = MISSING
+    mcap_flights: int = MISSING
+    relift_steps: Optional[int] = MISSING
     split: str = MISSING
     max_horizon: int = MISSING
     closed_loop_duration: float = MISSING

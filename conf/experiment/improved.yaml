@@ -1,9 +1,9 @@
 # @package _global_
 # Our default; README "Experiments" says what changed against the paper and why.
 defaults:
-  - override /simulate: excited
-  - override /lift: dedup
+  - override /simulate: envelope
+  - override /lift: heading
   - override /identify: ls
 experiment: improved
-simulate:
-  n_trajectories: 20   # training flights; the 3 held-out flights are the paper experiment's
+evaluate:
+  relift_steps: 10   # steps: open-loop prediction lifts its own predicted state again every 0.1 s (README, Results)
