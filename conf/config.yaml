@@ -8,6 +8,7 @@ defaults:
   - identify: default
   - design: paper
   - evaluate: default
+  - controller: [koopman_lqr, koopman_mpc, pid, local_lqr]   # what evaluate flies, in this order
   - experiment: improved
   - override hydra/job_logging: disabled
   - override hydra/hydra_logging: disabled

@@ -10,17 +10,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from collections.abc import Mapping
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.controller_registry import ControllerContext, register
 from pipeline.dynamics import QuadrotorParams, cross, mixer_matrix, vehicle_blocks, wrench_to_thrusts
 from pipeline.errors import ConfigError
 from pipeline.metrics import wrap_angle
 from pipeline.rotation import quat_to_euler
 from pipeline.state import INPUT_DIM
-from pipeline.trajectories import ReferenceSample
+from pipeline.trajectories import Reference, ReferenceSample
 
 Array = NDArray[np.float64]
 
@@ -35,6 +37,16 @@ class Controller(Protocol):
 
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:
         """Motor thrusts (K, 4) in N, within the motor limits, for states ``x`` (K, 13)."""
+
+
+def start_flight(controller: Controller, reference: Reference) -> None:
+    """``controller.reset(K)`` for the ``K`` flights of ``reference``; a controller that plans
+    over the reference ahead (:class:`~pipeline.mpc.KoopmanMPC`) also gets it, through its
+    ``preview(reference)`` method."""
+    controller.reset(reference.n_flights)
+    preview = getattr(controller, "preview", None)
+    if preview is not None:
+        preview(reference)
 
 
 def clip_thrusts(u: Array, params: QuadrotorParams) -> Array:
@@ -328,6 +340,26 @@ class CascadedPID:
                    + self.attitude_kd * (xr[:, 10:13] - x[:, 10:13]))
         wrench = np.concatenate([thrust[:, None], self._inertia * ang_acc], axis=1)
         return clip_thrusts(wrench_to_thrusts(wrench, p), p)
+
+
+def _check_pid(cfg: Mapping[str, Any], params: QuadrotorParams) -> None:
+    # The control period is the flights' dt, known once they are read; any positive value
+    # checks the gains.
+    CascadedPID(params, 1.0, **cfg).validate()
+
+
+@register("pid", check=_check_pid)
+def _build_pid(cfg: Mapping[str, Any], ctx: ControllerContext) -> CascadedPID:
+    return CascadedPID(ctx.params, ctx.dt, **cfg)
+
+
+def _check_geometric_pd(cfg: Mapping[str, Any], params: QuadrotorParams) -> None:
+    GeometricPD(params, **cfg).validate()
+
+
+@register("geometric_pd", check=_check_geometric_pd)
+def _build_geometric_pd(cfg: Mapping[str, Any], ctx: ControllerContext) -> GeometricPD:
+    return GeometricPD(ctx.params, **cfg)
 
 
 @dataclass(frozen=True)

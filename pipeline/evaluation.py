@@ -65,7 +65,8 @@ def hover_recovery(
     return rows
 
 
-def tracking_errors(flown: list[tuple[Array, Array] | None], reference: Reference) -> dict[str, dict[str, float]]:
+def tracking_errors(flown: list[tuple[Array, Array] | None], reference: Reference,
+                    start: int = 0) -> dict[str, dict[str, float]]:
     """Tracking RMS per state group over the flights that did not diverge: mean and max, per group.
 
     Parameters
@@ -74,8 +75,11 @@ def tracking_errors(flown: list[tuple[Array, Array] | None], reference: Referenc
         Per flight ``(x (N+1, 13), u)`` or ``None`` (diverged), as :func:`simulate_each` returns.
     reference
         The references flown.
+    start
+        First time step scored (to leave the start transient out).
     """
-    rms = [rms_error_by_group(xu[0], reference.x[i]) for i, xu in enumerate(flown) if xu is not None]
+    rms = [rms_error_by_group(xu[0][start:], reference.x[i, start:])
+           for i, xu in enumerate(flown) if xu is not None]
     out = {}
     for group in STATE_GROUPS:
         vals = np.array([r[group] for r in rms])

@@ -11,10 +11,14 @@ feedforward thrusts: ``u = u_ref - K (error)``, clipped to the motor limits.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.control_design import PHYSICAL_DIM, dlqr
+from pipeline.controller_registry import ControllerContext, no_parameters, register
 from pipeline.controllers import clip_thrusts
 from pipeline.dynamics import QuadrotorParams, hover_state, rk4_step
 from pipeline.observables import Lifting
@@ -157,3 +161,89 @@ class LocalLQR:
 
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:
         return clip_thrusts(ref.u - state_error(x, ref.x) @ self.gain.T, self.params)
+
+
+@register("koopman_lqr", check=no_parameters)
+def _build_koopman_lqr(cfg: Mapping[str, Any], ctx: ControllerContext) -> KoopmanLQR:
+    return KoopmanLQR(ctx.params, ctx.lifting, ctx.design["K_lifted"])
+
+
+@register("local_lqr", check=no_parameters)
+def _build_local_lqr(cfg: Mapping[str, Any], ctx: ControllerContext) -> LocalLQR:
+    # The design's weights, so that it differs from the Koopman-LQR only in the model.
+    return LocalLQR(ctx.params, ctx.dt, ctx.design["Q_physical"], ctx.design["R"])
+
+
+#: Names of the 12 error-state components, in :func:`state_error` order.
+ERROR_STATE_NAMES: tuple[str, ...] = ("p_x", "p_y", "p_z", "v_x", "v_y", "v_z", "roll", "pitch", "yaw",
+                                      "omega_x", "omega_y", "omega_z")
+
+
+def lifting_jacobian_at_hover(lifting: Lifting, step: float = 1e-6) -> Array:
+    """``d Xi(perturb(hover, e)) / d e`` (p, 12) at ``e = 0``, by central differences."""
+    x0 = hover_state()
+    eye = np.eye(PHYSICAL_DIM) * step
+    z = lifting(perturb(x0, np.concatenate([eye, -eye])))
+    return (z[:PHYSICAL_DIM] - z[PHYSICAL_DIM:]).T / (2 * step)
+
+
+def describe_modes(eigenvalues: ArrayLike, vectors: ArrayLike, dt: float, n_slowest: int,
+                   names: tuple[str, ...] = ERROR_STATE_NAMES) -> list[dict[str, Any]]:
+    """The ``n_slowest`` modes (largest ``|lambda|``, one per conjugate pair) and what they move.
+
+    Parameters
+    ----------
+    eigenvalues : (n,) array_like
+        Discrete-time eigenvalues.
+    vectors : (12, n) array_like
+        Each mode's eigenvector in the physical error coordinates ``names``.
+    dt
+        Sample period, s.
+    n_slowest
+        How many modes to list.
+
+    Returns
+    -------
+    list of dict
+        ``magnitude`` |lambda|, ``time_constant_s`` ``-dt / ln|lambda|`` (inf on the unit
+        circle), ``frequency_rad_s`` ``|arg lambda| / dt``, ``acts_on``: the components holding
+        most of the eigenvector (each with its share of ``|v|^2``, largest first, until 80 %).
+    """
+    lam = np.asarray(eigenvalues, dtype=np.complex128)
+    V = np.asarray(vectors, dtype=np.complex128)
+    order = np.argsort(-np.abs(lam), kind="stable")
+    rows: list[dict[str, Any]] = []
+    for i in order:
+        if len(rows) == n_slowest:
+            break
+        if lam[i].imag < 0:  # its conjugate stands for the pair
+            continue
+        share = np.abs(V[:, i]) ** 2
+        share = share / share.sum() if share.sum() > 0 else share
+        acts, total = [], 0.0
+        for j in np.argsort(-share, kind="stable"):
+            acts.append(f"{names[j]} {share[j]:.0%}")
+            total += share[j]
+            if total >= 0.8:
+                break
+        mag = float(abs(lam[i]))
+        rows.append({"magnitude": mag,
+                     "time_constant_s": float(-dt / np.log(mag)) if 0 < mag < 1 else float("inf"),
+                     "frequency_rad_s": float(abs(np.angle(lam[i])) / dt),
+                     "acts_on": ", ".join(acts)})
+    return rows
+
+
+def hover_closed_loop_modes(params: QuadrotorParams, dt: float, lifting: Lifting, gain: ArrayLike,
+                            n_slowest: int = 6) -> list[dict[str, Any]]:
+    """Slowest modes of the TRUE vehicle at hover under the Koopman-LQR ``u = u_ref - gain dXi``.
+
+    The closed loop the vehicle actually flies near hover: ``A_h - B_h gain J`` with
+    ``(A_h, B_h)`` from :func:`hover_linearization` and ``J`` from
+    :func:`lifting_jacobian_at_hover`. It differs from the model's closed loop ``A - B K``
+    wherever the identified model is wrong. See :func:`describe_modes` for the rows.
+    """
+    A, B = hover_linearization(params, dt)
+    J = lifting_jacobian_at_hover(lifting)
+    lam, V = np.linalg.eig(A - B @ np.asarray(gain, np.float64) @ J)
+    return describe_modes(lam, V, dt, n_slowest)

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from tqdm import tqdm
 
-from pipeline.controllers import Controller, Excitation, clip_thrusts
+from pipeline.controllers import Controller, Excitation, clip_thrusts, start_flight
 from pipeline.dynamics import QuadrotorParams, rk4_step
 from pipeline.errors import ConfigError, SimulationDiverged
 from pipeline.state import ANGULAR_VELOCITY, INPUT_DIM, POSITION, QUATERNION, STATE_DIM, VELOCITY
@@ -96,7 +96,8 @@ def simulate(
     params
         Vehicle parameters.
     controller
-        A :class:`~pipeline.controllers.Controller`; ``reset(K)`` is called first.
+        A :class:`~pipeline.controllers.Controller`; started with
+        :func:`~pipeline.controllers.start_flight` (``reset(K)``, and ``preview`` if it has one).
     reference
         K reference flights on a grid of spacing ``dt``.
     dt
@@ -143,7 +144,7 @@ def simulate(
     us = np.empty((n_flights, n_steps, INPUT_DIM))
     x = np.array(reference.x[:, 0] if x0 is None else x0, dtype=np.float64).reshape(n_flights, STATE_DIM)
     xs[:, 0] = x
-    controller.reset(n_flights)
+    start_flight(controller, reference)
     show = progress and sys.stderr.isatty()
     bar = tqdm(total=n_steps, disable=not show, desc="simulate", unit="step", leave=False)
     # Divergence is detected from the state itself; the floating-point warnings on the way there

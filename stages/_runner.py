@@ -40,9 +40,10 @@ STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
     "simulate": (("seed", "vehicle", "simulate"), {}),
     "lift": (("seed", "lift"), {"simulate/trajectories.npz": "simulate"}),
     "identify": (("identify",), {"lift/lifted.npz": "lift"}),
-    "design": (("design",), {"identify/model.npz": "identify"}),
+    # vehicle and simulate.dt: the true vehicle's hover closed loop in design/modes.md.
+    "design": (("design", "vehicle", "simulate"), {"identify/model.npz": "identify"}),
     "evaluate": (
-        ("seed", "vehicle", "evaluate"),
+        ("seed", "vehicle", "evaluate", "controller"),
         {
             "simulate/trajectories.npz": "simulate",
             "lift/lifted.npz": "lift",

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
 
 
 @dataclass
@@ -90,19 +91,7 @@ class DesignConfig:
     r_diag: list[float] = field(default_factory=lambda: [1.0] * 4)
     pbh_tol: float = 1e-9
     uncontrollable: str = "error"
-
-
-@dataclass
-class PIDConfig:
-    position_kp: float = 4.0
-    position_ki: float = 0.5
-    position_kd: float = 4.0
-    attitude_kp: float = 400.0
-    attitude_ki: float = 20.0
-    attitude_kd: float = 36.0
-    position_integral_limit: float = 2.0
-    attitude_integral_limit: float = 0.2
-    max_tilt: float = 0.7
+    n_modes: int = MISSING
 
 
 @dataclass
@@ -129,8 +118,7 @@ class EvaluateConfig:
     split: str = "test"
     max_horizon: int = 500
     closed_loop_duration: float = 30.0
-    controllers: list[str] = field(default_factory=lambda: ["koopman_lqr", "pid", "local_lqr"])
-    pid: PIDConfig = field(default_factory=PIDConfig)
+    score_after: float = MISSING
     closed_loop_offset: OffsetConfig = field(default_factory=OffsetConfig)
     hover_recovery: HoverRecoveryConfig = field(default_factory=HoverRecoveryConfig)
 
@@ -148,6 +136,8 @@ class Config:
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
     design: DesignConfig = field(default_factory=DesignConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    # Controller name -> option of the `controller` group (type + parameters, each option its own).
+    controller: dict[str, Any] = MISSING
 
 
 def register() -> None:

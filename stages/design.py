@@ -10,12 +10,21 @@ import json
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline import plots
-from pipeline.control_design import UNCONTROLLABLE_POLICIES, check_weight, design_lqr
+from pipeline import plots, tables
+from pipeline.control_design import (UNCONTROLLABLE_POLICIES, DesignResult, check_weight, design_lqr,
+                                     physical_state_map)
 from pipeline.errors import ConfigError
+from pipeline.lqr_control import describe_modes, hover_closed_loop_modes
+from pipeline.observables import Lifting
 from stages._runner import StageRun, config_section, hydra_entry, section
+from stages.simulate import vehicle_params
 
 MODEL_SCHEMA = {"A": ("p", "p"), "B": ("p", 4), "C": (13, "p"), "names": ("p",)}
+#: What the controllers read from design/lqr.npz (n = design dimension).
+DESIGN_SCHEMA = {"K": (4, "n"), "K_lifted": (4, "p"), "T": ("n", "p"), "A_design": ("n", "n"),
+                 "B_design": ("n", 4), "Q": ("n", "n"), "R": (4, 4), "P": ("n", "n"),
+                 "Q_physical": (12, 12)}
+MODE_COLUMNS = ["closed_loop", "magnitude", "time_constant_s", "frequency_rad_s", "acts_on"]
 
 
 def _diag(key: str, values: list[float], n: int) -> np.ndarray:
@@ -32,10 +41,25 @@ def configure(run_cfg: DictConfig) -> tuple[np.ndarray, np.ndarray]:
         R = check_weight("r_diag", _diag("r_diag", cfg["r_diag"], 4), (4, 4), definite=True)
         if not cfg["pbh_tol"] > 0:
             raise ConfigError("pbh_tol", f"must be > 0, got {cfg['pbh_tol']}")
+        if isinstance(cfg["n_modes"], bool) or cfg["n_modes"] < 1:
+            raise ConfigError("n_modes", f"must be an integer >= 1, got {cfg['n_modes']}")
         if cfg["uncontrollable"] not in UNCONTROLLABLE_POLICIES:
             raise ConfigError("uncontrollable", f"unknown value {cfg['uncontrollable']!r}; valid: "
                               + ", ".join(UNCONTROLLABLE_POLICIES))
     return Q, R
+
+
+def slowest_modes(result: DesignResult, C: np.ndarray, lifting: Lifting, run: StageRun,
+                  n: int) -> list[dict]:
+    """The ``n`` slowest closed-loop modes: of the model (``A - B K``, mapped onto the physical
+    error state) and of the true vehicle at hover under the same gain."""
+    params = vehicle_params(run.cfg)
+    dt = float(run.cfg.simulate.dt)
+    lam, V = np.linalg.eig(result.A_design - result.B_design @ result.K)
+    model = describe_modes(lam, physical_state_map(C) @ result.T.T @ V, dt, n)
+    true = hover_closed_loop_modes(params, dt, lifting, result.lifted_gain, n)
+    return ([{"closed_loop": "model A - B K", **r} for r in model]
+            + [{"closed_loop": "true vehicle at hover", **r} for r in true])
 
 
 def body(run: StageRun) -> str:
@@ -46,6 +70,7 @@ def body(run: StageRun) -> str:
     names = [str(n) for n in model["names"]]
     result = design_lqr(model["A"], model["B"], model["C"], Q, R, lifting.constant_column,
                         cfg["pbh_tol"], names=names, uncontrollable=cfg["uncontrollable"])
+    modes = slowest_modes(result, model["C"], lifting, run, int(cfg["n_modes"]))
     run.save_npz("lqr.npz", {
         "K": result.K, "K_lifted": result.lifted_gain, "Q_physical": Q, "P": result.P, "T": result.T,
         "A_design": result.A_design, "B_design": result.B_design, "Q": result.Q, "R": result.R,
@@ -54,10 +79,14 @@ def body(run: StageRun) -> str:
         "spectral_radius_closed": np.float64(result.spectral_radius_closed),
         "dare_residual": np.float64(result.dare_residual),
         "report": json.dumps(result.report, sort_keys=True),
+        "modes": json.dumps(modes),
     })
+    run.write_text("modes.md", tables.to_markdown(modes, MODE_COLUMNS))
     run.save_figure(plots.plot_spectrum(result.eig_open, result.eig_closed), "figures/spectrum")
+    slow = next(r for r in modes if r["closed_loop"].startswith("true"))
     return (f"spectral radius open {result.spectral_radius_open:.6f} -> closed "
-            f"{result.spectral_radius_closed:.6f}, DARE residual {result.dare_residual:.2e}")
+            f"{result.spectral_radius_closed:.6f}, DARE residual {result.dare_residual:.2e}; "
+            f"slowest mode of the vehicle at hover {slow['time_constant_s']:.2f} s ({slow['acts_on']})")
 
 
 main = hydra_entry(("design",), {"design": body}, {"design": configure})

@@ -12,29 +12,29 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline import artifacts, plots, tables
-from pipeline.controllers import CascadedPID
+from pipeline.controller_registry import ControllerContext, check_controllers, controller_builders
 from pipeline.dynamics import hover_state
 from pipeline.errors import ConfigError
 from pipeline.evaluation import hover_recovery, tracking_errors
-from pipeline.lqr_control import KoopmanLQR, LocalLQR, perturb, sample_offsets
+from pipeline.lqr_control import perturb, sample_offsets
 from pipeline.metrics import MEAN_ROW, nrmse_by_group, nrmse_by_horizon, summarise
 from pipeline.prediction import predict_windows, sample_window_set, sample_windows
 from pipeline.simulation import simulate_each
 from pipeline.state import INPUT_NAMES, STATE_NAMES
 from pipeline.trajectories import Reference
 from stages._runner import StageRun, config_section, hydra_entry, section
-from stages.design import MODEL_SCHEMA
+from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
 from stages.identify import LIFTED_SCHEMA
 from stages.lift import TRAJECTORIES_SCHEMA
 from stages.simulate import vehicle_params
 
-CONTROLLERS: tuple[str, ...] = ("koopman_lqr", "local_lqr", "pid")
 #: Plot styles of the paper's comparison figure (reference red, PID blue, Koopman black).
 STYLES = {
     "reference": {"color": "tab:red", "linestyle": "--"},
     "pid": {"color": "tab:blue"},
     "koopman_lqr": {"color": "black"},
     "local_lqr": {"color": "tab:green", "linestyle": "-."},
+    "koopman_mpc": {"color": "tab:purple", "linestyle": ":"},
 }
 # Window starts use their own stream of the run's seed.
 _WINDOW_STREAM = 5
@@ -125,9 +125,6 @@ def configure(run_cfg: DictConfig) -> None:
     with config_section("evaluate"):
         if cfg["split"] not in ("train", "test"):
             raise ConfigError("split", f"must be train or test, got {cfg['split']!r}")
-        unknown = sorted(set(cfg["controllers"]) - set(CONTROLLERS))
-        if unknown:
-            raise ConfigError("controllers", f"unknown {unknown}; valid: {', '.join(CONTROLLERS)}")
         for key in ("n_windows", "max_horizon"):
             if cfg[key] < 1:
                 raise ConfigError(key, f"must be >= 1, got {cfg[key]}")
@@ -145,10 +142,7 @@ def configure(run_cfg: DictConfig) -> None:
             for key, value in bounds.items():
                 if not value >= 0:
                     raise ConfigError(f"{name}.{key}", f"must be >= 0, got {value}")
-        with config_section("pid"):
-            # The control period is the flights' dt, known once they are read; any positive value
-            # checks the gains.
-            CascadedPID(vehicle_params(run_cfg), 1.0, **cfg["pid"]).validate()
+    check_controllers(section(run_cfg, "controller"), vehicle_params(run_cfg))
 
 
 def body(run: StageRun) -> str:
@@ -158,7 +152,7 @@ def body(run: StageRun) -> str:
     traj_data, _ = run.load_npz("simulate/trajectories.npz", TRAJECTORIES_SCHEMA)
     run.load_npz("lift/lifted.npz", LIFTED_SCHEMA)  # validated: windows.npz refers to it
     model, _ = run.load_npz("identify/model.npz", MODEL_SCHEMA)
-    design, _ = run.load_npz("design/lqr.npz", {"K_lifted": (4, "p"), "Q_physical": (12, 12), "R": (4, 4)})
+    design, _ = run.load_npz("design/lqr.npz", DESIGN_SCHEMA)
     lifting = run.load_lifting("identify/model.npz", model)
     sim_params = json.loads(str(traj_data["params"]))
     dt = float(sim_params["dt"])
@@ -180,13 +174,14 @@ def body(run: StageRun) -> str:
         if not 1 <= n_cl <= n_steps:
             raise ConfigError("closed_loop_duration", f"must be in (0, {n_steps * dt:g}] s, "
                               f"got {cfg['closed_loop_duration']}")
+        score_start = int(round(cfg["score_after"] / dt))
+        if not 0 <= score_start < n_cl:
+            raise ConfigError("score_after", f"must be in [0, {cfg['closed_loop_duration']}) s, "
+                              f"got {cfg['score_after']}")
         hover = cfg["hover_recovery"]
         hover_steps = int(round(hover["duration"] / dt))
         if hover_steps < 1:
             raise ConfigError("hover_recovery.duration", f"must be >= dt = {dt:g} s, got {hover['duration']}")
-        pid = CascadedPID(params, dt, **cfg["pid"])
-        with config_section("pid"):
-            pid.validate()
 
     # Table II: NRMSE per group at each horizon.
     nrmse_rows, predictions = [], {}
@@ -230,19 +225,19 @@ def body(run: StageRun) -> str:
     # Closed loop on the held-out references.
     reference = Reference(t[: n_cl + 1], *(traj_data[k][flights, : n_cl + 1]
                                            for k in ("x_ref", "acc_ref", "jerk_ref", "u_ref")))
-    builders = {
-        "koopman_lqr": lambda: KoopmanLQR(params, lifting, design["K_lifted"]),
-        "local_lqr": lambda: LocalLQR(params, dt, design["Q_physical"], design["R"]),
-        "pid": lambda: pid,
-    }
+    builders = controller_builders(section(run.cfg, "controller"),
+                                   ControllerContext(params, dt, lifting, model, design))
     cl_labels = [str(labels[i]) for i in flights]
     x0 = perturb(reference.x[:, 0], _offsets(rng, len(flights), cfg["closed_loop_offset"]))
     flown, notes, cl_rows = {}, {}, []
-    for name in cfg["controllers"]:
-        flown[name], notes[name] = simulate_each(params, builders[name](), reference, dt, x0=x0,
+    for name in builders:
+        controller = builders[name]()
+        flown[name], notes[name] = simulate_each(params, controller, reference, dt, x0=x0,
                                                  labels=cl_labels, progress=run.progress)
+        if hasattr(controller, "stats"):  # the MPC's solve counts and fallbacks (no times)
+            notes[f"{name}/stats"] = controller.stats.to_dict()
         n_diverged = sum(xu is None for xu in flown[name])
-        for group, err in tracking_errors(flown[name], reference).items():
+        for group, err in tracking_errors(flown[name], reference, score_start).items():
             cl_rows.append({"controller": name, "group": group, **err,
                             "n_flights": len(cl_labels), "n_diverged": n_diverged})
     cl_cols = ["controller", "group", "rms_mean", "rms_max", "n_flights", "n_diverged"]
@@ -250,14 +245,14 @@ def body(run: StageRun) -> str:
     run.write_text("closed_loop.md", tables.to_markdown(cl_rows, cl_cols))
     run.write_text("closed_loop_notes.json", json.dumps(notes, indent=2, sort_keys=True) + "\n")
     hover_rows = hover_recovery(
-        params, {n: builders[n]() for n in cfg["controllers"]},
+        params, {n: build() for n, build in builders.items()},
         perturb(hover_state(), _offsets(rng, hover["n_trials"], hover["offset"])),
         hover_steps, dt, hover["success_position"], np.radians(hover["success_attitude_deg"]), run.progress)
     hover_cols = ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
                   "median_final_position_error", "max_final_position_error"]
     run.write_text("hover_recovery.csv", tables.to_csv(hover_rows, hover_cols))
     run.write_text("hover_recovery.md", tables.to_markdown(hover_rows, hover_cols))
-    shown = [(name, flown[name][0][0], STYLES[name]) for name in cfg["controllers"] if flown[name][0] is not None]
+    shown = [(name, flown[name][0][0], STYLES.get(name, {})) for name in builders if flown[name][0] is not None]
     run.save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
                                           title=f"closed loop, held-out flight {cl_labels[0]}"),
                     "figures/closed_loop")
@@ -270,7 +265,7 @@ def body(run: StageRun) -> str:
     mean_150 = next(r["mean"] for r in nrmse_rows if r["group"] == MEAN_ROW)
     diverged = sum(r["n_diverged"] for r in cl_rows if r["group"] == "position")
     return (f"{len(w_traj)} windows, mean NRMSE {mean_150:.3f} % at H={cfg['horizons'][0]}; "
-            f"closed loop {len(cfg['controllers'])} controllers x {len(cl_labels)} flights, {diverged} diverged")
+            f"closed loop {len(builders)} controllers x {len(cl_labels)} flights, {diverged} diverged")
 
 
 main = hydra_entry(("evaluate",), {"evaluate": body}, {"evaluate": configure})

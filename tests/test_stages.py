@@ -23,7 +23,7 @@ REPO = Path(__file__).resolve().parent.parent
 TINY = [
     "simulate.n_trajectories=3", "simulate.n_test_trajectories=2", "simulate.duration=4.0",
     "evaluate.horizons=[50,100]", "evaluate.n_windows=12", "evaluate.max_horizon=120",
-    "evaluate.closed_loop_duration=2.0", "evaluate.hover_recovery.n_trials=6",
+    "evaluate.closed_loop_duration=2.0", "evaluate.score_after=0.5", "evaluate.hover_recovery.n_trials=6",
     "evaluate.hover_recovery.duration=2.0", "identify.method=ls",
 ]
 

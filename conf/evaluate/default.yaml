@@ -3,17 +3,7 @@ n_windows: 100         # windows per horizon, seeded random starts
 split: test            # which flights the NRMSE compares: test (held out) | train
 max_horizon: 500       # NRMSE-vs-horizon curve, 1..max_horizon steps
 closed_loop_duration: 30.0   # s of each held-out helix flown in closed loop
-controllers: [koopman_lqr, pid, local_lqr]
-pid:                   # cascaded PID baseline (pipeline.controllers.CascadedPID)
-  position_kp: 4.0     # 1/s^2
-  position_ki: 0.5     # 1/s^3
-  position_kd: 4.0     # 1/s
-  attitude_kp: 400.0   # 1/s^2 (per unit inertia)
-  attitude_ki: 20.0    # 1/s^3
-  attitude_kd: 36.0    # 1/s
-  position_integral_limit: 2.0   # m s
-  attitude_integral_limit: 0.2   # rad s
-  max_tilt: 0.7        # rad
+score_after: 5.0       # s; tracking RMS leaves out the start transient before this time
 closed_loop_offset:    # random initial error of each held-out helix flight (uniform direction, magnitude U(0, bound))
   position: 0.5        # m
   velocity: 0.0        # m/s

@@ -3,6 +3,7 @@
 defaults:
   - override /simulate: excited
   - override /lift: dedup
+  - override /design: improved
 experiment: improved
 simulate:
   n_trajectories: 20   # training flights; the 3 held-out flights are the paper experiment's

@@ -1,0 +1,3 @@
+# Koopman-LQR: u = u_ref - K T (Xi(x) - Xi(x_ref)), the gain of design/lqr.npz (no parameters here).
+koopman_lqr:
+  type: koopman_lqr

@@ -1,0 +1,3 @@
+# LQR on the true model's hover linearisation, with the design's Q and R (no parameters here).
+local_lqr:
+  type: local_lqr

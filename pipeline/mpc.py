@@ -1,0 +1,364 @@
+"""Koopman MPC (Korda and Mezic, 2018): a condensed QP on the lifted linear model.
+
+The lifted model in design coordinates (:mod:`pipeline.control_design`), ``xi = T (z - z_ref)``
+and ``v = u - u_ref``, reads
+
+    xi_{k+1} = A xi_k + B v_k + d_k,    d_k = T (A_z z_ref_k + B_z u_ref_k - z_ref_{k+1}),
+
+where ``d_k`` is what the identified model gets wrong about the reference itself (zero at an
+equilibrium of the model; ``model_residual=False`` drops it, which is the LQR's assumption).
+Over a horizon of ``N`` steps the MPC minimises
+
+    sum_{k=1}^{N-1} xi_k^T Q xi_k + xi_N^T P xi_N + sum_{k=0}^{N-1} v_k^T R v_k
+
+subject to the motor limits ``u_min - u_ref_k <= v_k <= u_max - u_ref_k``, with the whole
+flatness reference previewed. Eliminating the states (the *condensed* form) leaves the ``N m``
+inputs as the only variables:
+
+    xi = Phi xi_0 + Gamma V + Gamma_d D,
+    min_V 1/2 V^T H V + g^T V,   H = 2 (Gamma^T Qbar Gamma + Rbar),
+    g = 2 Gamma^T Qbar (Phi xi_0 + Gamma_d D) = F0 xi_0 + Fd D,
+
+so ``H`` (N m, N m), ``F0`` and ``Fd`` are computed once and the per-step work is two small
+matrix-vector products plus a box-constrained QP whose size does not depend on the lift
+dimension. With ``P`` the DARE solution and the limits inactive, the first move is exactly the
+LQR's (dynamic programming), which the tests check.
+
+Each step: the unconstrained minimiser ``-H^-1 g`` (a Cholesky solve) is taken when it already
+respects the limits (``shortcut``); otherwise OSQP solves the QP, warm-started from the previous
+step's shifted solution. When OSQP does not report ``solved``, the controller falls back to the
+rest of its previous plan (shifted by one step, clipped to the limits), or, without one, to the
+clipped LQR ``u_ref - K xi_0``; :class:`MpcStats` counts every case. Solve times are kept in
+memory only (``solve_times``): they are wall-clock and must not reach an artifact.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import osqp
+import scipy.linalg
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+
+from pipeline.controller_registry import ControllerContext, register
+from pipeline.controllers import clip_thrusts
+from pipeline.dynamics import QuadrotorParams
+from pipeline.errors import ConfigError
+from pipeline.lqr_control import align_quaternions
+from pipeline.observables import Lifting
+from pipeline.state import INPUT_DIM
+from pipeline.trajectories import Reference, ReferenceSample
+
+Array = NDArray[np.float64]
+
+TERMINAL_COSTS: tuple[str, ...] = ("dare", "stage")
+#: Bound violation (N) up to which the unconstrained minimiser counts as feasible.
+_FEASIBILITY_TOL = 1e-12
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """Parameters of :class:`KoopmanMPC` (config group ``controller``, ``type: koopman_mpc``).
+
+    Attributes
+    ----------
+    horizon
+        Prediction horizon ``N``, steps.
+    terminal
+        ``"dare"``: terminal weight = the DARE solution of the design (infinite-horizon tail);
+        ``"stage"``: the stage weight ``Q``.
+    model_residual
+        Include the model's residual on the reference ``d_k`` in the prediction.
+    shortcut
+        Take the unconstrained minimiser when it respects the limits (exact, no iterations).
+    eps_abs, eps_rel
+        OSQP absolute / relative tolerances.
+    max_iter
+        OSQP iteration limit; a solve that hits it takes the fallback.
+    polishing
+        OSQP solution polishing (active-set refinement to high accuracy).
+    adaptive_rho_interval
+        Iterations between OSQP's step-size updates. Fixed, not 0: OSQP's automatic interval
+        depends on the measured setup time, which would make reruns differ.
+    """
+
+    horizon: int = 20
+    terminal: str = "dare"
+    model_residual: bool = True
+    shortcut: bool = True
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    max_iter: int = 4000
+    polishing: bool = False
+    adaptive_rho_interval: int = 25
+
+    def validate(self) -> None:
+        """Raise ConfigError (key = field name) for an out-of-range value."""
+        for key in ("horizon", "max_iter", "adaptive_rho_interval"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ConfigError(key, f"must be an integer >= 1, got {value!r}")
+        for key in ("eps_abs", "eps_rel"):
+            value = getattr(self, key)
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigError(key, f"must be > 0, got {value}")
+        if self.terminal not in TERMINAL_COSTS:
+            raise ConfigError("terminal", f"unknown value {self.terminal!r}; valid: "
+                              + ", ".join(TERMINAL_COSTS))
+
+    def osqp_settings(self) -> dict[str, Any]:
+        """Keyword arguments of ``osqp.OSQP.setup``."""
+        return {"eps_abs": float(self.eps_abs), "eps_rel": float(self.eps_rel),
+                "max_iter": int(self.max_iter), "polishing": bool(self.polishing),
+                "adaptive_rho_interval": int(self.adaptive_rho_interval),
+                "warm_starting": True, "verbose": False}
+
+
+class CondensedQP:
+    """The condensed MPC QP of a linear model ``xi+ = A xi + B v + d``.
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+    B : (n, m) array_like
+    Q : (n, n) array_like
+        Stage weight on ``xi_1 .. xi_{N-1}``.
+    R : (m, m) array_like
+        Input weight, positive definite.
+    P : (n, n) array_like
+        Terminal weight on ``xi_N``.
+    horizon
+        ``N`` >= 1.
+
+    Attributes
+    ----------
+    H : (N m, N m) array
+        Hessian of ``1/2 V^T H V + g^T V``.
+    F0 : (N m, n) array
+    Fd : (N m, N n) array
+        ``g = F0 xi_0 + Fd D`` with ``D = [d_0; ...; d_{N-1}]``.
+    """
+
+    def __init__(self, A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, P: ArrayLike,
+                 horizon: int) -> None:
+        A, B = np.asarray(A, np.float64), np.asarray(B, np.float64)
+        n, m = B.shape
+        if A.shape != (n, n):
+            raise ValueError(f"A: expected shape ({n}, {n}), got {A.shape}")
+        N = int(horizon)
+        if N < 1:
+            raise ValueError(f"horizon: must be >= 1, got {horizon}")
+        powers = [np.eye(n)]
+        for _ in range(N):
+            powers.append(A @ powers[-1])
+        phi = np.vstack(powers[1:])
+        # Row block k (xi_{k+1}), column block j: A^(k-j) applied to input / residual j <= k.
+        gamma_d = np.zeros((N * n, N * n))
+        for k in range(N):
+            for j in range(k + 1):
+                gamma_d[k * n:(k + 1) * n, j * n:(j + 1) * n] = powers[k - j]
+        gamma = gamma_d @ np.kron(np.eye(N), B)
+        qbar = scipy.linalg.block_diag(*([np.asarray(Q, np.float64)] * (N - 1)
+                                         + [np.asarray(P, np.float64)]))
+        rbar = np.kron(np.eye(N), np.asarray(R, np.float64))
+        gq = gamma.T @ qbar
+        H = 2.0 * (gq @ gamma + rbar)
+        self.H = 0.5 * (H + H.T)
+        self.F0 = 2.0 * gq @ phi
+        self.Fd = 2.0 * gq @ gamma_d
+        self.n, self.m, self.horizon = n, m, N
+        self._cho = scipy.linalg.cho_factor(self.H)
+
+    def gradient(self, xi0: Array, D: Array) -> Array:
+        """``g`` (K, N m) for initial states ``xi0`` (K, n) and residuals ``D`` (K, N n)."""
+        return xi0 @ self.F0.T + D @ self.Fd.T
+
+    def unconstrained(self, g: Array) -> Array:
+        """Minimisers ``-H^-1 g`` (K, N m) of the QP without limits."""
+        return -scipy.linalg.cho_solve(self._cho, g.T).T
+
+    def osqp_problem(self) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        """``(P, A)`` for OSQP: the upper triangle of ``H`` and the identity (box limits)."""
+        return sp.csc_matrix(np.triu(self.H)), sp.identity(self.H.shape[0], format="csc")
+
+
+@dataclass
+class MpcStats:
+    """Counts of what each MPC step did (deterministic: no times here).
+
+    ``steps`` counts vehicle-steps; each is ``unconstrained`` (the shortcut was feasible) or a
+    QP solve with an OSQP ``status``; a solve whose status is not ``solved`` took the
+    fallback ``fallback_plan`` (shifted previous plan) or ``fallback_lqr``.
+    """
+
+    steps: int = 0
+    unconstrained: int = 0
+    qp_solves: int = 0
+    fallback_plan: int = 0
+    fallback_lqr: int = 0
+    status: Counter = field(default_factory=Counter)
+    #: Largest amount (N) by which a solved QP's plan left the motor limits before clipping.
+    max_bound_violation: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary."""
+        return {"steps": self.steps, "unconstrained": self.unconstrained,
+                "qp_solves": self.qp_solves, "fallback_plan": self.fallback_plan,
+                "fallback_lqr": self.fallback_lqr,
+                "status": {k: int(v) for k, v in sorted(self.status.items())},
+                "max_bound_violation": self.max_bound_violation}
+
+
+class KoopmanMPC:
+    """Koopman MPC tracking a previewed flatness reference under motor limits.
+
+    Follows :class:`~pipeline.controllers.Controller` plus ``preview(reference)``, which
+    :func:`pipeline.simulation.simulate` calls before the flight: the controller then knows the
+    whole reference and counts its calls to know where on it it is. Past the reference's end
+    the last sample is held.
+
+    Parameters
+    ----------
+    params
+        Vehicle parameters (motor limits).
+    lifting
+        The model's lifting ``Xi``.
+    A_z, B_z : (p, p), (p, 4) array_like
+        Identified lifted model (for the residual on the reference).
+    T : (n, p) array_like
+        Design coordinates ``xi = T (z - z_ref)``.
+    A, B : (n, n), (n, 4) array_like
+        Design model.
+    Q, R, P : array_like
+        Design weights and DARE solution.
+    K : (4, n) array_like
+        LQR gain of the design (the fallback of last resort).
+    settings
+        :class:`MpcSettings`.
+    """
+
+    def __init__(self, params: QuadrotorParams, lifting: Lifting, A_z: ArrayLike, B_z: ArrayLike,
+                 T: ArrayLike, A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike,
+                 P: ArrayLike, K: ArrayLike, settings: MpcSettings) -> None:
+        settings.validate()
+        self.params, self.lifting, self.settings = params, lifting, settings
+        self.A_z, self.B_z = np.asarray(A_z, np.float64), np.asarray(B_z, np.float64)
+        self.T, self.K = np.asarray(T, np.float64), np.asarray(K, np.float64)
+        terminal = P if settings.terminal == "dare" else Q
+        self.qp = CondensedQP(A, B, Q, R, terminal, settings.horizon)
+        self._P_osqp, self._A_osqp = self.qp.osqp_problem()
+        self.stats = MpcStats()
+        #: Wall-clock seconds of each OSQP solve (in memory only, never in an artifact).
+        self.solve_times: list[float] = []
+        self.reset(0)
+
+    def reset(self, n_vehicles: int) -> None:
+        """Forget the plans and solvers; :meth:`preview` must follow before the first call."""
+        self._n = n_vehicles
+        self._ref = None
+        self._solvers: list[osqp.OSQP | None] = [None] * n_vehicles
+        self._plan = np.zeros((n_vehicles, self.qp.horizon * INPUT_DIM))
+        self._plan_u: Array = np.zeros((n_vehicles, self.qp.horizon, INPUT_DIM))
+        self._plan_age = np.full(n_vehicles, self.qp.horizon)  # no plan yet
+        self._k = 0
+
+    def preview(self, reference: Reference) -> None:
+        """Bind the reference the next flight follows (its lifted residuals, padded by the horizon)."""
+        if reference.n_flights != self._n:
+            raise ValueError(f"KoopmanMPC was reset for {self._n} vehicles, got {reference.n_flights}")
+        N = self.qp.horizon
+        pad = lambda a: np.concatenate([a, np.repeat(a[:, -1:], N, axis=1)], axis=1)  # noqa: E731
+        x_ref, u_ref = pad(reference.x), pad(reference.u)
+        K, L = x_ref.shape[:2]
+        self._u_ref = u_ref
+        if self.settings.model_residual:
+            z = self.lifting(x_ref.reshape(K * L, -1)).reshape(K, L, -1)
+            r = z[:, :-1] @ self.A_z.T + u_ref[:, :-1] @ self.B_z.T - z[:, 1:]
+            self._d = r @ self.T.T
+        else:
+            self._d = np.zeros((K, L - 1, self.T.shape[0]))
+        self._ref = reference
+
+    def __call__(self, x: Array, ref: ReferenceSample) -> Array:
+        if self._ref is None:
+            raise RuntimeError("KoopmanMPC: preview(reference) must be called after reset")
+        N, m, k = self.qp.horizon, INPUT_DIM, self._k
+        p = self.params
+        xi0 = (self.lifting(align_quaternions(x, ref.x)) - self.lifting(ref.x)) @ self.T.T
+        u_ref = self._u_ref[:, k:k + N]
+        g = self.qp.gradient(xi0, self._d[:, k:k + N].reshape(self._n, -1))
+        lo = (p.motor_thrust_min - u_ref).reshape(self._n, -1)
+        hi = (p.thrust_max - u_ref).reshape(self._n, -1)
+        plan = self.qp.unconstrained(g)
+        ok = np.zeros(self._n, dtype=bool)
+        if self.settings.shortcut:
+            ok = np.all((plan >= lo - _FEASIBILITY_TOL) & (plan <= hi + _FEASIBILITY_TOL), axis=1)
+        self.stats.steps += self._n
+        self.stats.unconstrained += int(ok.sum())
+        fallback = np.zeros(self._n, dtype=bool)
+        for i in np.flatnonzero(~ok):
+            solved = self._solve(i, g[i], lo[i], hi[i])
+            if solved is None:
+                fallback[i] = True
+            else:
+                plan[i] = solved
+        u_plan = u_ref + plan.reshape(self._n, N, m)
+        u = u_plan[:, 0].copy()
+        for i in np.flatnonzero(fallback):
+            age = self._plan_age[i] + 1
+            if age < N:
+                u[i] = self._plan_u[i, age]
+                self.stats.fallback_plan += 1
+            else:
+                u[i] = ref.u[i] - self.K @ xi0[i]
+                self.stats.fallback_lqr += 1
+        keep = ~fallback
+        self._plan[keep] = plan[keep]
+        self._plan_u[keep] = u_plan[keep]
+        self._plan_age[keep] = 0
+        self._plan_age[fallback] += 1
+        self._k += 1
+        return clip_thrusts(u, p)
+
+    def _solve(self, i: int, g: Array, lo: Array, hi: Array) -> Array | None:
+        """OSQP solution of vehicle ``i``'s QP, or None when OSQP does not report solved."""
+        solver = self._solvers[i]
+        if solver is None:
+            solver = osqp.OSQP()
+            solver.setup(self._P_osqp, g, self._A_osqp, lo, hi, **self.settings.osqp_settings())
+            self._solvers[i] = solver
+        else:
+            solver.update(q=g, l=lo, u=hi)
+        m = INPUT_DIM
+        # Warm start: the previous plan shifted by one step, its last move repeated.
+        prev = self._plan[i]
+        solver.warm_start(x=np.concatenate([prev[m:], prev[-m:]]))
+        start = time.perf_counter()
+        res = solver.solve(raise_error=False)
+        self.solve_times.append(time.perf_counter() - start)
+        self.stats.qp_solves += 1
+        status = str(res.info.status)
+        self.stats.status[status] += 1
+        if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED:
+            return None
+        x = np.asarray(res.x, dtype=np.float64)
+        violation = float(max(np.max(lo - x), np.max(x - hi), 0.0))
+        self.stats.max_bound_violation = max(self.stats.max_bound_violation, violation)
+        return np.clip(x, lo, hi)
+
+
+def _check_mpc(cfg: Mapping[str, Any], params: QuadrotorParams) -> None:
+    MpcSettings(**cfg).validate()
+
+
+@register("koopman_mpc", check=_check_mpc)
+def _build_mpc(cfg: Mapping[str, Any], ctx: ControllerContext) -> KoopmanMPC:
+    d = ctx.design
+    return KoopmanMPC(ctx.params, ctx.lifting, ctx.model["A"], ctx.model["B"], d["T"], d["A_design"],
+                      d["B_design"], d["Q"], d["R"], d["P"], d["K"], MpcSettings(**cfg))
