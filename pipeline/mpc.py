@@ -92,8 +92,8 @@ class MpcSettings:
     terminal: str = "dare"
     model_residual: bool = True
     shortcut: bool = True
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
     max_iter: int = 4000
     polishing: bool = False
     adaptive_rho_interval: int = 25

@@ -6,8 +6,8 @@ koopman_mpc:
   terminal: dare         # dare (DARE solution of the design) | stage (Q)
   model_residual: false  # include the model's residual on the reference in the prediction
   shortcut: true         # take the unconstrained minimiser when it respects the limits
-  eps_abs: 1.0e-4        # OSQP absolute tolerance (N of thrust deviation)
-  eps_rel: 1.0e-4        # OSQP relative tolerance
+  eps_abs: 1.0e-5        # OSQP absolute tolerance (bench: first move within ~1e-2 N of Clarabel's at p99)
+  eps_rel: 1.0e-5        # OSQP relative tolerance
   max_iter: 4000         # OSQP iterations; a solve that hits it takes the fallback
-  polishing: false       # OSQP active-set polishing (costs ~2x per solve)
+  polishing: false       # OSQP active-set polishing (its C code prints a line when there is nothing to polish)
   adaptive_rho_interval: 25  # OSQP iterations between step-size updates (fixed: deterministic)
