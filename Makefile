@@ -43,6 +43,7 @@ bench: $(STAMP)
 	@mkdir -p bench/results
 	$(PY) bench/bench_simulate.py --out bench/results/simulate.json
 	$(PY) bench/bench_identify.py --out bench/results/identify.json
+	$(PY) bench/bench_mpc.py --out bench/results/mpc.json
 
 inspect: $(STAMP)
 	$(PY) -m pipeline.inspect $(or $(FILE),artifacts/$(EXPERIMENT))
