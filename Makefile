@@ -14,7 +14,7 @@ EXPERIMENTS ?= paper improved
 # The experiment a per-stage target (`make identify ARGS=...`) works on.
 EXPERIMENT ?= improved
 
-.PHONY: reproduce test test-slow bench inspect verify clean-artifacts simulate lift identify design evaluate report
+.PHONY: reproduce test test-slow bench inspect verify clean-artifacts simulate lift identify design evaluate report stress
 
 $(STAMP): requirements.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -35,7 +35,7 @@ reproduce: $(STAMP)
 	done
 	$(PY) -m stages.report $(addprefix artifacts/,$(EXPERIMENTS)) --out artifacts/report.md
 
-simulate lift identify design evaluate: $(STAMP)
+simulate lift identify design evaluate stress: $(STAMP)
 	$(PY) -m stages.$@ experiment=$(EXPERIMENT) artifacts_dir=artifacts/$(EXPERIMENT) $(ARGS)
 
 bench: $(STAMP)

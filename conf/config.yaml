@@ -9,6 +9,7 @@ defaults:
   - design: paper
   - evaluate: default
   - controller: [koopman_lqr, koopman_mpc, pid, local_lqr]   # what evaluate flies, in this order
+  - stress: default
   - experiment: improved
   - override hydra/job_logging: disabled
   - override hydra/hydra_logging: disabled

@@ -51,8 +51,13 @@ STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
             "design/lqr.npz": "design",
         },
     ),
+    # Where the motor limits bind (`make stress`): its own run, not one of the five stages.
+    "stress": (
+        ("seed", "vehicle", "stress", "controller"),
+        {"simulate/trajectories.npz": "simulate", "identify/model.npz": "identify", "design/lqr.npz": "design"},
+    ),
 }
-STAGE_ORDER: tuple[str, ...] = tuple(STAGES)
+STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s != "stress")
 
 
 @contextmanager

@@ -124,6 +124,32 @@ class EvaluateConfig:
 
 
 @dataclass
+class FastStressConfig:
+    n_flights: int = MISSING
+    family: str = MISSING
+    yaw_mode: str = MISSING
+    duration: float = MISSING
+    score_after: float = MISSING
+    ranges: dict[str, Any] = MISSING
+    offset: OffsetConfig = MISSING
+
+
+@dataclass
+class HoverStressConfig:
+    n_trials: int = MISSING
+    duration: float = MISSING
+    offset: OffsetConfig = MISSING
+    success_position: float = MISSING
+    success_attitude_deg: float = MISSING
+
+
+@dataclass
+class StressConfig:
+    fast: FastStressConfig = field(default_factory=FastStressConfig)
+    hover: HoverStressConfig = field(default_factory=HoverStressConfig)
+
+
+@dataclass
 class Config:
     artifacts_dir: str = "artifacts"
     seed: int = 0
@@ -138,6 +164,7 @@ class Config:
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     # Controller name -> option of the `controller` group (type + parameters, each option its own).
     controller: dict[str, Any] = MISSING
+    stress: StressConfig = field(default_factory=StressConfig)
 
 
 def register() -> None:

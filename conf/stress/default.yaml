@@ -1,0 +1,18 @@
+# `make stress` (stages.stress): where the motor limits bind. Not part of `make reproduce`.
+fast:                      # very fast flights
+  n_flights: 20
+  family: helix            # trajectory family of pipeline.trajectories
+  yaw_mode: zero
+  duration: 10.0           # s
+  score_after: 2.0         # s left out of the tracking RMS (start transient)
+  ranges:                  # the family's parameter ranges
+    radius: [1.0, 3.0]         # m
+    height: [1.0, 6.0]         # m climbed over the flight
+    angular_rate: [1.8, 2.3]   # rad/s: up to 6.9 m/s; at 3 m and 2.3 rad/s the feedforward needs ~1.8 m g
+  offset: {position: 0.5, velocity: 0.0, attitude_deg: 10.0, angular_velocity: 0.5}   # initial error: m, m/s, deg, rad/s
+hover:                     # hover recovery from large offsets
+  n_trials: 100
+  duration: 10.0           # s
+  offset: {position: 2.0, velocity: 0.0, attitude_deg: 60.0, angular_velocity: 4.0}   # m, m/s, deg, rad/s
+  success_position: 0.05   # m, final position error for a success
+  success_attitude_deg: 2.0  # deg, final attitude error for a success

@@ -1,0 +1,164 @@
+"""Where the motor limits bind: very fast flights and hover recovery from large offsets.
+
+The controllers of the registry fly (a) fast reference flights drawn from a trajectory family
+with its own parameter ranges and (b) hover recoveries from large random offsets, and are scored
+as in :mod:`pipeline.evaluation` (tracking RMS per state group after the start transient, hover
+success), plus how often their commands sat on a motor limit (:class:`LimitMonitor`): the share
+that shows the limits bind. Applied thrusts never leave the limits (the simulator clips); for the
+MPC the stats say whether its own plan respected them (``max_bound_violation``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.controllers import Controller
+from pipeline.dynamics import QuadrotorParams, hover_state
+from pipeline.errors import ConfigError
+from pipeline.evaluation import hover_recovery, tracking_errors
+from pipeline.lqr_control import perturb
+from pipeline.simulation import simulate_each
+from pipeline.trajectories import Reference, ReferenceSample
+
+Array = NDArray[np.float64]
+
+#: A command within this distance (N) of a motor limit counts as saturated.
+SATURATION_TOL = 1e-9
+
+
+class LimitMonitor:
+    """A controller that counts how many of another controller's motor commands sit on a limit.
+
+    Parameters
+    ----------
+    controller
+        The controller monitored (its commands pass unchanged).
+    params
+        Vehicle parameters (the limits).
+    """
+
+    def __init__(self, controller: Controller, params: QuadrotorParams) -> None:
+        self.controller = controller
+        self.params = params
+        self.commands = 0
+        self.saturated = 0
+
+    def reset(self, n_vehicles: int) -> None:
+        self.controller.reset(n_vehicles)
+
+    def preview(self, reference: Reference) -> None:
+        """Forwarded to the monitored controller when it previews
+        (:func:`pipeline.controllers.start_flight`)."""
+        preview = getattr(self.controller, "preview", None)
+        if preview is not None:
+            preview(reference)
+
+    def __call__(self, x: Array, ref: ReferenceSample) -> Array:
+        u = self.controller(x, ref)
+        p = self.params
+        at_limit = (u <= p.motor_thrust_min + SATURATION_TOL) | (u >= p.thrust_max - SATURATION_TOL)
+        self.commands += u.size
+        self.saturated += int(at_limit.sum())
+        return u
+
+    @property
+    def saturated_share(self) -> float:
+        """Share of motor commands on a limit so far."""
+        return self.saturated / self.commands if self.commands else 0.0
+
+
+@dataclass(frozen=True)
+class StressSettings:
+    """What :func:`stress_test` flies.
+
+    Attributes
+    ----------
+    score_after
+        Seconds of each fast flight left out of the tracking RMS (start transient).
+    hover_trials, hover_duration
+        Hover recoveries and their length, s.
+    hover_offset
+        Bounds of the random initial error (12,): position m, velocity m/s, attitude rad,
+        angular velocity rad/s, each block's magnitude ~ U(0, bound) in a uniform direction.
+    success_position, success_attitude
+        Final position error (m) and attitude error angle (rad) of a successful recovery.
+    """
+
+    score_after: float
+    hover_trials: int
+    hover_duration: float
+    success_position: float
+    success_attitude: float
+
+    def validate(self, duration: float, dt: float) -> None:
+        """Raise ConfigError (key = field name) for values that do not fit flights of ``duration`` s."""
+        if not 0.0 <= self.score_after < duration:
+            raise ConfigError("fast.score_after", f"must be in [0, {duration:g}) s, got {self.score_after}")
+        if isinstance(self.hover_trials, bool) or self.hover_trials < 1:
+            raise ConfigError("hover.n_trials", f"must be >= 1, got {self.hover_trials}")
+        if round(self.hover_duration / dt) < 1:
+            raise ConfigError("hover.duration", f"must be >= dt = {dt:g} s, got {self.hover_duration}")
+        for key in ("success_position", "success_attitude"):
+            if not getattr(self, key) > 0:
+                raise ConfigError(f"hover.{key}", f"must be > 0, got {getattr(self, key)}")
+
+
+def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Controller]],
+                fast: Reference, fast_offsets: Array, hover_offsets: Array, dt: float,
+                settings: StressSettings) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, Any]]:
+    """Fly every controller on the fast references and the hover recoveries.
+
+    Parameters
+    ----------
+    params
+        Vehicle parameters.
+    builders
+        Name -> builder of a fresh controller (:func:`pipeline.controller_registry.controller_builders`).
+    fast
+        The fast reference flights.
+    fast_offsets : (K, 12) array
+        Initial error of each fast flight from its reference's start.
+    hover_offsets : (n, 12) array
+        Initial errors of the hover trials (from hover at the origin).
+    dt
+        Control period, s.
+    settings
+        :class:`StressSettings`.
+
+    Returns
+    -------
+    fast_rows
+        Per controller and state group: ``rms_mean``, ``rms_max`` after ``score_after``,
+        ``n_flights``, ``n_diverged``, ``saturated_share``.
+    hover_rows
+        Per controller: :func:`~pipeline.evaluation.hover_recovery`'s row plus ``saturated_share``.
+    stats
+        Controller -> ``{"fast": ..., "hover": ...}`` solver statistics of controllers that keep
+        them (the MPC's ``stats``).
+    """
+    start = int(round(settings.score_after / dt))
+    x0 = perturb(hover_state(), hover_offsets)
+    x0_fast = perturb(fast.x[:, 0], fast_offsets)
+    hover_steps = int(round(settings.hover_duration / dt))
+    fast_rows, hover_rows, stats = [], [], {}
+    for name, build in builders.items():
+        monitor = LimitMonitor(build(), params)
+        flown, _ = simulate_each(params, monitor, fast, dt, x0=x0_fast, labels=[f"fast/{i}" for i in range(fast.n_flights)])
+        n_div = sum(xu is None for xu in flown)
+        for group, err in tracking_errors(flown, fast, start).items():
+            fast_rows.append({"controller": name, "group": group, **err, "n_flights": fast.n_flights,
+                              "n_diverged": n_div, "saturated_share": monitor.saturated_share})
+        hover_monitor = LimitMonitor(build(), params)
+        row = hover_recovery(params, {name: hover_monitor}, x0, hover_steps, dt, settings.success_position,
+                             settings.success_attitude)[0]
+        hover_rows.append({**row, "saturated_share": hover_monitor.saturated_share})
+        for phase, m in (("fast", monitor), ("hover", hover_monitor)):
+            if hasattr(m.controller, "stats"):
+                stats.setdefault(name, {})[phase] = m.controller.stats.to_dict()
+    return fast_rows, hover_rows, stats
+
