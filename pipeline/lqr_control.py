@@ -206,7 +206,7 @@ def describe_modes(eigenvalues: ArrayLike, vectors: ArrayLike, dt: float, n_slow
     -------
     list of dict
         ``magnitude`` |lambda|, ``time_constant_s`` ``-dt / ln|lambda|`` (inf on the unit
-        circle), ``frequency_rad_s`` ``|arg lambda| / dt``, ``acts_on``: the components holding
+        circle, negative for an unstable mode: minus its e-folding time), ``frequency_rad_s`` ``|arg lambda| / dt``, ``acts_on``: the components holding
         most of the eigenvector (each with its share of ``|v|^2``, largest first, until 80 %).
     """
     lam = np.asarray(eigenvalues, dtype=np.complex128)
@@ -228,7 +228,7 @@ def describe_modes(eigenvalues: ArrayLike, vectors: ArrayLike, dt: float, n_slow
                 break
         mag = float(abs(lam[i]))
         rows.append({"magnitude": mag,
-                     "time_constant_s": float(-dt / np.log(mag)) if 0 < mag < 1 else float("inf"),
+                     "time_constant_s": float(-dt / np.log(mag)) if 0 < mag != 1 else float("inf"),
                      "frequency_rad_s": float(abs(np.angle(lam[i])) / dt),
                      "acts_on": ", ".join(acts)})
     return rows

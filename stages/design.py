@@ -86,7 +86,9 @@ def body(run: StageRun) -> str:
     slow = next(r for r in modes if r["closed_loop"].startswith("true"))
     return (f"spectral radius open {result.spectral_radius_open:.6f} -> closed "
             f"{result.spectral_radius_closed:.6f}, DARE residual {result.dare_residual:.2e}; "
-            f"slowest mode of the vehicle at hover {slow['time_constant_s']:.2f} s ({slow['acts_on']})")
+            f"slowest mode of the vehicle at hover: " + (
+                f"{slow['time_constant_s']:.2f} s" if slow["magnitude"] < 1 else f"UNSTABLE, |lambda| {slow['magnitude']:.4g}")
+            + f" ({slow['acts_on']})")
 
 
 main = hydra_entry(("design",), {"design": body}, {"design": configure})

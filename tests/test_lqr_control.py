@@ -120,3 +120,26 @@ def test_controllers_clip_commands_to_motor_limits(koopman):
         u = ctrl(wild, sample)
         assert u.min() >= PARAMS.motor_thrust_min and u.max() <= PARAMS.thrust_max
         assert (u == PARAMS.thrust_max).any() or (u == PARAMS.motor_thrust_min).any()
+
+
+def test_hover_closed_loop_modes_are_those_of_the_local_lqr_through_an_identity_lifting():
+    """Through Xi(x) = x, a gain K pinv(J) acts on the true vehicle exactly as the local LQR's K."""
+    from pipeline.control_design import dlqr
+    from pipeline.lqr_control import hover_closed_loop_modes, hover_linearization, lifting_jacobian_at_hover
+    from pipeline.observables import Lifting
+
+    params, dt = QuadrotorParams(), 0.01
+    lifting = Lifting.from_config([{"name": "x"}])
+    A, B = hover_linearization(params, dt)
+    lqr = dlqr(A, B, 1e3 * np.eye(12), np.eye(4))
+    gain = lqr.K @ np.linalg.pinv(lifting_jacobian_at_hover(lifting))
+    rows = hover_closed_loop_modes(params, dt, lifting, gain, n_slowest=12)
+    expected = np.sort(np.abs(lqr.closed_loop_eigenvalues))[::-1]
+    got = [r["magnitude"] for r in rows]
+    # One row per conjugate pair: each listed magnitude is one of the LQR's, slowest first.
+    assert got == sorted(got, reverse=True)
+    assert all(np.min(np.abs(expected - g)) < 1e-7 for g in got)
+    assert got[0] == pytest.approx(expected[0], abs=1e-7)
+    # Equal weights on an angle and its rate put the slow pole at sqrt(q_angle / q_rate) = 1 rad/s.
+    assert rows[0]["time_constant_s"] == pytest.approx(1.0, rel=1e-3)
+    assert any("yaw" in r["acts_on"] for r in rows if r["time_constant_s"] == pytest.approx(1.0, rel=1e-3))
