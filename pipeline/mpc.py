@@ -120,6 +120,11 @@ class MpcSettings:
                 "warm_starting": True, "verbose": False}
 
 
+def _hold_last(a: Array, n: int) -> Array:
+    """``a`` (K, L, ...) with its last sample repeated ``n`` more times along axis 1."""
+    return np.concatenate([a, np.repeat(a[:, -1:], n, axis=1)], axis=1)
+
+
 class CondensedQP:
     """The condensed MPC QP of a linear model ``xi+ = A xi + B v + d``.
 
@@ -273,26 +278,26 @@ class KoopmanMPC:
         if reference.n_flights != self._n:
             raise ValueError(f"KoopmanMPC was reset for {self._n} vehicles, got {reference.n_flights}")
         N = self.qp.horizon
-        pad = lambda a: np.concatenate([a, np.repeat(a[:, -1:], N, axis=1)], axis=1)  # noqa: E731
-        x_ref, u_ref = pad(reference.x), pad(reference.u)
-        K, L = x_ref.shape[:2]
-        self._u_ref = u_ref
+        self._u_ref = _hold_last(reference.u, N)
+        self._d = None
         if self.settings.model_residual:
+            x_ref = _hold_last(reference.x, N)
+            K, L = x_ref.shape[:2]
             z = self.lifting(x_ref.reshape(K * L, -1)).reshape(K, L, -1)
-            r = z[:, :-1] @ self.A_z.T + u_ref[:, :-1] @ self.B_z.T - z[:, 1:]
+            r = z[:, :-1] @ self.A_z.T + self._u_ref[:, :-1] @ self.B_z.T - z[:, 1:]
             self._d = r @ self.T.T
-        else:
-            self._d = np.zeros((K, L - 1, self.T.shape[0]))
         self._ref = reference
 
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:
+        """Motor thrusts (K, 4), N, within the limits: the first move of each vehicle's plan."""
         if self._ref is None:
             raise RuntimeError("KoopmanMPC: preview(reference) must be called after reset")
         N, m, k = self.qp.horizon, INPUT_DIM, self._k
         p = self.params
         xi0 = (self.lifting(align_quaternions(x, ref.x)) - self.lifting(ref.x)) @ self.T.T
         u_ref = self._u_ref[:, k:k + N]
-        g = self.qp.gradient(xi0, self._d[:, k:k + N].reshape(self._n, -1))
+        g = (xi0 @ self.qp.F0.T if self._d is None
+             else self.qp.gradient(xi0, self._d[:, k:k + N].reshape(self._n, -1)))
         lo = (p.motor_thrust_min - u_ref).reshape(self._n, -1)
         hi = (p.thrust_max - u_ref).reshape(self._n, -1)
         plan = self.qp.unconstrained(g)

@@ -232,3 +232,27 @@ def test_settings_are_checked():
         MpcSettings(terminal="none").validate()
     with pytest.raises(ConfigError, match="eps_abs"):
         MpcSettings(eps_abs=-1.0).validate()
+
+
+def test_model_residual_enters_the_prediction(lifted):
+    """With model_residual the first move is the condensed QP's with D = the model's residual on hover."""
+    lifting, A, B, d = lifted
+    z_h = lifting(hover_state()[None])[0]
+    u_h = np.full(4, PARAMS.hover_thrust)
+    # The model's affine term (constant column) set so that hover misses equilibrium by a little.
+    A = A.copy()
+    A[1:, 0] = (z_h - A @ z_h - B @ u_h)[1:] + A[1:, 0] + 1e-3 * np.random.default_rng(5).normal(size=A.shape[0] - 1)
+    residual = d.T @ (A @ z_h + B @ u_h - z_h)
+    assert 1e-4 < np.linalg.norm(residual) < 1e-2
+    x = perturb(hover_state(), np.array([[0.01, 0, 0, 0, 0, 0, 0, 0.01, 0, 0, 0, 0]]))
+    mpc = KoopmanMPC(PARAMS, lifting, A, B, d.T, d.A_design, d.B_design, d.Q, d.R, d.P, d.K,
+                     MpcSettings(horizon=8, model_residual=True))
+    start(mpc, 1)
+    u = mpc(x, hover_sample(1))
+    assert mpc.stats.unconstrained == 1
+    xi0 = (lifting(x) - lifting(hover_state()[None])) @ d.T.T
+    v = mpc.qp.unconstrained(mpc.qp.gradient(xi0, np.tile(residual, 8)[None]))
+    np.testing.assert_allclose(u, u_h + v[:, :4], atol=1e-10)
+    plain = make_mpc(lifted, horizon=8)
+    start(plain, 1)
+    assert np.max(np.abs(plain(x, hover_sample(1)) - u)) > 1e-6
