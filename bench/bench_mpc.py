@@ -20,7 +20,9 @@ the motor limits bind. Per horizon:
   including its parameter update and canonicalisation. ``first_move_diff_N``: the difference of
   the first move (N, largest motor) between our solution and each peer's (median, p99, max).
 
-Times are medians and 99th percentiles in ms; other processes on the machine disturb them.
+Times are medians and 99th percentiles in ms of wall-clock time; ``*_cpu`` are the same steps in
+CPU time of the thread (``time.thread_time``), which leaves out the time other processes on a
+shared machine take the core away (what inflates the wall-clock p99 there).
 """
 
 from __future__ import annotations
@@ -92,6 +94,7 @@ class _Timed:
     def __init__(self, mpc: KoopmanMPC) -> None:
         self.mpc = mpc
         self.step_times: list[float] = []
+        self.step_cpu: list[float] = []
         self.qps: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         solve = mpc._solve
 
@@ -108,8 +111,9 @@ class _Timed:
         self.mpc.preview(reference)
 
     def __call__(self, x, ref):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.thread_time()
         u = self.mpc(x, ref)
+        self.step_cpu.append(time.thread_time() - cpu)
         self.step_times.append(time.perf_counter() - start)
         return u
 
@@ -199,7 +203,9 @@ def main() -> None:
         row = {
             "qp_variables": horizon * 4,
             "step_qp_every_step": _stats(every.step_times),
+            "step_qp_every_step_cpu": _stats(every.step_cpu),
             "step_default_shortcut": _stats(default.step_times),
+            "step_default_shortcut_cpu": _stats(default.step_cpu),
             "default_share_of_steps_with_a_qp": default.mpc.stats.qp_solves / max(default.mpc.stats.steps, 1),
             "mpc_stats_qp_every_step": every.mpc.stats.to_dict(),
             "qp_ours_osqp": _stats(ours_t),
@@ -212,7 +218,7 @@ def main() -> None:
             row[f"ratio_cvxpy_{peer.lower()}_over_ours_median"] = float(np.median(t) / np.median(ours_t))
         results[str(horizon)] = row
         print(f"horizon {horizon}: step (QP every step) median {row['step_qp_every_step']['median_ms']:.3f} ms, "
-              f"p99 {row['step_qp_every_step']['p99_ms']:.3f} ms; QP ours {row['qp_ours_osqp']['median_ms']:.3f} ms, "
+              f"p99 {row['step_qp_every_step']['p99_ms']:.3f} ms (CPU p99 {row['step_qp_every_step_cpu']['p99_ms']:.3f}); QP ours {row['qp_ours_osqp']['median_ms']:.3f} ms, "
               f"CVXPY+OSQP {row['qp_cvxpy_osqp']['median_ms']:.3f} ms, CVXPY+Clarabel "
               f"{row['qp_cvxpy_clarabel']['median_ms']:.3f} ms", flush=True)
 
