@@ -21,7 +21,7 @@ from pipeline.control_design import PHYSICAL_DIM, dlqr
 from pipeline.controller_registry import ControllerContext, no_parameters, register
 from pipeline.controllers import clip_thrusts
 from pipeline.dynamics import QuadrotorParams, hover_state, rk4_step
-from pipeline.observables import Lifting
+from pipeline.observables import Lifting, to_frame
 from pipeline.rotation import axis_angle_to_quat, quat_conjugate, quat_multiply
 from pipeline.state import ANGULAR_VELOCITY, INPUT_DIM, POSITION, QUATERNION, VELOCITY
 from pipeline.trajectories import ReferenceSample
@@ -132,7 +132,8 @@ class KoopmanLQR:
         """Stateless: nothing to reset."""
 
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:
-        e = self.lifting(align_quaternions(x, ref.x)) - self.lifting(ref.x)
+        # A heading-frame lifting is evaluated in the frame of the current reference.
+        e = self.lifting.lift(align_quaternions(x, ref.x), ref.x) - self.lifting.lift(ref.x, ref.x)
         return clip_thrusts(ref.u - e @ self.gain.T, self.params)
 
 
@@ -160,7 +161,10 @@ class LocalLQR:
         """Stateless: nothing to reset."""
 
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:
-        return clip_thrusts(ref.u - state_error(x, ref.x) @ self.gain.T, self.params)
+        # The hover linearisation at heading psi is the one at heading 0 turned by psi: express the
+        # error in the frame of the reference heading, so the gain serves every heading.
+        e = state_error(to_frame(x, ref.x), to_frame(ref.x, ref.x))
+        return clip_thrusts(ref.u - e @ self.gain.T, self.params)
 
 
 @register("koopman_lqr", check=no_parameters)
@@ -180,10 +184,13 @@ ERROR_STATE_NAMES: tuple[str, ...] = ("p_x", "p_y", "p_z", "v_x", "v_y", "v_z", 
 
 
 def lifting_jacobian_at_hover(lifting: Lifting, step: float = 1e-6) -> Array:
-    """``d Xi(perturb(hover, e)) / d e`` (p, 12) at ``e = 0``, by central differences."""
+    """``d Xi(perturb(hover, e)) / d e`` (p, 12) at ``e = 0``, by central differences.
+
+    A heading-frame lifting is anchored at the hover reference, as the Koopman-LQR anchors it.
+    """
     x0 = hover_state()
     eye = np.eye(PHYSICAL_DIM) * step
-    z = lifting(perturb(x0, np.concatenate([eye, -eye])))
+    z = lifting.lift(perturb(x0, np.concatenate([eye, -eye])), x0)
     return (z[:PHYSICAL_DIM] - z[PHYSICAL_DIM:]).T / (2 * step)
 
 
@@ -206,8 +213,9 @@ def describe_modes(eigenvalues: ArrayLike, vectors: ArrayLike, dt: float, n_slow
     -------
     list of dict
         ``magnitude`` |lambda|, ``time_constant_s`` ``-dt / ln|lambda|`` (inf on the unit
-        circle, negative for an unstable mode: minus its e-folding time), ``frequency_rad_s`` ``|arg lambda| / dt``, ``acts_on``: the components holding
-        most of the eigenvector (each with its share of ``|v|^2``, largest first, until 80 %).
+        circle, negative for an unstable mode: minus its e-folding time), ``frequency_rad_s``
+        ``|arg lambda| / dt``, ``acts_on``: the components holding most of the eigenvector (each
+        with its share of ``|v|^2``, largest first, until 80 %).
     """
     lam = np.asarray(eigenvalues, dtype=np.complex128)
     V = np.asarray(vectors, dtype=np.complex128)

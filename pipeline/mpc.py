@@ -255,6 +255,10 @@ class KoopmanMPC:
         self.params, self.lifting, self.settings = params, lifting, settings
         self.A_z, self.B_z = np.asarray(A_z, np.float64), np.asarray(B_z, np.float64)
         self.T, self.K = np.asarray(T, np.float64), np.asarray(K, np.float64)
+        if settings.model_residual and lifting.frame != "world":
+            # The residual along the horizon would have to be lifted in the frame of each step's
+            # reference, a different frame for every prediction.
+            raise ConfigError("model_residual", f"needs a world-frame lifting, the model's is {lifting.frame!r}")
         terminal = P if settings.terminal == "dare" else Q
         self.qp = CondensedQP(A, B, Q, R, terminal, settings.horizon)
         self._P_osqp, self._A_osqp = self.qp.osqp_problem()
@@ -294,7 +298,8 @@ class KoopmanMPC:
             raise RuntimeError("KoopmanMPC: preview(reference) must be called after reset")
         N, m, k = self.qp.horizon, INPUT_DIM, self._k
         p = self.params
-        xi0 = (self.lifting(align_quaternions(x, ref.x)) - self.lifting(ref.x)) @ self.T.T
+        # A heading-frame lifting is evaluated in the frame of the current reference (as the LQR).
+        xi0 = (self.lifting.lift(align_quaternions(x, ref.x), ref.x) - self.lifting.lift(ref.x, ref.x)) @ self.T.T
         u_ref = self._u_ref[:, k:k + N]
         g = (xi0 @ self.qp.F0.T if self._d is None
              else self.qp.gradient(xi0, self._d[:, k:k + N].reshape(self._n, -1)))

@@ -11,33 +11,6 @@ from pipeline.observables import Lifting
 Array = NDArray[np.float64]
 
 
-def sample_windows(
-    rng: np.random.Generator, flights: ArrayLike, n_steps: int, horizon: int, n_windows: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Random prediction windows: flight indices and start steps, each (n_windows,).
-
-    A window covers steps ``start .. start + horizon`` of its flight, so ``start`` is drawn
-    uniformly from ``[0, n_steps - horizon]`` and the flight uniformly from ``flights``.
-
-    Raises
-    ------
-    ConfigError
-        Key ``horizons`` when ``horizon`` is < 1 or longer than a flight; ``n_windows`` < 1.
-    DataError
-        ``flights`` is empty.
-    """
-    flights = np.asarray(flights, dtype=np.int64)
-    if flights.size == 0:
-        raise DataError("no flights to draw prediction windows from")
-    if not 1 <= horizon <= n_steps:
-        raise ConfigError("horizons", f"each must be in [1, {n_steps}] (flight length), got {horizon}")
-    if n_windows < 1:
-        raise ConfigError("n_windows", f"must be >= 1, got {n_windows}")
-    traj = rng.choice(flights, size=n_windows)
-    start = rng.integers(0, n_steps - horizon, size=n_windows, endpoint=True)
-    return traj, start
-
-
 def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLike) -> Array:
     """Roll ``z+ = A z + B u`` from ``z0`` and map back with ``x = C z``.
 
@@ -65,17 +38,6 @@ def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLik
     return out
 
 
-def sample_window_set(
-    rng: np.random.Generator, flights: ArrayLike, n_steps: int, horizons: list[int], n_windows: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-    """``n_windows`` windows per horizon (:func:`sample_windows`): flight, start, horizon, each (W,)."""
-    parts = []
-    for h in horizons:
-        traj, start = sample_windows(rng, flights, n_steps, int(h), n_windows)
-        parts.append((traj, start, np.full(traj.shape, int(h))))
-    return tuple(np.concatenate(arrays) for arrays in zip(*parts))  # type: ignore[return-value]
-
-
 def predict_windows(
     A: ArrayLike, B: ArrayLike, C: ArrayLike, lifting: Lifting, x: Array, u: Array,
     traj: ArrayLike, start: ArrayLike, horizon: int,
@@ -96,9 +58,40 @@ def predict_windows(
     Returns
     -------
     x_pred, x_true : (W, horizon, 13) arrays
-        Predicted and recorded states at steps ``start + 1 .. start + horizon``.
+        Predicted and recorded states at steps ``start + 1 .. start + horizon``, world frame. A
+        ``heading``-frame lifting predicts in the frame of each window's first state
+        (:meth:`~pipeline.observables.Lifting.lift`) and maps the prediction back.
     """
     traj, start = np.asarray(traj), np.asarray(start)
     steps = start[:, None] + np.arange(horizon + 1)[None]
     x_win, u_win = x[traj[:, None], steps], u[traj[:, None], steps[:, :-1]]
-    return predict(A, B, C, lifting(x_win[:, 0]), u_win), x_win[:, 1:]
+    x0 = x_win[:, 0]
+    x_pred = predict(A, B, C, lifting.lift(x0, x0), u_win)
+    return lifting.to_world(x_pred, x0[:, None]), x_win[:, 1:]
+
+
+def sample_windows_per_flight(
+    rng: np.random.Generator, flights: ArrayLike, n_steps: int, horizon: int, per_flight: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``per_flight`` random windows on every flight: flight indices and start steps, each (F * per_flight,).
+
+    Every flight contributes equally, so statistics per family or heading cover all of its
+    flights. Starts are uniform in ``[0, n_steps - horizon]``.
+
+    Raises
+    ------
+    ConfigError
+        Key ``horizons`` for a horizon outside ``[1, n_steps]``; ``windows_per_flight`` < 1.
+    DataError
+        ``flights`` is empty.
+    """
+    flights = np.asarray(flights, dtype=np.int64)
+    if flights.size == 0:
+        raise DataError("no flights to draw prediction windows from")
+    if not 1 <= horizon <= n_steps:
+        raise ConfigError("horizons", f"each must be in [1, {n_steps}] (flight length), got {horizon}")
+    if isinstance(per_flight, bool) or not isinstance(per_flight, (int, np.integer)) or per_flight < 1:
+        raise ConfigError("windows_per_flight", f"must be an integer >= 1, got {per_flight!r}")
+    traj = np.repeat(flights, per_flight)
+    start = rng.integers(0, n_steps - horizon, size=traj.size, endpoint=True)
+    return traj, start

@@ -109,8 +109,8 @@ class StressSettings:
 
 
 def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Controller]],
-                fast: Reference, fast_offsets: Array, hover_offsets: Array, dt: float,
-                settings: StressSettings) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, Any]]:
+                fast: Reference, fast_offsets: Array, hover_offsets: Array, hover_yaw: Array,
+                dt: float, settings: StressSettings) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, Any]]:
     """Fly every controller on the fast references and the hover recoveries.
 
     Parameters
@@ -124,7 +124,9 @@ def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Con
     fast_offsets : (K, 12) array
         Initial error of each fast flight from its reference's start.
     hover_offsets : (n, 12) array
-        Initial errors of the hover trials (from hover at the origin).
+        Initial errors of the hover trials from hover at the origin ...
+    hover_yaw : (n,) array
+        ... at these headings, rad.
     dt
         Control period, s.
     settings
@@ -142,7 +144,7 @@ def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Con
         them (the MPC's ``stats``).
     """
     start = int(round(settings.score_after / dt))
-    x0 = perturb(hover_state(), hover_offsets)
+    x0 = perturb(np.stack([hover_state(yaw=float(y)) for y in hover_yaw]), hover_offsets)
     x0_fast = perturb(fast.x[:, 0], fast_offsets)
     hover_steps = int(round(settings.hover_duration / dt))
     fast_rows, hover_rows, stats = [], [], {}
@@ -155,7 +157,7 @@ def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Con
                               "n_diverged": n_div, "saturated_share": monitor.saturated_share})
         hover_monitor = LimitMonitor(build(), params)
         row = hover_recovery(params, {name: hover_monitor}, x0, hover_steps, dt, settings.success_position,
-                             settings.success_attitude)[0]
+                             settings.success_attitude, yaw=hover_yaw)[0]
         hover_rows.append({**row, "saturated_share": hover_monitor.saturated_share})
         for phase, m in (("fast", monitor), ("hover", hover_monitor)):
             if hasattr(m.controller, "stats"):

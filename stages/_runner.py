@@ -51,13 +51,15 @@ STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
             "design/lqr.npz": "design",
         },
     ),
-    # Where the motor limits bind (`make stress`): its own run, not one of the five stages.
+    # Leave one family out (`make lofo`): its own experiment, not one of the five stages.
+    "lofo": (("seed", "lift", "identify", "evaluate"), {"simulate/trajectories.npz": "simulate"}),
+    # Where the motor limits bind (`make stress`): its own run, not one of the five stages either.
     "stress": (
         ("seed", "vehicle", "stress", "controller"),
         {"simulate/trajectories.npz": "simulate", "identify/model.npz": "identify", "design/lqr.npz": "design"},
     ),
 }
-STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s != "stress")
+STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s not in ("lofo", "stress"))
 
 
 @contextmanager

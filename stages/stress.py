@@ -78,11 +78,13 @@ def body(run: StageRun) -> str:
                              **fast_cfg["ranges"])
     fast_offsets = _offsets(np.random.default_rng([int(run.cfg.seed), _FAST_STREAM, 1]), fast.n_flights,
                             fast_cfg["offset"])
-    offsets = _offsets(np.random.default_rng([int(run.cfg.seed), _HOVER_STREAM]), int(hover["n_trials"]),
-                       hover["offset"])
+    hover_rng = np.random.default_rng([int(run.cfg.seed), _HOVER_STREAM])
+    n_hover = int(hover["n_trials"])
+    yaw = hover_rng.uniform(-np.pi, np.pi, size=n_hover) if hover["random_heading"] else np.zeros(n_hover)
+    offsets = _offsets(hover_rng, n_hover, hover["offset"])
     builders = controller_builders(section(run.cfg, "controller"),
                                    ControllerContext(params, dt, lifting, model, design))
-    fast_rows, hover_rows, stats = stress_test(params, builders, fast, fast_offsets, offsets, dt, settings)
+    fast_rows, hover_rows, stats = stress_test(params, builders, fast, fast_offsets, offsets, yaw, dt, settings)
     run.write_text("fast.csv", tables.to_csv(fast_rows, FAST_COLUMNS))
     run.write_text("fast.md", tables.to_markdown(fast_rows, FAST_COLUMNS))
     run.write_text("hover.csv", tables.to_csv(hover_rows, HOVER_COLUMNS))

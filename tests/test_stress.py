@@ -51,7 +51,9 @@ def _run(module: str, root: Path, *overrides: str) -> subprocess.CompletedProces
 
 
 def test_stress_stage_scores_every_controller_and_is_deterministic(tmp_path: Path):
-    tiny = ["simulate.n_trajectories=2", "simulate.n_test_trajectories=1", "simulate.duration=3.0"]
+    tiny = ["simulate.train.families=[helix]", "simulate.train.yaw_modes=[zero]", "simulate.train.n_per_case=2",
+            "simulate.test.families=[helix]", "simulate.test.yaw_modes=[zero]", "simulate.test.n_per_case=1",
+            "simulate.duration=3.0"]
     for stage in ("simulate", "lift", "identify", "design"):
         proc = _run(stage, tmp_path, *tiny)
         assert proc.returncode == 0, proc.stderr

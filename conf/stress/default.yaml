@@ -13,6 +13,7 @@ fast:                      # very fast flights
 hover:                     # hover recovery from large offsets
   n_trials: 100
   duration: 10.0           # s
+  random_heading: true     # hover heading of each trial ~ U[-pi, pi) (false: heading 0)
   offset: {position: 2.0, velocity: 0.0, attitude_deg: 60.0, angular_velocity: 4.0}   # m, m/s, deg, rad/s
   success_position: 0.05   # m, final position error for a success
   success_attitude_deg: 2.0  # deg, final attitude error for a success
