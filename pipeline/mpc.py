@@ -90,7 +90,7 @@ class MpcSettings:
 
     horizon: int = 20
     terminal: str = "dare"
-    model_residual: bool = True
+    model_residual: bool = False
     shortcut: bool = True
     eps_abs: float = 1e-5
     eps_rel: float = 1e-5
