@@ -164,7 +164,13 @@ def test_flight_mcap_reads_back_equal_to_the_npz(tree: Path):
     content = read_mcap(tree / "simulate/trajectories.mcap")
     assert content.provenance["stage"] == "simulate"
     assert "config" in content.metadata
-    for i, label in enumerate(sim["labels"]):
+    # simulate.mcap_flights_per_case = 1: the first flight of each (split, family, heading).
+    shown = [i for i, label in enumerate(sim["labels"]) if label.endswith("/0")]
+    assert len(shown) == 6
+    assert {c.split("/flight/")[1].rsplit("/", 1)[0] for c in content.messages if c.startswith("/flight/")} == {
+        str(sim["labels"][i]) for i in shown}
+    for i in shown:
+        label = sim["labels"][i]
         states = content.messages[f"/flight/{label}/state"]
         times = np.array([t for t, _ in states]) / 1e9
         np.testing.assert_allclose(times, sim["t"], atol=1e-9)
@@ -176,7 +182,7 @@ def test_flight_mcap_reads_back_equal_to_the_npz(tree: Path):
         np.testing.assert_array_equal(ref, sim["x_ref"][i])
         pose = content.messages[f"/flight/{label}/pose"][5][1]["pose"]
         assert pose["position"]["x"] == sim["x"][i, 5, 0] and pose["orientation"]["w"] == sim["x"][i, 5, 6]
-    assert len(content.messages["/tf"]) == sim["x"].shape[0] * sim["x"].shape[1]
+    assert len(content.messages["/tf"]) == len(shown) * sim["x"].shape[1]
 
 
 def test_cfg_job_prints_the_resolved_config(tmp_path: Path):
@@ -199,3 +205,14 @@ def test_a_stage_refuses_inputs_whose_upstream_changed(tree: Path, tmp_path: Pat
     assert "design/lqr.npz: stale: identify/model.npz changed" in proc.stderr
     assert "python -m stages.design" in proc.stderr
     assert (root / "evaluate/nrmse.csv").read_bytes() == before
+
+
+def test_leave_one_family_out_stage(tree: Path):
+    run_stage("lofo", tree)
+    with (tree / "lofo/lofo.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["left_out"] for r in rows} == {"helix", "lemniscate"}
+    assert {int(r["horizon"]) for r in rows} == {50, 100}
+    for r in rows:
+        assert int(r["n_train_flights"]) == 2 and int(r["n_flights"]) == 2
+        assert float(r["left_out_ci_low"]) <= float(r["left_out_mean"]) <= float(r["left_out_ci_high"])
