@@ -14,7 +14,7 @@ EXPERIMENTS ?= paper improved helix
 # The experiment a per-stage target (`make identify ARGS=...`) works on.
 EXPERIMENT ?= improved
 
-.PHONY: lofo reproduce test test-slow bench studies inspect verify clean-artifacts clean-cache simulate lift identify design evaluate report
+.PHONY: lofo reproduce test test-slow bench studies inspect verify clean-artifacts clean-cache simulate lift identify design evaluate report stress
 
 $(STAMP): requirements.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -51,7 +51,7 @@ reproduce: $(STAMP)
 	exit $$status
 	$(PY) -m stages.report $(addprefix artifacts/,$(EXPERIMENTS)) --out artifacts/report.md
 
-simulate lift identify design evaluate: $(STAMP)
+simulate lift identify design evaluate stress: $(STAMP)
 	$(PY) -m stages.$@ experiment=$(EXPERIMENT) artifacts_dir=artifacts/$(EXPERIMENT) $(ARGS)
 
 bench: $(STAMP)
@@ -59,6 +59,7 @@ bench: $(STAMP)
 	@mkdir -p bench/results
 	$(PY) bench/bench_simulate.py --out bench/results/simulate.json
 	$(PY) bench/bench_identify.py --out bench/results/identify.json
+	$(PY) bench/bench_mpc.py --out bench/results/mpc.json
 
 # README "Studies": two sweeps (conf/study/), STUDY_JOBS jobs at a time through joblib, one
 # thread each; then each sweep's table and figures (artifacts/sweeps/<study>/summary.md).

@@ -8,6 +8,8 @@ defaults:
   - identify: ls
   - design: paper
   - evaluate: default
+  - controller: [koopman_lqr, koopman_mpc, pid, local_lqr]   # what evaluate flies, in this order
+  - stress: default
   - experiment: improved
   - study: none            # a sweep preset from conf/study/ (README "Studies"), e.g. study=noise
   - override hydra/job_logging: disabled

@@ -92,6 +92,9 @@ class EvaluationSettings:
     relift_steps
         Open-loop prediction re-lifts its own predicted state every this many steps (``None``:
         lifts the window's first state once), see :func:`~pipeline.prediction.predict_windows`.
+    score_after
+        Seconds at the start of each closed-loop flight left out of its tracking RMS (the
+        transient from the initial error).
     """
 
     horizons: tuple[int, ...]
@@ -109,6 +112,7 @@ class EvaluationSettings:
     confidence: float
     small_signal: Mapping[str, float] = field(default_factory=dict)
     relift_steps: int | None = None
+    score_after: float = 0.0
 
     def validate(self, n_steps: int, dt: float) -> None:
         """Raise ConfigError (key = field name) for values that do not fit flights of ``n_steps`` steps of ``dt`` s."""
@@ -121,6 +125,9 @@ class EvaluationSettings:
         if not 1 <= round(self.closed_loop_duration / dt) <= n_steps:
             raise ConfigError("closed_loop_duration", f"must be in (0, {n_steps * dt:g}] s, "
                               f"got {self.closed_loop_duration}")
+        if not 0.0 <= self.score_after < self.closed_loop_duration:
+            raise ConfigError("score_after", f"must be in [0, {self.closed_loop_duration:g}) s "
+                              f"(closed_loop_duration), got {self.score_after}")
         if self.hover_trials < 1:
             raise ConfigError("hover_recovery.n_trials", f"must be >= 1, got {self.hover_trials}")
         if round(self.hover_duration / dt) < 1:
@@ -261,7 +268,8 @@ def hover_recovery(
     return rows
 
 
-def tracking_errors(flown: list[tuple[Array, Array] | None], reference: Reference) -> dict[str, dict[str, float]]:
+def tracking_errors(flown: list[tuple[Array, Array] | None], reference: Reference,
+                    start: int = 0) -> dict[str, dict[str, float]]:
     """Tracking RMS per state group over the flights that did not diverge: mean and max, per group.
 
     Parameters
@@ -270,8 +278,11 @@ def tracking_errors(flown: list[tuple[Array, Array] | None], reference: Referenc
         Per flight ``(x (N+1, 13), u)`` or ``None`` (diverged), as :func:`~pipeline.simulation.simulate_each` returns.
     reference
         The references flown.
+    start
+        First time step scored (to leave the start transient out).
     """
-    rms = [rms_error_by_group(xu[0], reference.x[i]) for i, xu in enumerate(flown) if xu is not None]
+    rms = [rms_error_by_group(xu[0][start:], reference.x[i, start:])
+           for i, xu in enumerate(flown) if xu is not None]
     out = {}
     for group in STATE_GROUPS:
         vals = np.array([r[group] for r in rms])
@@ -320,7 +331,8 @@ def _tracking_rows(name: str, flown: list[tuple[Array, Array] | None], reference
                    members: NDArray[np.bool_], settings: EvaluationSettings, rng: np.random.Generator,
                    scope: dict[str, str]) -> list[dict[str, Any]]:
     idx = [i for i in np.flatnonzero(members) if flown[i] is not None]
-    per_flight = [rms_error_by_group(flown[i][0], reference.x[i]) for i in idx]
+    start = int(round(settings.score_after / reference.dt))
+    per_flight = [rms_error_by_group(flown[i][0][start:], reference.x[i, start:]) for i in idx]
     rows = []
     for group in STATE_GROUPS:
         vals = np.array([r[group] for r in per_flight])

@@ -51,7 +51,8 @@ STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
     "simulate": (("seed", "vehicle", "simulate"), {}),
     "lift": (("seed", "lift"), {"simulate/trajectories.npz": "simulate"}),
     "identify": (("identify",), {"lift/lifted.npz": "lift"}),
-    "design": (("design",), {"identify/model.npz": "identify"}),
+    # vehicle and simulate.dt: the true vehicle's hover closed loop in design/modes.md.
+    "design": (("design", "vehicle", "simulate"), {"identify/model.npz": "identify"}),
     "evaluate": (
         # Its report shows the whole config (but the runtime keys), so all of it decides it.
         ("*",),
@@ -64,8 +65,13 @@ STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
     ),
     # Leave one family out (`make lofo`): its own experiment, not one of the five stages.
     "lofo": (("seed", "lift", "identify", "evaluate"), {"simulate/trajectories.npz": "simulate"}),
+    # Where the motor limits bind (`make stress`): its own run, not one of the five stages either.
+    "stress": (
+        ("seed", "vehicle", "stress", "controller"),
+        {"simulate/trajectories.npz": "simulate", "identify/model.npz": "identify", "design/lqr.npz": "design"},
+    ),
 }
-STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s != "lofo")
+STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s not in ("lofo", "stress"))
 
 
 @contextmanager

@@ -115,19 +115,7 @@ class DesignConfig:
     r_diag: list[float] = field(default=MISSING)
     pbh_tol: float = MISSING
     uncontrollable: str = MISSING
-
-
-@dataclass
-class PIDConfig:
-    position_kp: float = MISSING
-    position_ki: float = MISSING
-    position_kd: float = MISSING
-    attitude_kp: float = MISSING
-    attitude_ki: float = MISSING
-    attitude_kd: float = MISSING
-    position_integral_limit: float = MISSING
-    attitude_integral_limit: float = MISSING
-    max_tilt: float = MISSING
+    n_modes: int = MISSING
 
 
 @dataclass
@@ -160,12 +148,38 @@ class EvaluateConfig:
     split: str = MISSING
     max_horizon: int = MISSING
     closed_loop_duration: float = MISSING
-    controllers: list[str] = field(default=MISSING)
-    pid: PIDConfig = field(default_factory=PIDConfig)
+    score_after: float = MISSING
     closed_loop_offset: OffsetConfig = field(default_factory=OffsetConfig)
     hover_recovery: HoverRecoveryConfig = field(default_factory=HoverRecoveryConfig)
     figures: bool = MISSING
     mcap: bool = MISSING
+
+
+@dataclass
+class FastStressConfig:
+    n_flights: int = MISSING
+    family: str = MISSING
+    yaw_mode: str = MISSING
+    duration: float = MISSING
+    score_after: float = MISSING
+    ranges: dict[str, Any] = MISSING
+    offset: OffsetConfig = MISSING
+
+
+@dataclass
+class HoverStressConfig:
+    n_trials: int = MISSING
+    duration: float = MISSING
+    random_heading: bool = MISSING
+    offset: OffsetConfig = MISSING
+    success_position: float = MISSING
+    success_attitude_deg: float = MISSING
+
+
+@dataclass
+class StressConfig:
+    fast: FastStressConfig = field(default_factory=FastStressConfig)
+    hover: HoverStressConfig = field(default_factory=HoverStressConfig)
 
 
 @dataclass
@@ -187,6 +201,9 @@ class Config:
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
     design: DesignConfig = field(default_factory=DesignConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    # Controller name -> option of the `controller` group (type + parameters, each option its own).
+    controller: dict[str, Any] = MISSING
+    stress: StressConfig = field(default_factory=StressConfig)
 
 
 def register() -> None:

@@ -14,25 +14,24 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline import plots, recording, tables
-from pipeline.controllers import CascadedPID
+from pipeline.controller_registry import ControllerContext, check_controllers, controller_builders
 from pipeline.errors import ConfigError
 from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate
-from pipeline.lqr_control import KoopmanLQR, LocalLQR
 from pipeline.metrics import MEAN_ROW
 from pipeline.trajectories import Reference
 from stages._runner import RUNTIME_KEYS, StageRun, config_section, hydra_entry, section
-from stages.design import MODEL_SCHEMA
+from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
 from stages.identify import LIFTED_SCHEMA
 from stages.lift import TRAJECTORIES_SCHEMA
 from stages.simulate import vehicle_params
 
-CONTROLLERS: tuple[str, ...] = ("koopman_lqr", "local_lqr", "pid")
 #: Plot styles of the paper's comparison figure (reference red, PID blue, Koopman black).
 STYLES = {
     "reference": {"color": "tab:red", "linestyle": "--"},
     "pid": {"color": "tab:blue"},
     "koopman_lqr": {"color": "black"},
     "local_lqr": {"color": "tab:green", "linestyle": "-."},
+    "koopman_mpc": {"color": "tab:purple", "linestyle": ":"},
 }
 NRMSE_COLUMNS = ["horizon", "group", "mean", "std", "ci_low", "ci_high", "paper_mean", "paper_std",
                  "rms_error", "signal_rms", "unit", "inflated", "n_flights", "n_windows"]
@@ -111,6 +110,7 @@ def settings(cfg: dict) -> EvaluationSettings:
         success_attitude=float(np.radians(hover["success_attitude_deg"])), n_bootstrap=int(cfg["n_bootstrap"]),
         confidence=float(cfg["confidence"]), small_signal=dict(cfg["small_signal"]),
         relift_steps=cfg["relift_steps"],
+        score_after=float(cfg["score_after"]),
     )
 
 
@@ -120,9 +120,6 @@ def configure(run_cfg: DictConfig) -> None:
     with config_section("evaluate"):
         if cfg["split"] not in ("train", "test"):
             raise ConfigError("split", f"must be train or test, got {cfg['split']!r}")
-        unknown = sorted(set(cfg["controllers"]) - set(CONTROLLERS))
-        if unknown:
-            raise ConfigError("controllers", f"unknown {unknown}; valid: {', '.join(CONTROLLERS)}")
         for key in ("windows_per_flight", "max_horizon", "n_bootstrap", "mcap_flights"):
             if cfg[key] < (0 if key == "mcap_flights" else 1):
                 raise ConfigError(key, f"must be >= {0 if key == 'mcap_flights' else 1}, got {cfg[key]}")
@@ -142,10 +139,20 @@ def configure(run_cfg: DictConfig) -> None:
                     raise ConfigError(f"{name}.{key}", f"must be >= 0, got {value}")
         # Bootstrap level and group names; the flights' length is checked once they are read.
         settings(cfg).validate(10**12, 1e-6)
-        with config_section("pid"):
-            # The control period is the flights' dt, known once they are read; any positive value
-            # checks the gains.
-            CascadedPID(vehicle_params(run_cfg), 1.0, **cfg["pid"]).validate()
+    check_controllers(section(run_cfg, "controller"), vehicle_params(run_cfg))
+
+
+def _recording(builders: dict) -> tuple[dict, dict[str, list]]:
+    """The builders, each also keeping every controller it builds (to read their stats after)."""
+    built: dict[str, list] = {name: [] for name in builders}
+
+    def keep(name: str, build):
+        def make():
+            built[name].append(build())
+            return built[name][-1]
+        return make
+
+    return {name: keep(name, build) for name, build in builders.items()}, built
 
 
 def _mcap_subset(family: np.ndarray, n: int) -> list[int]:
@@ -161,7 +168,7 @@ def body(run: StageRun) -> str:
     traj_data, _ = run.load_npz("simulate/trajectories.npz", TRAJECTORIES_SCHEMA)
     run.load_npz("lift/lifted.npz", LIFTED_SCHEMA)  # validated: windows.npz refers to it
     model, _ = run.load_npz("identify/model.npz", MODEL_SCHEMA)
-    design, _ = run.load_npz("design/lqr.npz", {"K_lifted": (4, "p"), "Q_physical": (12, 12), "R": (4, 4)})
+    design, _ = run.load_npz("design/lqr.npz", DESIGN_SCHEMA)
     lifting = run.load_lifting("identify/model.npz", model)
     dt = float(json.loads(str(traj_data["params"]))["dt"])
     labels = traj_data["labels"]
@@ -173,22 +180,16 @@ def body(run: StageRun) -> str:
         sel = np.flatnonzero(traj_data["split"] == cfg["split"])
         if sel.size == 0:
             raise ConfigError("split", f"no {cfg['split']} flights in simulate/trajectories.npz")
-        pid = CascadedPID(params, dt, **cfg["pid"])
-        with config_section("pid"):
-            pid.validate()
         flights = Flights(
             t=traj_data["t"], x=traj_data["x"][sel], u=traj_data["u"][sel],
             reference=Reference(traj_data["t"], *(traj_data[k][sel] for k in ("x_ref", "acc_ref", "jerk_ref", "u_ref"))),
             labels=[str(s) for s in labels[sel]], family=[str(s) for s in family[sel]],
             yaw_mode=[str(s) for s in yaw_mode[sel]],
         )
-        builders = {
-            "koopman_lqr": lambda: KoopmanLQR(params, lifting, design["K_lifted"]),
-            "local_lqr": lambda: LocalLQR(params, dt, design["Q_physical"], design["R"]),
-            "pid": lambda: CascadedPID(params, dt, **cfg["pid"]),
-        }
+        builders, built = _recording(controller_builders(section(run.cfg, "controller"),
+                                                         ControllerContext(params, dt, lifting, model, design)))
         result = evaluate(model["A"], model["B"], model["C"], lifting, flights, params, dt, settings(cfg),
-                          {name: builders[name] for name in cfg["controllers"]}, int(run.cfg.seed), run.progress)
+                          builders, int(run.cfg.seed), run.progress)
 
     run.write_text("nrmse.csv", tables.to_csv(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.md", tables.to_markdown(result.nrmse_rows, NRMSE_COLUMNS))
@@ -227,12 +228,16 @@ def body(run: StageRun) -> str:
         run.write_text(f"closed_loop_by_{scope}.csv", tables.to_csv(rows, [scope] + CLOSED_LOOP_COLUMNS))
     run.write_text("closed_loop_notes.json", json.dumps(
         {name: {k: v for k, v in n.items() if v} for name, n in notes.items()}, indent=2, sort_keys=True) + "\n")
+    # The MPC's solve counts and fallbacks (no times): closed loop, then hover recovery.
+    run.write_text("controller_stats.json", json.dumps(
+        {name: [c.stats.to_dict() for c in made if hasattr(c, "stats")] for name, made in built.items()
+         if any(hasattr(c, "stats") for c in made)}, indent=2, sort_keys=True) + "\n")
     run.write_text("hover_recovery.csv", tables.to_csv(result.hover_rows, HOVER_COLUMNS))
     run.write_text("hover_recovery.md", tables.to_markdown(result.hover_rows, HOVER_COLUMNS))
     reference, partial = result.closed_loop_reference, result.partial
     # Diverged flights are drawn up to their divergence, and say so in the legend.
     shown = [(plots.diverged_label(name, result.notes[name][0], reference.t, len(partial[name][0][0])),
-              partial[name][0][0], STYLES[name]) for name in partial]
+              partial[name][0][0], STYLES.get(name, {})) for name in partial]
     save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
                                           title=f"closed loop, held-out flight {flights.labels[0]}"),
                     "figures/closed_loop")

@@ -25,7 +25,7 @@ TINY = [
     "simulate.train.n_per_case=2", "simulate.test.families=[helix,lemniscate]",
     "simulate.test.yaw_modes=[zero,tangent]", "simulate.test.n_per_case=1", "simulate.duration=4.0",
     "evaluate.horizons=[50,100]", "evaluate.windows_per_flight=3", "evaluate.max_horizon=120",
-    "evaluate.closed_loop_duration=2.0", "evaluate.hover_recovery.n_trials=6",
+    "evaluate.closed_loop_duration=2.0", "evaluate.score_after=0.5", "evaluate.hover_recovery.n_trials=6",
     "evaluate.hover_recovery.duration=2.0", "evaluate.n_bootstrap=200",
 ]
 

@@ -12,17 +12,7 @@ small_signal:          # true-signal RMS below which a row's NRMSE is flagged "i
   angular_velocity: 0.2  # rad/s (the helices turn at ~0.1 rad/s)
 mcap_flights: 4        # held-out flights written to closed_loop.mcap (the first of each family, then more)
 closed_loop_duration: 30.0   # s of each held-out flight flown in closed loop
-controllers: [koopman_lqr, pid, local_lqr]
-pid:                   # cascaded PID baseline (pipeline.controllers.CascadedPID)
-  position_kp: 4.0     # 1/s^2
-  position_ki: 0.5     # 1/s^3
-  position_kd: 4.0     # 1/s
-  attitude_kp: 400.0   # 1/s^2 (per unit inertia)
-  attitude_ki: 20.0    # 1/s^3
-  attitude_kd: 36.0    # 1/s
-  position_integral_limit: 2.0   # m s
-  attitude_integral_limit: 0.2   # rad s
-  max_tilt: 0.7        # rad
+score_after: 5.0       # s; closed-loop tracking RMS leaves out the start transient before this time
 closed_loop_offset:    # random initial error of each held-out flight (uniform direction, magnitude U(0, bound))
   position: 0.5        # m
   velocity: 0.0        # m/s

@@ -4,6 +4,7 @@ defaults:
   - override /simulate: envelope
   - override /lift: heading
   - override /identify: ls
+  - override /design: improved
 experiment: improved
 evaluate:
   relift_steps: 10   # steps: open-loop prediction lifts its own predicted state again every 0.1 s (README, Results)
