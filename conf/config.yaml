@@ -8,7 +8,7 @@ defaults:
   - identify: ls
   - design: paper
   - evaluate: default
-  - controller: [koopman_lqr, koopman_mpc, pid, local_lqr]   # what evaluate flies, in this order
+  - controller: [koopman_lqr, pid, local_lqr]   # what evaluate flies, in this order (README "Koopman MPC": add koopman_mpc)
   - stress: default
   - experiment: improved
   - study: none            # a sweep preset from conf/study/ (README "Studies"), e.g. study=noise
