@@ -72,9 +72,9 @@ studies: $(SWEEP_STAMP)
 	  --log simulate.measurement_noise.level --log nrmse_mean_h150 --log nrmse_position_h150
 	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m stages.reproduce -m study=data hydra/launcher=local \
 	  hydra.launcher.n_jobs=$(STUDY_JOBS) $(ARGS)
-	$(PY) -m stages.summary artifacts/sweeps/data --against simulate.n_trajectories \
+	$(PY) -m stages.summary artifacts/sweeps/data --against simulate.train.n_per_case \
 	  --by simulate.excitation.amplitude --metric nrmse_mean_h150 --metric pbh_min_margin \
-	  --log simulate.n_trajectories --log pbh_min_margin
+	  --log simulate.train.n_per_case --log pbh_min_margin
 
 inspect: $(STAMP)
 	$(PY) -m pipeline.inspect $(or $(FILE),artifacts/$(EXPERIMENT))

@@ -62,7 +62,7 @@ def test_the_stage_records_noisy_training_flights_of_clean_flights(tmp_path):
     only, held-out flights untouched."""
     from test_stages import run_stage
 
-    common = ["simulate.n_trajectories=2", "simulate.n_test_trajectories=1", "simulate.duration=1.0"]
+    common = ["simulate.duration=1.0"]  # on the tiny mixture of test_stages.TINY
     run_stage("simulate", tmp_path / "clean", *common)
     run_stage("simulate", tmp_path / "noisy", *common, "simulate.measurement_noise.level=2")
     clean, noisy = (np.load(tmp_path / d / "simulate/trajectories.npz") for d in ("clean", "noisy"))

@@ -18,7 +18,7 @@ from test_stages import REPO, TINY
 #: Tiny flights and the lightest evaluate: the sweep machinery is under test, not the numbers.
 LIGHT = [o for o in TINY if not o.startswith("identify.")] + [
     "evaluate.figures=false", "evaluate.mcap=false", "simulate.mcap=false",
-    "evaluate.controllers=[koopman_lqr]", "progress=false"]
+    "controller=[koopman_lqr]", "progress=false"]
 
 
 def sweep(cwd: Path, module: str, *overrides: str, check: bool = True) -> subprocess.CompletedProcess:
