@@ -280,3 +280,14 @@ def test_relift_steps_must_be_a_positive_integer(flights, bad):
     A, B = np.eye(lifting.dim), np.zeros((lifting.dim, 4))
     with pytest.raises(ConfigError, match="relift_steps"):
         predict_windows(A, B, lifting.C, lifting, x, u, np.array([0]), np.array([0]), 50, bad)
+
+
+@pytest.mark.parametrize("bad", [0, -1, True])
+def test_evaluation_settings_reject_a_bad_relift_steps(bad):
+    settings = EvaluationSettings((20,), 2, 20, 1.0, Offsets(0, 0, 0, 0), 1, 1.0, Offsets(0, 0, 0, 0), False,
+                                  1.0, 1.0, 100, 0.95, {}, relift_steps=bad)
+    with pytest.raises(ConfigError, match="relift_steps"):
+        settings.validate(100, DT)
+    # The same settings with a valid value pass.
+    EvaluationSettings((20,), 2, 20, 1.0, Offsets(0, 0, 0, 0), 1, 1.0, Offsets(0, 0, 0, 0), False,
+                       1.0, 1.0, 100, 0.95, {}, relift_steps=7).validate(100, DT)
