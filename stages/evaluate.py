@@ -229,7 +229,8 @@ def body(run: StageRun) -> str:
     for scope, rows in result.scoped_rows.items():
         run.write_text(f"nrmse_by_{scope}.csv", tables.to_csv(rows, [scope] + NRMSE_COLUMNS))
         run.write_text(f"nrmse_by_{scope}.md", tables.to_markdown(rows, [scope] + NRMSE_COLUMNS))
-    run.save_npz("windows.npz", {**result.windows, "split": cfg["split"], "flights": sel})
+    run.save_npz("windows.npz", {**result.windows, "split": cfg["split"], "flights": sel,
+                                 "relift_steps": np.int64(cfg["relift_steps"] or 0)})
 
     curve = result.curve
     run.save_figure(plots.plot_nrmse_horizon(

@@ -125,9 +125,17 @@ def test_table_recomputed_from_windows_and_flights(tree: Path):
         sel = windows["horizon"] == h
         steps = windows["start"][sel][:, None] + np.arange(h + 1)
         x_win, u_win = x[windows["traj"][sel][:, None], steps], u[windows["traj"][sel][:, None], steps[:, :-1]]
-        # Independently of predict_windows: lift in the first state's frame, roll, map back.
-        z0 = lifting(to_frame(x_win[:, 0], x_win[:, 0]))
-        x_pred = from_frame(predict(model["A"], model["B"], model["C"], z0, u_win), x_win[:, :1])
+        # Independently of predict_windows: lift in the segment's first state's frame, roll, map
+        # back; every relift_steps steps start again from the predicted state, quaternion normalised.
+        k = int(windows["relift_steps"]) or int(h)
+        assert k == 10  # improved's evaluate.relift_steps
+        x0, parts = x_win[:, 0], []
+        for s in range(0, int(h), k):
+            z0 = lifting(to_frame(x0, x0))
+            parts.append(from_frame(predict(model["A"], model["B"], model["C"], z0, u_win[:, s:s + k]), x0[:, None]))
+            x0 = parts[-1][:, -1].copy()
+            x0[:, 6:10] /= np.linalg.norm(x0[:, 6:10], axis=1, keepdims=True)
+        x_pred = np.concatenate(parts, axis=1)
         for row in summarise(nrmse_by_group(x_pred, x_win[:, 1:])):
             assert row["mean"] == pytest.approx(table[(int(h), row["group"])], rel=1e-9)
 
