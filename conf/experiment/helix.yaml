@@ -5,9 +5,9 @@
 defaults:
   - override /simulate: excited
   - override /lift: heading_rotation
+  - override /identify: ls
+  - override /controller: [koopman_lqr]   # the model-free baselines are flown in experiment=improved
 experiment: helix
-identify:
-  method: ls
 design:
   # Ten helices leave a few marginal modes (|lambda| ~ 1.002, mostly q_w) with no input coupling
   # (PBH margin ~5e-10); design on the stabilisable part, as experiment=paper does.
@@ -23,4 +23,3 @@ simulate:
     n_per_case: 5        # 20 held-out helices
 evaluate:
   relift_steps: 1        # steps: re-lift the predicted state every step (best at H = 150 on helices)
-  controllers: [koopman_lqr]   # the model-free baselines are flown in experiment=improved
