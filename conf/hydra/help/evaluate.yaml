@@ -8,7 +8,7 @@ header: |
   prints "up to date" (force=true reruns it). README.md, "Stages", says more.
 
   Example:
-    python -m stages.evaluate evaluate.n_windows=200 artifacts_dir=/tmp/kq
+    python -m stages.evaluate evaluate.windows_per_flight=8 artifacts_dir=/tmp/kq
 footer: |
   Print the resolved config: ${hydra.help.app_name} --cfg job --resolve
   Hydra's own options: ${hydra.help.app_name} --hydra-help

@@ -8,7 +8,7 @@ header: |
   prints "up to date" (force=true reruns it). README.md, "Stages", says more.
 
   Example:
-    python -m stages.simulate simulate.n_trajectories=8 seed=3 artifacts_dir=/tmp/kq
+    python -m stages.simulate simulate.train.n_per_case=8 seed=3 artifacts_dir=/tmp/kq
 footer: |
   Print the resolved config: ${hydra.help.app_name} --cfg job --resolve
   Hydra's own options: ${hydra.help.app_name} --hydra-help
