@@ -43,7 +43,7 @@ def format_bytes(n: float) -> str:
         if abs(n) < 1024:
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
         n /= 1024
-    return f"{n / 1024:.3g} PiB"
+    return f"{n:.3g} PiB"  # the loop has already divided by 1024**5
 
 
 def _number(value: Any) -> float | None:
@@ -53,19 +53,40 @@ def _number(value: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _flights(sim: Mapping[str, Any]) -> tuple[float, float] | None:
-    """(flights, steps per flight) of a simulate section, ``None`` if its values are invalid
-    (the stage's own checks report those)."""
-    k = _number(sim.get("n_trajectories"))
-    k_test = _number(sim.get("n_test_trajectories"))
-    duration, dt = _number(sim.get("duration")), _number(sim.get("dt"))
-    if None in (k, k_test, duration, dt) or dt <= 0 or duration <= 0 or k < 0 or k_test < 0:
+def _split_flights(sim: Mapping[str, Any], split: str) -> tuple[int, tuple[str, ...]] | None:
+    """(flights, the keys that set their number) of the ``split`` mixture of a simulate section:
+    families x yaw modes, ``counts[family]`` (else ``n_per_case``) flights each. ``None`` if
+    the mixture is invalid (the stage's own checks report it)."""
+    from pipeline.trajectories import flight_cases  # the simulate stage counts its flights the same way
+
+    spec = sim.get(split)
+    if not isinstance(spec, Mapping) or not isinstance(sim.get("families"), Mapping):
         return None
-    return k + k_test, duration / dt
+    try:
+        cases = flight_cases(sim["families"], spec["families"], spec["yaw_modes"], spec["n_per_case"],
+                             spec.get("counts"))
+    except (PipelineError, TypeError, KeyError, AttributeError, ValueError):
+        return None
+    counts = dict(spec.get("counts") or {})
+    keys = ((f"simulate.{split}.n_per_case",) if any(c.name not in counts for c in cases) else ()) + (
+        (f"simulate.{split}.counts",) if counts else ())
+    return sum(c.n for c in cases), keys
 
 
-_SIM_KEYS = ("simulate.n_trajectories", "simulate.n_test_trajectories", "simulate.duration",
-             "simulate.dt")
+def _flights(sim: Mapping[str, Any]) -> tuple[dict[str, int], float, tuple[str, ...]] | None:
+    """(flights per split, steps per flight, the keys that drive both) of a simulate section,
+    ``None`` if its values are invalid (the stage's own checks report those)."""
+    duration, dt = _number(sim.get("duration")), _number(sim.get("dt"))
+    if None in (duration, dt) or dt <= 0 or duration <= 0:
+        return None
+    counts, keys = {}, ()
+    for split in ("train", "test"):
+        flights = _split_flights(sim, split)
+        if flights is None:
+            return None
+        counts[split], split_keys = flights
+        keys += split_keys
+    return counts, duration / dt, keys + ("simulate.duration", "simulate.dt")
 
 
 def _lifted_dim(config: Mapping[str, Any]) -> int | None:
@@ -86,17 +107,18 @@ def estimate(stage: str, config: Mapping[str, Any]) -> Estimate | None:
     sizes = _flights(sim)
     if sizes is None:
         return None
-    k, n = sizes
+    per_split, n, sim_keys = sizes
+    k = sum(per_split.values())
     steps = k * (n + 1)
-    flights = f"{k:.0f} flights x {n:.3g} steps"
+    flights = f"{k} flights x {n:.3g} steps"
     if stage == "simulate":
-        return Estimate(steps * SIMULATE_BYTES_PER_STEP, flights, _SIM_KEYS)
+        return Estimate(steps * SIMULATE_BYTES_PER_STEP, flights, sim_keys)
     p = _lifted_dim(config)
     if p is None:
         return None
     loaded = steps * TRAJECTORY_BYTES_PER_STEP
     lifted = steps * (_F64 * (2 * p + _INPUTS) + 3 * _F64)
-    keys = _SIM_KEYS + ("lift.observables",)
+    keys = sim_keys + ("lift.observables",)
     why = f"{flights}, p = {p}"
     if stage == "lift":
         # The trajectories, every lifted state and the two snapshot matrices, with temporaries.
@@ -106,17 +128,23 @@ def estimate(stage: str, config: Mapping[str, Any]) -> Estimate | None:
     if stage == "evaluate":
         ev = config["evaluate"]
         try:
-            windows = float(ev["n_windows"])
-            horizons = float(sum(ev["horizons"])) + float(ev["max_horizon"])
+            scored = float(per_split[ev["split"]])
+            # windows_per_flight windows per scored flight at each horizon, one per flight on the curve.
+            window_steps = scored * (float(ev["windows_per_flight"]) * float(sum(ev["horizons"]))
+                                     + float(ev["max_horizon"]))
             hover = float(ev["hover_recovery"]["n_trials"]) * float(ev["hover_recovery"]["duration"])
-            closed = float(len(ev["controllers"]) + 1) * float(sim["n_test_trajectories"]) * float(
-                ev["closed_loop_duration"])
+            # Every controller's flights are kept (with the reference) until the tables are written.
+            n_controllers = len(config["controller"])
+            closed = float(n_controllers + 1) * scored * float(ev["closed_loop_duration"])
         except (TypeError, KeyError, ValueError):
             return None
         dt = float(sim["dt"])
-        predicted = windows * horizons * (_STATE * _F64 * 4 + p * _F64 * 2)
+        predicted = window_steps * (_STATE * _F64 * 4 + p * _F64 * 2)
         flown = (hover + closed) / dt * (_STATE * _F64 * 3 + MCAP_BYTES_PER_STEP)
-        return Estimate(loaded + lifted + predicted + flown, why + ", evaluate windows and flights",
-                        keys + ("evaluate.n_windows", "evaluate.horizons", "evaluate.max_horizon",
+        return Estimate(loaded + lifted + predicted + flown,
+                        why + f", evaluate windows and the flights of {n_controllers} "
+                        f"controller{'s' if n_controllers != 1 else ''}",
+                        keys + ("evaluate.windows_per_flight", "evaluate.horizons", "evaluate.max_horizon",
+                                "evaluate.closed_loop_duration", "controller",
                                 "evaluate.hover_recovery.n_trials"))
     return None

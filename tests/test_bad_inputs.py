@@ -287,7 +287,9 @@ def test_non_finite_flight_data(tree: Path, key: str, value: float, needle: str)
     ("vehicle.inertia=[2.5e-4,2.32e-4]", "vehicle.inertia: must be positive definite"),
     ("simulate.dt=fast", "simulate.dt=fast"),
     ("simulate.train.n_per_case=2.5", "simulate.train.n_per_case"),
-    ("simulate.n_trajectorie=3", "simulate.n_trajectorie"),
+    ("simulate.train.n_per_cas=3", "simulate.train.n_per_cas"),
+    ("simulate.test.yaw_modes=[zero,upside_down]", "simulate.test.yaw_modes: unknown yaw mode 'upside_down'"),
+    ("+simulate.train.counts.helix=-1", "simulate.train.counts.helix: must be an integer >= 0"),
     ("simulate.families.helix.family=spiral", "simulate.train.families.helix.family: unknown trajectory family 'spiral'"),
     ("+simulate.nonsense=3", "simulate.nonsense: Key 'nonsense' not in 'SimulateConfig'"),
     ("simulate.train.n_per_case=0", "simulate.train.n_per_case: the training mixture has no flights"),
@@ -501,7 +503,7 @@ def test_two_concurrent_runs_into_one_folder_never_interleave(tree: Path):
     """The race of issue 12: two configs of one stage at once. The folder ends with one of them
     complete, its manifest describing exactly its outputs (verify passes for it)."""
     procs = [subprocess.Popen([sys.executable, "-m", "stages.identify", f"artifacts_dir={tree}",
-                               *TINY, f"identify.method={m}", "cache=false"], cwd=REPO,
+                               *TINY, f"identify={m}", "cache=false"], cwd=REPO,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                               env=dict(os.environ, PYTHONHASHSEED="0"))
              for m in ("tls", "ls")]
@@ -550,7 +552,7 @@ def test_evaluate_failing_late_replaces_none_of_its_outputs(evaluated: Path, cap
     n_before = len([p for p in snapshot(evaluated) if p.startswith("evaluate/")])
     assert n_before >= 21
     assert_refused(capsys, "evaluate", evaluated, "force=true", "cache=false",
-                   "evaluate.n_windows=10", needles=("closed_loop.mcap", "no space left"))
+                   "evaluate.windows_per_flight=5", needles=("closed_loop.mcap", "no space left"))
     assert verify_statuses(evaluated)[0] == 0
 
 
@@ -580,16 +582,16 @@ def test_a_kill_mid_swap_is_finished_by_the_next_run(evaluated: Path, capsys, mo
 
     monkeypatch.setattr(Staging, "_apply", killed_after_folder)
     code, _, _ = in_process(capsys, "evaluate", evaluated, "force=true", "cache=false",
-                            "evaluate.n_windows=10")
+                            "evaluate.windows_per_flight=5")
     assert code == 137
     code, statuses = verify_statuses(evaluated)
     assert code == 1 and statuses["report.md"] == "incomplete"
     monkeypatch.setattr(Staging, "_apply", real)
-    code, out, err = in_process(capsys, "evaluate", evaluated, "cache=false", "evaluate.n_windows=10")
+    code, out, err = in_process(capsys, "evaluate", evaluated, "cache=false", "evaluate.windows_per_flight=5")
     assert code == 0, err
     assert "finished an interrupted commit" in out and "up to date" in out
     assert verify_statuses(evaluated)[0] == 0
-    assert "n_windows" in (evaluated / "report.md").read_text()
+    assert '"windows_per_flight": 5' in (evaluated / "report.md").read_text()  # the new run's report
 
 
 def test_stale_staging_is_removed_on_the_next_run_even_a_failing_one(tree: Path, capsys):
@@ -618,8 +620,8 @@ def test_stale_staging_is_removed_on_the_next_run_even_a_failing_one(tree: Path,
      "key 'K_lifted' has shape (4, 28), expected (4, p), but p = 29 in"),
     (SIM_NPZ, "lift", lambda a: a.update(x_ref=np.full_like(a["x_ref"], np.nan)), "key 'x_ref' is not finite"),
     (SIM_NPZ, "lift", lambda a: a.update(u=np.concatenate([a["u"], a["u"][:, -1:]], axis=1)),
-     "key 'u' has shape (5, 401, 4), expected (K, N, 4), but N = 400 in key 't'"),
-    (SIM_NPZ, "lift", lambda a: a.update(split=np.array(["train"] * 4 + ["validation"])),
+     "key 'u' has shape (8, 401, 4), expected (K, N, 4), but N = 400 in key 't'"),
+    (SIM_NPZ, "lift", lambda a: a.update(split=np.array(["train"] * 7 + ["validation"])),
      "key 'split' has value 'validation'; valid: train, test"),
     (SIM_NPZ, "lift", lambda a: a.update(params=json.dumps({"mass": 0.18})), "key 'params' has no 'dt' entry"),
     (SIM_NPZ, "lift", lambda a: a.update(params=json.dumps({"dt": -0.01})), "'dt' must be a finite number > 0"),
@@ -685,10 +687,15 @@ def test_a_manifest_that_is_not_a_sound_object(tree: Path, capsys, content: str)
     ("memory_budget_gib=0", "memory_budget_gib: must be a finite number > 0"),
     ("artifacts_dir=''", "artifacts_dir: must not be empty"),
     ("simulate.dt=1e-9", "simulate would need about"),
-    ("simulate.duration=1e9", "lower simulate.n_trajectories, simulate.n_test_trajectories, "
+    ("simulate.duration=1e9", "lower simulate.train.n_per_case, simulate.test.n_per_case, "
                               "simulate.duration, simulate.dt or raise memory_budget_gib"),
-    ("simulate.n_trajectories=100000000", "over memory_budget_gib=8"),
-    ("evaluate.n_windows=1000000000", "evaluate would need about"),
+    ("simulate.train.n_per_case=100000000", "200000004 flights x 400 steps), over memory_budget_gib=8"),
+    ("simulate.test.n_per_case=100000000", "400000004 flights x 400 steps"),
+    ("+simulate.train.counts.helix=100000000", "lower simulate.train.n_per_case, simulate.train.counts, "),
+    ("evaluate.windows_per_flight=1000000000", "evaluate would need about"),
+    ("evaluate.windows_per_flight=1000000000", "lower simulate.train.n_per_case, simulate.test.n_per_case, "
+                                               "simulate.duration, simulate.dt, lift.observables, "
+                                               "evaluate.windows_per_flight, evaluate.horizons, "),
 ])
 def test_config_values_that_used_to_give_tracebacks(tmp_path: Path, capsys, override: str, needle: str):
     root = tmp_path / "tree"
@@ -696,6 +703,32 @@ def test_config_values_that_used_to_give_tracebacks(tmp_path: Path, capsys, over
     assert needle in one_line(status, err)
     assert not root.exists()
 
+
+
+def test_the_memory_guard_counts_what_the_stages_make(built: Path):
+    """The guard counts the flights the simulate stage writes (the tiny mixture: 2 families x 1
+    heading x 2 training flights, 2 x 2 x 1 held out), ``counts`` over ``n_per_case``, and
+    evaluate's memory grows with the controllers flown and the windows per flight."""
+    from omegaconf import OmegaConf
+
+    from pipeline import resources
+
+    def estimate(name: str, *overrides: str) -> resources.Estimate:
+        with initialize_config_dir(config_dir=str(REPO / "conf"), version_base=None):
+            cfg = compose("config", overrides=[*TINY, *overrides])
+        found = resources.estimate(name, OmegaConf.to_container(cfg, resolve=True))
+        assert found is not None
+        return found
+
+    written = len(load_npz(built / SIM_NPZ)[0]["split"])
+    assert written == 8
+    assert estimate("simulate").why == f"{written} flights x 400 steps"
+    # lemniscate: 4 held-out flights at each of the 2 headings instead of 1.
+    assert estimate("simulate", "+simulate.test.counts.lemniscate=4").why.startswith(f"{written + 6} flights")
+    one, three = estimate("evaluate", "controller=[pid]"), estimate("evaluate")
+    assert one.why.endswith("the flights of 1 controller") and three.why.endswith("of 3 controllers")
+    assert three.bytes > one.bytes
+    assert estimate("evaluate", "evaluate.windows_per_flight=30").bytes > three.bytes
 
 def test_over_long_folder_names(tmp_path: Path, capsys):
     long = tmp_path / ("x" * 300) / "tree"
@@ -766,7 +799,7 @@ def test_sigint_during_a_stage(tree: Path):
     """Ctrl-C while simulate runs: one line, exit 130, the previous outputs untouched."""
     before = snapshot(tree)
     proc = subprocess.Popen([sys.executable, "-m", "stages.simulate", f"artifacts_dir={tree}", *TINY,
-                             "simulate.duration=60", "simulate.n_trajectories=6", "cache=false"],
+                             "simulate.duration=60", "simulate.train.n_per_case=3", "cache=false"],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while not (tree / ".staging" / "simulate").exists() and time.monotonic() < deadline:
