@@ -38,9 +38,12 @@ def vehicle_params(cfg: DictConfig) -> QuadrotorParams:
 
 def _cases(cfg: dict, split: str) -> list[FlightCase]:
     spec = cfg[split]
-    with config_section(split):
+    try:
         return flight_cases(cfg["families"], spec["families"], spec["yaw_modes"], spec["n_per_case"],
                             spec.get("counts"))
+    except ConfigError as err:
+        # A family definition's own keys live under simulate.families, not under the split.
+        raise err if err.key.startswith("families.") else err.prefixed(split) from None
 
 
 def _flight_set(cfg: dict, split: str, params: QuadrotorParams, seed: int) -> Reference:

@@ -290,7 +290,7 @@ def test_non_finite_flight_data(tree: Path, key: str, value: float, needle: str)
     ("simulate.train.n_per_cas=3", "simulate.train.n_per_cas"),
     ("simulate.test.yaw_modes=[zero,upside_down]", "simulate.test.yaw_modes: unknown yaw mode 'upside_down'"),
     ("+simulate.train.counts.helix=-1", "simulate.train.counts.helix: must be an integer >= 0"),
-    ("simulate.families.helix.family=spiral", "simulate.train.families.helix.family: unknown trajectory family 'spiral'"),
+    ("simulate.families.helix.family=spiral", "simulate.families.helix.family: unknown trajectory family 'spiral'"),
     ("+simulate.nonsense=3", "simulate.nonsense: Key 'nonsense' not in 'SimulateConfig'"),
     ("simulate.train.n_per_case=0", "simulate.train.n_per_case: the training mixture has no flights"),
     ("simulate.families.helix.params.radius=[5.0,1.0]", "simulate.families.helix.params.radius: inverted range"),
