@@ -61,7 +61,7 @@ def build(experiments: list[Path], out: Path) -> str:
                 row[name] = (f"{_num(match[0]['mean']):.4f} ± {_num(match[0]['std']):.4f}" if match else "-")
             table.append(row)
         lines += [f"## H = {h} steps", "", tables.to_markdown(table, ["group", "Table II"] + names)]
-    lines += ["## Closed-loop tracking RMS on held-out helices (mean over flights)", ""]
+    lines += ["## Closed-loop tracking RMS on held-out flights (mean over flights, after `evaluate.score_after`)", ""]
     table = []
     for name in names:
         for r in closed[name]:
