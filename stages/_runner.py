@@ -84,8 +84,10 @@ def config_section(prefix: str) -> Iterator[None]:
 
 
 def section(cfg: DictConfig, key: str) -> dict[str, Any]:
-    """A config section as plain Python containers (lists, dicts, scalars)."""
-    return OmegaConf.to_container(OmegaConf.select(cfg, key), resolve=True)  # type: ignore[return-value]
+    """A config section as plain Python containers (lists, dicts, scalars); ``{}`` for an emptied one
+    (``controller=[]`` leaves no node at all)."""
+    node = OmegaConf.select(cfg, key)
+    return {} if node is None else OmegaConf.to_container(node, resolve=True)  # type: ignore[return-value]
 
 
 @dataclass

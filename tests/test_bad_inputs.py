@@ -412,6 +412,7 @@ def test_model_with_an_unfitted_rbf_lifting(tree: Path):
 @pytest.mark.parametrize(("override", "needle"), [
     ("evaluate.horizons=[0]", "evaluate.horizons: must be a non-empty list of steps >= 1"),
     ("controller.pid.position_kp=-1", "controller.pid.position_kp: must be > 0"),
+    ("controller=[]", "controller: no controller selected"),
     ("design.r_diag=[1,1,0,1]", "design.r_diag: not positive definite"),
     ("identify.method=magic", "identify.method: unknown method 'magic'"),
 ])
