@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.bilinear import Bilinear
 from pipeline.controllers import Controller
 from pipeline.dynamics import QuadrotorParams
 from pipeline.errors import ConfigError
@@ -348,6 +349,7 @@ def _tracking_rows(name: str, flown: list[tuple[Array, Array] | None], reference
 def evaluate(
     A: Array, B: Array, C: Array, lifting: Lifting, flights: Flights, params: QuadrotorParams, dt: float,
     settings: EvaluationSettings, controllers: Mapping[str, ControllerBuilder], seed: int, progress: bool = False,
+    bilinear: Bilinear | None = None,
 ) -> EvaluationResult:
     """The whole evaluation of an identified model and of the controllers on held-out flights.
 
@@ -355,6 +357,9 @@ def evaluate(
     ----------
     A, B, C
         Identified model ``z+ = A z + B u``, ``x = C z``; ``lifting`` its observables.
+    bilinear
+        The model's fitted bilinear input terms (:mod:`pipeline.bilinear`), used by the open-loop
+        prediction; ``None`` for a linear model. The controllers see only ``A``, ``B`` (hover).
     flights
         Held-out flights (states, thrusts, references, family and heading labels).
     params
@@ -388,7 +393,7 @@ def evaluate(
         traj, start = sample_windows_per_flight(win_rng, ids, n_steps, h, settings.windows_per_flight)
         parts.append((traj, start, np.full(traj.shape, h)))
         x_pred, x_true = predict_windows(A, B, C, lifting, flights.x, flights.u, traj, start, h,
-                                         settings.relift_steps)
+                                         settings.relift_steps, bilinear)
         predictions[h] = (x_pred, x_true, traj, start)
         nrmse = nrmse_by_group(x_pred, x_true)
         rms = rms_error_by_group(x_pred, x_true)
@@ -404,7 +409,7 @@ def evaluate(
     # How far the model is useful: NRMSE against horizon, one window per flight.
     c_traj, c_start = sample_windows_per_flight(stream(_CURVE_STREAM), ids, n_steps, settings.max_horizon, 1)
     x_pred, x_true = predict_windows(A, B, C, lifting, flights.x, flights.u, c_traj, c_start, settings.max_horizon,
-                                     settings.relift_steps)
+                                     settings.relift_steps, bilinear)
     curve = nrmse_by_horizon(x_pred, x_true)
 
     # Closed loop on every held-out reference, from random initial errors.
@@ -444,7 +449,7 @@ def evaluate(
 
 
 def leave_one_family_out(
-    fit: Callable[[NDArray[np.bool_]], tuple[Array, Array, Array, Lifting]], x: Array, u: Array,
+    fit: Callable[[NDArray[np.bool_]], tuple[Array, Array, Array, Lifting, Bilinear | None]], x: Array, u: Array,
     family: NDArray[np.str_], train: NDArray[np.bool_], test: NDArray[np.bool_], settings: EvaluationSettings,
     seed: int,
 ) -> list[dict[str, Any]]:
@@ -453,7 +458,7 @@ def leave_one_family_out(
     Parameters
     ----------
     fit
-        Training-flight mask (K,) -> ``(A, B, C, lifting)`` fitted on those flights.
+        Training-flight mask (K,) -> ``(A, B, C, lifting, bilinear)`` fitted on those flights.
     x, u
         (K, N+1, 13) states and (K, N, 4) thrusts of every flight.
     family
@@ -485,8 +490,9 @@ def leave_one_family_out(
         for h in (int(h) for h in settings.horizons):
             traj, start = sample_windows_per_flight(win_rng, scored, n_steps, h, settings.windows_per_flight)
             scores = {}
-            for name, (A, B, C, lifting) in (("left_out", without), ("in_distribution", everything)):
-                x_pred, x_true = predict_windows(A, B, C, lifting, x, u, traj, start, h, settings.relift_steps)
+            for name, (A, B, C, lifting, bilinear) in (("left_out", without), ("in_distribution", everything)):
+                x_pred, x_true = predict_windows(A, B, C, lifting, x, u, traj, start, h, settings.relift_steps,
+                                                 bilinear)
                 nrmse = nrmse_by_group(x_pred, x_true)
                 scores[name] = {**nrmse, MEAN_ROW: np.mean([nrmse[g] for g in STATE_GROUPS], axis=0)}
             for group in (*STATE_GROUPS, MEAN_ROW):

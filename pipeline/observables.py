@@ -483,6 +483,29 @@ class Lifting:
             raise ConfigError("frame", f"unknown frame {frame!r}; valid: {', '.join(FRAMES)}")
         return cls(families, bool(dedup), seed, frame)
 
+    def subset(self, entries: Sequence[Mapping[str, Any]],
+               key: str = _CONFIG_KEY) -> tuple["Lifting", NDArray[np.int64]]:
+        """A lifting of ``entries`` whose every coordinate is one of this lifting's, and their columns here.
+
+        Same ``dedup``, ``seed`` and ``frame`` as this lifting, so ``self.lift(x, a)[..., columns]``
+        equals ``sub.lift(x, a)``: a model of the smaller lifting is fitted on columns of data
+        lifted once (``identify.control_observables``).
+
+        Raises
+        ------
+        ConfigError
+            Key ``key``: invalid entries, an ``rbf`` family (its centres are drawn per lifting), or
+            a coordinate this lifting does not have.
+        """
+        sub = Lifting.from_config(entries, dedup=self.dedup, seed=self.seed, frame=self.frame)
+        if any(isinstance(f, _Rbf) for f in sub._families):
+            raise ConfigError(key, "rbf observables cannot be selected from another lifting")
+        missing = [n for n in sub.names if n not in self.names]
+        if missing:
+            raise ConfigError(key, f"{missing[0]!r} is not a coordinate of the lifted data "
+                              f"({self.dim} coordinates)")
+        return sub, np.array([self.names.index(n) for n in sub.names], dtype=np.int64)
+
     @property
     def dim(self) -> int:
         """Number of lifted coordinates ``p``."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pipeline.bilinear import Bilinear
 from pipeline.errors import ConfigError, DataError
 from pipeline.observables import Lifting
 from pipeline.state import QUATERNION
@@ -12,8 +13,9 @@ from pipeline.state import QUATERNION
 Array = NDArray[np.float64]
 
 
-def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLike) -> Array:
-    """Roll ``z+ = A z + B u`` from ``z0`` and map back with ``x = C z``.
+def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLike,
+            bilinear: Bilinear | None = None) -> Array:
+    """Roll ``z+ = A z + B u (+ N ((z_S - z_S*) kron (u - u*)))`` from ``z0`` and map back with ``x = C z``.
 
     Parameters
     ----------
@@ -23,6 +25,8 @@ def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLik
         Lifted initial states of ``W`` windows.
     u : (W, H, m) array
         Recorded inputs over each window, N.
+    bilinear : Bilinear, optional
+        Fitted bilinear terms (:mod:`pipeline.bilinear`), formed from the *predicted* ``z``.
 
     Returns
     -------
@@ -33,8 +37,12 @@ def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLik
     z = np.asarray(z0, dtype=np.float64).copy()
     u = np.asarray(u, dtype=np.float64)
     out = np.empty(u.shape[:2] + (C.shape[0],))
+    with_terms = bilinear is not None and bilinear.size > 0
     for k in range(u.shape[1]):
-        z = z @ A.T + u[:, k] @ B.T
+        z_next = z @ A.T + u[:, k] @ B.T
+        if with_terms:
+            z_next += bilinear.term(z, u[:, k])
+        z = z_next
         out[:, k] = z @ C.T
     return out
 
@@ -42,6 +50,7 @@ def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLik
 def predict_windows(
     A: ArrayLike, B: ArrayLike, C: ArrayLike, lifting: Lifting, x: Array, u: Array,
     traj: ArrayLike, start: ArrayLike, horizon: int, relift_steps: int | None = None,
+    bilinear: Bilinear | None = None,
 ) -> tuple[Array, Array]:
     """Open-loop predictions of recorded windows and the truth they are scored against.
 
@@ -61,6 +70,8 @@ def predict_windows(
         predicted state again (in a ``heading`` lifting, in the frame anchored at it; its
         quaternion normalised), and so on.
         Only the first recorded state and the recorded inputs are used either way.
+    bilinear : Bilinear, optional
+        The model's fitted bilinear input terms, if it has any.
 
     Returns
     -------
@@ -84,7 +95,7 @@ def predict_windows(
     x_pred = np.empty(x_win[:, 1:].shape)
     x0 = x_win[:, 0]
     for k in range(0, horizon, segment):
-        part = predict(A, B, C, lifting.lift(x0, x0), u_win[:, k:k + segment])
+        part = predict(A, B, C, lifting.lift(x0, x0), u_win[:, k:k + segment], bilinear)
         x_pred[:, k:k + segment] = lifting.to_world(part, x0[:, None])
         # A predicted quaternion is only nearly unit; lifting it again as it is compounds the
         # error through the quadratic R terms (the rollout blows up), so it goes back onto the

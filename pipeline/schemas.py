@@ -94,13 +94,19 @@ LIFTED = {
     "z": real("M", "p_lift"), "z_next": real("M", "p_lift"), "u": real("M", 4),
     "traj": integer("M", minimum=0), "step": integer("M", minimum=0),
     "split": text("M", values=SPLITS), "names": text("p_lift"), "C": real(13, "p_lift"),
-    "lifting": json_text(required=("observables",)),
+    "lifting": json_text(required=("observables",)), "u_hover": real(4),
 }
 MODEL = {
     "A": real("p", "p"), "B": real("p", 4), "C": real(13, "p"), "method": text(),
     "names": text("p"), "lifting": json_text(required=("observables",)),
     "singular_values": real(None, finite=False), "condition_number": real(finite=False),
     "rank": integer(minimum=0), "residual_rms": real("p", finite=False), "info": json_text(),
+    # The open-loop prediction model (identify.control_observables: A, B above are the controllers')
+    # with its bilinear input terms (pipeline.bilinear), s coordinates; s = 0 for a linear model.
+    "predictor_A": real("p_pred", "p_pred"), "predictor_B": real("p_pred", 4), "predictor_C": real(13, "p_pred"),
+    "predictor_names": text("p_pred"), "predictor_lifting": json_text(required=("observables",)),
+    "N": real("p_pred", None), "bilinear": text(None), "bilinear_columns": integer(None, minimum=0),
+    "bilinear_z_offset": real(None), "u_hover": real(4),
 }
 LQR = {
     "K": real(4, "q"), "T": real("q", "p"), "K_lifted": real(4, "p"), "P": real("q", "q"),

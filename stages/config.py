@@ -105,6 +105,8 @@ class IdentifyConfig:
     accumulate: str = MISSING
     chunk_size: int = MISSING
     device: str = MISSING
+    bilinear: list[str] = field(default=MISSING)
+    control_observables: Optional[list[Any]] = MISSING
     # Only conf/identify/l1.yaml carries this section: its hyperparameters belong to that method.
     l1: Optional[L1Config] = None
 

@@ -14,6 +14,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline import plots, recording, tables
+from pipeline.bilinear import Predictor
 from pipeline.controller_registry import ControllerContext, check_controllers, controller_builders
 from pipeline.errors import ConfigError
 from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate
@@ -65,7 +66,9 @@ def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) 
         f"sources `{prov['code']['source_hash'][:12]}`; seed {run.cfg.seed}.", "",
         f"Model: method `{model['method']}`, p = {model['A'].shape[0]}, spectral radius of A "
         f"{design['spectral_radius_open']:.6f}, of A - BK {design['spectral_radius_closed']:.6f} "
-        f"(DARE residual {design['dare_residual']:.2e}).", "",
+        f"(DARE residual {design['dare_residual']:.2e}); open-loop prediction by "
+        f"p = {model['predictor_A'].shape[0]} with {np.asarray(model['bilinear']).size} bilinear coordinates "
+        f"(README, \"Bilinear input terms\").", "",
         "## Open-loop prediction NRMSE (%) on held-out flights (paper Table II beside ours)", "",
         f"Mean ± std over windows, 95 % bootstrap CI of the mean (flights resampled), absolute RMS error "
         f"and RMS of the true signal in the group's unit; `inflated` marks rows whose true signal is "
@@ -188,8 +191,9 @@ def body(run: StageRun) -> str:
         )
         builders, built = _recording(controller_builders(section(run.cfg, "controller"),
                                                          ControllerContext(params, dt, lifting, model, design)))
-        result = evaluate(model["A"], model["B"], model["C"], lifting, flights, params, dt, settings(cfg),
-                          builders, int(run.cfg.seed), run.progress)
+        pred = Predictor.from_model(model, str(run.inputs["identify/model.npz"]))
+        result = evaluate(pred.A, pred.B, pred.C, pred.lifting, flights, params, dt, settings(cfg),
+                          builders, int(run.cfg.seed), run.progress, pred.bilinear)
 
     run.write_text("nrmse.csv", tables.to_csv(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.md", tables.to_markdown(result.nrmse_rows, NRMSE_COLUMNS))

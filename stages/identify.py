@@ -14,6 +14,7 @@ import json
 import numpy as np
 from omegaconf import DictConfig
 
+from pipeline import bilinear as bilinear_terms
 from pipeline import regression, schemas
 from pipeline.errors import ConfigError, DataError
 from pipeline.observables import Lifting
@@ -44,38 +45,69 @@ def configure(run_cfg: DictConfig) -> regression.FitParams:
 
 
 def body(run: StageRun) -> str:
-    method = section(run.cfg, "identify")["method"]
+    cfg = section(run.cfg, "identify")
+    method = cfg["method"]
     params = configure(run.cfg)
     data, _ = run.load_npz("lift/lifted.npz", LIFTED_SCHEMA)
     source = run.inputs["lift/lifted.npz"]
     train = data["split"] == "train"
     lifting = run.load_lifting("lift/lifted.npz", data)
-    z, z_next = data["z"][train], data["z_next"][train]
+    z, z_next, u = data["z"][train], data["z_next"][train], data["u"][train]
+    names, control_entries = list(cfg["bilinear"] or []), cfg["control_observables"]
+    fit_kwargs = dict(traj=data["traj"][train], step=data["step"][train], **dataclasses.asdict(params))
     with config_section("identify"):
         if method == "dmdc":
+            if names or control_entries is not None:
+                raise ConfigError("bilinear" if names else "control_observables",
+                                  "identify=dmdc fits the state coordinates alone; set it to "
+                                  + ("[]" if names else "null"))
             cols = lifting.state_columns
             z, z_next = z[:, cols], z_next[:, cols]
             lifting = Lifting.from_config([{"name": "x"}])
+        terms = bilinear_terms.Bilinear.from_names(lifting, names, data["u_hover"])
+        if control_entries is not None:
+            control, cols = lifting.subset(list(control_entries), key="control_observables")
         try:
-            result = regression.fit(z, z_next, data["u"][train], traj=data["traj"][train],
-                                    step=data["step"][train], **dataclasses.asdict(params))
+            result, B, terms = bilinear_terms.fit(z, z_next, u, terms, **fit_kwargs)
+            # The controllers' model: the same data on fewer coordinates, linear (README, "Bilinear input terms").
+            c_result = result if control_entries is None else regression.fit(z[:, cols], z_next[:, cols], u,
+                                                                              **fit_kwargs)
         except DataError as err:
             # The regression names the snapshot (flight, step) but not the file it came from.
             raise DataError(f"{source}: {err}") from None
+    if control_entries is None:
+        control, c_B = lifting, B
+    else:
+        c_B = c_result.B
     run.save_npz("model.npz", {
-        "A": result.A, "B": result.B, "C": lifting.C, "method": method,
-        "names": np.array(lifting.names), "lifting": lifting.to_json(),
-        "singular_values": result.singular_values,
-        "condition_number": np.float64(result.condition_number),
-        "rank": np.int64(result.rank), "residual_rms": result.residual_rms,
-        "info": json.dumps(result.info, sort_keys=True),
+        # What design and the controllers use: the control model (the prediction model unless
+        # identify.control_observables names a smaller lifting), linearised at hover.
+        "A": c_result.A, "B": c_B, "C": control.C, "method": method,
+        "names": np.array(control.names), "lifting": control.to_json(),
+        "singular_values": c_result.singular_values,
+        "condition_number": np.float64(c_result.condition_number),
+        "rank": np.int64(c_result.rank), "residual_rms": c_result.residual_rms,
+        "info": json.dumps(c_result.info, sort_keys=True),
+        # What open-loop prediction uses: z+ = A z + B u + N ((z_S - z_S*) kron (u - u*)).
+        "predictor_A": result.A, "predictor_B": B, "predictor_C": lifting.C,
+        "predictor_names": np.array(lifting.names), "predictor_lifting": lifting.to_json(),
+        "N": terms.N, "bilinear": np.array(terms.names, dtype=str), "bilinear_columns": terms.columns,
+        "bilinear_z_offset": terms.z_offset, "u_hover": terms.u_offset,
     })
-    rho = float(np.max(np.abs(np.linalg.eigvals(result.A))))
-    for warning in result.info.get("warnings", []):
+    for warning in dict.fromkeys(result.info.get("warnings", []) + c_result.info.get("warnings", [])):
         print(f"identify: warning: {warning}")
-    sparsity = f", sparsity {result.info['l1']['sparsity']:.1%}" if method == "l1" else ""
-    return (f"method={method}, p={lifting.dim}, {int(train.sum()):,} snapshots, rank {result.rank}, "
-            f"cond {result.condition_number:.3g}, spectral radius {rho:.6f}{sparsity}")
+
+    def describe(res: regression.FitResult, lift: Lifting) -> str:
+        rho = float(np.max(np.abs(np.linalg.eigvals(res.A))))
+        sparsity = f", sparsity {res.info['l1']['sparsity']:.1%}" if method == "l1" else ""
+        return (f"p={lift.dim}, rank {res.rank}, cond {res.condition_number:.3g}, "
+                f"spectral radius {rho:.6f}{sparsity}")
+
+    head = f"method={method}, {int(train.sum()):,} snapshots, "
+    bil = f", {terms.size} x {B.shape[1]} bilinear terms" if terms.size else ""
+    if control_entries is None:
+        return head + describe(result, lifting) + bil
+    return head + f"predictor {describe(result, lifting)}{bil}; controller {describe(c_result, control)}"
 
 
 main = hydra_entry(("identify",), {"identify": body}, {"identify": configure})

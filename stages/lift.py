@@ -7,9 +7,12 @@ Reads ``simulate/trajectories.npz``; writes ``lift/lifted.npz`` (see README, Art
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 from omegaconf import DictConfig
 
+from pipeline.bilinear import hover_thrusts
 from pipeline.errors import ConfigError, DataError
 from pipeline.observables import Lifting, to_frame
 from stages._runner import StageRun, config_section, hydra_entry, section
@@ -87,6 +90,8 @@ def body(run: StageRun) -> str:
         "names": np.array(lifting.names),
         "C": lifting.C,
         "lifting": lifting.to_json(),
+        # The vehicle's hover thrusts: the point identify's bilinear terms are taken about.
+        "u_hover": hover_thrusts(json.loads(str(data["params"])), source),
     })
     n_train = int((split == "train").sum()) * n_steps
     return (f"{n_flights * n_steps:,} snapshots ({n_train:,} train) lifted to p = {lifting.dim}, "

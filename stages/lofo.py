@@ -14,7 +14,9 @@ import json
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline import regression, tables
+from pipeline import tables
+from pipeline.bilinear import Bilinear, hover_thrusts
+from pipeline.bilinear import fit as fit_bilinear
 from pipeline.errors import ConfigError
 from pipeline.evaluation import leave_one_family_out
 from stages import evaluate as evaluate_stage
@@ -42,6 +44,7 @@ def body(run: StageRun) -> str:
     data, _ = run.load_npz("simulate/trajectories.npz", lift_stage.TRAJECTORIES_SCHEMA)
     x, u, split = data["x"], data["u"], data["split"]
     family = data.get("family", np.full(split.shape, "helix"))
+    u_hover = hover_thrusts(json.loads(str(data["params"])), str(run.inputs["simulate/trajectories.npz"]))
 
     def fit(train: np.ndarray):
         lifting = lift_stage.configure(run.cfg)
@@ -49,10 +52,12 @@ def body(run: StageRun) -> str:
             z, z_next, _ = lift_stage.lift_snapshots(lifting, x[train], window, np.ones(int(train.sum()), bool))
         n, steps = int(train.sum()), u.shape[1]
         with config_section("identify"):
-            result = regression.fit(z.reshape(-1, lifting.dim), z_next.reshape(-1, lifting.dim),
-                                    u[train].reshape(-1, u.shape[-1]), traj=np.repeat(np.arange(n), steps),
-                                    step=np.tile(np.arange(steps), n), **dataclasses.asdict(fit_params))
-        return result.A, result.B, lifting.C, lifting
+            terms = Bilinear.from_names(lifting, list(section(run.cfg, "identify")["bilinear"] or []), u_hover)
+            result, B, terms = fit_bilinear(z.reshape(-1, lifting.dim), z_next.reshape(-1, lifting.dim),
+                                            u[train].reshape(-1, u.shape[-1]), terms,
+                                            traj=np.repeat(np.arange(n), steps),
+                                            step=np.tile(np.arange(steps), n), **dataclasses.asdict(fit_params))
+        return result.A, B, lifting.C, lifting, terms
 
     with config_section("evaluate"):
         rows = leave_one_family_out(fit, x, u, np.asarray(family, dtype=str), split == "train", split == "test",
