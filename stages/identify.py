@@ -3,7 +3,10 @@
 Reads the training snapshots of ``lift/lifted.npz``; writes ``identify/model.npz``. The method
 is a config group, ``identify=ls|tls|l1|dmdc`` (``conf/identify/<method>.yaml``, each with its own
 hyperparameters). ``identify=dmdc`` is the nominal DMDc baseline: least squares on the state coordinates
-alone (identity observables), whatever the lift stage's observables were.
+alone (identity observables), whatever the lift stage's observables and ``identify.bilinear`` /
+``identify.control_observables`` were. ``identify.bilinear`` adds input products to the prediction
+model (:mod:`pipeline.bilinear`); ``identify.control_observables`` fits a separate linear model on a
+subset of the lifted coordinates for design and the controllers.
 """
 
 from __future__ import annotations
@@ -57,10 +60,8 @@ def body(run: StageRun) -> str:
     fit_kwargs = dict(traj=data["traj"][train], step=data["step"][train], **dataclasses.asdict(params))
     with config_section("identify"):
         if method == "dmdc":
-            if names or control_entries is not None:
-                raise ConfigError("bilinear" if names else "control_observables",
-                                  "identify=dmdc fits the state coordinates alone; set it to "
-                                  + ("[]" if names else "null"))
+            # The nominal baseline: linear, on the state alone, one model for prediction and control.
+            names, control_entries = [], None
             cols = lifting.state_columns
             z, z_next = z[:, cols], z_next[:, cols]
             lifting = Lifting.from_config([{"name": "x"}])

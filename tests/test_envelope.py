@@ -217,7 +217,7 @@ def test_leave_one_family_out_fits_without_the_family_and_scores_it():
         # A model that knows which families it saw: identity plus a family-dependent drift.
         A = np.eye(lifting.dim)
         A[1, 4] = 0.01 * len(seen[-1])  # p_x += 0.01 n v_x
-        return A, np.zeros((lifting.dim, 4)), lifting.C, lifting
+        return A, np.zeros((lifting.dim, 4)), lifting.C, lifting, None
 
     settings = EvaluationSettings((20,), 2, 20, 1.0, Offsets(0, 0, 0, 0), 1, 1.0, Offsets(0, 0, 0, 0), False,
                                   1.0, 1.0, 100, 0.95, {})

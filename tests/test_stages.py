@@ -14,7 +14,6 @@ import pytest
 
 from pipeline.metrics import nrmse_by_group, summarise
 from pipeline.observables import Lifting, from_frame, to_frame
-from pipeline.prediction import predict
 from pipeline.state import STATE_GROUPS
 
 REPO = Path(__file__).resolve().parent.parent
@@ -83,10 +82,16 @@ def test_every_artifact_exists_and_loads(tree: Path):
     np.testing.assert_allclose(x_back, sim["x"][lifted["traj"], lifted["step"]], atol=1e-12)
 
     model = np.load(tree / "identify/model.npz")
-    assert model["A"].shape == (p, p) and model["B"].shape == (p, 4) and str(model["method"]) == "ls"
+    # The predictor lives on every lifted coordinate; the controllers' model on a subset of them.
+    assert model["predictor_A"].shape == (p, p) and model["predictor_B"].shape == (p, 4)
+    assert list(model["predictor_names"]) == list(lifted["names"]) and str(model["method"]) == "ls"
+    s = model["bilinear"].size
+    assert model["N"].shape == (p, 4 * s) and model["bilinear_columns"].shape == (s,)
+    pc = model["A"].shape[0]
+    assert model["B"].shape == (pc, 4) and set(model["names"]) <= set(lifted["names"])
     lqr = np.load(tree / "design/lqr.npz")
     assert np.max(np.abs(lqr["eig_closed"])) < 1.0
-    assert lqr["K_lifted"].shape == (4, p)
+    assert lqr["K_lifted"].shape == (4, pc)
 
 
 def test_nrmse_table_rows_and_columns(tree: Path):
@@ -116,8 +121,11 @@ def test_table_recomputed_from_windows_and_flights(tree: Path):
     windows = np.load(tree / "evaluate/windows.npz")
     sim = np.load(tree / "simulate/trajectories.npz")
     model = np.load(tree / "identify/model.npz")
-    lifting = Lifting.from_json(str(model["lifting"]))
+    lifting = Lifting.from_json(str(model["predictor_lifting"]))
     assert lifting.frame == "heading"
+    A, B, C, N = (model[k] for k in ("predictor_A", "predictor_B", "predictor_C", "N"))
+    cols, z_star, u_star = model["bilinear_columns"], model["bilinear_z_offset"], model["u_hover"]
+    assert cols.size == 9 and np.allclose(u_star, u_star[0])  # improved: R kron u about hover
     x, u = sim["x"][windows["flights"]], sim["u"][windows["flights"]]
     with (tree / "evaluate/nrmse.csv").open() as fh:
         table = {(int(r["horizon"]), r["group"]): float(r["mean"]) for r in csv.DictReader(fh)}
@@ -125,14 +133,22 @@ def test_table_recomputed_from_windows_and_flights(tree: Path):
         sel = windows["horizon"] == h
         steps = windows["start"][sel][:, None] + np.arange(h + 1)
         x_win, u_win = x[windows["traj"][sel][:, None], steps], u[windows["traj"][sel][:, None], steps[:, :-1]]
-        # Independently of predict_windows: lift in the segment's first state's frame, roll, map
-        # back; every relift_steps steps start again from the predicted state, quaternion normalised.
+        # Independently of predict_windows: lift in the segment's first state's frame, roll
+        # z+ = A z + B u + N ((z_S - z_S*) kron (u - u*)), map back; every relift_steps steps start
+        # again from the predicted state, quaternion normalised.
         k = int(windows["relift_steps"]) or int(h)
-        assert k == 10  # improved's evaluate.relift_steps
+        assert k == 1  # improved's evaluate.relift_steps
         x0, parts = x_win[:, 0], []
+        n_coords = cols.size
         for s in range(0, int(h), k):
-            z0 = lifting(to_frame(x0, x0))
-            parts.append(from_frame(predict(model["A"], model["B"], model["C"], z0, u_win[:, s:s + k]), x0[:, None]))
+            z = lifting(to_frame(x0, x0))
+            seg = []
+            for j in range(s, min(s + k, int(h))):
+                du = u_win[:, j] - u_star
+                prod = np.einsum("wi,wj->wij", z[:, cols] - z_star, du).reshape(len(z), n_coords * 4)
+                z = z @ A.T + u_win[:, j] @ B.T + prod @ N.T
+                seg.append(z @ C.T)
+            parts.append(from_frame(np.stack(seg, axis=1), x0[:, None]))
             x0 = parts[-1][:, -1].copy()
             x0[:, 6:10] /= np.linalg.norm(x0[:, 6:10], axis=1, keepdims=True)
         x_pred = np.concatenate(parts, axis=1)

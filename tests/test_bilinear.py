@@ -1,0 +1,152 @@
+"""Bilinear input terms (pipeline.bilinear), the separate control model's lifting subset, and the
+symmetry of the default predictor (heading frame, R and (q, omega) monomials, R kron u)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.bilinear import Bilinear, Predictor, fit, hover_state, hover_thrusts
+from pipeline.errors import ConfigError, DataError
+from pipeline.observables import Lifting, paper_observables
+from pipeline.prediction import predict, predict_windows
+from tests.test_envelope import flights, rotate_translate  # noqa: F401 (fixture)
+
+R9 = [f"R[{i},{j}]" for j in range(3) for i in range(3)]
+POLY = {"name": "poly", "coords": ["q_w", "q_x", "q_y", "q_z", "omega_x", "omega_y", "omega_z"], "degree": 2}
+
+
+def attitude_lifting() -> Lifting:
+    """The default predictor's lifting (conf/lift/heading_attitude.yaml)."""
+    return Lifting.from_config(paper_observables() + [{"name": "R"}, POLY], dedup=True, frame="heading")
+
+
+def exactly_bilinear(rng, p=6, m=3, cols=(1, 4)):
+    """A random system z+ = A z + B u + N ((z_S - z*) kron (u - u*)) and data from it."""
+    terms = Bilinear(tuple(f"z{c}" for c in cols), np.array(cols), rng.normal(size=len(cols)),
+                     rng.normal(size=m))
+    A = 0.9 * np.linalg.qr(rng.normal(size=(p, p)))[0]
+    B, N = rng.normal(size=(p, m)), 0.3 * rng.normal(size=(p, len(cols) * m))
+    z, u = rng.normal(size=(400, p)), rng.normal(size=(400, m))
+    z_next = z @ A.T + u @ B.T + terms.products(z, u) @ N.T
+    return A, B, N, terms, z, u, z_next
+
+
+def test_an_exactly_bilinear_system_is_recovered_exactly():
+    A, B, N, terms, z, u, z_next = exactly_bilinear(np.random.default_rng(1))
+    result, B_fit, fitted = fit(z, z_next, u, terms, method="ls")
+    np.testing.assert_allclose(result.A, A, atol=1e-10)
+    np.testing.assert_allclose(B_fit, B, atol=1e-10)
+    np.testing.assert_allclose(fitted.N, N, atol=1e-10)
+    # And the rollout with the products of the *predicted* z is the system's own.
+    z0, us = z[:5], np.random.default_rng(2).normal(size=(5, 20, u.shape[1]))
+    truth, zk = [], z0
+    for k in range(20):
+        zk = zk @ A.T + us[:, k] @ B.T + terms.products(zk, us[:, k]) @ N.T
+        truth.append(zk)
+    np.testing.assert_allclose(predict(result.A, B_fit, np.eye(z.shape[1]), z0, us, fitted),
+                               np.stack(truth, axis=1), atol=1e-9)
+
+
+def test_a_linear_model_cannot_fit_it_and_a_plain_fit_is_the_linear_one():
+    A, B, N, terms, z, u, z_next = exactly_bilinear(np.random.default_rng(3))
+    linear, B_lin, none = fit(z, z_next, u, Bilinear.none(u.shape[1]), method="ls")
+    assert none.size == 0 and none.N.shape == (z.shape[1], 0)
+    assert np.max(np.abs(z_next - z @ linear.A.T - u @ B_lin.T)) > 0.1
+
+
+def test_products_vanish_at_hover_so_A_B_are_the_hover_linearisation():
+    """d z+/d z and d z+/d u at (z*, u*) are A and B: the controllers' model."""
+    A, B, N, terms, *_ = exactly_bilinear(np.random.default_rng(4))
+    terms = Bilinear(terms.names, terms.columns, terms.z_offset, terms.u_offset, N)
+    z_star = np.zeros(A.shape[0])
+    z_star[terms.columns] = terms.z_offset
+    step = lambda z, u: z @ A.T + u @ B.T + terms.term(z, u)  # noqa: E731
+    eps = 1e-6
+    jac_z = np.stack([(step(z_star + eps * e, terms.u_offset) - step(z_star - eps * e, terms.u_offset)) / (2 * eps)
+                      for e in np.eye(A.shape[0])], axis=1)
+    jac_u = np.stack([(step(z_star, terms.u_offset + eps * e) - step(z_star, terms.u_offset - eps * e)) / (2 * eps)
+                      for e in np.eye(B.shape[1])], axis=1)
+    np.testing.assert_allclose(jac_z, A, atol=1e-8)
+    np.testing.assert_allclose(jac_u, B, atol=1e-8)
+
+
+def test_terms_are_taken_about_the_level_state_and_hover_thrust():
+    lifting = attitude_lifting()
+    terms = Bilinear.from_names(lifting, R9, hover_thrusts({"mass": 0.18, "gravity": 9.81}))
+    np.testing.assert_allclose(terms.z_offset, np.eye(3).reshape(-1, order="F"))  # R = I, vec by columns
+    np.testing.assert_allclose(terms.u_offset, 0.18 * 9.81 / 4)
+    np.testing.assert_allclose(terms.products(lifting.lift(hover_state(), hover_state()), terms.u_offset), 0.0)
+
+
+@pytest.mark.parametrize("names, match", [(["R[0,0]", "R[0,0]"], "repeats"), (["nope"], "not a coordinate"),
+                                          ("R[0,0]", "must be a list")])
+def test_bad_bilinear_names_are_config_errors(names, match):
+    with pytest.raises(ConfigError, match=match):
+        Bilinear.from_names(attitude_lifting(), names, np.ones(4))
+
+
+def test_hover_thrusts_need_mass_and_gravity():
+    with pytest.raises(DataError, match="mass"):
+        hover_thrusts({"dt": 0.01}, "trajectories.npz")
+    with pytest.raises(DataError, match="> 0"):
+        hover_thrusts({"mass": 0.0, "gravity": 9.81})
+
+
+def test_stored_terms_with_wrong_shapes_are_refused():
+    with pytest.raises(DataError, match="do not fit together"):
+        Bilinear.from_arrays(["a"], [0], [1.0], np.ones(4), np.zeros((5, 3)), p=5)
+    with pytest.raises(DataError, match="do not fit together"):
+        Bilinear.from_arrays(["a"], [7], [1.0], np.ones(4), np.zeros((5, 4)), p=5)
+
+
+def test_control_subset_selects_the_same_functions():
+    big = attitude_lifting()
+    small, cols = big.subset(paper_observables())
+    assert small.dim == 29 and small.frame == "heading"
+    x = np.random.default_rng(5).normal(size=(7, 13))
+    np.testing.assert_allclose(big.lift(x, x[::-1])[:, cols], small.lift(x, x[::-1]), atol=0)
+    with pytest.raises(ConfigError, match="not a coordinate"):
+        small.subset([{"name": "x"}, {"name": "R"}])
+    with pytest.raises(ConfigError, match="rbf"):
+        big.subset([{"name": "x"}, {"name": "rbf", "coords": ["p_x"], "n_centres": 2}])
+
+
+@pytest.mark.parametrize("angle", [0.7, -2.9, np.pi])
+def test_default_predictor_is_symmetric_under_rotation_and_translation(flights, angle):  # noqa: F811
+    """The default prediction (bilinear, re-lifted every step): a flight and the same flight
+    turned about z and moved give the same prediction, turned and moved, to 1e-10."""
+    _, x, u = flights
+    lifting = attitude_lifting()
+    rng = np.random.default_rng(0)
+    p = lifting.dim
+    terms = Bilinear.from_names(lifting, R9, np.full(4, 0.44))
+    A = np.eye(p) + 0.01 * rng.normal(size=(p, p)) / np.sqrt(p)
+    B = 0.01 * rng.normal(size=(p, 4))
+    terms = Bilinear(terms.names, terms.columns, terms.z_offset, terms.u_offset,
+                     0.01 * rng.normal(size=(p, 36)))
+    traj, start = np.array([0, 1, 2, 1]), np.array([0, 50, 120, 300])
+    shift = [3.0, -7.0, 2.5]
+    y = rotate_translate(x, angle, shift)
+    y[..., 6:10] *= -1.0  # the other sign of every quaternion: the same attitude
+    pred_x, _ = predict_windows(A, B, lifting.C, lifting, x, u, traj, start, 150, 1, terms)
+    pred_y, _ = predict_windows(A, B, lifting.C, lifting, y, u, traj, start, 150, 1, terms)
+    expected = rotate_translate(pred_x, angle, shift)
+    assert np.all(np.isfinite(pred_x)) and np.max(np.abs(pred_x - x[traj[:, None], start[:, None] + 1 +
+                                                              np.arange(150)])) > 1e-3  # not trivial
+    np.testing.assert_allclose(pred_y[..., 0:6], expected[..., 0:6], atol=1e-10)
+    np.testing.assert_allclose(np.abs(np.sum(pred_y[..., 6:10] * expected[..., 6:10], axis=-1)),
+                               np.sum(expected[..., 6:10] ** 2, axis=-1), atol=1e-10)
+    np.testing.assert_allclose(pred_y[..., 10:13], expected[..., 10:13], atol=1e-10)
+
+
+def test_predictor_reads_back_from_model_arrays():
+    lifting = attitude_lifting()
+    terms = Bilinear.from_names(lifting, R9[6:], np.full(4, 0.44))
+    p = lifting.dim
+    model = {"predictor_A": np.eye(p), "predictor_B": np.zeros((p, 4)), "predictor_C": lifting.C,
+             "predictor_lifting": lifting.to_json(), "N": np.ones((p, 12)), "bilinear": np.array(terms.names),
+             "bilinear_columns": terms.columns, "bilinear_z_offset": terms.z_offset, "u_hover": terms.u_offset}
+    pred = Predictor.from_model(model, "model.npz")
+    assert pred.lifting.names == lifting.names and pred.bilinear.names == terms.names
+    np.testing.assert_array_equal(pred.bilinear.N, np.ones((p, 12)))
