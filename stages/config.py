@@ -107,6 +107,7 @@ class IdentifyConfig:
     device: str = MISSING
     bilinear: list[str] = field(default=MISSING)
     control_observables: Optional[list[Any]] = MISSING
+    predictor_observables: Optional[list[Any]] = MISSING
     # Only conf/identify/l1.yaml carries this section: its hyperparameters belong to that method.
     l1: Optional[L1Config] = None
 

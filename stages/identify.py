@@ -5,8 +5,9 @@ is a config group, ``identify=ls|tls|l1|dmdc`` (``conf/identify/<method>.yaml``,
 hyperparameters). ``identify=dmdc`` is the nominal DMDc baseline: least squares on the state coordinates
 alone (identity observables), whatever the lift stage's observables and ``identify.bilinear`` /
 ``identify.control_observables`` were. ``identify.bilinear`` adds input products to the prediction
-model (:mod:`pipeline.bilinear`); ``identify.control_observables`` fits a separate linear model on a
-subset of the lifted coordinates for design and the controllers.
+model (:mod:`pipeline.bilinear`); ``identify.predictor_observables`` and ``identify.control_observables`` pick
+the prediction model's and the controllers' (linear) model's coordinates out of the lifted ones
+(``null``: all of them; README, "Bilinear input terms").
 """
 
 from __future__ import annotations
@@ -57,22 +58,26 @@ def body(run: StageRun) -> str:
     lifting = run.load_lifting("lift/lifted.npz", data)
     z, z_next, u = data["z"][train], data["z_next"][train], data["u"][train]
     names, control_entries = list(cfg["bilinear"] or []), cfg["control_observables"]
+    predictor_entries = cfg["predictor_observables"]
     fit_kwargs = dict(traj=data["traj"][train], step=data["step"][train], **dataclasses.asdict(params))
     with config_section("identify"):
         if method == "dmdc":
             # The nominal baseline: linear, on the state alone, one model for prediction and control.
-            names, control_entries = [], None
+            names, control_entries, predictor_entries = [], None, None
             cols = lifting.state_columns
             z, z_next = z[:, cols], z_next[:, cols]
             lifting = Lifting.from_config([{"name": "x"}])
-        terms = bilinear_terms.Bilinear.from_names(lifting, names, data["u_hover"])
         if control_entries is not None:
             control, cols = lifting.subset(list(control_entries), key="control_observables")
+            z_c, z_next_c = z[:, cols], z_next[:, cols]
+        if predictor_entries is not None:
+            lifting, cols = lifting.subset(list(predictor_entries), key="predictor_observables")
+            z, z_next = z[:, cols], z_next[:, cols]
+        terms = bilinear_terms.Bilinear.from_names(lifting, names, data["u_hover"])
         try:
             result, B, terms = bilinear_terms.fit(z, z_next, u, terms, **fit_kwargs)
             # The controllers' model: the same data on fewer coordinates, linear (README, "Bilinear input terms").
-            c_result = result if control_entries is None else regression.fit(z[:, cols], z_next[:, cols], u,
-                                                                              **fit_kwargs)
+            c_result = result if control_entries is None else regression.fit(z_c, z_next_c, u, **fit_kwargs)
         except DataError as err:
             # The regression names the snapshot (flight, step) but not the file it came from.
             raise DataError(f"{source}: {err}") from None

@@ -52,7 +52,11 @@ def body(run: StageRun) -> str:
             z, z_next, _ = lift_stage.lift_snapshots(lifting, x[train], window, np.ones(int(train.sum()), bool))
         n, steps = int(train.sum()), u.shape[1]
         with config_section("identify"):
-            terms = Bilinear.from_names(lifting, list(section(run.cfg, "identify")["bilinear"] or []), u_hover)
+            identify_cfg = section(run.cfg, "identify")
+            if identify_cfg["predictor_observables"] is not None:
+                lifting, cols = lifting.subset(list(identify_cfg["predictor_observables"]), key="predictor_observables")
+                z, z_next = z[..., cols], z_next[..., cols]
+            terms = Bilinear.from_names(lifting, list(identify_cfg["bilinear"] or []), u_hover)
             result, B, terms = fit_bilinear(z.reshape(-1, lifting.dim), z_next.reshape(-1, lifting.dim),
                                             u[train].reshape(-1, u.shape[-1]), terms,
                                             traj=np.repeat(np.arange(n), steps),

@@ -7,14 +7,20 @@ defaults:
   - override /design: improved
 experiment: improved
 identify:
-  # The entries of R times each motor thrust, about hover (README, "Bilinear input terms"): the
-  # thrust direction R e3 and the torques' effect on dR/dt. (A, B) stay the hover linearisation
-  # that design uses; prediction adds N ((R - I) kron (u - u_hover)).
-  bilinear: ["R[0,0]", "R[1,0]", "R[2,0]", "R[0,1]", "R[1,1]", "R[2,1]", "R[0,2]", "R[1,2]", "R[2,2]"]
-  # The controllers' model: the lift=heading coordinates (29) of the same lifted data, linear.
-  # The 66-coordinate predictor has input-free marginal modes (|lambda| ~ 1.0007, mostly q_w:
-  # the unit-quaternion constraint leaves directions the data never excites) that no LQR can
-  # stabilise (README, "Bilinear input terms").
+  # Two models fitted on the one lifted data set (README, "Bilinear input terms").
+  # The prediction model: the state, R and the degree-2 monomials of (q, omega) (49 coordinates),
+  # with the products of R and omega with each motor thrust about hover (12 x 4 input columns).
+  # Its R_omega, sin_p and cos_p were measured to hurt (H = 500: 1.16 % with them, 0.52 % without).
+  predictor_observables:
+    - {name: const}
+    - {name: x}
+    - {name: R}
+    - {name: poly, coords: [q_w, q_x, q_y, q_z, omega_x, omega_y, omega_z], degree: 2}
+  bilinear: ["R[0,0]", "R[1,0]", "R[2,0]", "R[0,1]", "R[1,1]", "R[2,1]", "R[0,2]", "R[1,2]", "R[2,2]",
+             omega_x, omega_y, omega_z]
+  # The controllers' model: the lift=heading coordinates (29) of the same lifted data, linear, as
+  # before. The predictor's lifting has input-free marginal modes (|lambda| ~ 1.0007, mostly q_w:
+  # directions the unit-quaternion data never excites) that no LQR can stabilise.
   control_observables:
     - {name: const}
     - {name: x}

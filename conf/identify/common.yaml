@@ -6,3 +6,4 @@ chunk_size: 100000   # snapshots per streamed chunk
 device: cpu          # cpu | cuda (needs a CUDA build of torch; the pinned one is CPU-only)
 bilinear: []        # names of lifted coordinates whose products with the inputs (about hover) enter the model as extra input columns (pipeline/bilinear.py; README "Bilinear input terms"); [] = the paper's linear z+ = A z + B u
 control_observables: null  # observable entries (as in lift.observables, a subset of its coordinates) of a separate linear model for design and the controllers; null = one model for both, as the paper
+predictor_observables: null  # observable entries (a subset of lift.observables' coordinates) of the open-loop prediction model; null = every lifted coordinate
