@@ -82,11 +82,12 @@ def test_every_artifact_exists_and_loads(tree: Path):
     np.testing.assert_allclose(x_back, sim["x"][lifted["traj"], lifted["step"]], atol=1e-12)
 
     model = np.load(tree / "identify/model.npz")
-    # The predictor lives on every lifted coordinate; the controllers' model on a subset of them.
-    assert model["predictor_A"].shape == (p, p) and model["predictor_B"].shape == (p, 4)
-    assert list(model["predictor_names"]) == list(lifted["names"]) and str(model["method"]) == "ls"
+    # The predictor and the controllers' model each live on a subset of the lifted coordinates.
+    pp = model["predictor_A"].shape[0]
+    assert model["predictor_A"].shape == (pp, pp) and model["predictor_B"].shape == (pp, 4) and pp < p
+    assert set(model["predictor_names"]) <= set(lifted["names"]) and str(model["method"]) == "ls"
     s = model["bilinear"].size
-    assert model["N"].shape == (p, 4 * s) and model["bilinear_columns"].shape == (s,)
+    assert model["N"].shape == (pp, 4 * s) and model["bilinear_columns"].shape == (s,)
     pc = model["A"].shape[0]
     assert model["B"].shape == (pc, 4) and set(model["names"]) <= set(lifted["names"])
     lqr = np.load(tree / "design/lqr.npz")
@@ -125,7 +126,7 @@ def test_table_recomputed_from_windows_and_flights(tree: Path):
     assert lifting.frame == "heading"
     A, B, C, N = (model[k] for k in ("predictor_A", "predictor_B", "predictor_C", "N"))
     cols, z_star, u_star = model["bilinear_columns"], model["bilinear_z_offset"], model["u_hover"]
-    assert cols.size == 9 and np.allclose(u_star, u_star[0])  # improved: R kron u about hover
+    assert cols.size == 12 and np.allclose(u_star, u_star[0])  # improved: (R, omega) kron u about hover
     x, u = sim["x"][windows["flights"]], sim["u"][windows["flights"]]
     with (tree / "evaluate/nrmse.csv").open() as fh:
         table = {(int(r["horizon"]), r["group"]): float(r["mean"]) for r in csv.DictReader(fh)}
