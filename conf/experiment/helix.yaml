@@ -1,17 +1,31 @@
 # @package _global_
 # Helices only, predicted as well as we can: the paper's claim (Table II) tested on 20 held-out
-# helices at every heading mode, with the rotation matrix in the lifting (lift=heading_rotation)
-# and the prediction re-lifted every step. README "Results" says what it gives and what it does not.
+# helices at every heading mode, with improved's prediction model (bilinear, re-lifted every step)
+# and its separate linear control model, both fitted on 10 helices only. README "Results" says what
+# it gives and what it does not.
 defaults:
   - override /simulate: excited
-  - override /lift: heading_rotation
+  - override /lift: heading_attitude
   - override /identify: ls
+  - override /design: improved
   - override /controller: [koopman_lqr]   # the model-free baselines are flown in experiment=improved
 experiment: helix
-design:
-  # Ten helices leave a few marginal modes (|lambda| ~ 1.002, mostly q_w) with no input coupling
-  # (PBH margin ~5e-10); design on the stabilisable part, as experiment=paper does.
-  uncontrollable: exclude
+identify:
+  # As experiment=improved (README, "Bilinear input terms").
+  predictor_observables:
+    - {name: const}
+    - {name: x}
+    - {name: R}
+    - {name: poly, coords: [q_w, q_x, q_y, q_z, omega_x, omega_y, omega_z], degree: 2}
+  bilinear: ["R[0,0]", "R[1,0]", "R[2,0]", "R[0,1]", "R[1,1]", "R[2,1]", "R[0,2]", "R[1,2]", "R[2,2]",
+             omega_x, omega_y, omega_z]
+  # The controllers' model: the state alone in the heading frame (14 coordinates), linear, fitted
+  # on the same snapshots. Measured against the lift=heading coordinates (29) on improved's 80
+  # held-out flights: 0 / 80 diverged with both, hover recovery 100 / 100 against 98 / 100, and
+  # lower tracking RMS on every family (fast helices 60-400x); on helix's ten training helices the
+  # 29-coordinate model recovers hover 1 / 100. The predictor's coordinates cannot be controlled at
+  # all (input-free marginal modes, mostly q_w). README, "Bilinear input terms".
+  control_observables: [{name: const}, {name: x}]
 simulate:
   train:
     families: [helix]
@@ -22,4 +36,4 @@ simulate:
     yaw_modes: [zero, constant, tangent, sweep]
     n_per_case: 5        # 20 held-out helices
 evaluate:
-  relift_steps: 1        # steps: re-lift the predicted state every step (best at H = 150 on helices)
+  relift_steps: 1        # steps: re-lift the predicted state every step

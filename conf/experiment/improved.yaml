@@ -21,13 +21,12 @@ identify:
   # The controllers' model: the lift=heading coordinates (29) of the same lifted data, linear, as
   # before. The predictor's lifting has input-free marginal modes (|lambda| ~ 1.0007, mostly q_w:
   # directions the unit-quaternion data never excites) that no LQR can stabilise.
-  control_observables:
-    - {name: const}
-    - {name: x}
-    - {name: p}
-    - {name: pdot}
-    - {name: sin_p}
-    - {name: cos_p}
-    - {name: R_omega}
+  # The controllers' model: the state alone in the heading frame (14 coordinates), linear, fitted
+  # on the same snapshots. Measured against the lift=heading coordinates (29) on improved's 80
+  # held-out flights: 0 / 80 diverged with both, hover recovery 100 / 100 against 98 / 100, and
+  # lower tracking RMS on every family (fast helices 60-400x); on helix's ten training helices the
+  # 29-coordinate model recovers hover 1 / 100. The predictor's coordinates cannot be controlled at
+  # all (input-free marginal modes, mostly q_w). README, "Bilinear input terms".
+  control_observables: [{name: const}, {name: x}]
 evaluate:
   relift_steps: 1    # steps: open-loop prediction lifts its own predicted state again every step (README, "Bilinear input terms")
