@@ -150,3 +150,15 @@ def test_predictor_reads_back_from_model_arrays():
     pred = Predictor.from_model(model, "model.npz")
     assert pred.lifting.names == lifting.names and pred.bilinear.names == terms.names
     np.testing.assert_array_equal(pred.bilinear.N, np.ones((p, 12)))
+
+
+def test_poly_products_equal_the_powers_they_name():
+    """The gathered-product evaluation of ``poly`` against the exponent table, degrees 2..4."""
+    lifting = Lifting.from_config([{"name": "x"}, {"name": "poly", "coords": ["p_x", "q_y", "omega_z"],
+                                                   "degree": 4}])
+    x = np.random.default_rng(6).normal(size=(5, 3, 13))
+    family = lifting._families[1]
+    xs = x[..., list(family.coords)]
+    np.testing.assert_allclose(family.evaluate(x), np.prod(xs[..., None, :] ** family.exponents, axis=-1),
+                               rtol=1e-14)
+    assert family.evaluate(x).shape == (5, 3, 31)  # 6 + 10 + 15 monomials of degree 2, 3, 4

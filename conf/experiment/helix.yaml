@@ -12,11 +12,6 @@ defaults:
 experiment: helix
 identify:
   # As experiment=improved (README, "Bilinear input terms").
-  predictor_observables:
-    - {name: const}
-    - {name: x}
-    - {name: R}
-    - {name: poly, coords: [q_w, q_x, q_y, q_z, omega_x, omega_y, omega_z], degree: 2}
   bilinear: ["R[0,0]", "R[1,0]", "R[2,0]", "R[0,1]", "R[1,1]", "R[2,1]", "R[0,2]", "R[1,2]", "R[2,2]",
              omega_x, omega_y, omega_z]
   # The controllers' model: the state alone in the heading frame (14 coordinates), linear, fitted

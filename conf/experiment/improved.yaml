@@ -8,19 +8,10 @@ defaults:
 experiment: improved
 identify:
   # Two models fitted on the one lifted data set (README, "Bilinear input terms").
-  # The prediction model: the state, R and the degree-2 monomials of (q, omega) (49 coordinates),
-  # with the products of R and omega with each motor thrust about hover (12 x 4 input columns).
-  # Its R_omega, sin_p and cos_p were measured to hurt (H = 500: 1.16 % with them, 0.52 % without).
-  predictor_observables:
-    - {name: const}
-    - {name: x}
-    - {name: R}
-    - {name: poly, coords: [q_w, q_x, q_y, q_z, omega_x, omega_y, omega_z], degree: 2}
+  # The prediction model: every lifted coordinate (lift=heading_attitude, 51), with the products
+  # of R and omega with each motor thrust about hover (12 x 4 extra input columns).
   bilinear: ["R[0,0]", "R[1,0]", "R[2,0]", "R[0,1]", "R[1,1]", "R[2,1]", "R[0,2]", "R[1,2]", "R[2,2]",
              omega_x, omega_y, omega_z]
-  # The controllers' model: the lift=heading coordinates (29) of the same lifted data, linear, as
-  # before. The predictor's lifting has input-free marginal modes (|lambda| ~ 1.0007, mostly q_w:
-  # directions the unit-quaternion data never excites) that no LQR can stabilise.
   # The controllers' model: the state alone in the heading frame (14 coordinates), linear, fitted
   # on the same snapshots. Measured against the lift=heading coordinates (29) on improved's 80
   # held-out flights: 0 / 80 diverged with both, hover recovery 100 / 100 against 98 / 100, and
