@@ -13,6 +13,10 @@ simulate:
   train: {families: [helix], yaw_modes: [zero], n_per_case: 20, counts: {}}   # 20 training helices
   test: {families: [helix], yaw_modes: [zero], n_per_case: 20, counts: {}}    # held-out flights per seed (own seed stream: same for every job of a seed)
   mcap: false              # recordings nobody opens; writing them is most of simulate's time
+identify:                  # one linear model, as the paper (not improved's bilinear predictor beside a state-only controller model)
+  bilinear: []
+  predictor_observables: null
+  control_observables: null
 design:
   uncontrollable: exclude  # score every fit, also one whose marginal modes the inputs do not reach
 evaluate:
