@@ -6,8 +6,8 @@ a state function (the thrust axis ``R e3``) by the input, and its rotational kin
 with one constant ``B`` represents these products only at the attitude where it was linearised;
 at 30 deg tilt and 1.15 m g the missing term is ~0.8 m/s^2. With a few lifted coordinates
 ``z_S`` (``identify.bilinear``: names of lifted coordinates, e.g. the entries of ``R``) the
-products go into the regression as extra input columns, so the solver
-(:func:`pipeline.regression.fit`) is unchanged, and a prediction forms them from its own
+products go into the regression as extra input columns (:meth:`Bilinear.inputs`, then
+:meth:`Bilinear.fitted`), so the solver (:func:`pipeline.regression.fit`) is unchanged, and a prediction forms them from its own
 *predicted* ``z`` and the recorded inputs.
 
 The products are taken about hover: ``z_S*`` are the values of ``z_S`` at the level state at
@@ -26,7 +26,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipeline import regression
 from pipeline.errors import ArtifactError, ConfigError, DataError
 from pipeline.observables import Lifting
 from pipeline.state import INPUT_DIM, QUATERNION, STATE_DIM
@@ -162,18 +161,6 @@ def hover_thrusts(params: dict, source: str = "params") -> Array:
     if not (mass > 0 and gravity > 0):
         raise DataError(f"{source}: params 'mass' and 'gravity' must be > 0, got {mass}, {gravity}")
     return np.full(INPUT_DIM, mass * gravity / INPUT_DIM)
-
-
-def fit(z: Array, z_next: Array, u: Array, bilinear: Bilinear,
-        **fit_kwargs) -> tuple[regression.FitResult, Array, Bilinear]:
-    """Least-squares (or any :func:`pipeline.regression.fit` method) fit with the bilinear regressors.
-
-    Returns the regression's result (its ``B`` holds every input column), ``B`` (p, m) and the
-    fitted :class:`Bilinear` (with ``N``). Without terms it is :func:`pipeline.regression.fit`.
-    """
-    result = regression.fit(z, z_next, bilinear.inputs(z, u), **fit_kwargs)
-    B, fitted = bilinear.fitted(result.B)
-    return result, B, fitted
 
 
 @dataclass(frozen=True)

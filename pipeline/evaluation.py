@@ -293,7 +293,16 @@ def tracking_errors(flown: list[tuple[Array, Array] | None], reference: Referenc
 
 
 def _ci(values: Array, clusters: Array | None, settings: EvaluationSettings, rng: np.random.Generator) -> tuple[float, float]:
+    if not np.all(np.isfinite(values)):
+        # A window whose prediction blew up (overflow) has an unbounded error; so has the mean,
+        # and an interval for it says nothing more.
+        return math.inf, math.inf
     return bootstrap_mean_ci(values, clusters, settings.n_bootstrap, settings.confidence, rng)
+
+
+def _unbounded(scores: dict[str, Array]) -> dict[str, Array]:
+    """Per-window scores with a blown-up (NaN) prediction's entry as +inf, so it counts as the worst."""
+    return {k: np.where(np.isnan(v), np.inf, v) for k, v in scores.items()}
 
 
 def _nrmse_rows(horizon: int, sel: NDArray[np.bool_], nrmse: dict[str, Array], rms: dict[str, Array],
@@ -395,8 +404,8 @@ def evaluate(
         x_pred, x_true = predict_windows(A, B, C, lifting, flights.x, flights.u, traj, start, h,
                                          settings.relift_steps, bilinear)
         predictions[h] = (x_pred, x_true, traj, start)
-        nrmse = nrmse_by_group(x_pred, x_true)
-        rms = rms_error_by_group(x_pred, x_true)
+        nrmse = _unbounded(nrmse_by_group(x_pred, x_true))
+        rms = _unbounded(rms_error_by_group(x_pred, x_true))
         signal = signal_rms_by_group(x_true)
         everything = np.ones(traj.shape, dtype=bool)
         nrmse_rows += _nrmse_rows(h, everything, nrmse, rms, signal, traj, settings, boot, {})
@@ -493,11 +502,11 @@ def leave_one_family_out(
             for name, (A, B, C, lifting, bilinear) in (("left_out", without), ("in_distribution", everything)):
                 x_pred, x_true = predict_windows(A, B, C, lifting, x, u, traj, start, h, settings.relift_steps,
                                                  bilinear)
-                nrmse = nrmse_by_group(x_pred, x_true)
+                nrmse = _unbounded(nrmse_by_group(x_pred, x_true))
                 scores[name] = {**nrmse, MEAN_ROW: np.mean([nrmse[g] for g in STATE_GROUPS], axis=0)}
             for group in (*STATE_GROUPS, MEAN_ROW):
                 out, ind = scores["left_out"][group], scores["in_distribution"][group]
-                low, high = bootstrap_mean_ci(out, traj, settings.n_bootstrap, settings.confidence, boot)
+                low, high = _ci(out, traj, settings, boot)
                 rows.append({"left_out": left, "horizon": h, "group": group, "left_out_mean": float(out.mean()),
                              "left_out_ci_low": low, "left_out_ci_high": high,
                              "in_distribution_mean": float(ind.mean()), "ratio": float(out.mean() / ind.mean()),

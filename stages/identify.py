@@ -75,7 +75,8 @@ def body(run: StageRun) -> str:
             z, z_next = z[:, cols], z_next[:, cols]
         terms = bilinear_terms.Bilinear.from_names(lifting, names, data["u_hover"])
         try:
-            result, B, terms = bilinear_terms.fit(z, z_next, u, terms, **fit_kwargs)
+            result = regression.fit(z, z_next, terms.inputs(z, u), **fit_kwargs)
+            B, terms = terms.fitted(result.B)
             # The controllers' model: the same data on fewer coordinates, linear (README, "Bilinear input terms").
             c_result = result if control_entries is None else regression.fit(z_c, z_next_c, u, **fit_kwargs)
         except DataError as err:

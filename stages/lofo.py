@@ -14,9 +14,8 @@ import json
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline import tables
+from pipeline import regression, tables
 from pipeline.bilinear import Bilinear, hover_thrusts
-from pipeline.bilinear import fit as fit_bilinear
 from pipeline.errors import ConfigError
 from pipeline.evaluation import leave_one_family_out
 from stages import evaluate as evaluate_stage
@@ -57,10 +56,11 @@ def body(run: StageRun) -> str:
                 lifting, cols = lifting.subset(list(identify_cfg["predictor_observables"]), key="predictor_observables")
                 z, z_next = z[..., cols], z_next[..., cols]
             terms = Bilinear.from_names(lifting, list(identify_cfg["bilinear"] or []), u_hover)
-            result, B, terms = fit_bilinear(z.reshape(-1, lifting.dim), z_next.reshape(-1, lifting.dim),
-                                            u[train].reshape(-1, u.shape[-1]), terms,
-                                            traj=np.repeat(np.arange(n), steps),
-                                            step=np.tile(np.arange(steps), n), **dataclasses.asdict(fit_params))
+            z, z_next = z.reshape(-1, lifting.dim), z_next.reshape(-1, lifting.dim)
+            result = regression.fit(z, z_next, terms.inputs(z, u[train].reshape(-1, u.shape[-1])),
+                                    traj=np.repeat(np.arange(n), steps), step=np.tile(np.arange(steps), n),
+                                    **dataclasses.asdict(fit_params))
+            B, terms = terms.fitted(result.B)
         return result.A, B, lifting.C, lifting, terms
 
     with config_section("evaluate"):

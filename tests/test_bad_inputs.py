@@ -303,6 +303,9 @@ def test_bad_simulate_config(tmp_path: Path, override: str, needle: str):
 @pytest.mark.parametrize(("name", "override", "needle"), [
     ("lift", "lift.observables=[{name:x},{name:bogus}]", "lift.observables: unknown observable 'bogus'"),
     ("identify", "identify.method=magic", "identify.method: unknown method 'magic'"),
+    ("identify", "identify.bilinear=[nope]", "identify.bilinear: 'nope' is not a coordinate of the lifting"),
+    ("identify", "identify.control_observables=[{name:x},{name:R_omega}]",
+     "identify.control_observables: 'R_omega[0,0]' is not a coordinate of the lifted data"),
     ("design", "design.r_diag=[1,1,0,1]", "design.r_diag: not positive definite"),
     ("design", "design.r_diag=[1,-1,1,1]", "design.r_diag: not positive definite"),
     ("design", "design.r_diag=[1,1,nan,1]", "design.r_diag: must be finite"),
@@ -342,14 +345,16 @@ def test_artifacts_dir_in_proc():
 # --------------------------------------------------------------------------------------------
 
 BIG_RBF = "lift.observables=[{name:const},{name:x},{name:rbf,coords:[p_x,p_y,p_z],n_centres:%d}]"
+LINEAR = ("identify.bilinear=[]", "identify.control_observables=null")  # one linear model on those observables
 
 
 @pytest.mark.parametrize(("overrides", "failing", "needle"), [
     # 4 training flights of 8 steps: 32 snapshots for p + m = 29 + 4 regressors.
-    (("simulate.duration=0.08",), "identify", "too few snapshots: M = 32 < q = p + m = 33"),
+    # (improved's predictor: 51 coordinates, 4 + 48 input columns with the bilinear terms)
+    (("simulate.duration=0.08",), "identify", "too few snapshots: M = 32 < q = p + m = 103"),
     # 140 training states, 140 RBF centres: p + m = 158 regressors.
-    (("simulate.duration=0.35", BIG_RBF % 140), "identify", "too few snapshots: M = 140 < q = p + m = 158"),
-    (("simulate.duration=0.35", BIG_RBF % 200), "lift", "n_centres=200 exceeds the 140 training states"),
+    (("simulate.duration=0.35", BIG_RBF % 140, *LINEAR), "identify", "too few snapshots: M = 140 < q = p + m = 158"),
+    (("simulate.duration=0.35", BIG_RBF % 200, *LINEAR), "lift", "n_centres=200 exceeds the 140 training states"),
 ])
 def test_too_few_snapshots_for_the_lifted_dimension(tmp_path: Path, overrides, failing: str,
                                                     needle: str):
@@ -369,7 +374,7 @@ def test_unstabilisable_crafted_model(tree: Path):
 
     def decouple(arrays: dict) -> None:
         names.extend(str(n) for n in arrays["names"])
-        j = names.index("sin(p_x)")
+        j = names.index("p_x")
         a, b = arrays["A"].copy(), arrays["B"].copy()
         a[j, :] = a[:, j] = 0.0
         a[j, j] = 1.5
@@ -379,7 +384,7 @@ def test_unstabilisable_crafted_model(tree: Path):
     rewrite_npz(tree / MODEL, decouple)
     before = snapshot(tree)
     assert_clean_failure(stage("design", tree), tree, before, "model is not stabilisable",
-                         "lambda=1.5000", "sin(p_x)")
+                         "lambda=1.5000", "'p_x'")
 
 
 def test_paper_protocol_without_exclusion_is_not_stabilisable(tmp_path: Path):
@@ -618,7 +623,7 @@ def test_stale_staging_is_removed_on_the_next_run_even_a_failing_one(tree: Path,
     (LQR, "evaluate", lambda a: a.update(K_lifted=np.full_like(a["K_lifted"], np.nan)),
      "key 'K_lifted' is not finite"),
     (LQR, "evaluate", lambda a: a.update(K_lifted=a["K_lifted"][:, :-1].copy()),
-     "key 'K_lifted' has shape (4, 28), expected (4, p), but p = 29 in"),
+     "key 'K_lifted' has shape (4, 13), expected (4, p), but p = 14 in"),
     (SIM_NPZ, "lift", lambda a: a.update(x_ref=np.full_like(a["x_ref"], np.nan)), "key 'x_ref' is not finite"),
     (SIM_NPZ, "lift", lambda a: a.update(u=np.concatenate([a["u"], a["u"][:, -1:]], axis=1)),
      "key 'u' has shape (8, 401, 4), expected (K, N, 4), but N = 400 in key 't'"),

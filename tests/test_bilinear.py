@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.bilinear import Bilinear, Predictor, fit, hover_state, hover_thrusts
+from pipeline import regression
+from pipeline.bilinear import Bilinear, Predictor, hover_state, hover_thrusts
 from pipeline.errors import ConfigError, DataError
 from pipeline.observables import Lifting, paper_observables
 from pipeline.prediction import predict, predict_windows
@@ -19,6 +20,12 @@ POLY = {"name": "poly", "coords": ["q_w", "q_x", "q_y", "q_z", "omega_x", "omega
 def attitude_lifting() -> Lifting:
     """The default predictor's lifting (conf/lift/heading_attitude.yaml)."""
     return Lifting.from_config(paper_observables() + [{"name": "R"}, POLY], dedup=True, frame="heading")
+
+
+def fit(z, z_next, u, terms, **kwargs):
+    """The identify stage's fit: the products as extra input columns, then split."""
+    result = regression.fit(z, z_next, terms.inputs(z, u), **kwargs)
+    return (result, *terms.fitted(result.B))
 
 
 def exactly_bilinear(rng, p=6, m=3, cols=(1, 4)):

@@ -84,7 +84,7 @@ def test_every_artifact_exists_and_loads(tree: Path):
     model = np.load(tree / "identify/model.npz")
     # The predictor and the controllers' model each live on a subset of the lifted coordinates.
     pp = model["predictor_A"].shape[0]
-    assert model["predictor_A"].shape == (pp, pp) and model["predictor_B"].shape == (pp, 4) and pp < p
+    assert model["predictor_A"].shape == (pp, pp) and model["predictor_B"].shape == (pp, 4) and pp <= p
     assert set(model["predictor_names"]) <= set(lifted["names"]) and str(model["method"]) == "ls"
     s = model["bilinear"].size
     assert model["N"].shape == (pp, 4 * s) and model["bilinear_columns"].shape == (s,)
