@@ -169,3 +169,29 @@ def test_poly_products_equal_the_powers_they_name():
     np.testing.assert_allclose(family.evaluate(x), np.prod(xs[..., None, :] ** family.exponents, axis=-1),
                                rtol=1e-14)
     assert family.evaluate(x).shape == (5, 3, 31)  # 6 + 10 + 15 monomials of degree 2, 3, 4
+
+
+def test_a_prediction_that_blows_up_scores_inf_and_does_not_stop_the_evaluation():
+    from pipeline.controllers import CascadedPID
+    from pipeline.dynamics import QuadrotorParams
+    from pipeline.evaluation import EvaluationSettings, Flights, Offsets, evaluate
+    from pipeline.simulation import simulate
+    from pipeline.trajectories import sample_references
+
+    params, dt = QuadrotorParams(), 0.01
+    ref = sample_references("helix", 2, np.random.default_rng(0), duration=4.0, dt=dt, yaw_mode="zero")
+    x, u = simulate(params, CascadedPID(params, dt), ref, dt)
+    flights = Flights(ref.t, x, u, ref, ["a", "b"], ["helix", "helix"], ["zero", "zero"])
+    lifting = Lifting.from_config([{"name": "const"}, {"name": "x"}], frame="heading")
+    A = 50.0 * np.eye(lifting.dim)  # grows 50x a step: overflows to inf, then nan, within a window
+    settings = EvaluationSettings(
+        horizons=(300,), windows_per_flight=2, max_horizon=300, closed_loop_duration=0.5,
+        closed_loop_offset=Offsets(0.1, 0.0, 0.05, 0.1), hover_trials=1, hover_duration=0.5,
+        hover_offset=Offsets(0.1, 0.0, 0.05, 0.1), hover_random_heading=False, success_position=10.0,
+        success_attitude=1.0, n_bootstrap=50, confidence=0.95, small_signal={})
+    with np.errstate(all="ignore"):
+        result = evaluate(A, np.zeros((lifting.dim, 4)), lifting.C, lifting, flights, params, dt, settings,
+                          {}, seed=0)
+    assert not np.all(np.isfinite(result.predictions[300][0]))
+    for row in result.nrmse_rows:
+        assert row["mean"] == np.inf and row["ci_low"] == np.inf and row["ci_high"] == np.inf, row
