@@ -32,35 +32,44 @@ def rows(path: Path) -> list[dict[str, str]]:
 def test_improved_flies_the_whole_envelope(tmp_path: Path):
     """README "The flight envelope": 80 held-out flights of 4 families x 4 heading modes."""
     out = reproduce(tmp_path, "improved")
-    overall = {r["group"]: r for r in rows(out / "evaluate/nrmse.csv") if int(r["horizon"]) == 150}
+    table = rows(out / "evaluate/nrmse.csv")
+    overall = {r["group"]: r for r in table if int(r["horizon"]) == 150}
     assert int(overall["mean"]["n_flights"]) == 80
-    assert float(overall["mean"]["mean"]) < 7.0 and float(overall["position"]["mean"]) < 3.0
-    for r in rows(out / "evaluate/nrmse_by_family.csv"):
-        assert int(r["n_flights"]) == 20
-        if int(r["horizon"]) == 150 and r["group"] == "mean":
-            assert float(r["mean"]) < 10.0, r
+    # The bilinear predictor (README "Bilinear input terms"): 0.025 % and 0.25 % when measured.
+    assert float(overall["mean"]["ci_high"]) < 0.1 and float(overall["position"]["mean"]) < 0.05
+    assert float(next(r for r in table if int(r["horizon"]) == 500 and r["group"] == "mean")["ci_high"]) < 1.0
+    # Issue 9's targets: every family and every heading mode under 5 % at H = 150, 20 % at H = 500.
+    for scope in ("family", "yaw_mode"):
+        for r in rows(out / f"evaluate/nrmse_by_{scope}.csv"):
+            assert int(r["n_flights"]) == 20
+            if r["group"] == "mean":
+                assert float(r["mean"]) <= (5.0 if int(r["horizon"]) == 150 else 20.0), r
     heading = {r["yaw_mode"]: float(r["mean"]) for r in rows(out / "evaluate/nrmse_by_yaw_mode.csv")
                if int(r["horizon"]) == 150 and r["group"] == "mean"}
     # The symmetric lifting: a constant heading is no harder than heading zero.
     assert heading["constant"] <= heading["zero"]
     hover = {r["controller"]: r for r in rows(out / "evaluate/hover_recovery.csv")}
-    assert float(hover["koopman_lqr"]["success_rate"]) >= 0.95
+    assert float(hover["koopman_lqr"]["success_rate"]) == 1.0
     closed = [r for r in rows(out / "evaluate/closed_loop.csv") if r["controller"] == "koopman_lqr"]
     assert all(int(r["n_diverged"]) == 0 for r in closed)
 
 
 @pytest.mark.slow
 def test_helix_experiment_beats_table_ii_on_20_held_out_helices(tmp_path: Path):
-    """README "Results": every group at most half the paper's row, the CI of the mean below 1.5 %;
-    and its Koopman-LQR does not fly (a prediction model only)."""
+    """README "Results": every group at most half the paper's row, the mean at most 1.5 % at
+    H = 150 and 5 % at H = 500; its Koopman-LQR flies every helix and recovers hover."""
     out = reproduce(tmp_path, "helix")
-    overall = {r["group"]: r for r in rows(out / "evaluate/nrmse.csv") if int(r["horizon"]) == 150}
+    table = rows(out / "evaluate/nrmse.csv")
+    overall = {r["group"]: r for r in table if int(r["horizon"]) == 150}
     assert int(overall["mean"]["n_flights"]) == 20
     assert float(overall["mean"]["ci_high"]) < 1.6 and float(overall["mean"]["mean"]) <= 1.5
     for group, r in overall.items():
         assert float(r["mean"]) <= 0.5 * float(r["paper_mean"]), r
+    assert float(next(r for r in table if int(r["horizon"]) == 500 and r["group"] == "mean")["mean"]) <= 5.0
     hover = {r["controller"]: r for r in rows(out / "evaluate/hover_recovery.csv")}
-    assert float(hover["koopman_lqr"]["success_rate"]) < 0.5
+    assert float(hover["koopman_lqr"]["success_rate"]) >= 0.95
+    closed = [r for r in rows(out / "evaluate/closed_loop.csv") if r["controller"] == "koopman_lqr"]
+    assert all(int(r["n_diverged"]) == 0 for r in closed)
 
 
 @pytest.mark.slow
