@@ -26,7 +26,7 @@ from pipeline.metrics import (
 )
 from pipeline.observables import Lifting
 from pipeline.prediction import predict_windows, sample_windows_per_flight
-from pipeline.simulation import simulate_each
+from pipeline.simulation import DivergenceLimits, simulate_each
 from pipeline.state import STATE_GROUPS
 from pipeline.tables import PAPER_NRMSE
 from pipeline.trajectories import Reference, hover_reference
@@ -219,6 +219,7 @@ class EvaluationResult:
 def hover_recovery(
     params: QuadrotorParams, controllers: Mapping[str, Controller], x0: Array, n_steps: int, dt: float,
     success_position: float, success_attitude: float, progress: bool = False, yaw: Array | float = 0.0,
+    limits: DivergenceLimits | None = None,
 ) -> list[dict[str, Any]]:
     """How often each controller brings the vehicle from ``x0`` back to hover at the origin.
 
@@ -239,6 +240,8 @@ def hover_recovery(
         Show progress bars.
     yaw : float or (n,) array
         Heading of each trial's hover reference, rad.
+    limits
+        When a trial counts as diverged (:class:`~pipeline.simulation.DivergenceLimits`).
 
     Returns
     -------
@@ -251,7 +254,8 @@ def hover_recovery(
     labels = [f"hover/{i}" for i in range(n)]
     rows = []
     for name, controller in controllers.items():
-        flown, _ = simulate_each(params, controller, ref, dt, x0=x0, labels=labels, progress=progress)
+        flown, _ = simulate_each(params, controller, ref, dt, x0=x0, labels=labels, progress=progress,
+                                 limits=limits)
         ok = np.array([xu is not None for xu in flown], dtype=bool)
         final = np.array([xu[0][-1] for xu in flown if xu is not None]).reshape(-1, x0.shape[1])
         err = state_error(final, ref.x[ok, -1])
@@ -348,6 +352,7 @@ def _tracking_rows(name: str, flown: list[tuple[Array, Array] | None], reference
 def evaluate(
     A: Array, B: Array, C: Array, lifting: Lifting, flights: Flights, params: QuadrotorParams, dt: float,
     settings: EvaluationSettings, controllers: Mapping[str, ControllerBuilder], seed: int, progress: bool = False,
+    limits: DivergenceLimits | None = None,
 ) -> EvaluationResult:
     """The whole evaluation of an identified model and of the controllers on held-out flights.
 
@@ -368,6 +373,8 @@ def evaluate(
         The run's seed; windows, offsets, hover trials and bootstrap draw from their own streams.
     progress
         Progress bars for the simulations.
+    limits
+        When a closed-loop flight or hover trial counts as diverged.
 
     Returns
     -------
@@ -418,7 +425,7 @@ def evaluate(
     cl_scoped: dict[str, list[dict[str, Any]]] = {k: [] for k in ("family", "yaw_mode")}
     for name, build in controllers.items():
         partial[name], notes[name] = simulate_each(params, build(), reference, dt, x0=x0, labels=labels,
-                                                   progress=progress, partial=True)
+                                                   progress=progress, limits=limits, partial=True)
         flown[name] = [None if note else xu for xu, note in zip(partial[name], notes[name])]
         cl_rows += _tracking_rows(name, flown[name], reference, np.ones(len(ids), dtype=bool), settings, boot, {})
         for key in cl_scoped:
@@ -434,7 +441,7 @@ def evaluate(
                        settings.hover_offset.sample(hover_rng, n_hover))
     hover_rows = hover_recovery(params, {name: build() for name, build in controllers.items()}, hover_x0,
                                 int(round(settings.hover_duration / dt)), dt, settings.success_position,
-                                settings.success_attitude, progress, yaw=yaw)
+                                settings.success_attitude, progress, yaw=yaw, limits=limits)
     return EvaluationResult(
         nrmse_rows=nrmse_rows, scoped_rows=scoped, windows=windows, predictions=predictions,
         curve_steps=np.arange(1, settings.max_horizon + 1), curve=curve, closed_loop_reference=reference,

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -23,39 +24,54 @@ Array = NDArray[np.float64]
 _BLOCK_STEPS = 64
 
 
+#: Numerical guard on ``|x_i|`` (position m, velocity m/s, angular velocity rad/s) applied to every
+#: simulation, physical criterion or not: past it the integration itself is no longer meaningful.
+RUNAWAY_BOUND = 1e3
+
+
 @dataclass(frozen=True)
 class DivergenceLimits:
-    """Bounds beyond which a flight counts as diverged.
+    """When a closed-loop flight counts as diverged: the vehicle is lost, not merely off.
+
+    A flight diverges at the first step whose state is non-finite, leaves :data:`RUNAWAY_BOUND`,
+    or breaks one of these physical bounds (config group ``divergence``, README "Divergence"):
 
     Attributes
     ----------
-    position
-        Largest allowed ``|p_i|``, m.
-    velocity
-        Largest allowed ``|v_i|``, m/s.
+    position_error
+        Largest distance ``|p - p_ref|`` from the reference position, m.
+    tilt
+        Largest angle between the body z axis (the thrust direction) and the reference's, rad;
+        past pi/2 the thrust pushes away from where the reference needs it.
     angular_velocity
-        Largest allowed ``|omega_i|``, rad/s.
+        Largest body rate ``|omega|``, rad/s (a tumbling vehicle).
     """
 
-    position: float = 1e3
-    velocity: float = 1e3
-    angular_velocity: float = 1e3
+    position_error: float
+    tilt: float
+    angular_velocity: float
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any]) -> "DivergenceLimits":
+        """The criterion of the ``divergence`` config section (``tilt_deg`` in degrees), validated."""
+        limits = cls(float(cfg["position_error"]), math.radians(float(cfg["tilt_deg"])),
+                     float(cfg["angular_velocity"]))
+        try:
+            limits.validate()
+        except ConfigError as err:
+            if err.key == "tilt":
+                raise ConfigError("tilt_deg", f"must be in (0, 180] deg, got {cfg['tilt_deg']}") from None
+            raise
+        return limits
 
     def validate(self) -> None:
-        """Raise ConfigError (key = field name) for a non-positive bound."""
-        for key in ("position", "velocity", "angular_velocity"):
+        """Raise ConfigError (key = field name) for a non-positive bound or a tilt beyond pi."""
+        for key in ("position_error", "tilt", "angular_velocity"):
             value = getattr(self, key)
-            if not (value > 0):
+            if not (math.isfinite(value) and value > 0):
                 raise ConfigError(key, f"must be > 0, got {value}")
-
-    def state_bounds(self) -> Array:
-        """Per-component bound on ``|x|`` (13,); the unit quaternion only has to stay finite."""
-        bound = np.empty(STATE_DIM)
-        bound[POSITION] = self.position
-        bound[VELOCITY] = self.velocity
-        bound[QUATERNION] = 2.0
-        bound[ANGULAR_VELOCITY] = self.angular_velocity
-        return bound
+        if self.tilt > math.pi:
+            raise ConfigError("tilt", f"must be at most pi rad (180 deg), got {self.tilt}")
 
 
 class DivergedFlight(SimulationDiverged):
@@ -74,18 +90,140 @@ class DivergedFlight(SimulationDiverged):
         self.x, self.u = x, u
 
 
-def _divergence(x: Array, bound: Array, t: float, labels: Sequence[str]) -> SimulationDiverged:
-    bad = ~(np.abs(x) <= bound)  # NaN compares False, so it counts as out of bounds
-    flight = int(np.flatnonzero(bad.any(axis=1))[0])
-    row = x[flight]
-    if not np.all(np.isfinite(row)):
-        reason = "non-finite state"
-    else:
-        names = ("position", "velocity", "quaternion", "angular velocity")
-        groups = (POSITION, VELOCITY, QUATERNION, ANGULAR_VELOCITY)
-        name = next(n for n, g in zip(names, groups) if bad[flight, g].any())
-        reason = f"runaway {name} (max |.| = {np.abs(row[groups[names.index(name)]]).max():.3g})"
-    return SimulationDiverged(f"flight {labels[flight]} diverged at t={t:.2f} s: {reason}")
+_RUNAWAY = np.full(STATE_DIM, RUNAWAY_BOUND)
+_RUNAWAY[QUATERNION] = 2.0  # the unit quaternion only has to stay finite
+
+
+def _thrust_axes(x: Array) -> Array:
+    """Body z axes (K, 3) in the world frame of states ``x`` (K, 13): third column of R(q)."""
+    w, a, b, c = (x[:, 6 + i] for i in range(4))
+    return np.stack([2.0 * (a * c + w * b), 2.0 * (b * c - w * a), w * w - a * a - b * b + c * c], axis=1)
+
+
+def _out_of_bounds(x: Array, x_ref: Array, limits: DivergenceLimits | None) -> NDArray[np.bool_]:
+    """(K,) which of the states ``x`` (K, 13) count as diverged against the reference ``x_ref``."""
+    bad = ~(np.abs(x) <= _RUNAWAY).all(axis=1)  # NaN compares False, so it counts as out of bounds
+    if limits is not None:
+        e = x[:, POSITION] - x_ref[:, POSITION]
+        w = x[:, ANGULAR_VELOCITY]
+        cos_tilt = np.einsum("ij,ij->i", _thrust_axes(x), _thrust_axes(x_ref))
+        bad |= ~(np.einsum("ij,ij->i", e, e) <= limits.position_error**2)
+        bad |= ~(np.einsum("ij,ij->i", w, w) <= limits.angular_velocity**2)
+        bad |= ~(cos_tilt >= math.cos(limits.tilt))
+    return bad
+
+
+def _reason(x: Array, x_ref: Array, limits: DivergenceLimits | None) -> str:
+    """Why the state ``x`` (13,) diverged (``_out_of_bounds`` said it did)."""
+    if not np.all(np.isfinite(x)):
+        return "non-finite state"
+    names = ("position", "velocity", "quaternion", "angular velocity")
+    groups = (POSITION, VELOCITY, QUATERNION, ANGULAR_VELOCITY)
+    for name, g in zip(names, groups):
+        if not (np.abs(x[g]) <= _RUNAWAY[g]).all():
+            return f"runaway {name} (max |.| = {np.abs(x[g]).max():.3g})"
+    assert limits is not None
+    err = float(np.linalg.norm(x[POSITION] - x_ref[POSITION]))
+    if not err <= limits.position_error:
+        return f"position error {err:.4g} m > {limits.position_error:g} m"
+    rate = float(np.linalg.norm(x[ANGULAR_VELOCITY]))
+    if not rate <= limits.angular_velocity:
+        return f"body rate {rate:.4g} rad/s > {limits.angular_velocity:g} rad/s"
+    cos_tilt = float(np.dot(_thrust_axes(x[None])[0], _thrust_axes(x_ref[None])[0]))
+    tilt = math.degrees(math.acos(min(1.0, max(-1.0, cos_tilt))))
+    return f"tilt from the reference {tilt:.4g} deg > {math.degrees(limits.tilt):g} deg"
+
+
+def _fly(
+    params: QuadrotorParams, controller: Controller, reference: Reference, dt: float, x0: ArrayLike | None,
+    excitation: Excitation | None, rng: np.random.Generator | None, labels: Sequence[str] | None,
+    progress: bool, limits: DivergenceLimits | None, freeze: bool,
+) -> tuple[Array, Array, NDArray[np.intp], list[str], list[str]]:
+    """The closed loop of :func:`simulate` and :func:`simulate_each`.
+
+    Returns the states (K, N+1, 13) and thrusts (K, N, 4), each flight's count of valid states
+    (``N+1`` where it did not diverge), its divergence message (``""`` where none) and the labels.
+    Without ``freeze`` it returns at the first step where any flight diverges (the counts are
+    then that step for every flight). With ``freeze`` a diverged flight is frozen: from then on
+    it is fed its reference state, so the batch flies on with the same shapes (and so the same
+    arithmetic for every other flight) and the diverged one costs the controller nothing; the
+    loop ends early once every flight has diverged.
+    """
+    n_flights, n_steps = reference.n_flights, reference.n_steps
+    if not math.isclose(reference.dt, dt, rel_tol=1e-9):
+        raise ConfigError("dt", f"must equal the reference grid spacing {reference.dt:g} s, got {dt:g}")
+    labels = [str(i) for i in range(n_flights)] if labels is None else [str(s) for s in labels]
+    if len(labels) != n_flights:
+        raise ValueError(f"{len(labels)} labels for {n_flights} flights")
+    if limits is not None:
+        limits.validate()
+    dither = None
+    if excitation is not None and excitation.enabled:
+        if rng is None:
+            raise ValueError("an enabled excitation needs a seeded rng")
+        dither = excitation.sample(n_flights, n_steps, rng)
+
+    xs = np.empty((n_flights, n_steps + 1, STATE_DIM))
+    us = np.empty((n_flights, n_steps, INPUT_DIM))
+    valid = np.full(n_flights, n_steps + 1, dtype=np.intp)
+    notes = [""] * n_flights
+    frozen = np.zeros(n_flights, dtype=bool)
+    x = np.array(reference.x[:, 0] if x0 is None else x0, dtype=np.float64).reshape(n_flights, STATE_DIM)
+    xs[:, 0] = x
+
+    def diverge(bad: NDArray[np.bool_], x_ref: Array, k: int) -> bool:
+        """Record the flights ``bad`` as diverged at step ``k``; True when the loop must stop."""
+        for j in np.flatnonzero(bad):
+            notes[j] = f"flight {labels[j]} diverged at t={float(reference.t[k]):.2f} s: {_reason(x[j], x_ref[j], limits)}"
+        if not freeze:
+            valid[:] = k
+            return True
+        valid[bad] = k
+        frozen[bad] = True
+        x[bad] = x_ref[bad]
+        return bool(frozen.all())
+
+    start_flight(controller, reference)
+    show = progress and sys.stderr.isatty()
+    bar = tqdm(total=n_steps, disable=not show, desc="simulate", unit="step", leave=False)
+    # Divergence is detected from the state itself; the floating-point warnings on the way there
+    # would only repeat it (and the test suite turns them into errors).
+    with bar, np.errstate(all="ignore"):
+        bad = _out_of_bounds(x, reference.x[:, 0], limits)
+        if bad.any() and diverge(bad, reference.x[:, 0], 0):
+            return xs, us, valid, notes, labels
+        # Time-major (step, component, vehicle) blocks: reading one step of the (K, N+1, .)
+        # arrays touches K scattered places, so each block is transposed once and every step then
+        # reads and writes contiguous (component, vehicle) slices, the integrator's layout.
+        for k0 in range(0, n_steps, _BLOCK_STEPS):
+            k1 = min(k0 + _BLOCK_STEPS, n_steps)
+            ref_x, ref_acc, ref_u = (
+                np.ascontiguousarray(a[:, k0:k1].transpose(1, 2, 0)) for a in (reference.x, reference.acc, reference.u)
+            )
+            ref_next = reference.x[:, k0 + 1:k1 + 1]
+            block_dither = None if dither is None else np.ascontiguousarray(dither[:, k0:k1].transpose(1, 2, 0))
+            x_block = np.empty((k1 - k0, STATE_DIM, n_flights))
+            u_block = np.empty((k1 - k0, INPUT_DIM, n_flights))
+            for i in range(k1 - k0):
+                u = controller(x, ReferenceSample(ref_x[i].T, ref_acc[i].T, ref_u[i].T))
+                if block_dither is not None:
+                    u = u + block_dither[i].T
+                u = clip_thrusts(u, params)
+                x = rk4_step(x, u, params, dt)
+                u_block[i] = u.T
+                bad = _out_of_bounds(x, ref_next[:, i], limits) & ~frozen
+                if frozen.any():
+                    x[frozen] = ref_next[frozen, i]
+                stop = bad.any() and diverge(bad, ref_next[:, i], k0 + i + 1)
+                x_block[i] = x.T
+                if stop:
+                    xs[:, k0 + 1:k0 + i + 2] = x_block[:i + 1].transpose(2, 0, 1)
+                    us[:, k0:k0 + i + 1] = u_block[:i + 1].transpose(2, 0, 1)
+                    return xs, us, valid, notes, labels
+            xs[:, k0 + 1:k1 + 1] = x_block.transpose(2, 0, 1)
+            us[:, k0:k1] = u_block.transpose(2, 0, 1)
+            bar.update(k1 - k0)
+    return xs, us, valid, notes, labels
 
 
 def simulate(
@@ -129,7 +267,8 @@ def simulate(
     progress
         Show a tqdm bar (only when stderr is a terminal).
     limits
-        Divergence bounds (default :class:`DivergenceLimits`).
+        The physical divergence criterion; ``None``: only a non-finite state or one past
+        :data:`RUNAWAY_BOUND` diverges.
 
     Returns
     -------
@@ -141,62 +280,15 @@ def simulate(
     Raises
     ------
     DivergedFlight
-        When a state becomes non-finite or leaves ``limits``; names the flight and the time, and
-        holds the states and thrusts flown until then.
+        At the first step where a flight diverges; names the (first such) flight, the time and
+        the reason, and holds the states and thrusts of every flight flown until then.
     """
-    n_flights, n_steps = reference.n_flights, reference.n_steps
-    if not math.isclose(reference.dt, dt, rel_tol=1e-9):
-        raise ConfigError("dt", f"must equal the reference grid spacing {reference.dt:g} s, got {dt:g}")
-    labels = [str(i) for i in range(n_flights)] if labels is None else [str(s) for s in labels]
-    if len(labels) != n_flights:
-        raise ValueError(f"{len(labels)} labels for {n_flights} flights")
-    bound = (limits or DivergenceLimits()).state_bounds()
-    dither = None
-    if excitation is not None and excitation.enabled:
-        if rng is None:
-            raise ValueError("an enabled excitation needs a seeded rng")
-        dither = excitation.sample(n_flights, n_steps, rng)
-
-    xs = np.empty((n_flights, n_steps + 1, STATE_DIM))
-    us = np.empty((n_flights, n_steps, INPUT_DIM))
-    x = np.array(reference.x[:, 0] if x0 is None else x0, dtype=np.float64).reshape(n_flights, STATE_DIM)
-    xs[:, 0] = x
-    start_flight(controller, reference)
-    show = progress and sys.stderr.isatty()
-    bar = tqdm(total=n_steps, disable=not show, desc="simulate", unit="step", leave=False)
-    # Divergence is detected from the state itself; the floating-point warnings on the way there
-    # would only repeat it (and the test suite turns them into errors).
-    with bar, np.errstate(all="ignore"):
-        if not (np.abs(x) <= bound).all():
-            err = _divergence(x, bound, float(reference.t[0]), labels)
-            raise DivergedFlight(str(err), xs[:, :0].copy(), us[:, :0].copy())
-        # Time-major (step, component, vehicle) blocks: reading one step of the (K, N+1, .)
-        # arrays touches K scattered places, so each block is transposed once and every step then
-        # reads and writes contiguous (component, vehicle) slices, the integrator's layout.
-        for k0 in range(0, n_steps, _BLOCK_STEPS):
-            k1 = min(k0 + _BLOCK_STEPS, n_steps)
-            ref_x, ref_acc, ref_u = (
-                np.ascontiguousarray(a[:, k0:k1].transpose(1, 2, 0)) for a in (reference.x, reference.acc, reference.u)
-            )
-            block_dither = None if dither is None else np.ascontiguousarray(dither[:, k0:k1].transpose(1, 2, 0))
-            x_block = np.empty((k1 - k0, STATE_DIM, n_flights))
-            u_block = np.empty((k1 - k0, INPUT_DIM, n_flights))
-            for i in range(k1 - k0):
-                u = controller(x, ReferenceSample(ref_x[i].T, ref_acc[i].T, ref_u[i].T))
-                if block_dither is not None:
-                    u = u + block_dither[i].T
-                u = clip_thrusts(u, params)
-                x = rk4_step(x, u, params, dt)
-                if not (np.abs(x) <= bound).all():
-                    err = _divergence(x, bound, float(reference.t[k0 + i + 1]), labels)
-                    xs[:, k0 + 1:k0 + i + 1] = x_block[:i].transpose(2, 0, 1)
-                    us[:, k0:k0 + i] = u_block[:i].transpose(2, 0, 1)
-                    raise DivergedFlight(str(err), xs[:, :k0 + i + 1].copy(), us[:, :k0 + i].copy())
-                u_block[i] = u.T
-                x_block[i] = x.T
-            xs[:, k0 + 1:k1 + 1] = x_block.transpose(2, 0, 1)
-            us[:, k0:k1] = u_block.transpose(2, 0, 1)
-            bar.update(k1 - k0)
+    xs, us, valid, notes, _ = _fly(params, controller, reference, dt, x0, excitation, rng, labels, progress,
+                                   limits, freeze=False)
+    first = next((note for note in notes if note), None)
+    if first is not None:
+        k = int(valid[0])
+        raise DivergedFlight(first, xs[:, :k].copy(), us[:, :max(k - 1, 0)].copy())
     return xs, us
 
 
@@ -241,8 +333,13 @@ def simulate_each(
 ) -> tuple[list[tuple[Array, Array] | None], list[str]]:
     """Like :func:`simulate`, but a diverging flight does not void the others.
 
+    The batch is flown once: a flight that diverges is frozen at once (fed its reference from
+    then on, its record cut at the divergence) and the others fly on unchanged.
+
     Parameters
     ----------
+    limits
+        The physical divergence criterion (:class:`DivergenceLimits`), as in :func:`simulate`.
     partial
         Return a diverged flight's states and thrusts up to its divergence instead of ``None``
         (its note says it diverged).
@@ -255,31 +352,13 @@ def simulate_each(
     notes
         Per flight the divergence message, ``""`` where it did not diverge.
     """
-    n = reference.n_flights
-    labels = [str(i) for i in range(n)] if labels is None else [str(s) for s in labels]
-    x0 = np.array(reference.x[:, 0] if x0 is None else x0, dtype=np.float64).reshape(n, STATE_DIM)
-    flown: list[tuple[Array, Array] | None] = [None] * n
-    notes = [""] * n
-
-    # The batch stops at the first divergence: split it in halves and fly each again, so d
-    # divergent flights out of K cost O(d log K) batched reflights, not K single ones.
-    def fly(idx: NDArray[np.intp], show: bool) -> None:
-        sub = Reference(reference.t, *(a[idx] for a in (reference.x, reference.acc, reference.jerk, reference.u)))
-        try:
-            x, u = simulate(params, controller, sub, dt, x0=x0[idx], labels=[labels[i] for i in idx],
-                            progress=show, limits=limits)
-        except DivergedFlight as err:
-            if idx.size == 1:
-                notes[int(idx[0])] = str(err)
-                if partial:
-                    flown[int(idx[0])] = (err.x[0], err.u[0])
-                return
-            fly(idx[: idx.size // 2], False)
-            fly(idx[idx.size // 2:], False)
-            return
-        for j, i in enumerate(idx):
-            flown[int(i)] = (x[j], u[j])
-
-    if n:
-        fly(np.arange(n), progress)
+    xs, us, valid, notes, _ = _fly(params, controller, reference, dt, x0, None, None, labels, progress, limits,
+                                   freeze=True)
+    flown: list[tuple[Array, Array] | None] = []
+    for j, note in enumerate(notes):
+        k = int(valid[j])
+        if not note:
+            flown.append((xs[j], us[j]))
+        else:
+            flown.append((xs[j, :k].copy(), us[j, :max(k - 1, 0)].copy()) if partial else None)
     return flown, notes

@@ -22,7 +22,7 @@ from pipeline.dynamics import QuadrotorParams, hover_state
 from pipeline.errors import ConfigError
 from pipeline.evaluation import hover_recovery, tracking_errors
 from pipeline.lqr_control import perturb
-from pipeline.simulation import simulate_each
+from pipeline.simulation import DivergenceLimits, simulate_each
 from pipeline.trajectories import Reference, ReferenceSample
 
 Array = NDArray[np.float64]
@@ -110,7 +110,8 @@ class StressSettings:
 
 def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Controller]],
                 fast: Reference, fast_offsets: Array, hover_offsets: Array, hover_yaw: Array,
-                dt: float, settings: StressSettings) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, Any]]:
+                dt: float, settings: StressSettings,
+                limits: DivergenceLimits | None = None) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, Any]]:
     """Fly every controller on the fast references and the hover recoveries.
 
     Parameters
@@ -131,6 +132,8 @@ def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Con
         Control period, s.
     settings
         :class:`StressSettings`.
+    limits
+        When a flight or trial counts as diverged (:class:`~pipeline.simulation.DivergenceLimits`).
 
     Returns
     -------
@@ -150,14 +153,15 @@ def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Con
     fast_rows, hover_rows, stats = [], [], {}
     for name, build in builders.items():
         monitor = LimitMonitor(build(), params)
-        flown, _ = simulate_each(params, monitor, fast, dt, x0=x0_fast, labels=[f"fast/{i}" for i in range(fast.n_flights)])
+        flown, _ = simulate_each(params, monitor, fast, dt, x0=x0_fast, labels=[f"fast/{i}" for i in range(fast.n_flights)],
+                                 limits=limits)
         n_div = sum(xu is None for xu in flown)
         for group, err in tracking_errors(flown, fast, start).items():
             fast_rows.append({"controller": name, "group": group, **err, "n_flights": fast.n_flights,
                               "n_diverged": n_div, "saturated_share": monitor.saturated_share})
         hover_monitor = LimitMonitor(build(), params)
         row = hover_recovery(params, {name: hover_monitor}, x0, hover_steps, dt, settings.success_position,
-                             settings.success_attitude, yaw=hover_yaw)[0]
+                             settings.success_attitude, yaw=hover_yaw, limits=limits)[0]
         hover_rows.append({**row, "saturated_share": hover_monitor.saturated_share})
         for phase, m in (("fast", monitor), ("hover", hover_monitor)):
             if hasattr(m.controller, "stats"):

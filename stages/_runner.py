@@ -67,7 +67,7 @@ STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
     "lofo": (("seed", "lift", "identify", "evaluate"), {"simulate/trajectories.npz": "simulate"}),
     # Where the motor limits bind (`make stress`): its own run, not one of the five stages either.
     "stress": (
-        ("seed", "vehicle", "stress", "controller"),
+        ("seed", "vehicle", "stress", "controller", "divergence"),
         {"simulate/trajectories.npz": "simulate", "identify/model.npz": "identify", "design/lqr.npz": "design"},
     ),
 }

@@ -183,6 +183,13 @@ class StressConfig:
 
 
 @dataclass
+class DivergenceConfig:
+    position_error: float = MISSING
+    tilt_deg: float = MISSING
+    angular_velocity: float = MISSING
+
+
+@dataclass
 class Config:
     artifacts_dir: str = MISSING
     sweep_name: str = MISSING
@@ -204,6 +211,7 @@ class Config:
     # Controller name -> option of the `controller` group (type + parameters, each option its own).
     controller: dict[str, Any] = MISSING
     stress: StressConfig = field(default_factory=StressConfig)
+    divergence: DivergenceConfig = field(default_factory=DivergenceConfig)
 
 
 def register() -> None:

@@ -18,6 +18,7 @@ from pipeline.controller_registry import ControllerContext, check_controllers, c
 from pipeline.errors import ConfigError
 from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate
 from pipeline.metrics import MEAN_ROW
+from pipeline.simulation import DivergenceLimits
 from pipeline.trajectories import Reference
 from stages._runner import RUNTIME_KEYS, StageRun, config_section, hydra_entry, section
 from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
@@ -140,6 +141,8 @@ def configure(run_cfg: DictConfig) -> None:
         # Bootstrap level and group names; the flights' length is checked once they are read.
         settings(cfg).validate(10**12, 1e-6)
     check_controllers(section(run_cfg, "controller"), vehicle_params(run_cfg))
+    with config_section("divergence"):
+        DivergenceLimits.from_config(section(run_cfg, "divergence"))
 
 
 def _recording(builders: dict) -> tuple[dict, dict[str, list]]:
@@ -189,7 +192,8 @@ def body(run: StageRun) -> str:
         builders, built = _recording(controller_builders(section(run.cfg, "controller"),
                                                          ControllerContext(params, dt, lifting, model, design)))
         result = evaluate(model["A"], model["B"], model["C"], lifting, flights, params, dt, settings(cfg),
-                          builders, int(run.cfg.seed), run.progress)
+                          builders, int(run.cfg.seed), run.progress,
+                          DivergenceLimits.from_config(section(run.cfg, "divergence")))
 
     run.write_text("nrmse.csv", tables.to_csv(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.md", tables.to_markdown(result.nrmse_rows, NRMSE_COLUMNS))

@@ -17,6 +17,7 @@ from pipeline import tables
 from pipeline.controller_registry import ControllerContext, check_controllers, controller_builders
 from pipeline.errors import ConfigError
 from pipeline.lqr_control import sample_offsets
+from pipeline.simulation import DivergenceLimits
 from pipeline.stress import StressSettings, stress_test
 from pipeline.trajectories import sample_references
 from stages._runner import StageRun, config_section, hydra_entry, section
@@ -57,6 +58,8 @@ def configure(run_cfg: DictConfig) -> None:
                               dt=0.01, params=params, yaw_mode=fast["yaw_mode"], **fast["ranges"])
         _settings(cfg).validate(float(fast["duration"]), 1e-6)
     check_controllers(section(run_cfg, "controller"), params)
+    with config_section("divergence"):
+        DivergenceLimits.from_config(section(run_cfg, "divergence"))
 
 
 def body(run: StageRun) -> str:
@@ -84,7 +87,9 @@ def body(run: StageRun) -> str:
     offsets = _offsets(hover_rng, n_hover, hover["offset"])
     builders = controller_builders(section(run.cfg, "controller"),
                                    ControllerContext(params, dt, lifting, model, design))
-    fast_rows, hover_rows, stats = stress_test(params, builders, fast, fast_offsets, offsets, yaw, dt, settings)
+    limits = DivergenceLimits.from_config(section(run.cfg, "divergence"))
+    fast_rows, hover_rows, stats = stress_test(params, builders, fast, fast_offsets, offsets, yaw, dt, settings,
+                                               limits)
     run.write_text("fast.csv", tables.to_csv(fast_rows, FAST_COLUMNS))
     run.write_text("fast.md", tables.to_markdown(fast_rows, FAST_COLUMNS))
     run.write_text("hover.csv", tables.to_csv(hover_rows, HOVER_COLUMNS))

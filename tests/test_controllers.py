@@ -11,7 +11,7 @@ from pipeline.controllers import CascadedPID, Excitation, GeometricPD, _rotmat_t
 from pipeline.dynamics import VEHICLE_BLOCK, QuadrotorParams, hover_state
 from pipeline.errors import ConfigError, SimulationDiverged
 from pipeline.rotation import quat_to_euler, quat_to_rotmat
-from pipeline.simulation import DivergenceLimits, rollout, simulate
+from pipeline.simulation import DivergenceLimits, _out_of_bounds, _reason, rollout, simulate
 from pipeline.trajectories import (
     FlatOutputs,
     Reference,
@@ -24,6 +24,8 @@ from pipeline.trajectories import (
 
 P = QuadrotorParams()
 DT = 0.01
+#: The default divergence criterion (conf/divergence/default.yaml).
+LIMITS = DivergenceLimits(position_error=10.0, tilt=np.radians(90.0), angular_velocity=30.0)
 
 
 def hover_reference(n: int, duration: float, position=(0.0, 0.0, 1.0)) -> Reference:
@@ -270,18 +272,49 @@ def test_simulate_feeds_the_reference_of_each_step() -> None:
 
 
 def test_runaway_names_flight_and_time() -> None:
-    ref = hover_reference(3, 5.0)
+    ref = hover_reference(3, 15.0)
     u = np.full((3, 4), P.hover_thrust)
     u[1] = P.thrust_max  # thrust-to-weight 2: climbs at exactly g
     x0 = np.stack([hover_state((0.0, 0.0, 1.0))] * 3)
+    labels = ["train/0", "train/1", "train/2"]
+    # The physical criterion: 10 m from the reference (which holds z = 1 m) when g t^2 / 2 = 10.
     with pytest.raises(SimulationDiverged) as info:
-        simulate(P, Constant(u), ref, DT, x0=x0, labels=["train/0", "train/1", "train/2"],
-                 limits=DivergenceLimits(position=10.0))
+        simulate(P, Constant(u), ref, DT, x0=x0, labels=labels, limits=LIMITS)
     msg = str(info.value)
-    assert msg.startswith("flight train/1 diverged at t=") and "runaway position" in msg
-    t_cross = np.sqrt(2 * 9.0 / P.gravity)  # 1 + g t^2 / 2 = 10
+    assert msg.startswith("flight train/1 diverged at t=") and "position error 10" in msg and "> 10 m" in msg
+    t_cross = np.sqrt(2 * 10.0 / P.gravity)
     t_report = float(re.search(r"t=([0-9.]+) s", msg).group(1))
     assert t_cross <= t_report + 0.005 and t_report <= t_cross + DT + 0.005
+    # Without it only the numerical guard: |p_z| = 1 + g t^2 / 2 passes 1e3 m.
+    with pytest.raises(SimulationDiverged) as info:
+        simulate(P, Constant(u), ref, DT, x0=x0, labels=labels)
+    msg = str(info.value)
+    assert "runaway position (max |.| = 1e+03)" in msg
+    t_report = float(re.search(r"t=([0-9.]+) s", msg).group(1))
+    assert abs(t_report - np.sqrt(2 * 999.0 / P.gravity)) <= DT + 0.005
+
+
+def test_divergence_criterion_each_bound() -> None:
+    ref = hover_reference(4, 1.0, position=(0.0, 0.0, 0.0))
+    x = np.stack([hover_state()] * 4)
+    x[0, 0] = 9.99  # inside every bound
+    x[1, 0:3] = [6.0, 6.0, 6.0]  # |e| = 10.39 m
+    x[2, 10:13] = [20.0, 20.0, 10.0]  # |omega| = 30 rad/s
+    # Rotated by 100 deg about x: the thrust axis is 100 deg from the reference's.
+    angle = np.radians(100.0)
+    x[3, 6:10] = [np.cos(angle / 2), np.sin(angle / 2), 0.0, 0.0]
+    limits = DivergenceLimits(position_error=10.0, tilt=np.radians(90.0), angular_velocity=29.0)
+    bad = _out_of_bounds(x, ref.x[:, 0], limits)
+    assert bad.tolist() == [False, True, True, True]
+    assert _reason(x[1], ref.x[1, 0], limits) == "position error 10.39 m > 10 m"
+    assert _reason(x[2], ref.x[2, 0], limits) == "body rate 30 rad/s > 29 rad/s"
+    assert _reason(x[3], ref.x[3, 0], limits) == "tilt from the reference 100 deg > 90 deg"
+    # The tilt is measured against the reference's thrust axis, not the vertical: a reference
+    # tilted as much as the vehicle is no divergence.
+    assert not _out_of_bounds(x[3:], x[3:], limits).any()
+    # A heading (yaw) error alone leaves the thrust axis where it is.
+    x_yaw = hover_state(yaw=3.0)[None]
+    assert not _out_of_bounds(x_yaw, ref.x[:1, 0], limits).any()
 
 
 def test_non_finite_state_names_flight_and_time() -> None:
@@ -315,7 +348,9 @@ def test_simulate_rejects_mismatched_step_and_labels() -> None:
         (Excitation(amplitude=0.1, hold_steps=0), "hold_steps"),
         (Excitation(amplitude=0.1, hold_steps=2.5), "hold_steps"),
         (Excitation(amplitude=0.1, distribution="pink"), "distribution"),
-        (DivergenceLimits(velocity=0.0), "velocity"),
+        (DivergenceLimits(10.0, 1.0, 0.0), "angular_velocity"),
+        (DivergenceLimits(0.0, 1.0, 1.0), "position_error"),
+        (DivergenceLimits(1.0, 4.0, 1.0), "tilt"),
     ],
 )
 def test_validation_errors(obj, key) -> None:
@@ -326,5 +361,5 @@ def test_validation_errors(obj, key) -> None:
 
 
 def test_defaults_validate() -> None:
-    for obj in (GeometricPD(P), CascadedPID(P, DT), Excitation(), Excitation(0.05, 5, "gaussian"), DivergenceLimits()):
+    for obj in (GeometricPD(P), CascadedPID(P, DT), Excitation(), Excitation(0.05, 5, "gaussian"), LIMITS):
         obj.validate()

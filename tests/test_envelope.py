@@ -153,7 +153,7 @@ class Runaway:
         return u
 
 
-def test_simulate_each_isolates_divergent_flights_by_bisection():
+def test_simulate_each_isolates_divergent_flights():
     ref = hover_reference(7, 1500, DT, P)
     x = np.array(ref.x)
     x[[2, 5], :, 0] = 1.0  # their references sit at p_x = 1 m

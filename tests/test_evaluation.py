@@ -55,7 +55,8 @@ def test_hover_recovery_counts_successes_and_divergences():
                                success_position=0.05, success_attitude=np.radians(2))
     # Open-loop hover thrust leaves each offset where it is; the fourth vehicle climbs away.
     assert hold["n_diverged"] == 1 and hold["n_success"] == 2
-    assert hold["max_final_position_error"] == 0.5
+    # Flown in one batch of four: the open-loop drift over 15 s is at rounding level.
+    assert abs(hold["max_final_position_error"] - 0.5) <= 1e-6
     assert lqr["n_success"] == 4 and lqr["success_rate"] == 1.0 and lqr["n_diverged"] == 0
 
 
