@@ -11,7 +11,7 @@ feedforward thrusts: ``u = u_ref - K (error)``, clipped to the motor limits.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -194,8 +194,24 @@ def lifting_jacobian_at_hover(lifting: Lifting, step: float = 1e-6) -> Array:
     return (z[:PHYSICAL_DIM] - z[PHYSICAL_DIM:]).T / (2 * step)
 
 
+def _shares(vector: Array, names: Sequence[str], stop: float, most: int) -> str:
+    """``"name share%"`` of the components holding most of ``|vector|^2``, largest first, until
+    their shares reach ``stop`` or ``most`` are listed."""
+    share = np.abs(vector) ** 2
+    share = share / share.sum() if share.sum() > 0 else share
+    acts, total = [], 0.0
+    for j in np.argsort(-share, kind="stable")[:most]:
+        acts.append(f"{names[j]} {share[j]:.0%}")
+        total += share[j]
+        if total >= stop:
+            break
+    return ", ".join(acts)
+
+
 def describe_modes(eigenvalues: ArrayLike, vectors: ArrayLike, dt: float, n_slowest: int,
-                   names: tuple[str, ...] = ERROR_STATE_NAMES) -> list[dict[str, Any]]:
+                   names: tuple[str, ...] = ERROR_STATE_NAMES, lifted: ArrayLike | None = None,
+                   lifted_names: Sequence[str] = (), excluded: ArrayLike = (),
+                   n_observables: int = 3) -> list[dict[str, Any]]:
     """The ``n_slowest`` modes (largest ``|lambda|``, one per conjugate pair) and what they move.
 
     Parameters
@@ -208,17 +224,27 @@ def describe_modes(eigenvalues: ArrayLike, vectors: ArrayLike, dt: float, n_slow
         Sample period, s.
     n_slowest
         How many modes to list.
+    lifted : (p, n) array_like, optional
+        The same eigenvectors in the lifted coordinates ``lifted_names`` (for ``observables``).
+    excluded : array_like
+        Eigenvalues a design left alone (uncontrollable); a mode within 1e-6 of one is flagged.
+    n_observables
+        Most lifted coordinates listed per mode.
 
     Returns
     -------
     list of dict
         ``magnitude`` |lambda|, ``time_constant_s`` ``-dt / ln|lambda|`` (inf on the unit
         circle, negative for an unstable mode: minus its e-folding time), ``frequency_rad_s``
-        ``|arg lambda| / dt``, ``acts_on``: the components holding most of the eigenvector (each
-        with its share of ``|v|^2``, largest first, until 80 %).
+        ``|arg lambda| / dt``, ``excluded``, ``acts_on``: the physical components holding most
+        of the eigenvector (each with its share of ``|v|^2``, largest first, until 80 %), and
+        ``observables``: the (at most ``n_observables``) lifted coordinates holding most of it
+        (empty without ``lifted``).
     """
     lam = np.asarray(eigenvalues, dtype=np.complex128)
     V = np.asarray(vectors, dtype=np.complex128)
+    W = None if lifted is None else np.asarray(lifted, dtype=np.complex128)
+    skip = np.asarray(excluded, dtype=np.complex128).ravel()
     order = np.argsort(-np.abs(lam), kind="stable")
     rows: list[dict[str, Any]] = []
     for i in order:
@@ -226,19 +252,13 @@ def describe_modes(eigenvalues: ArrayLike, vectors: ArrayLike, dt: float, n_slow
             break
         if lam[i].imag < 0:  # its conjugate stands for the pair
             continue
-        share = np.abs(V[:, i]) ** 2
-        share = share / share.sum() if share.sum() > 0 else share
-        acts, total = [], 0.0
-        for j in np.argsort(-share, kind="stable"):
-            acts.append(f"{names[j]} {share[j]:.0%}")
-            total += share[j]
-            if total >= 0.8:
-                break
         mag = float(abs(lam[i]))
         rows.append({"magnitude": mag,
                      "time_constant_s": float(-dt / np.log(mag)) if 0 < mag != 1 else float("inf"),
                      "frequency_rad_s": float(abs(np.angle(lam[i])) / dt),
-                     "acts_on": ", ".join(acts)})
+                     "excluded": bool(skip.size and np.min(np.abs(skip - lam[i])) < 1e-6),
+                     "acts_on": _shares(V[:, i], names, 0.8, len(names)),
+                     "observables": "" if W is None else _shares(W[:, i], lifted_names, 1.0, n_observables)})
     return rows
 
 

@@ -21,7 +21,16 @@ inputs as the only variables:
 
 so ``H`` (N m, N m), ``F0`` and ``Fd`` are computed once and the per-step work is two small
 matrix-vector products plus a box-constrained QP whose size does not depend on the lift
-dimension. With ``P`` the DARE solution and the limits inactive, the first move is exactly the
+dimension.
+
+Move blocking (``block_from``, ``block_steps``): the moves after the first ``block_from`` are
+each held for ``block_steps`` steps, so ``M`` decision moves (``horizon``) look
+``block_from + (M - block_from) block_steps`` steps ahead. ``V = E W`` with the 0/1 expansion
+``E``; the QP in ``W`` is the one above projected by ``E`` and stays ``M m`` wide. A held move
+must respect the limits at every step it is held (the tightest bounds of its block). The
+prediction then reaches past the time the vehicle needs to stop a spin-up that the motor
+limits make slow (yaw: ``c_tau`` times a difference of thrusts); a short unblocked horizon with
+the unconstrained DARE tail as terminal cost misses that and lost 3 of 80 held-out flights. With ``P`` the DARE solution and the limits inactive, the first move is exactly the
 LQR's (dynamic programming), which the tests check.
 
 Each step: the unconstrained minimiser ``-H^-1 g`` (a Cholesky solve) is taken when it already
@@ -69,7 +78,12 @@ class MpcSettings:
     Attributes
     ----------
     horizon
-        Prediction horizon ``N``, steps.
+        Decision moves ``M`` (the QP has ``4 M`` variables); without blocking the prediction
+        horizon in steps.
+    block_from
+        Moves ``0 .. block_from - 1`` last one step each; the later ones ``block_steps`` each.
+    block_steps
+        Steps each move from ``block_from`` on is held (1: no blocking).
     terminal
         ``"dare"``: terminal weight = the DARE solution of the design (infinite-horizon tail);
         ``"stage"``: the stage weight ``Q``.
@@ -89,6 +103,8 @@ class MpcSettings:
     """
 
     horizon: int = 20
+    block_from: int = 0
+    block_steps: int = 1
     terminal: str = "dare"
     model_residual: bool = False
     shortcut: bool = True
@@ -100,7 +116,7 @@ class MpcSettings:
 
     def validate(self) -> None:
         """Raise ConfigError (key = field name) for an out-of-range value."""
-        for key in ("horizon", "max_iter", "adaptive_rho_interval"):
+        for key in ("horizon", "block_steps", "max_iter", "adaptive_rho_interval"):
             value = getattr(self, key)
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ConfigError(key, f"must be an integer >= 1, got {value!r}")
@@ -108,9 +124,16 @@ class MpcSettings:
             value = getattr(self, key)
             if not (np.isfinite(value) and value > 0):
                 raise ConfigError(key, f"must be > 0, got {value}")
+        if isinstance(self.block_from, bool) or int(self.block_from) != self.block_from or self.block_from < 0:
+            raise ConfigError("block_from", f"must be an integer >= 0, got {self.block_from!r}")
         if self.terminal not in TERMINAL_COSTS:
             raise ConfigError("terminal", f"unknown value {self.terminal!r}; valid: "
                               + ", ".join(TERMINAL_COSTS))
+
+    def hold(self) -> tuple[int, ...]:
+        """Steps each of the ``horizon`` moves is held."""
+        M, first = int(self.horizon), min(int(self.block_from), int(self.horizon))
+        return (1,) * first + (int(self.block_steps),) * (M - first)
 
     def osqp_settings(self) -> dict[str, Any]:
         """Keyword arguments of ``osqp.OSQP.setup``."""
@@ -139,19 +162,24 @@ class CondensedQP:
     P : (n, n) array_like
         Terminal weight on ``xi_N``.
     horizon
-        ``N`` >= 1.
+        ``N`` >= 1 steps.
+    hold
+        Optional move blocking: steps each decision move is held (positive, summing to ``N``);
+        default one move per step.
 
     Attributes
     ----------
-    H : (N m, N m) array
-        Hessian of ``1/2 V^T H V + g^T V``.
-    F0 : (N m, n) array
-    Fd : (N m, N n) array
+    H : (M m, M m) array
+        Hessian of ``1/2 W^T H W + g^T W`` over the ``M`` moves ``W`` (``V = E W``).
+    F0 : (M m, n) array
+    Fd : (M m, N n) array
         ``g = F0 xi_0 + Fd D`` with ``D = [d_0; ...; d_{N-1}]``.
+    E : (N m, M m) array
+        The move expansion ``V = E W`` (the identity without blocking).
     """
 
     def __init__(self, A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, P: ArrayLike,
-                 horizon: int) -> None:
+                 horizon: int, hold: tuple[int, ...] | None = None) -> None:
         A, B = np.asarray(A, np.float64), np.asarray(B, np.float64)
         n, m = B.shape
         if A.shape != (n, n):
@@ -159,6 +187,9 @@ class CondensedQP:
         N = int(horizon)
         if N < 1:
             raise ValueError(f"horizon: must be >= 1, got {horizon}")
+        hold = (1,) * N if hold is None else tuple(int(h) for h in hold)
+        if min(hold) < 1 or sum(hold) != N:
+            raise ValueError(f"hold: must be positive steps summing to horizon {N}, got {hold}")
         powers = [np.eye(n)]
         for _ in range(N):
             powers.append(A @ powers[-1])
@@ -174,23 +205,41 @@ class CondensedQP:
         rbar = np.kron(np.eye(N), np.asarray(R, np.float64))
         gq = gamma.T @ qbar
         H = 2.0 * (gq @ gamma + rbar)
+        F0, Fd = 2.0 * gq @ phi, 2.0 * gq @ gamma_d
+        self.E = np.kron(np.repeat(np.eye(len(hold)), hold, axis=0), np.eye(m))
+        if len(hold) < N:
+            H, F0, Fd = self.E.T @ H @ self.E, self.E.T @ F0, self.E.T @ Fd
         self.H = 0.5 * (H + H.T)
-        self.F0 = 2.0 * gq @ phi
-        self.Fd = 2.0 * gq @ gamma_d
-        self.n, self.m, self.horizon = n, m, N
+        self.F0, self.Fd = F0, Fd
+        self.n, self.m, self.horizon, self.hold = n, m, N, hold
+        #: First step of each move (for the moves' bounds).
+        self.move_starts = np.concatenate([[0], np.cumsum(hold)[:-1]]).astype(np.intp)
         self._cho = scipy.linalg.cho_factor(self.H)
 
     def gradient(self, xi0: Array, D: Array) -> Array:
-        """``g`` (K, N m) for initial states ``xi0`` (K, n) and residuals ``D`` (K, N n)."""
+        """``g`` (K, M m) for initial states ``xi0`` (K, n) and residuals ``D`` (K, N n)."""
         return xi0 @ self.F0.T + D @ self.Fd.T
 
     def unconstrained(self, g: Array) -> Array:
-        """Minimisers ``-H^-1 g`` (K, N m) of the QP without limits."""
+        """Minimisers ``-H^-1 g`` (K, M m) of the QP without limits."""
         return -scipy.linalg.cho_solve(self._cho, g.T).T
 
     def osqp_problem(self) -> tuple[sp.csc_matrix, sp.csc_matrix]:
         """``(P, A)`` for OSQP: the upper triangle of ``H`` and the identity (box limits)."""
         return sp.csc_matrix(np.triu(self.H)), sp.identity(self.H.shape[0], format="csc")
+
+    def move_bounds(self, lo: Array, hi: Array) -> tuple[Array, Array]:
+        """Bounds (K, M m) on the moves from per-step bounds (K, N, m): the tightest over each block."""
+        K = lo.shape[0]
+        if len(self.hold) == self.horizon:
+            return lo.reshape(K, -1), hi.reshape(K, -1)
+        return (np.maximum.reduceat(lo, self.move_starts, axis=1).reshape(K, -1),
+                np.minimum.reduceat(hi, self.move_starts, axis=1).reshape(K, -1))
+
+    def expand(self, plan: Array) -> Array:
+        """Per-step inputs (K, N, m) of move plans (K, M m)."""
+        K = plan.shape[0]
+        return np.repeat(plan.reshape(K, len(self.hold), self.m), self.hold, axis=1)
 
 
 @dataclass
@@ -260,7 +309,8 @@ class KoopmanMPC:
             # reference, a different frame for every prediction.
             raise ConfigError("model_residual", f"needs a world-frame lifting, the model's is {lifting.frame!r}")
         terminal = P if settings.terminal == "dare" else Q
-        self.qp = CondensedQP(A, B, Q, R, terminal, settings.horizon)
+        hold = settings.hold()
+        self.qp = CondensedQP(A, B, Q, R, terminal, sum(hold), hold)
         self._P_osqp, self._A_osqp = self.qp.osqp_problem()
         self.stats = MpcStats()
         #: Wall-clock seconds of each OSQP solve (in memory only, never in an artifact).
@@ -272,10 +322,16 @@ class KoopmanMPC:
         self._n = n_vehicles
         self._ref = None
         self._solvers: list[osqp.OSQP | None] = [None] * n_vehicles
-        self._plan = np.zeros((n_vehicles, self.qp.horizon * INPUT_DIM))
+        self._plan = np.zeros((n_vehicles, len(self.qp.hold) * INPUT_DIM))
         self._plan_u: Array = np.zeros((n_vehicles, self.qp.horizon, INPUT_DIM))
         self._plan_age = np.full(n_vehicles, self.qp.horizon)  # no plan yet
+        self._frozen = np.zeros(n_vehicles, dtype=bool)
         self._k = 0
+
+    def freeze(self, frozen: NDArray[np.bool_]) -> None:
+        """Stop planning for the flights ``frozen`` (K,) (diverged,
+        :func:`pipeline.simulation.simulate_each`): no solves, no counts."""
+        self._frozen = np.asarray(frozen, dtype=bool).copy()
 
     def preview(self, reference: Reference) -> None:
         """Bind the reference the next flight follows (its lifted residuals, padded by the horizon)."""
@@ -303,22 +359,22 @@ class KoopmanMPC:
         u_ref = self._u_ref[:, k:k + N]
         g = (xi0 @ self.qp.F0.T if self._d is None
              else self.qp.gradient(xi0, self._d[:, k:k + N].reshape(self._n, -1)))
-        lo = (p.motor_thrust_min - u_ref).reshape(self._n, -1)
-        hi = (p.thrust_max - u_ref).reshape(self._n, -1)
+        lo, hi = self.qp.move_bounds(p.motor_thrust_min - u_ref, p.thrust_max - u_ref)
         plan = self.qp.unconstrained(g)
         ok = np.zeros(self._n, dtype=bool)
         if self.settings.shortcut:
             ok = np.all((plan >= lo - _FEASIBILITY_TOL) & (plan <= hi + _FEASIBILITY_TOL), axis=1)
-        self.stats.steps += self._n
-        self.stats.unconstrained += int(ok.sum())
+        active = ~self._frozen
+        self.stats.steps += int(active.sum())
+        self.stats.unconstrained += int((ok & active).sum())
         fallback = np.zeros(self._n, dtype=bool)
-        for i in np.flatnonzero(~ok):
+        for i in np.flatnonzero(~ok & active):
             solved = self._solve(i, g[i], lo[i], hi[i])
             if solved is None:
                 fallback[i] = True
             else:
                 plan[i] = solved
-        u_plan = u_ref + plan.reshape(self._n, N, m)
+        u_plan = u_ref + self.qp.expand(plan)
         u = u_plan[:, 0].copy()
         for i in np.flatnonzero(fallback):
             age = self._plan_age[i] + 1
@@ -346,7 +402,8 @@ class KoopmanMPC:
         else:
             solver.update(q=g, l=lo, u=hi)
         m = INPUT_DIM
-        # Warm start: the previous plan shifted by one step, its last move repeated.
+        # Warm start: the previous plan shifted by one move, its last move repeated (exactly the
+        # plan one step on where the first move lasts one step).
         prev = self._plan[i]
         solver.warm_start(x=np.concatenate([prev[m:], prev[-m:]]))
         start = time.perf_counter()

@@ -181,9 +181,14 @@ def _fly(
         valid[bad] = k
         frozen[bad] = True
         x[bad] = x_ref[bad]
+        if freeze_hook is not None:
+            freeze_hook(frozen.copy())
         return bool(frozen.all())
 
     start_flight(controller, reference)
+    # A controller that keeps per-flight counts or solves per flight (the MPC, LimitMonitor) is
+    # told which flights are frozen, so that it can leave them out.
+    freeze_hook = getattr(controller, "freeze", None)
     show = progress and sys.stderr.isatty()
     bar = tqdm(total=n_steps, disable=not show, desc="simulate", unit="step", leave=False)
     # Divergence is detected from the state itself; the floating-point warnings on the way there

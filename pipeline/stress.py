@@ -47,9 +47,19 @@ class LimitMonitor:
         self.params = params
         self.commands = 0
         self.saturated = 0
+        self._active: NDArray[np.bool_] | None = None
 
     def reset(self, n_vehicles: int) -> None:
         self.controller.reset(n_vehicles)
+        self._active = None
+
+    def freeze(self, frozen: NDArray[np.bool_]) -> None:
+        """Leave the flights ``frozen`` (K,) (diverged, :func:`pipeline.simulation.simulate_each`)
+        out of the counts; forwarded to the monitored controller."""
+        self._active = ~frozen
+        hook = getattr(self.controller, "freeze", None)
+        if hook is not None:
+            hook(frozen)
 
     def preview(self, reference: Reference) -> None:
         """Forwarded to the monitored controller when it previews
@@ -62,7 +72,9 @@ class LimitMonitor:
         u = self.controller(x, ref)
         p = self.params
         at_limit = (u <= p.motor_thrust_min + SATURATION_TOL) | (u >= p.thrust_max - SATURATION_TOL)
-        self.commands += u.size
+        if self._active is not None:
+            at_limit = at_limit[self._active]
+        self.commands += at_limit.size
         self.saturated += int(at_limit.sum())
         return u
 
@@ -111,7 +123,8 @@ class StressSettings:
 def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Controller]],
                 fast: Reference, fast_offsets: Array, hover_offsets: Array, hover_yaw: Array,
                 dt: float, settings: StressSettings,
-                limits: DivergenceLimits | None = None) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, Any]]:
+                limits: DivergenceLimits | None = None,
+                ) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, Any], dict[str, list[str]]]:
     """Fly every controller on the fast references and the hover recoveries.
 
     Parameters
@@ -145,16 +158,19 @@ def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Con
     stats
         Controller -> ``{"fast": ..., "hover": ...}`` solver statistics of controllers that keep
         them (the MPC's ``stats``).
+    notes
+        Controller -> the divergence messages of its fast flights that diverged.
     """
     start = int(round(settings.score_after / dt))
     x0 = perturb(np.stack([hover_state(yaw=float(y)) for y in hover_yaw]), hover_offsets)
     x0_fast = perturb(fast.x[:, 0], fast_offsets)
     hover_steps = int(round(settings.hover_duration / dt))
-    fast_rows, hover_rows, stats = [], [], {}
+    fast_rows, hover_rows, stats, notes = [], [], {}, {}
     for name, build in builders.items():
         monitor = LimitMonitor(build(), params)
-        flown, _ = simulate_each(params, monitor, fast, dt, x0=x0_fast, labels=[f"fast/{i}" for i in range(fast.n_flights)],
-                                 limits=limits)
+        flown, fast_notes = simulate_each(params, monitor, fast, dt, x0=x0_fast,
+                                          labels=[f"fast/{i}" for i in range(fast.n_flights)], limits=limits)
+        notes[name] = [n for n in fast_notes if n]
         n_div = sum(xu is None for xu in flown)
         for group, err in tracking_errors(flown, fast, start).items():
             fast_rows.append({"controller": name, "group": group, **err, "n_flights": fast.n_flights,
@@ -166,5 +182,5 @@ def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Con
         for phase, m in (("fast", monitor), ("hover", hover_monitor)):
             if hasattr(m.controller, "stats"):
                 stats.setdefault(name, {})[phase] = m.controller.stats.to_dict()
-    return fast_rows, hover_rows, stats
+    return fast_rows, hover_rows, stats, notes
 

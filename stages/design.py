@@ -1,7 +1,8 @@
 """``design``: LQR in the lifted space, with controllability/observability checks and spectra.
 
 Reads ``identify/model.npz``; writes ``design/lqr.npz``, ``design/figures/spectrum.{png,pdf}`` and
-``design/slow_modes.md`` (the slowest closed-loop modes and the observables they live on).
+``design/modes.md`` (the slowest closed-loop modes of the model and of the true vehicle at hover,
+what each acts on and the observables it lives on).
 """
 
 from __future__ import annotations
@@ -11,9 +12,9 @@ import json
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline import modes, plots, schemas, tables
+from pipeline import plots, schemas, tables
 from pipeline.control_design import (UNCONTROLLABLE_POLICIES, DesignResult, check_weight, design_lqr,
-                                     physical_state_map)
+                                     deviation_model, physical_state_map)
 from pipeline.errors import ConfigError
 from pipeline.lqr_control import describe_modes, hover_closed_loop_modes
 from pipeline.observables import Lifting
@@ -25,7 +26,7 @@ MODEL_SCHEMA = schemas.MODEL
 DESIGN_SCHEMA = {"K": (4, "n"), "K_lifted": (4, "p"), "T": ("n", "p"), "A_design": ("n", "n"),
                  "B_design": ("n", 4), "Q": ("n", "n"), "R": (4, 4), "P": ("n", "n"),
                  "Q_physical": (12, 12)}
-MODE_COLUMNS = ["closed_loop", "magnitude", "time_constant_s", "frequency_rad_s", "acts_on"]
+MODE_COLUMNS = ["closed_loop", "magnitude", "time_constant_s", "frequency_rad_s", "excluded", "acts_on", "observables"]
 
 
 def _diag(key: str, values: list[float], n: int) -> np.ndarray:
@@ -50,14 +51,19 @@ def configure(run_cfg: DictConfig) -> tuple[np.ndarray, np.ndarray]:
     return Q, R
 
 
-def slowest_modes(result: DesignResult, C: np.ndarray, lifting: Lifting, run: StageRun,
-                  n: int) -> list[dict]:
-    """The ``n`` slowest closed-loop modes: of the model (``A - B K``, mapped onto the physical
-    error state) and of the true vehicle at hover under the same gain."""
+def slowest_modes(result: DesignResult, A: np.ndarray, B: np.ndarray, C: np.ndarray, lifting: Lifting,
+                  names: list[str], run: StageRun, n: int) -> list[dict]:
+    """The ``n`` slowest closed-loop modes, in one table: of the model (the deviation closed loop
+    ``A_d - B_d K T``, eigenvectors on the physical error state and on the observables, modes the
+    design excluded flagged) and of the true vehicle at hover under the same gain."""
     params = vehicle_params(run.cfg)
     dt = float(run.cfg.simulate.dt)
-    lam, V = np.linalg.eig(result.A_design - result.B_design @ result.K)
-    model = describe_modes(lam, physical_state_map(C) @ result.T.T @ V, dt, n)
+    A_d, B_d, T_d = deviation_model(A, B, lifting.constant_column)
+    lam, V = np.linalg.eig(A_d - B_d @ result.lifted_gain @ T_d.T)
+    lifted = T_d.T @ V
+    n_excluded = len(result.report["excluded_modes"])
+    model = describe_modes(lam, physical_state_map(C) @ lifted, dt, n, lifted=lifted, lifted_names=names,
+                           excluded=result.eig_closed[len(result.eig_closed) - n_excluded:])
     true = hover_closed_loop_modes(params, dt, lifting, result.lifted_gain, n)
     return ([{"closed_loop": "model A - B K", **r} for r in model]
             + [{"closed_loop": "true vehicle at hover", **r} for r in true])
@@ -71,7 +77,7 @@ def body(run: StageRun) -> str:
     names = [str(n) for n in model["names"]]
     result = design_lqr(model["A"], model["B"], model["C"], Q, R, lifting.constant_column,
                         cfg["pbh_tol"], names=names, uncontrollable=cfg["uncontrollable"])
-    mode_rows = slowest_modes(result, model["C"], lifting, run, int(cfg["n_modes"]))
+    mode_rows = slowest_modes(result, model["A"], model["B"], model["C"], lifting, names, run, int(cfg["n_modes"]))
     run.save_npz("lqr.npz", {
         "K": result.K, "K_lifted": result.lifted_gain, "Q_physical": Q, "P": result.P, "T": result.T,
         "A_design": result.A_design, "B_design": result.B_design, "Q": result.Q, "R": result.R,
@@ -85,9 +91,6 @@ def body(run: StageRun) -> str:
     run.write_text("modes.md", tables.to_markdown(mode_rows, MODE_COLUMNS))
     n_excluded = len(result.report["excluded_modes"])
     run.save_figure(plots.plot_spectrum(result.eig_open, result.eig_closed, n_excluded), "figures/spectrum")
-    slow = modes.slow_modes(model["A"], model["B"], result.lifted_gain, names,
-                            result.eig_closed[len(result.eig_closed) - n_excluded:], constant_column=lifting.constant_column)
-    run.write_text("slow_modes.md", tables.to_markdown(slow, modes.SLOW_MODE_COLUMNS, digits=6))
     slow = next(r for r in mode_rows if r["closed_loop"].startswith("true"))
     return (f"spectral radius open {result.spectral_radius_open:.6f} -> closed "
             f"{result.spectral_radius_closed:.6f}, DARE residual {result.dare_residual:.2e}; "

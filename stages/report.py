@@ -1,6 +1,6 @@
 """The experiments side by side: ``python -m stages.report artifacts/paper artifacts/improved``.
 
-Reads each experiment's ``evaluate/*.csv``, ``design/slow_modes.md`` and ``report.md`` and writes
+Reads each experiment's ``evaluate/*.csv``, ``design/modes.md`` and ``report.md`` and writes
 one Markdown page (default ``artifacts/report.md``) with Table II for every
 experiment beside the paper's numbers, the closed-loop and hover-recovery comparisons, and
 links to each experiment's own report and figures.
@@ -71,7 +71,7 @@ def build(experiments: list[Path], out: Path) -> str:
               "## Hover recovery from random offsets", ""]
     table = [{"experiment": name, **r} for name in names for r in hover[name]]
     lines += [tables.to_markdown(table, ["experiment", "controller", "n_trials", "success_rate", "n_diverged"])]
-    modes = [(name, e / "design" / "slow_modes.md") for name, e in zip(names, experiments)]
+    modes = [(name, e / "design" / "modes.md") for name, e in zip(names, experiments)]
     if any(path.is_file() for _, path in modes):
         lines += ["## Slowest closed-loop modes and the observables they live on", ""]
         for name, path in modes:

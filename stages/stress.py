@@ -2,7 +2,8 @@
 
 Reads ``simulate/trajectories.npz`` (the sample period), ``identify/model.npz`` and
 ``design/lqr.npz``; writes ``stress/fast.{csv,md}``, ``stress/hover.{csv,md}`` and
-``stress/stats.json`` (the MPC's solve counts and fallbacks). Run after the five stages:
+``stress/stats.json`` (the MPC's solve counts and fallbacks) and ``stress/notes.json`` (the
+divergence message of each fast flight that diverged). Run after the five stages:
 ``python -m stages.stress`` or ``make stress``.
 """
 
@@ -88,13 +89,14 @@ def body(run: StageRun) -> str:
     builders = controller_builders(section(run.cfg, "controller"),
                                    ControllerContext(params, dt, lifting, model, design))
     limits = DivergenceLimits.from_config(section(run.cfg, "divergence"))
-    fast_rows, hover_rows, stats = stress_test(params, builders, fast, fast_offsets, offsets, yaw, dt, settings,
+    fast_rows, hover_rows, stats, notes = stress_test(params, builders, fast, fast_offsets, offsets, yaw, dt, settings,
                                                limits)
     run.write_text("fast.csv", tables.to_csv(fast_rows, FAST_COLUMNS))
     run.write_text("fast.md", tables.to_markdown(fast_rows, FAST_COLUMNS))
     run.write_text("hover.csv", tables.to_csv(hover_rows, HOVER_COLUMNS))
     run.write_text("hover.md", tables.to_markdown(hover_rows, HOVER_COLUMNS))
     run.write_text("stats.json", json.dumps(stats, indent=2, sort_keys=True) + "\n")
+    run.write_text("notes.json", json.dumps(notes, indent=2, sort_keys=True) + "\n")
     summary = ", ".join(f"{r['controller']} {r['n_success']}/{r['n_trials']}" for r in hover_rows)
     diverged = sum(r["n_diverged"] for r in fast_rows if r["group"] == "position")
     return f"{fast.n_flights} fast flights ({diverged} diverged in all); hover recovery {summary}"

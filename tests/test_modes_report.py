@@ -1,4 +1,4 @@
-"""Slow closed-loop modes (pipeline.modes) and the side-by-side report (stages.report)."""
+"""The slow closed-loop mode table (pipeline.lqr_control.describe_modes) and the side-by-side report (stages.report)."""
 
 from __future__ import annotations
 
@@ -6,27 +6,31 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import modes, tables
+import pytest
+
+from pipeline import tables
+from pipeline.lqr_control import describe_modes
 from stages import report
 
 
-def test_slow_modes_of_a_known_closed_loop():
-    # Closed loop diag(1, 0.5, 0.99, 0.9) in a rotated basis for the last two coordinates: the
-    # constant (index 0) is left out, the slowest is 0.99 on coordinates b and c.
+def test_mode_table_of_a_known_closed_loop():
+    # Closed loop diag(0.5, 0.99, 0.9) in a rotated basis for the last two coordinates; 0.99 is
+    # flagged as excluded. One table: physical components and observables of each mode.
     c, s = np.cos(0.3), np.sin(0.3)
-    rot = np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, c, -s], [0, 0, s, c]])
-    closed = rot @ np.diag([1.0, 0.5, 0.99, 0.9]) @ rot.T
-    B = np.array([[0.0], [1.0], [0.0], [0.0]])
-    K = np.array([[0.0, 0.25, 0.0, 0.0]])  # moves a from 0.75 to 0.5
-    A = closed + B @ K
-    rows = modes.slow_modes(A, B, K, ["1", "a", "b", "c"], excluded=[0.99], constant_column=0)
-    assert [r["modulus"] for r in rows] == sorted([0.99, 0.9, 0.5], reverse=True)
+    rot = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    closed = rot @ np.diag([0.5, 0.99, 0.9]) @ rot.T
+    lam, V = np.linalg.eig(closed)
+    G = np.zeros((12, 3))
+    G[0, 0] = G[8, 1] = G[11, 2] = 1.0  # a -> p_x, b -> yaw, c -> omega_z
+    rows = describe_modes(lam, G @ V, 0.01, 5, lifted=V, lifted_names=["a", "b", "c"], excluded=[0.99])
+    assert [r["magnitude"] for r in rows] == pytest.approx([0.99, 0.9, 0.5])
     first = rows[0]
     assert first["excluded"] and not rows[1]["excluded"]
-    assert np.isclose(first["decay_steps"], -1 / np.log(0.99))
-    assert first["observables"].startswith(f"b ({100 * c**2:.0f} %), c ({100 * s**2:.0f} %)")
-    assert rows[2]["observables"].startswith("a (100 %)")
-    assert set(rows[0]) == set(modes.SLOW_MODE_COLUMNS)
+    assert first["time_constant_s"] == pytest.approx(-0.01 / np.log(0.99))
+    assert first["observables"] == f"b {c**2:.0%}, c {s**2:.0%}"
+    assert first["acts_on"] == f"yaw {c**2:.0%}"  # until 80 % of the eigenvector
+    assert rows[2]["observables"] == "a 100%" and rows[2]["acts_on"] == "p_x 100%"
+    assert list(rows[0]) == ["magnitude", "time_constant_s", "frequency_rad_s", "excluded", "acts_on", "observables"]
 
 
 def write_experiment(root: Path, rms: str, n_diverged: int) -> Path:

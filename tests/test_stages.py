@@ -53,7 +53,7 @@ def tree(tmp_path_factory) -> Path:
 EXPECTED = [
     "simulate/trajectories.npz", "simulate/trajectories.mcap", "lift/lifted.npz",
     "identify/model.npz", "design/lqr.npz", "design/figures/spectrum.png",
-    "design/figures/spectrum.pdf", "design/slow_modes.md", "evaluate/nrmse.csv", "evaluate/nrmse.md", "evaluate/nrmse.tex",
+    "design/figures/spectrum.pdf", "design/modes.md", "evaluate/nrmse.csv", "evaluate/nrmse.md", "evaluate/nrmse.tex",
     "evaluate/windows.npz", "evaluate/closed_loop.csv", "evaluate/hover_recovery.csv",
     "evaluate/prediction.mcap", "evaluate/closed_loop.mcap", "report.md",
 ] + [f"evaluate/figures/{f}.{ext}" for f in ("nrmse_horizon", "prediction", "closed_loop", "flight_3d")

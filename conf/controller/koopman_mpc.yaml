@@ -2,7 +2,9 @@
 # constraints, the flatness reference previewed over the horizon; weights from design/lqr.npz.
 koopman_mpc:
   type: koopman_mpc
-  horizon: 20            # steps (x dt = 0.2 s)
+  horizon: 20            # decision moves (the QP has 4 x 20 variables)
+  block_from: 10         # moves 0..9 last one step each ...
+  block_steps: 5         # ... the later 10 five steps each: 10 + 50 = 60 steps (0.6 s) of prediction, long enough to stop a yaw spin-up
   terminal: dare         # dare (DARE solution of the design) | stage (Q)
   model_residual: false  # include the model's residual on the reference in the prediction
   shortcut: true         # take the unconstrained minimiser when it respects the limits
