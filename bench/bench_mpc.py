@@ -1,4 +1,4 @@
-"""MPC benchmark: step time of the Koopman MPC at horizons 10, 20, 40, against CVXPY on the same QP.
+"""MPC benchmark: step time of the Koopman MPC at horizons 10, 20, 40 and as configured, against CVXPY on the same QP.
 
 Run ``python bench/bench_mpc.py [--artifacts artifacts/improved] [--out bench/results/mpc.json]``
 (CVXPY from ``requirements-bench.lock``). The model and design are those of ``--artifacts``
@@ -42,6 +42,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+import yaml  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
@@ -189,19 +190,25 @@ def main() -> None:
     lifting = Lifting.from_json(str(model["lifting"]))
     runs = _scenario(params)
 
-    def factory(horizon: int, shortcut: bool):
+    def factory(settings: MpcSettings, shortcut: bool):
         d = design
         return lambda: KoopmanMPC(params, lifting, model["A"], model["B"], d["T"], d["A_design"],
                                   d["B_design"], d["Q"], d["R"], d["P"], d["K"],
-                                  MpcSettings(horizon=horizon, shortcut=shortcut))
+                                  MpcSettings(**{**settings.__dict__, "shortcut": shortcut}))
 
+    # Plain horizons of N one-step moves, then the configured controller (its move blocking:
+    # the same QP size as its horizon, a longer prediction).
+    configured = yaml.safe_load((REPO / "conf/controller/koopman_mpc.yaml").read_text())["koopman_mpc"]
+    cases = {str(h): MpcSettings(horizon=h) for h in HORIZONS}
+    cases["configured"] = MpcSettings(**{k: v for k, v in configured.items() if k != "type"})
     results = {}
-    for horizon in HORIZONS:
-        every = _fly(factory(horizon, False), params, runs)
-        default = _fly(factory(horizon, True), params, runs)
+    for name, settings in cases.items():
+        every = _fly(factory(settings, False), params, runs)
+        default = _fly(factory(settings, True), params, runs)
         ours_t, ours_u = _replay_ours(every.mpc, every.qps)
         row = {
-            "qp_variables": horizon * 4,
+            "qp_variables": settings.horizon * 4,
+            "prediction_steps": every.mpc.qp.horizon,
             "step_qp_every_step": _stats(every.step_times),
             "step_qp_every_step_cpu": _stats(every.step_cpu),
             "step_default_shortcut": _stats(default.step_times),
@@ -216,8 +223,8 @@ def main() -> None:
             row[f"qp_cvxpy_{peer.lower()}"] = {**_stats(t), "first_move_diff_N": {
                 "median": float(np.median(diff)), "p99": float(np.percentile(diff, 99)), "max": float(diff.max())}}
             row[f"ratio_cvxpy_{peer.lower()}_over_ours_median"] = float(np.median(t) / np.median(ours_t))
-        results[str(horizon)] = row
-        print(f"horizon {horizon}: step (QP every step) median {row['step_qp_every_step']['median_ms']:.3f} ms, "
+        results[name] = row
+        print(f"horizon {name} ({row['prediction_steps']} steps): step (QP every step) median {row['step_qp_every_step']['median_ms']:.3f} ms, "
               f"p99 {row['step_qp_every_step']['p99_ms']:.3f} ms (CPU p99 {row['step_qp_every_step_cpu']['p99_ms']:.3f}); QP ours {row['qp_ours_osqp']['median_ms']:.3f} ms, "
               f"CVXPY+OSQP {row['qp_cvxpy_osqp']['median_ms']:.3f} ms, CVXPY+Clarabel "
               f"{row['qp_cvxpy_clarabel']['median_ms']:.3f} ms", flush=True)

@@ -33,7 +33,7 @@ limits make slow (yaw: ``c_tau`` times a difference of thrusts); a short unblock
 the unconstrained DARE tail as terminal cost misses that and lost 3 of 80 held-out flights. With ``P`` the DARE solution and the limits inactive, the first move is exactly the
 LQR's (dynamic programming), which the tests check.
 
-Each step: the unconstrained minimiser ``-H^-1 g`` (a Cholesky solve) is taken when it already
+Each step: the unconstrained minimiser ``-H^-1 g`` (one product with ``H^-1``, factored once) is taken when it already
 respects the limits (``shortcut``); otherwise OSQP solves the QP, warm-started from the previous
 step's shifted solution. When OSQP does not report ``solved``, the controller falls back to the
 rest of its previous plan (shifted by one step, clipped to the limits), or, without one, to the
@@ -214,7 +214,10 @@ class CondensedQP:
         self.n, self.m, self.horizon, self.hold = n, m, N, hold
         #: First step of each move (for the moves' bounds).
         self.move_starts = np.concatenate([[0], np.cumsum(hold)[:-1]]).astype(np.intp)
-        self._cho = scipy.linalg.cho_factor(self.H)
+        # The inverse once (by Cholesky): each step's unconstrained minimisers are then one
+        # matrix product for the whole batch, where a triangular solve per step cost ~40x more.
+        self._neg_inverse = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(self.H), np.eye(self.H.shape[0]))
+        self._neg_inverse = 0.5 * (self._neg_inverse + self._neg_inverse.T)
 
     def gradient(self, xi0: Array, D: Array) -> Array:
         """``g`` (K, M m) for initial states ``xi0`` (K, n) and residuals ``D`` (K, N n)."""
@@ -222,7 +225,7 @@ class CondensedQP:
 
     def unconstrained(self, g: Array) -> Array:
         """Minimisers ``-H^-1 g`` (K, M m) of the QP without limits."""
-        return -scipy.linalg.cho_solve(self._cho, g.T).T
+        return g @ self._neg_inverse
 
     def osqp_problem(self) -> tuple[sp.csc_matrix, sp.csc_matrix]:
         """``(P, A)`` for OSQP: the upper triangle of ``H`` and the identity (box limits)."""

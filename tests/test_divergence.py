@@ -7,6 +7,7 @@ import numpy as np
 from pipeline.dynamics import QuadrotorParams, hover_state
 from pipeline.lqr_control import LocalLQR, perturb
 from pipeline.simulation import DivergenceLimits, _out_of_bounds, simulate_each
+from pipeline.stress import LimitMonitor
 from pipeline.trajectories import hover_reference
 
 P = QuadrotorParams()
@@ -79,3 +80,13 @@ def test_initial_state_past_the_bounds_diverges_at_time_zero():
     flown, notes = simulate_each(P, CountingClimb(), ref, DT, x0=x0, limits=LIMITS, partial=True)
     assert notes[0] == "" and notes[1] == "flight 1 diverged at t=0.00 s: position error 3 m > 2 m"
     assert flown[1][0].shape == (0, 13) and flown[1][1].shape == (0, 4)
+
+
+def test_limit_monitor_counts_only_the_flights_still_flying():
+    ref = hover_reference(5, 600, DT, P)
+    monitor = LimitMonitor(CountingClimb(), P)
+    flown, notes = simulate_each(P, monitor, ref, DT, x0=starts([1, 3]), limits=LIMITS, partial=True)
+    # One call per step while a flight flies: up to the step that broke the bounds.
+    assert monitor.commands == 4 * (3 * 600 + flown[1][0].shape[0] + flown[3][0].shape[0])
+    # The climbers' full-thrust commands count, their frozen steps after the divergence do not.
+    assert monitor.saturated >= 4 * (flown[1][0].shape[0] + flown[3][0].shape[0]) - 8

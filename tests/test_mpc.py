@@ -256,3 +256,81 @@ def test_model_residual_enters_the_prediction(lifted):
     plain = make_mpc(lifted, horizon=8)
     start(plain, 1)
     assert np.max(np.abs(plain(x, hover_sample(1)) - u)) > 1e-6
+
+
+def rollout_cost(A, B, Q, R, P, xi0, D, V, hold):
+    """The MPC cost of the moves ``V`` (M m,) held ``hold`` steps each, by simulating the model."""
+    n, m = B.shape
+    moves = np.repeat(V.reshape(-1, m), hold, axis=0)
+    xi, cost = xi0, 0.0
+    for k, v in enumerate(moves):
+        xi = A @ xi + B @ v + D[k * n:(k + 1) * n]
+        cost += v @ R @ v + xi @ (P if k == len(moves) - 1 else Q) @ xi
+    return cost
+
+
+def test_move_blocking_qp_is_the_cost_of_the_held_moves():
+    A, B, Q, R = small_system(5)
+    n, m = B.shape
+    P = dlqr(A, B, Q, R).P
+    hold = (1, 1, 3, 3)
+    qp = CondensedQP(A, B, Q, R, P, 8, hold)
+    assert qp.H.shape == (8, 8) and qp.Fd.shape == (8, 8 * n)
+    rng = np.random.default_rng(6)
+    xi0, D = rng.normal(size=n), 0.1 * rng.normal(size=8 * n)
+    g = qp.gradient(xi0[None], D[None])[0]
+    base = rollout_cost(A, B, Q, R, P, xi0, D, np.zeros(8), hold)
+    for _ in range(3):
+        V = rng.normal(size=8)
+        assert 0.5 * V @ qp.H @ V + g @ V == pytest.approx(rollout_cost(A, B, Q, R, P, xi0, D, V, hold) - base,
+                                                          rel=1e-10)
+    # Its minimiser beats every other held sequence, and each move is held as planned.
+    best = qp.unconstrained(g[None])[0]
+    for _ in range(5):
+        other = best + 0.1 * rng.normal(size=8)
+        assert rollout_cost(A, B, Q, R, P, xi0, D, other, hold) > rollout_cost(A, B, Q, R, P, xi0, D, best, hold)
+    steps = qp.expand(best[None])[0]
+    np.testing.assert_array_equal(steps[2], steps[4])
+    assert steps.shape == (8, m) and not np.array_equal(steps[4], steps[5])
+    # Bounds: each move's the tightest over the steps it is held.
+    lo = rng.uniform(-2, -1, size=(1, 8, m))
+    hi = rng.uniform(1, 2, size=(1, 8, m))
+    lo_w, hi_w = qp.move_bounds(lo, hi)
+    np.testing.assert_array_equal(lo_w[0, 4:6], lo[0, 2:5].max(axis=0))
+    np.testing.assert_array_equal(hi_w[0, 6:8], hi[0, 5:8].min(axis=0))
+
+
+def test_move_blocking_settings():
+    assert MpcSettings(horizon=5, block_from=2, block_steps=4).hold() == (1, 1, 4, 4, 4)
+    assert MpcSettings(horizon=3, block_from=7, block_steps=4).hold() == (1, 1, 1)
+    for bad, key in (({"block_steps": 0}, "block_steps"), ({"block_from": -1}, "block_from")):
+        with pytest.raises(ConfigError) as info:
+            MpcSettings(**bad).validate()
+        assert info.value.key == key
+    with pytest.raises(ValueError, match="hold"):
+        CondensedQP(*small_system(0), np.eye(3), 4, (1, 2))
+
+
+def test_blocked_mpc_keeps_the_limits_and_frozen_flights_cost_nothing(lifted):
+    rng = np.random.default_rng(0)
+    e = np.zeros((8, 12))
+    e[:, 0:3] = rng.normal(size=(8, 3)) * 2.0
+    e[:, 9:12] = rng.normal(size=(8, 3)) * 4.0
+    x = perturb(hover_state(), e)
+    mpc = make_mpc(lifted, horizon=6, block_from=2, block_steps=5)
+    start(mpc, 8)
+    u = mpc(x, hover_sample(8))
+    solves = mpc.stats.qp_solves
+    assert solves >= 1 and mpc.qp.horizon == 22 and mpc._plan_u.shape == (8, 22, 4)
+    assert np.all(u >= PARAMS.motor_thrust_min) and np.all(u <= PARAMS.thrust_max)
+    plans = mpc._plan_u
+    assert np.all(plans >= PARAMS.motor_thrust_min) and np.all(plans <= PARAMS.thrust_max)
+    # Held moves: the plan repeats within a block.
+    np.testing.assert_array_equal(plans[:, 2], plans[:, 6])
+    # Frozen (diverged) flights: no solves and no counts for them.
+    frozen = np.ones(8, dtype=bool)
+    frozen[0] = False
+    mpc.freeze(frozen)
+    steps = mpc.stats.steps
+    mpc(x, hover_sample(8))
+    assert mpc.stats.steps == steps + 1 and mpc.stats.qp_solves <= solves + 1

@@ -3,8 +3,8 @@
 koopman_mpc:
   type: koopman_mpc
   horizon: 20            # decision moves (the QP has 4 x 20 variables)
-  block_from: 10         # moves 0..9 last one step each ...
-  block_steps: 5         # ... the later 10 five steps each: 10 + 50 = 60 steps (0.6 s) of prediction, long enough to stop a yaw spin-up
+  block_from: 12         # moves 0..11 last one step each ...
+  block_steps: 8         # ... the later 8 eight steps each: 12 + 64 = 76 steps (0.76 s) of prediction (README "Koopman MPC")
   terminal: dare         # dare (DARE solution of the design) | stage (Q)
   model_residual: false  # include the model's residual on the reference in the prediction
   shortcut: true         # take the unconstrained minimiser when it respects the limits
