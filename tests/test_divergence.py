@@ -2,16 +2,24 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from pipeline.dynamics import QuadrotorParams, hover_state
 from pipeline.lqr_control import LocalLQR, perturb
 from pipeline.simulation import DivergenceLimits, _out_of_bounds, simulate_each
+from pipeline.errors import ConfigError
 from pipeline.stress import LimitMonitor
+from stages.config import register as register_schema
 from pipeline.trajectories import hover_reference
 
 P = QuadrotorParams()
 DT = 0.01
+CONF = Path(__file__).resolve().parent.parent / "conf"
 LIMITS = DivergenceLimits(position_error=2.0, tilt=np.radians(90.0), angular_velocity=30.0)
 
 
@@ -90,3 +98,29 @@ def test_limit_monitor_counts_only_the_flights_still_flying():
     assert monitor.commands == 4 * (3 * 600 + flown[1][0].shape[0] + flown[3][0].shape[0])
     # The climbers' full-thrust commands count, their frozen steps after the divergence do not.
     assert monitor.saturated >= 4 * (flown[1][0].shape[0] + flown[3][0].shape[0]) - 8
+
+
+def composed(*overrides: str):
+    register_schema()
+    with initialize_config_dir(config_dir=str(CONF), version_base=None):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def test_the_divergence_group_is_the_documented_default():
+    limits = DivergenceLimits.from_config(OmegaConf.to_container(composed().divergence))
+    assert limits == DivergenceLimits(10.0, np.radians(90.0), 30.0)
+
+
+@pytest.mark.parametrize(("override", "key"), [
+    ("divergence.tilt_deg=0", "divergence.tilt_deg"), ("divergence.tilt_deg=200", "divergence.tilt_deg"),
+    ("divergence.position_error=-1", "divergence.position_error"),
+    ("divergence.angular_velocity=nan", "divergence.angular_velocity"),
+])
+def test_a_bad_divergence_bound_is_refused_by_the_stages_that_use_it(override, key):
+    from stages import evaluate, stress
+
+    cfg = composed(override)
+    for stage in (evaluate, stress):
+        with pytest.raises(ConfigError) as info:
+            stage.configure(cfg)
+        assert info.value.key == key and "\n" not in str(info.value)
