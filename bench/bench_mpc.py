@@ -121,7 +121,10 @@ class _Timed:
 
 def _stats(seconds: list[float]) -> dict[str, float]:
     ms = 1e3 * np.asarray(seconds)
-    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "n": int(ms.size)}
+    failed = ~np.isfinite(ms)
+    ms = ms[~failed]
+    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "n": int(ms.size),
+            "failed": int(failed.sum())}
 
 
 def _fly(make, params, runs) -> _Timed:
@@ -167,7 +170,12 @@ def _replay_cvxpy(mpc: KoopmanMPC, qps, solver: str) -> tuple[list[float], np.nd
     for gv, lv, hv in qps:
         start = time.perf_counter()
         g.value, lo.value, hi.value = gv, lv, hv
-        prob.solve(solver=solver, warm_start=True, **opts)
+        try:
+            prob.solve(solver=solver, warm_start=True, **opts)
+        except cp.error.SolverError:  # counted (``failed``), left out of the times and differences
+            times.append(np.nan)
+            first.append(np.full(4, np.nan))
+            continue
         times.append(time.perf_counter() - start)
         first.append(v.value[:4])
     return times, np.array(first)
@@ -220,9 +228,10 @@ def main() -> None:
         for peer in ("OSQP", "CLARABEL"):
             t, u = _replay_cvxpy(every.mpc, every.qps, peer)
             diff = np.max(np.abs(u - ours_u), axis=1)
+            diff = diff[np.isfinite(diff)]
             row[f"qp_cvxpy_{peer.lower()}"] = {**_stats(t), "first_move_diff_N": {
                 "median": float(np.median(diff)), "p99": float(np.percentile(diff, 99)), "max": float(diff.max())}}
-            row[f"ratio_cvxpy_{peer.lower()}_over_ours_median"] = float(np.median(t) / np.median(ours_t))
+            row[f"ratio_cvxpy_{peer.lower()}_over_ours_median"] = float(np.nanmedian(t) / np.median(ours_t))
         results[name] = row
         print(f"horizon {name} ({row['prediction_steps']} steps): step (QP every step) median {row['step_qp_every_step']['median_ms']:.3f} ms, "
               f"p99 {row['step_qp_every_step']['p99_ms']:.3f} ms (CPU p99 {row['step_qp_every_step_cpu']['p99_ms']:.3f}); QP ours {row['qp_ours_osqp']['median_ms']:.3f} ms, "
