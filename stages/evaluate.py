@@ -19,6 +19,7 @@ from pipeline.controller_registry import ControllerContext, check_controllers, c
 from pipeline.errors import ConfigError
 from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate
 from pipeline.metrics import MEAN_ROW
+from pipeline.simulation import DivergenceLimits
 from pipeline.trajectories import Reference
 from stages._runner import RUNTIME_KEYS, StageRun, config_section, hydra_entry, section
 from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
@@ -143,6 +144,8 @@ def configure(run_cfg: DictConfig) -> None:
         # Bootstrap level and group names; the flights' length is checked once they are read.
         settings(cfg).validate(10**12, 1e-6)
     check_controllers(section(run_cfg, "controller"), vehicle_params(run_cfg))
+    with config_section("divergence"):
+        DivergenceLimits.from_config(section(run_cfg, "divergence"))
 
 
 def _recording(builders: dict) -> tuple[dict, dict[str, list]]:
@@ -193,7 +196,8 @@ def body(run: StageRun) -> str:
                                                          ControllerContext(params, dt, lifting, model, design)))
         pred = Predictor.from_model(model, str(run.inputs["identify/model.npz"]))
         result = evaluate(pred.A, pred.B, pred.C, pred.lifting, flights, params, dt, settings(cfg),
-                          builders, int(run.cfg.seed), run.progress, pred.bilinear)
+                          builders, int(run.cfg.seed), run.progress, pred.bilinear,
+                          DivergenceLimits.from_config(section(run.cfg, "divergence")))
 
     run.write_text("nrmse.csv", tables.to_csv(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.md", tables.to_markdown(result.nrmse_rows, NRMSE_COLUMNS))

@@ -2,7 +2,8 @@
 
 Reads ``simulate/trajectories.npz`` (the sample period), ``identify/model.npz`` and
 ``design/lqr.npz``; writes ``stress/fast.{csv,md}``, ``stress/hover.{csv,md}`` and
-``stress/stats.json`` (the MPC's solve counts and fallbacks). Run after the five stages:
+``stress/stats.json`` (the MPC's solve counts and fallbacks) and ``stress/notes.json`` (the
+divergence message of each fast flight that diverged). Run after the five stages:
 ``python -m stages.stress`` or ``make stress``.
 """
 
@@ -17,6 +18,7 @@ from pipeline import tables
 from pipeline.controller_registry import ControllerContext, check_controllers, controller_builders
 from pipeline.errors import ConfigError
 from pipeline.lqr_control import sample_offsets
+from pipeline.simulation import DivergenceLimits
 from pipeline.stress import StressSettings, stress_test
 from pipeline.trajectories import sample_references
 from stages._runner import StageRun, config_section, hydra_entry, section
@@ -57,6 +59,8 @@ def configure(run_cfg: DictConfig) -> None:
                               dt=0.01, params=params, yaw_mode=fast["yaw_mode"], **fast["ranges"])
         _settings(cfg).validate(float(fast["duration"]), 1e-6)
     check_controllers(section(run_cfg, "controller"), params)
+    with config_section("divergence"):
+        DivergenceLimits.from_config(section(run_cfg, "divergence"))
 
 
 def body(run: StageRun) -> str:
@@ -84,12 +88,15 @@ def body(run: StageRun) -> str:
     offsets = _offsets(hover_rng, n_hover, hover["offset"])
     builders = controller_builders(section(run.cfg, "controller"),
                                    ControllerContext(params, dt, lifting, model, design))
-    fast_rows, hover_rows, stats = stress_test(params, builders, fast, fast_offsets, offsets, yaw, dt, settings)
+    limits = DivergenceLimits.from_config(section(run.cfg, "divergence"))
+    fast_rows, hover_rows, stats, notes = stress_test(params, builders, fast, fast_offsets, offsets, yaw, dt, settings,
+                                               limits)
     run.write_text("fast.csv", tables.to_csv(fast_rows, FAST_COLUMNS))
     run.write_text("fast.md", tables.to_markdown(fast_rows, FAST_COLUMNS))
     run.write_text("hover.csv", tables.to_csv(hover_rows, HOVER_COLUMNS))
     run.write_text("hover.md", tables.to_markdown(hover_rows, HOVER_COLUMNS))
     run.write_text("stats.json", json.dumps(stats, indent=2, sort_keys=True) + "\n")
+    run.write_text("notes.json", json.dumps(notes, indent=2, sort_keys=True) + "\n")
     summary = ", ".join(f"{r['controller']} {r['n_success']}/{r['n_trials']}" for r in hover_rows)
     diverged = sum(r["n_diverged"] for r in fast_rows if r["group"] == "position")
     return f"{fast.n_flights} fast flights ({diverged} diverged in all); hover recovery {summary}"
