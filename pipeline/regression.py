@@ -24,6 +24,7 @@ reported singular values are those of this column-scaled ``Omega^T``.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 import math
 import numbers
@@ -54,6 +55,11 @@ _POLISH_EVERY = 100
 _REFINE_BELOW = 1e-4
 # Rows per block of the Gram routes' products on the CPU (a block and its products fit in cache).
 _CPU_BLOCK_ROWS = 8192
+# Fewer rows than this per thread are summed on one thread (starting threads costs more).
+_MIN_ROWS_PER_THREAD = 4 * _CPU_BLOCK_ROWS
+# Columns whose Gram entries agree to this (cosine 1, equal norms) are checked for being equal
+# bit for bit and, if they are, factored once.
+_EQUAL_TOL = 1e-12
 # Columns whose scaled inner product is this close to +-1 are reported as duplicates.
 _DUPLICATE_TOL = 1e-9
 
@@ -401,17 +407,21 @@ def _accumulate(
     """``D^T D`` or the R factor of ``D = [z, u, z_next]`` (n, n), one chunk at a time."""
     p, q = z.shape[1], z.shape[1] + u.shape[1]
     n = q + p
-    acc = torch.zeros((n, n), dtype=torch.float64, device=dev)
     if params.accumulate != "qr":
         # Block products of the three arrays' rows, read in place: assembling D costs as much as
         # the products. The Gram routes check finiteness once, on the result.
         spans = ((0, p), (p, q), (q, n))
-        for parts in _row_chunks(z, u, z_next, params.chunk_size, dev):
+
+        def add_block(accs: list[torch.Tensor], parts: tuple[torch.Tensor, ...]) -> None:
+            acc = accs[0]
             for i, (a0, a1) in enumerate(spans):
                 for j in range(i, 3):
                     b0, b1 = spans[j]
                     acc[a0:a1, b0:b1].addmm_(parts[i].T, parts[j])
+
+        (acc,) = _sum_over_rows(z, u, z_next, params.chunk_size, dev, [(n, n)], add_block)
         return torch.triu(acc) + torch.triu(acc, 1).T
+    acc = torch.zeros((n, n), dtype=torch.float64, device=dev)
     # The buffer's first n rows carry the running R, so that [R; chunk] is factorised in place
     # of a concatenated copy.
     for start, rows in _stage_chunks(z, u, z_next, params.chunk_size, extra_rows=n):
@@ -423,17 +433,67 @@ def _accumulate(
 
 
 def _row_chunks(
-    z: np.ndarray, u: np.ndarray, z_next: np.ndarray, chunk_size: int, dev: torch.device
-) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-    """Consecutive row blocks of ``z``, ``u``, ``z_next`` as float64 tensors on ``dev``.
+    arrays: list[torch.Tensor], start: int, stop: int, chunk_size: int, dev: torch.device
+) -> Iterator[tuple[torch.Tensor, ...]]:
+    """Consecutive row blocks ``[start, stop)`` of the tensors ``arrays``, on ``dev``.
 
     On the CPU the blocks are at most ``_CPU_BLOCK_ROWS`` long, whatever ``chunk_size``: the
     products of a block and its results then stay in cache (about a third faster at p = 35).
     """
-    arrays = [torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64)) for a in (z, u, z_next)]
     step = chunk_size if dev.type != "cpu" else min(chunk_size, _CPU_BLOCK_ROWS)
-    for start in range(0, len(z), step):
-        yield tuple(a[start : start + step].to(dev) for a in arrays)
+    for begin in range(start, stop, step):
+        end = min(begin + step, stop)
+        yield tuple(a[begin:end].to(dev) for a in arrays)
+
+
+def _sum_over_rows(
+    z: np.ndarray,
+    u: np.ndarray,
+    z_next: np.ndarray,
+    chunk_size: int,
+    dev: torch.device,
+    shapes: list[tuple[int, int]],
+    add_block: Callable[[list[torch.Tensor], tuple[torch.Tensor, ...]], None],
+) -> list[torch.Tensor]:
+    """``sum_b f(block_b)`` over the row blocks of ``(z, u, z_next)``, accumulated by
+    ``add_block(accs, (z_b, u_b, z_next_b))`` into float64 tensors of ``shapes``.
+
+    On the CPU the rows are split into ``torch.get_num_threads()`` contiguous ranges, one per
+    Python thread with one BLAS thread each, summed in range order: products of a few dozen
+    columns are too small for the BLAS to spread over cores (two threads ran no faster than
+    one), but whole ranges are not. The split depends only on the row count and the thread
+    count, so the result is bitwise the same for the same input and thread count.
+    """
+    arrays = [torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64)) for a in (z, u, z_next)]
+    n_rows = len(z)
+    workers = torch.get_num_threads() if dev.type == "cpu" else 1
+    workers = max(1, min(workers, n_rows // _MIN_ROWS_PER_THREAD))
+
+    def partial(start: int, stop: int) -> list[torch.Tensor]:
+        if workers > 1:
+            # OpenMP's thread count is per thread: a new thread would start OMP_NUM_THREADS
+            # of its own for every product.
+            torch.set_num_threads(1)
+        accs = [torch.zeros(shape, dtype=torch.float64, device=dev) for shape in shapes]
+        for parts in _row_chunks(arrays, start, stop, chunk_size, dev):
+            add_block(accs, parts)
+        return accs
+
+    if workers == 1:
+        return partial(0, n_rows)
+    bounds = [n_rows * i // workers for i in range(workers + 1)]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            parts = list(pool.map(partial, bounds[:-1], bounds[1:]))
+    finally:
+        torch.set_num_threads(threads)
+    totals = parts[0]
+    for extra in parts[1:]:
+        for total, add in zip(totals, extra):
+            total += add
+    return totals
 
 
 def _refined_factor(
@@ -459,26 +519,104 @@ def _refined_factor(
     ``eps / sqrt(_REFINE_BELOW)`` of the largest, a hundred rounding units; the second pass costs
     ``2 M n k`` flops against the Gram's ``2 M n^2``, and nothing when the data are well
     conditioned (k = 0).
+
+    Columns that the Gram shows as equal (the paper's lifting repeats ``p``, ``pdot`` and the
+    constant) are factored once: ``D = D_u E`` with E copying columns, so the factor of D is
+    exactly that of the distinct columns ``D_u`` with the copies' columns repeated, and each
+    copy no longer adds an exactly-zero direction to refine. The second pass checks that they
+    are equal bit for bit; if any is not, the factor is refined again without merging them.
     """
     scaled, norms = _scaled_gram(gram, p, q)
-    evals, evecs = torch.linalg.eigh(scaled)
+    n = q + p
+    copy_of = _equal_column_candidates(scaled, norms)
+    factor = _refine_distinct(z, u, z_next, scaled, norms, copy_of, params, dev, p, q)
+    if factor is None:
+        factor = _refine_distinct(z, u, z_next, scaled, norms, list(range(n)), params, dev, p, q)
+        assert factor is not None
+    else:
+        # The copies' norms are those of their originals (equal data; the sums may round apart).
+        norms = norms[torch.tensor(copy_of, device=dev)]
+    return factor, norms
+
+
+def _equal_column_candidates(scaled: torch.Tensor, norms: torch.Tensor) -> list[int]:
+    """``copy_of[j]``: the first column that column j looks equal to by the Gram (j if none)."""
+    n = scaled.shape[0]
+    near = (scaled >= 1.0 - _EQUAL_TOL) & ((norms[:, None] - norms[None, :]).abs() <= _EQUAL_TOL * norms[:, None])
+    near_np = near.cpu().numpy()
+    copy_of = list(range(n))
+    for j in range(n):
+        for i in range(j):
+            if copy_of[i] == i and near_np[i, j]:
+                copy_of[j] = i
+                break
+    return copy_of
+
+
+def _refine_distinct(
+    z: np.ndarray,
+    u: np.ndarray,
+    z_next: np.ndarray,
+    scaled: torch.Tensor,
+    norms: torch.Tensor,
+    copy_of: list[int],
+    params: FitParams,
+    dev: torch.device,
+    p: int,
+    q: int,
+) -> torch.Tensor | None:
+    """The refined factor (n, n) of the columns ``j == copy_of[j]``, the others copied from
+    their originals; ``None`` if some copy is not bitwise equal to its original in the data."""
+    n = q + p
+    keep = [j for j in range(n) if copy_of[j] == j]
+    pairs = [(copy_of[j], j) for j in range(n) if copy_of[j] != j]
+    keep_t = torch.tensor(keep, device=dev)
+    evals, evecs = torch.linalg.eigh(scaled[keep_t][:, keep_t])
     top = float(evals[-1].item())
     k = int((evals < _REFINE_BELOW * top).sum().item())
-    large = evals[k:].clamp(min=0.0).sqrt()[:, None] * evecs[:, k:].T
-    if k == 0:
-        return large, norms
-    n = q + p
-    shift = n * _EPS * top
-    inv_root = (evals[:k].clamp(min=0.0) + shift).rsqrt()
-    project = (evecs[:, :k] * inv_root) / norms[:, None]
-    small_gram = torch.zeros((k, k), dtype=torch.float64, device=dev)
-    for z_c, u_c, zn_c in _row_chunks(z, u, z_next, params.chunk_size, dev):
-        w = z_c @ project[:p]
-        w.addmm_(u_c, project[p:q]).addmm_(zn_c, project[q:])
-        small_gram.addmm_(w.T, w)
-    mu, vecs = torch.linalg.eigh(small_gram)
-    small = (mu.clamp(min=0.0).sqrt()[:, None] * vecs.T) / inv_root
-    return torch.cat([large, small @ evecs[:, :k].T]), norms
+    distinct = evals[k:].clamp(min=0.0).sqrt()[:, None] * evecs[:, k:].T
+    if k or pairs:
+        shift = n * _EPS * top
+        inv_root = (evals[:k].clamp(min=0.0) + shift).rsqrt()
+        project = torch.zeros((n, k), dtype=torch.float64, device=dev)
+        project[keep_t] = (evecs[:, :k] * inv_root) / norms[keep_t, None]
+        # Column pairs to compare, as runs of consecutive columns within (z, u, z_next): slices
+        # compare in place, without gathering columns.
+        runs: list[list[int]] = []  # [array i, first column i, array j, first column j, length]
+        for i, j in pairs:
+            (ai, ci), (aj, cj) = _array_column(i, p, q), _array_column(j, p, q)
+            last = runs[-1] if runs else None
+            if last and last[0] == ai and last[2] == aj and ci == last[1] + last[4] and cj == last[3] + last[4]:
+                last[4] += 1
+            else:
+                runs.append([ai, ci, aj, cj, 1])
+        def add_block(accs: list[torch.Tensor], parts: tuple[torch.Tensor, ...]) -> None:
+            small_gram, unequal = accs
+            if k:
+                z_c, u_c, zn_c = parts
+                w = z_c @ project[:p]
+                w.addmm_(u_c, project[p:q]).addmm_(zn_c, project[q:])
+                small_gram.addmm_(w.T, w)
+            for ai, ci, aj, cj, length in runs:
+                if not torch.equal(parts[ai][:, ci : ci + length], parts[aj][:, cj : cj + length]):
+                    unequal += 1
+
+        small_gram, unequal = _sum_over_rows(z, u, z_next, params.chunk_size, dev, [(k, k), (1, 1)], add_block)
+        if bool(unequal.item() > 0):
+            return None
+        if k:
+            mu, vecs = torch.linalg.eigh(small_gram)
+            small = (mu.clamp(min=0.0).sqrt()[:, None] * vecs.T) / inv_root
+            distinct = torch.cat([distinct, small @ evecs[:, :k].T])
+    factor = torch.zeros((n, n), dtype=torch.float64, device=dev)
+    position = {j: c for c, j in enumerate(keep)}
+    factor[: len(keep)] = distinct[:, torch.tensor([position[copy_of[j]] for j in range(n)], device=dev)]
+    return factor
+
+
+def _array_column(col: int, p: int, q: int) -> tuple[int, int]:
+    """Which of ``(z, u, z_next)`` column ``col`` of ``[z, u, z_next]`` lies in, and where."""
+    return (0, col) if col < p else (1, col - p) if col < q else (2, col - q)
 
 
 def _scaled_gram(gram: torch.Tensor, p: int, q: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -166,6 +166,70 @@ def test_refined_default_matches_qr_on_an_ill_conditioned_regressor() -> None:
     assert gram.rank < 8 and sv_gap > 1e-10 and pred_gap > 1e-11
 
 
+def test_refined_with_repeated_columns_matches_numpy_svd_and_lstsq() -> None:
+    """The paper's lifting repeats columns (the constant, p, pdot): the refined default merges
+    them and must still give QR-grade singular values and predictions, judged against NumPy's
+    SVD of the column-scaled data and its lstsq, solvers that share no code with ours."""
+    z, zn, u = ill_conditioned_regression(np.random.default_rng(24))
+    z = np.hstack([np.ones((len(z), 1)), z, z[:, :2]])  # a constant and two repeated columns
+    zn = np.hstack([np.ones((len(zn), 1)), zn, zn[:, :2]])
+    omega = np.hstack([z, u])
+    default = fit(z, zn, u, "ls", rtol=1e-14)
+    scaled = omega / np.linalg.norm(omega, axis=0)
+    sv = np.linalg.svd(scaled, compute_uv=False)
+    q = omega.shape[1]
+    # Two exactly repeated columns: two zero singular values, the rest as NumPy's SVD.
+    assert default.rank == q - 2
+    assert np.max(np.abs(default.singular_values[: q - 2] - sv[: q - 2])) < 1e-14 * sv[0]
+    assert np.all(default.singular_values[q - 2 :] <= 1e-15 * sv[0])
+    norms = np.linalg.norm(omega, axis=0)
+    k_ref = (np.linalg.lstsq(scaled, zn, rcond=1e-14)[0] / norms[:, None]).T
+
+    def pred_gap(res: object) -> float:
+        k = np.hstack([res.A, res.B])
+        return float(np.linalg.norm(omega @ (k - k_ref).T) / np.linalg.norm(zn))
+
+    # As close to lstsq as the Householder QR path is (both ~1e-13 here).
+    qr = fit(z, zn, u, "ls", rtol=1e-14, accumulate="qr")
+    assert pred_gap(default) < max(10 * pred_gap(qr), 1e-14) and pred_gap(default) < 1e-12
+    assert default.info["dependent"]["duplicates"] == [[1, 7], [2, 8]]
+
+
+def test_columns_the_gram_calls_equal_but_that_differ_are_not_merged(monkeypatch: pytest.MonkeyPatch) -> None:
+    import pipeline.regression as regression
+
+    z, zn, u = ill_conditioned_regression(np.random.default_rng(25))
+    z, zn = np.hstack([z, z[:, :1]]), np.hstack([zn, zn[:, :1]])
+    z[12_345, -1] = np.nextafter(z[12_345, -1], np.inf)  # one unit in the last place
+    merged_or_not = fit(z, zn, u, "ls", rtol=1e-14)
+    monkeypatch.setattr(regression, "_equal_column_candidates", lambda scaled, norms: list(range(len(norms))))
+    never_merged = fit(z, zn, u, "ls", rtol=1e-14)
+    # The check found the difference and refined without merging: the very same bits.
+    assert merged_or_not.A.tobytes() == never_merged.A.tobytes()
+    assert merged_or_not.singular_values.tobytes() == never_merged.singular_values.tobytes()
+
+
+def test_threaded_sums_are_bitwise_deterministic_and_agree_with_one_thread() -> None:
+    """Over 2 x 32768 rows the Gram passes split the rows over torch's threads: the same
+    thread count must give the same bits, another one the same model to rounding."""
+    rng = np.random.default_rng(26)
+    a, b = random_stable_system(rng, 6, 2)
+    z, zn, u = simulate_linear(a, b, rng, flights=70, steps=1000)
+    z, zn = np.hstack([z, z[:, :1]]), np.hstack([zn, zn[:, :1]])
+    zn = zn + 1e-6 * rng.standard_normal(zn.shape)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        first, second = fit(z, zn, u, "ls"), fit(z, zn, u, "ls")
+        torch.set_num_threads(1)
+        single = fit(z, zn, u, "ls")
+    finally:
+        torch.set_num_threads(threads)
+    assert first.A.tobytes() == second.A.tobytes() and first.B.tobytes() == second.B.tobytes()
+    np.testing.assert_allclose(first.A, single.A, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(first.singular_values, single.singular_values, rtol=1e-9, atol=1e-15)
+
+
 def test_refined_chunking_and_well_conditioned_data() -> None:
     z, zn, u = ill_conditioned_regression(np.random.default_rng(22))
     whole = fit(z, zn, u, "ls", rtol=1e-14, chunk_size=len(z))
