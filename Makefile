@@ -8,6 +8,10 @@ STAMP := $(VENV)/.installed
 export OMP_NUM_THREADS ?= 2
 export MKL_NUM_THREADS ?= 2
 export PYTHONHASHSEED := 0
+# Idle OpenMP threads sleep instead of spinning: the experiments run side by side on few cores,
+# and spinning threads took the cores from the working ones (-20 % CPU time in identify). The
+# thread counts, and so the bytes, are unchanged.
+export OMP_WAIT_POLICY ?= PASSIVE
 ARGS ?=
 # Experiments `make reproduce` runs (conf/experiment/*.yaml), each into artifacts/<name>/.
 EXPERIMENTS ?= paper improved helix

@@ -15,6 +15,7 @@ import math
 import os
 import platform
 import subprocess
+import time
 from collections.abc import Mapping
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -56,6 +57,11 @@ _REQUIRED_KEYS: dict[str, type | tuple[type, ...]] = {
 }
 
 _HASH_BLOCK = 1 << 20
+#: Digests :func:`sha256_file` computed with ``reuse``, by the file's stat key.
+_DIGESTS: dict[tuple[int, int, int, int, int], str] = {}
+#: A file changed less than this long before it was hashed is not remembered (the coarse
+#: file-system clock lags the real one by up to a scheduler tick).
+_SETTLED_NS = 50_000_000
 
 
 class UnknownSchemaVersion(ArtifactError):
@@ -84,8 +90,15 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"{type(obj).__name__} is not JSON-serialisable: {obj!r}")
 
 
-def sha256_file(path: str | os.PathLike[str]) -> str:
+def sha256_file(path: str | os.PathLike[str], *, reuse: bool = False) -> str:
     """Hex SHA-256 of a file's bytes.
+
+    With ``reuse``, a digest this process computed before is returned for a file whose
+    ``(device, inode, size, mtime_ns, ctime_ns)`` are unchanged since (the stages of one
+    ``reproduce`` process hash the same inputs several times: as inputs, in the stale check,
+    in the freshness check). Only files left alone for :data:`_SETTLED_NS` before they were
+    hashed are remembered, so that a rewrite within the same tick of the file-system clock
+    cannot keep a stale digest. ``verify`` and the cache's restore checks always re-hash.
 
     Raises
     ------
@@ -96,11 +109,22 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
     fh, _ = open_regular(path)  # a FIFO or device would block or never end
     try:
         with fh:
+            key = _stat_key(os.fstat(fh.fileno())) if reuse else None
+            if key is not None and key in _DIGESTS:
+                return _DIGESTS[key]
             while block := fh.read(_HASH_BLOCK):
                 digest.update(block)
+            settled = key is not None and _stat_key(os.fstat(fh.fileno())) == key
     except OSError as exc:
         raise ArtifactError(path, f"cannot read: {os_error_reason(exc)}") from None
-    return digest.hexdigest()
+    hexdigest = digest.hexdigest()
+    if settled and max(key[3], key[4]) < time.time_ns() - _SETTLED_NS:
+        _DIGESTS[key] = hexdigest
+    return hexdigest
+
+
+def _stat_key(info: os.stat_result) -> tuple[int, int, int, int, int]:
+    return (info.st_dev, info.st_ino, info.st_size, info.st_mtime_ns, info.st_ctime_ns)
 
 
 def os_error_reason(exc: OSError) -> str:
@@ -140,7 +164,7 @@ def source_hash(root: str | os.PathLike[str], module: str | None = None) -> str:
         )
     digest = hashlib.sha256()
     for rel in files:
-        digest.update(rel.encode() + b"\0" + sha256_file(root / rel).encode() + b"\n")
+        digest.update(rel.encode() + b"\0" + sha256_file(root / rel, reuse=True).encode() + b"\n")
     return digest.hexdigest()
 
 
@@ -319,7 +343,7 @@ def build_provenance(
         full = Path(artifacts_dir) / path
         if not os.path.lexists(full):
             raise ArtifactError(full, f"input {name!r} missing")
-        hashed[relative_artifact_path(path, artifacts_dir)] = sha256_file(full)
+        hashed[relative_artifact_path(path, artifacts_dir)] = sha256_file(full, reuse=True)
     return {
         "schema_version": SCHEMA_VERSION,
         "stage": stage,

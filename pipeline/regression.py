@@ -458,10 +458,11 @@ def _sum_over_rows(
     """``sum_b f(block_b)`` over the row blocks of ``(z, u, z_next)``, accumulated by
     ``add_block(accs, (z_b, u_b, z_next_b))`` into float64 tensors of ``shapes``.
 
-    On the CPU the rows are split into ``torch.get_num_threads()`` contiguous ranges, one per
-    Python thread with one BLAS thread each, summed in range order: products of a few dozen
-    columns are too small for the BLAS to spread over cores (two threads ran no faster than
-    one), but whole ranges are not. The split depends only on the row count and the thread
+    On the CPU the rows are split into ``torch.get_num_threads()`` contiguous ranges (one below
+    ``2 * _MIN_ROWS_PER_THREAD`` rows), one per Python thread with one BLAS thread each, summed
+    in range order: products of a few dozen columns are too small for the BLAS to spread over
+    cores (two threads ran no faster than one, and far slower when other processes hold the
+    cores and the BLAS threads wait for each other), but whole ranges are not. The split depends only on the row count and the thread
     count, so the result is bitwise the same for the same input and thread count.
     """
     arrays = [torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64)) for a in (z, u, z_next)]
@@ -479,14 +480,16 @@ def _sum_over_rows(
             add_block(accs, parts)
         return accs
 
-    if workers == 1:
-        return partial(0, n_rows)
     bounds = [n_rows * i // workers for i in range(workers + 1)]
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+    if dev.type == "cpu":
+        torch.set_num_threads(1)
     try:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            parts = list(pool.map(partial, bounds[:-1], bounds[1:]))
+        if workers == 1:
+            parts = [partial(0, n_rows)]
+        else:
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                parts = list(pool.map(partial, bounds[:-1], bounds[1:]))
     finally:
         torch.set_num_threads(threads)
     totals = parts[0]

@@ -278,7 +278,7 @@ def _is_fresh(root: Path, stage: str, fingerprint: str) -> bool:
         return False
     for rel, digest in manifest["outputs"].items():
         try:
-            if provenance.sha256_file(root / rel) != digest:
+            if provenance.sha256_file(root / rel, reuse=True) != digest:
                 return False
         except ArtifactError:
             return False
@@ -302,7 +302,7 @@ def _check_not_stale(root: Path, input_specs: dict[str, str]) -> None:
                                                 f"leaves artifacts_dir")
             path = root / upstream
             if upstream not in digests:
-                digests[upstream] = provenance.sha256_file(path) if path.is_file() else ""
+                digests[upstream] = provenance.sha256_file(path, reuse=True) if path.is_file() else ""
             if digests[upstream] != digest:
                 change = "changed" if digests[upstream] else "disappeared"
                 raise ArtifactError(root / rel, f"stale: {upstream} {change} since it was written; "

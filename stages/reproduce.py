@@ -1,19 +1,42 @@
 """All five stages in order in one process; each is skipped when its outputs are up to date.
 
 ``python -m stages.reproduce experiment=paper artifacts_dir=artifacts/paper`` is what
-``make reproduce`` runs for each experiment.
+``make reproduce`` runs for each experiment. When nothing has changed since its last successful
+run (``stages._stamp``), it says so in milliseconds, before importing anything heavy.
 """
 
 from __future__ import annotations
 
-from stages import design, evaluate, identify, lift, simulate
-from stages._runner import STAGE_ORDER, hydra_entry
+import sys
+
+from stages import _stamp
+
+if __name__ == "__main__" and _stamp.up_to_date(sys.argv[1:]):
+    sys.exit(0)
+
+from pathlib import Path  # noqa: E402
+
+from stages import design, evaluate, identify, lift, simulate  # noqa: E402
+from stages._runner import STAGE_ORDER, hydra_entry  # noqa: E402
 
 MODULES = {"simulate": simulate, "lift": lift, "identify": identify, "design": design,
            "evaluate": evaluate}
 
-main = hydra_entry(STAGE_ORDER, {n: m.body for n, m in MODULES.items()},
-                   {n: m.configure for n, m in MODULES.items()})
+_main = hydra_entry(STAGE_ORDER, {n: m.body for n, m in MODULES.items()},
+                    {n: m.configure for n, m in MODULES.items()})
+
+
+def main() -> None:
+    """Run the stages; after a run that leaves every stage up to date, write the stamp that lets
+    the next identical command skip even the imports."""
+    _main()
+    argv = sys.argv[1:]
+    root = _stamp.artifacts_dir_of(argv)
+    if root is not None:
+        _stamp.write(argv, [f"{stage}: up to date ({Path(root) / stage})" for stage in STAGE_ORDER])
+
+
+main.task = _main.task  # type: ignore[attr-defined]
 
 if __name__ == "__main__":
     main()
