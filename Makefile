@@ -32,8 +32,11 @@ $(SWEEP_STAMP): requirements-sweep.lock $(STAMP)
 	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-sweep.lock
 	@touch $@
 
+# The suite on TEST_JOBS pytest-xdist workers (one per core; 1 runs it in this process). A test
+# file stays on one worker (--dist loadfile), so its module fixtures are built once.
+TEST_JOBS ?= 2
 test: $(STAMP) $(SWEEP_STAMP)
-	$(PY) -m pytest -m "not slow"
+	$(PY) -m pytest -m "not slow" $(if $(filter-out 1,$(TEST_JOBS)),-n $(TEST_JOBS) --dist loadfile)
 
 test-slow: $(STAMP) $(SWEEP_STAMP)
 	$(PY) -m pytest -m slow

@@ -106,6 +106,7 @@ class StageRun:
     outputs: list[str] = field(default_factory=list)
     staging: Path | None = None
     dims: Dims = field(default_factory=Dims)
+    _figure_bar: Any = field(default=None, repr=False)
 
     @property
     def progress(self) -> bool:
@@ -160,12 +161,26 @@ class StageRun:
             fh.write(text.encode())
 
     def save_figure(self, fig: Any, rel_stem: str) -> None:
-        """Write ``fig`` as ``{rel_stem}.png`` and ``.pdf`` (deterministic bytes)."""
+        """Write ``fig`` as ``{rel_stem}.png`` and ``.pdf`` (deterministic bytes), counted on the
+        stage's figures progress bar (a figure takes up to a second or so, a stage's several)."""
         from pipeline import figure_files
 
         self._record(rel_stem + ".png")
         self._record(rel_stem + ".pdf")
+        if self._figure_bar is None:
+            from tqdm import tqdm
+
+            self._figure_bar = tqdm(desc=f"{self.stage}: save figures", unit=" files", leave=False,
+                                    disable=not self.progress)
+        self._figure_bar.set_postfix_str(Path(rel_stem).name, refresh=False)
         figure_files.save_figure(fig, self.path(rel_stem))
+        self._figure_bar.update(2)
+
+    def close(self) -> None:
+        """End the stage's progress bars."""
+        if self._figure_bar is not None:
+            self._figure_bar.close()
+            self._figure_bar = None
 
 
 #: Top-level config keys that decide how a stage runs, never what it computes: left out of every
@@ -482,7 +497,10 @@ def _compute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str], root:
     """Run the body into ``staging``, write the manifest there and publish to the cache."""
     run = StageRun(stage=stage, cfg=cfg, root=root, inputs=inputs, provenance=prov,
                    staging=staging.dir)
-    summary = body(run)
+    try:
+        summary = body(run)
+    finally:
+        run.close()
     if not run.outputs:
         raise RuntimeError(f"stage {stage} wrote no outputs")
     manifest_rel = f"{stage}/manifest.json"
