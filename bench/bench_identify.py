@@ -55,6 +55,11 @@ DT = 0.01
 WARMUP = 2000
 THREADS = "2"
 REPEAT_BUDGET_S = 2.0
+# Issue 13's targets at 1e6 snapshots (p = 35, 2 threads): the default, and every method.
+TARGET_N = 1_000_000
+TARGET_DEFAULT_S = 0.15
+TARGET_METHOD_S = 0.3
+METHOD_CASES = ("ours_ls", "ours_tls", "ours_l1")
 SINGLE_RUN_S = 10.0  # a case slower than this runs once
 
 
@@ -253,8 +258,22 @@ def main() -> None:
                     row.update(_accuracy(models[row["case"]], {"qr": refs["qr"]}, z, zn, u, spread))
                     print(f"{n:>9} {row['case']:<13} prediction difference from {QR_CASE}: "
                           f"{row['prediction_diff_vs_qr']:.1e}")
+    timed = {row["case"]: row["time_s"] for row in rows if row["n"] == TARGET_N and "time_s" in row}
+    targets = None
+    if REFERENCE_CASE in timed:
+        targets = {
+            "n": TARGET_N,
+            "default_s": timed[REFERENCE_CASE], "default_target_s": TARGET_DEFAULT_S,
+            "default_met": timed[REFERENCE_CASE] <= TARGET_DEFAULT_S,
+            "methods_s": {c: timed.get(c) for c in METHOD_CASES}, "methods_target_s": TARGET_METHOD_S,
+            "methods_met": all(timed.get(c) is not None and timed[c] <= TARGET_METHOD_S for c in METHOD_CASES),
+        }
+        print(f"targets at {TARGET_N:,}: default {timed[REFERENCE_CASE]:.3f} s (<= {TARGET_DEFAULT_S} s: "
+              f"{'met' if targets['default_met'] else 'NOT met'}); every method <= {TARGET_METHOD_S} s: "
+              f"{'met' if targets['methods_met'] else 'NOT met'}")
     result = {
         "benchmark": "identify",
+        "targets": targets,
         "measurement": ("fresh subprocess per (size, case); time = best wall time of `runs` after a "
                         f"{WARMUP}-snapshot warm-up; memory = VmHWM during the fits - VmRSS before"),
         "data": "GeometricPD helix flights + 0.02 N dither, paper lifting (p = 35), m = 4",

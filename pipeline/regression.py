@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 import math
 import numbers
@@ -223,14 +224,18 @@ def fit(
     if params.rank is not None and params.rank > q:
         raise ConfigError("rank", f"must be <= q = p + m = {q}, got {params.rank}")
 
-    scaled, scale = _factor(z, u, z_next, params, torch.device(params.device), traj, step)
+    dev = torch.device(params.device)
+    scaled, scale = _factor(z, u, z_next, params, dev, traj, step)
     x_f, y_f = scaled[:, :q], scaled[:, q:]
     left, sv, right_h = torch.linalg.svd(x_f, full_matrices=False)
 
     warnings: list[str] = []
     numerical, r, rtol_eff = _numerical_rank(sv, params, warnings)
     dependent = _dependent_columns(x_f, right_h[numerical:].T, p, numerical, q, rtol_eff, warnings)
-    theta, r, extra = _SOLVERS[params.method](x_f, y_f, left, sv, right_h, r, params, warnings)
+    with _one_thread(dev):
+        # (n, n) factors: BLAS threads only wait for each other on matrices this small (FISTA's
+        # thousands of steps took seconds when other processes held the cores).
+        theta, r, extra = _SOLVERS[params.method](x_f, y_f, left, sv, right_h, r, params, warnings)
 
     resid = torch.linalg.norm(y_f - x_f @ theta, dim=0)
     k_mat = (theta * scale[q:] / scale[:q, None]).T.cpu().numpy()
@@ -481,22 +486,30 @@ def _sum_over_rows(
         return accs
 
     bounds = [n_rows * i // workers for i in range(workers + 1)]
-    threads = torch.get_num_threads()
-    if dev.type == "cpu":
-        torch.set_num_threads(1)
-    try:
+    with _one_thread(dev):
         if workers == 1:
             parts = [partial(0, n_rows)]
         else:
             with ThreadPoolExecutor(max_workers=workers) as pool:
                 parts = list(pool.map(partial, bounds[:-1], bounds[1:]))
-    finally:
-        torch.set_num_threads(threads)
     totals = parts[0]
     for extra in parts[1:]:
         for total, add in zip(totals, extra):
             total += add
     return totals
+
+
+@contextmanager
+def _one_thread(dev: torch.device) -> Iterator[None]:
+    """Run torch's CPU work in this thread on one BLAS thread, restoring the count after."""
+    threads = torch.get_num_threads()
+    if dev.type == "cpu":
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if dev.type == "cpu":
+            torch.set_num_threads(threads)
 
 
 def _refined_factor(
