@@ -12,8 +12,10 @@ from test_stages import REPO, TINY
 
 
 def _sha256_tree(root: Path) -> dict[str, str]:
+    # Dot files are no artifacts (`verify` skips them too): locks, the no-op stamp.
     return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+            for p in sorted(root.rglob("*"))
+            if p.is_file() and not any(part.startswith(".") for part in p.relative_to(root).parts)}
 
 
 def test_two_clean_runs_write_identical_bytes(tmp_path: Path):
