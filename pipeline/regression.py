@@ -11,6 +11,8 @@ streaming over chunks of snapshots, so memory beyond the data is O(n^2) plus one
 part of it that the sum cannot resolve (its eigenpairs below 1e-4 of the largest, preconditioned
 as in shifted CholeskyQR2): singular values come out about as accurate as from QR (to ~1e-14 of
 the largest) at the cost of one Gram plus a product with the ill-resolved directions.
+Columns equal bit for bit (checked) are factored once, and on the CPU the passes split the
+snapshots over ``torch.get_num_threads()`` threads (bitwise reproducible per thread count).
 ``accumulate="qr"`` keeps the R factor of a streaming Householder QR (backward stable, about
 four times slower). ``accumulate="gram"`` stops after the sum and squares the condition number,
 so singular values below about ``sqrt(2 q eps)`` (1.3e-7 for q = 39) of the largest are

@@ -492,7 +492,9 @@ def test_a_locked_stage_folder_is_refused_or_waited_for(tree: Path, capsys):
 def test_a_waiting_run_goes_on_when_the_lock_is_released(tree: Path, capsys):
     held = FolderLock(lock_path(tree, "identify"), str(tree / "identify"))
     held.acquire(True, 0, print)
-    threading.Timer(0.5, held.release).start()
+    # Long enough for Hydra to compose the config first on a loaded machine (with 0.5 s, the
+    # lock was sometimes gone before the run reached it, under parallel test workers).
+    threading.Timer(3.0, held.release).start()
     code, out, err = in_process(capsys, "identify", tree, "force=true", "cache=false")
     assert code == 0 and not err, err
     assert "in use by another run" in out and "waiting up to 600 s" in out
