@@ -89,12 +89,13 @@ def test_a_stamp_is_honoured_only_while_the_signature_holds(tmp_path: Path, caps
     assert capsys.readouterr().out == ""
 
 
-def reproduce(root: Path, *extra: str, importtime: bool = False) -> subprocess.CompletedProcess:
+def reproduce(repo: Path, root: Path, *extra: str, importtime: bool = False) -> subprocess.CompletedProcess:
+    """``python -m stages.reproduce`` of the sources in ``repo`` (``-m`` puts them first on the path)."""
     env = dict(os.environ, PYTHONHASHSEED="0")
     env.pop("HYDRA_FULL_ERROR", None)
     flags = ["-X", "importtime"] if importtime else []
-    proc = subprocess.run([sys.executable, *flags, "-m", "stages.reproduce", f"artifacts_dir={root}", *TINY, *extra],
-                          cwd=REPO, capture_output=True, text=True, env=env, timeout=300)
+    proc = subprocess.run([sys.executable, *flags, "-m", "stages.reproduce", f"artifacts_dir={root}", *TINY,
+                           "cache=false", *extra], cwd=repo, capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     return proc
 
@@ -104,16 +105,21 @@ def statuses(stdout: str) -> dict[str, str]:
             for line in stdout.splitlines() if line.split(":")[0] in STAGES}
 
 
+def ran(*stages: str) -> dict[str, str]:
+    return {s: "ran" if s in stages else "cached" for s in STAGES}
+
+
 def test_no_op_skips_the_imports_and_changes_rerun_exactly_the_stages_affected(tmp_path: Path):
+    repo = copy_sources(tmp_path / "repo")
     root = tmp_path / "tree"
-    reproduce(root, "cache=false")
+    reproduce(repo, root)
     assert (root / _stamp.STAMP_NAME).is_file()
-    fast = reproduce(root, "cache=false", importtime=True)
-    assert statuses(fast.stdout) == dict.fromkeys(STAGES, "cached")
+    fast = reproduce(repo, root, importtime=True)
+    assert statuses(fast.stdout) == ran()
     assert "hydra" not in fast.stderr and "torch" not in fast.stderr  # -X importtime lists imports
     # A deleted output: only its stage reruns.
     (root / "evaluate" / "nrmse.csv").unlink()
-    assert statuses(reproduce(root, "cache=false").stdout) == {**dict.fromkeys(STAGES, "cached"), "evaluate": "ran"}
+    assert statuses(reproduce(repo, root).stdout) == ran("evaluate")
     # A corrupted output with its size and times put back: the ctime gives it away; the design
     # reruns, writes the same bytes, and so evaluate stays up to date.
     lqr = root / "design" / "lqr.npz"
@@ -121,9 +127,18 @@ def test_no_op_skips_the_imports_and_changes_rerun_exactly_the_stages_affected(t
     data[len(data) // 2] ^= 0xFF
     lqr.write_bytes(bytes(data))
     os.utime(lqr, ns=(stat.st_atime_ns, stat.st_mtime_ns))
-    assert statuses(reproduce(root, "cache=false").stdout) == {**dict.fromkeys(STAGES, "cached"), "design": "ran"}
-    again = reproduce(root, "cache=false", importtime=True)
-    assert statuses(again.stdout) == dict.fromkeys(STAGES, "cached") and "hydra" not in again.stderr
+    assert statuses(reproduce(repo, root).stdout) == ran("design")
+    # A comment in the plotting code: only the stages that draw.
+    plots = repo / "pipeline" / "plots.py"
+    plots.write_text(plots.read_text() + "# a comment\n")
+    assert statuses(reproduce(repo, root).stdout) == ran("design", "evaluate")
+    # A config file's value: its stage and those downstream.
+    common = repo / "conf" / "identify" / "common.yaml"
+    common.write_text(common.read_text().replace("rtol: 1.0e-10", "rtol: 1.0e-9"))
+    assert statuses(reproduce(repo, root).stdout) == ran("identify", "design", "evaluate")
+    # (Overrides on the command line: tests/test_stages.py, whose second run takes this fast path.)
+    again = reproduce(repo, root, importtime=True)
+    assert statuses(again.stdout) == ran() and "hydra" not in again.stderr
 
 
 @pytest.mark.parametrize("argv", [["force=true"], ["--help"]])
