@@ -8,6 +8,10 @@ STAMP := $(VENV)/.installed
 export OMP_NUM_THREADS ?= 2
 export MKL_NUM_THREADS ?= 2
 export PYTHONHASHSEED := 0
+# Idle OpenMP threads sleep instead of spinning: the experiments run side by side on few cores,
+# and spinning threads took the cores from the working ones (-20 % CPU time in identify). The
+# thread counts, and so the bytes, are unchanged.
+export OMP_WAIT_POLICY ?= PASSIVE
 ARGS ?=
 # Experiments `make reproduce` runs (conf/experiment/*.yaml), each into artifacts/<name>/.
 EXPERIMENTS ?= paper improved helix
@@ -28,8 +32,11 @@ $(SWEEP_STAMP): requirements-sweep.lock $(STAMP)
 	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-sweep.lock
 	@touch $@
 
+# The suite on TEST_JOBS pytest-xdist workers (one per core; 1 runs it in this process). A test
+# file stays on one worker (--dist loadfile), so its module fixtures are built once.
+TEST_JOBS ?= 2
 test: $(STAMP) $(SWEEP_STAMP)
-	$(PY) -m pytest -m "not slow"
+	$(PY) -m pytest -m "not slow" $(if $(filter-out 1,$(TEST_JOBS)),-n $(TEST_JOBS) --dist loadfile)
 
 test-slow: $(STAMP) $(SWEEP_STAMP)
 	$(PY) -m pytest -m slow
