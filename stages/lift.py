@@ -1,4 +1,7 @@
-"""``lift``: snapshots of every flight lifted by the configured observables.
+"""``lift``: snapshots of the training flights lifted by the configured observables.
+
+Only ``identify`` reads lifted snapshots; ``evaluate`` lifts the states it predicts from itself, so
+the held-out flights are not lifted here (they made up 70 % of the default's lifted data).
 
 Reads ``simulate/trajectories.npz``; writes ``lift/lifted.npz`` (see README, Artifacts). With
 ``lift.frame=heading`` every snapshot pair is lifted in the frame of its anchor state
@@ -53,9 +56,8 @@ def anchor_steps(n_steps: int, window: int) -> np.ndarray:
     return (np.arange(n_steps) // window) * window
 
 
-def lift_snapshots(lifting: Lifting, x: np.ndarray, window: int,
-                   fit_on: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Fit ``lifting`` on the flights ``fit_on`` (K,) and lift every snapshot pair of ``x`` (K, N+1, 13).
+def lift_snapshots(lifting: Lifting, x: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fit ``lifting`` on the flights ``x`` (K, N+1, 13) and lift each of their snapshot pairs.
 
     Returns ``z``, ``z_next`` (K, N, p) and the anchor step (N,) of each pair's frame (0 for a
     ``world`` lifting).
@@ -64,7 +66,7 @@ def lift_snapshots(lifting: Lifting, x: np.ndarray, window: int,
     heading = lifting.frame == "heading"
     anchor = anchor_steps(n_steps, window) if heading else np.zeros(n_steps, dtype=np.int64)
     frame_x = to_frame(x[:, :-1], x[:, anchor]) if heading else x[:, :-1]
-    lifting.fit(frame_x[fit_on].reshape(-1, x.shape[-1]))
+    lifting.fit(frame_x.reshape(-1, x.shape[-1]))
     return lifting(frame_x), lifting.lift(x[:, 1:], x[:, anchor]), anchor
 
 
@@ -76,26 +78,28 @@ def body(run: StageRun) -> str:
     source = run.inputs["simulate/trajectories.npz"]
     check_finite(x, labels, f"{source} x")
     check_finite(u, labels, f"{source} u")
-    n_flights, n_steps = u.shape[:2]
+    n_steps = u.shape[1]
+    train = np.flatnonzero(split == "train")
+    if train.size == 0:
+        raise DataError(f"{source}: no training flights to lift (every flight's split is 'test')")
     with config_section("lift"):
-        z, z_next, anchor = lift_snapshots(lifting, x, window, split == "train")
+        z, z_next, anchor = lift_snapshots(lifting, x[train], window)
     run.save_npz("lifted.npz", {
         "z": z.reshape(-1, lifting.dim),
         "z_next": z_next.reshape(-1, lifting.dim),
-        "u": u.reshape(-1, u.shape[-1]),
-        "traj": np.repeat(np.arange(n_flights), n_steps),
-        "step": np.tile(np.arange(n_steps), n_flights),
-        "anchor_step": np.tile(anchor, n_flights),
-        "split": np.repeat(split, n_steps),
+        "u": u[train].reshape(-1, u.shape[-1]),
+        "traj": np.repeat(train, n_steps),
+        "step": np.tile(np.arange(n_steps), train.size),
+        "anchor_step": np.tile(anchor, train.size),
+        "split": np.repeat(split[train], n_steps),
         "names": np.array(lifting.names),
         "C": lifting.C,
         "lifting": lifting.to_json(),
         # The vehicle's hover thrusts: the point identify's bilinear terms are taken about.
         "u_hover": hover_thrusts(json.loads(str(data["params"])), source),
     })
-    n_train = int((split == "train").sum()) * n_steps
-    return (f"{n_flights * n_steps:,} snapshots ({n_train:,} train) lifted to p = {lifting.dim}, "
-            f"frame {lifting.frame}")
+    return (f"{train.size * n_steps:,} snapshots of {train.size} training flights lifted to "
+            f"p = {lifting.dim}, frame {lifting.frame}")
 
 
 main = hydra_entry(("lift",), {"lift": body}, {"lift": configure})

@@ -48,7 +48,7 @@ def body(run: StageRun) -> str:
     def fit(train: np.ndarray):
         lifting = lift_stage.configure(run.cfg)
         with config_section("lift"):
-            z, z_next, _ = lift_stage.lift_snapshots(lifting, x[train], window, np.ones(int(train.sum()), bool))
+            z, z_next, _ = lift_stage.lift_snapshots(lifting, x[train], window)
         n, steps = int(train.sum()), u.shape[1]
         with config_section("identify"):
             identify_cfg = section(run.cfg, "identify")

@@ -75,7 +75,10 @@ def test_every_artifact_exists_and_loads(tree: Path):
 
     lifted = np.load(tree / "lift/lifted.npz")
     m, p = lifted["z"].shape
-    assert m == k * (n1 - 1) and lifted["z_next"].shape == (m, p) and lifted["names"].shape == (p,)
+    # Only the training flights are lifted (evaluate lifts the states it predicts from itself).
+    train = np.flatnonzero(sim["split"] == "train")
+    assert m == train.size * (n1 - 1) and lifted["z_next"].shape == (m, p) and lifted["names"].shape == (p,)
+    assert sorted(set(lifted["traj"])) == list(train) and set(lifted["split"]) == {"train"}
     assert lifted["C"].shape == (13, p)
     # x = C z reproduces the flights, snapshot by snapshot, in the frame of each pair's anchor.
     x_back = from_frame(lifted["z"] @ lifted["C"].T, sim["x"][lifted["traj"], lifted["anchor_step"]])
