@@ -19,7 +19,13 @@ PAPER_NRMSE: dict[str, tuple[float, float]] = {
 
 def _cell(value: Any, digits: int) -> str:
     if isinstance(value, float):
-        return "nan" if math.isnan(value) else f"{value:.{digits}f}"
+        if math.isnan(value):
+            return "nan"
+        # A tracking RMS of 2e-5 m must not read as 0.0000: below the fixed-point resolution the
+        # cell keeps ``digits`` significant figures instead.
+        if value != 0.0 and abs(value) < 0.5 * 10.0 ** -digits:
+            return f"{value:.{digits}g}"
+        return f"{value:.{digits}f}"
     return str(value)
 
 
