@@ -271,6 +271,16 @@ def test_non_finite_flight_data(tree: Path, key: str, value: float, needle: str)
     assert_clean_failure(stage("lift", tree), tree, before, SIM_NPZ, needle)
 
 
+def test_flights_without_a_training_split(tree: Path):
+    """lift lifts only the training flights; a trajectories.npz with none is refused, naming it."""
+    def all_test(arrays: dict) -> None:
+        arrays["split"] = np.full(arrays["split"].shape, "test")
+
+    rewrite_npz(tree / SIM_NPZ, all_test)
+    before = snapshot(tree)
+    assert_clean_failure(stage("lift", tree), tree, before, SIM_NPZ, "no training flights to lift")
+
+
 # --------------------------------------------------------------------------------------------
 # Configuration
 # --------------------------------------------------------------------------------------------
