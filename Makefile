@@ -42,17 +42,19 @@ test-slow: $(STAMP) $(SWEEP_STAMP)
 	$(PY) -m pytest -m slow
 
 # The experiments run side by side, one process each (they share nothing but the two cores, and
-# each process keeps its own thread count, so the bytes do not change). The last experiment keeps
-# the terminal and its progress bars; the others' lines come prefixed with their name.
-LAST_EXPERIMENT := $(lastword $(EXPERIMENTS))
+# each process keeps its own thread count, so the bytes do not change). The default experiment
+# (EXPERIMENT, the longest chain of stages) keeps the terminal, its progress bars and a core's
+# priority; the others run at `nice` BACKGROUND_NICE, their lines prefixed with their name.
+FOREGROUND := $(if $(filter $(EXPERIMENT),$(EXPERIMENTS)),$(EXPERIMENT),$(lastword $(EXPERIMENTS)))
+BACKGROUND_NICE ?= 10
 reproduce: $(STAMP)
 	@echo "== experiments $(EXPERIMENTS) -> artifacts/<experiment>/, side by side"
 	@status=0; pids=""; \
-	for e in $(filter-out $(LAST_EXPERIMENT),$(EXPERIMENTS)); do \
-	  ( set -o pipefail; $(PY) -m stages.reproduce experiment=$$e artifacts_dir=artifacts/$$e $(ARGS) 2>&1 \
-	    | sed -u "s|^|[$$e] |" ) & pids="$$pids $$!"; \
+	for e in $(filter-out $(FOREGROUND),$(EXPERIMENTS)); do \
+	  ( set -o pipefail; nice -n $(BACKGROUND_NICE) $(PY) -m stages.reproduce experiment=$$e \
+	    artifacts_dir=artifacts/$$e $(ARGS) 2>&1 | sed -u "s|^|[$$e] |" ) & pids="$$pids $$!"; \
 	done; \
-	$(PY) -m stages.reproduce experiment=$(LAST_EXPERIMENT) artifacts_dir=artifacts/$(LAST_EXPERIMENT) $(ARGS) \
+	$(PY) -m stages.reproduce experiment=$(FOREGROUND) artifacts_dir=artifacts/$(FOREGROUND) $(ARGS) \
 	  || status=$$?; \
 	for p in $$pids; do wait $$p || status=$$?; done; \
 	exit $$status
