@@ -360,7 +360,12 @@ def _factor(
     p, q = z.shape[1], z.shape[1] + u.shape[1]
     if params.accumulate == "qr":
         return _scaled_factor(_accumulate(z, u, z_next, params, dev, traj, step), True, p, q)
-    gram = _accumulate(z, u, z_next, params, dev, traj, step)
+    # The refined route factors D' = [z, u, z_next - z] = D T (T unit triangular, exact integers):
+    # successors differ from their predecessors by O(dt), so in D the columns of z_next lie
+    # within ~dt of those of z and the fit's residual adds a further small direction per
+    # column; in D' those directions have their own scale and most need no second pass.
+    difference = params.accumulate == "refined"
+    gram = _accumulate(z, u, z_next, params, dev, traj, step, difference)
     if not bool(torch.isfinite(gram.diagonal()).all()):
         # A NaN or inf in the data reaches the diagonal of the Gram, so the data are scanned for
         # one only when that happens (the error names the first such snapshot); a finite
@@ -368,7 +373,20 @@ def _factor(
         _find_non_finite(z, u, z_next, params.chunk_size, traj, step)
     if params.accumulate == "gram":
         return _scaled_factor(gram, False, p, q)
-    return _refined_factor(z, u, z_next, gram, params, dev, p, q)
+    factor, norms = _refined_factor(z, u, z_next, gram, params, dev, p, q)
+    return _undifference(factor, norms, p, q)
+
+
+def _undifference(factor: torch.Tensor, norms: torch.Tensor, p: int, q: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The unit-column factor of ``D`` and its norms from those of ``D' = [z, u, z_next - z]``.
+
+    ``D = D' T^-1`` adds each column of z back onto its difference: one rounding per entry of
+    the factor, so the factor stays backward stable column by column (``||z_j|| ~ ||z_next_j||``).
+    """
+    unscaled = factor * norms
+    unscaled[:, q:] += unscaled[:, :p]
+    new_norms = _column_norms(torch.linalg.norm(unscaled, dim=0), p, q)
+    return unscaled / new_norms, new_norms
 
 
 def _stage_chunks(
@@ -410,8 +428,10 @@ def _accumulate(
     dev: torch.device,
     traj: np.ndarray | None,
     step: np.ndarray | None,
+    difference: bool = False,
 ) -> torch.Tensor:
-    """``D^T D`` or the R factor of ``D = [z, u, z_next]`` (n, n), one chunk at a time."""
+    """``D^T D`` or the R factor of ``D = [z, u, z_next]`` (n, n), one chunk at a time; with
+    ``difference`` the Gram of ``[z, u, z_next - z]``."""
     p, q = z.shape[1], z.shape[1] + u.shape[1]
     n = q + p
     if params.accumulate != "qr":
@@ -419,14 +439,14 @@ def _accumulate(
         # the products. The Gram routes check finiteness once, on the result.
         spans = ((0, p), (p, q), (q, n))
 
-        def add_block(accs: list[torch.Tensor], parts: tuple[torch.Tensor, ...]) -> None:
+        def add_block(accs: list[torch.Tensor], parts: tuple[torch.Tensor, ...], scratch: _Scratch) -> None:
             acc = accs[0]
             for i, (a0, a1) in enumerate(spans):
                 for j in range(i, 3):
                     b0, b1 = spans[j]
                     acc[a0:a1, b0:b1].addmm_(parts[i].T, parts[j])
 
-        (acc,) = _sum_over_rows(z, u, z_next, params.chunk_size, dev, [(n, n)], add_block)
+        (acc,) = _sum_over_rows(z, u, z_next, params.chunk_size, dev, [(n, n)], add_block, difference)
         return torch.triu(acc) + torch.triu(acc, 1).T
     acc = torch.zeros((n, n), dtype=torch.float64, device=dev)
     # The buffer's first n rows carry the running R, so that [R; chunk] is factorised in place
@@ -439,10 +459,34 @@ def _accumulate(
     return acc
 
 
+class _Scratch:
+    """Per-thread reusable buffers: allocating a fresh block-sized tensor per block costs as much
+    as the arithmetic on it (the memory is touched anew every time)."""
+
+    def __init__(self, dev: torch.device) -> None:
+        self._dev = dev
+        self._buffers: dict[str, torch.Tensor] = {}
+
+    def get(self, name: str, rows: int, cols: int) -> torch.Tensor:
+        buf = self._buffers.get(name)
+        if buf is None or buf.shape[0] < rows or buf.shape[1] != cols:
+            buf = torch.empty((rows, cols), dtype=torch.float64, device=self._dev)
+            self._buffers[name] = buf
+        return buf[:rows]
+
+
 def _row_chunks(
-    arrays: list[torch.Tensor], start: int, stop: int, chunk_size: int, dev: torch.device
+    arrays: list[torch.Tensor],
+    start: int,
+    stop: int,
+    chunk_size: int,
+    dev: torch.device,
+    difference: bool,
+    scratch: _Scratch,
 ) -> Iterator[tuple[torch.Tensor, ...]]:
-    """Consecutive row blocks ``[start, stop)`` of the tensors ``arrays``, on ``dev``.
+    """Consecutive row blocks ``[start, stop)`` of ``(z, u, z_next)``, on ``dev``; with
+    ``difference`` the last is ``z_next - z`` (each entry rounded once, or exact when the two
+    are within a factor of two).
 
     On the CPU the blocks are at most ``_CPU_BLOCK_ROWS`` long, whatever ``chunk_size``: the
     products of a block and its results then stay in cache (about a third faster at p = 35).
@@ -450,7 +494,10 @@ def _row_chunks(
     step = chunk_size if dev.type != "cpu" else min(chunk_size, _CPU_BLOCK_ROWS)
     for begin in range(start, stop, step):
         end = min(begin + step, stop)
-        yield tuple(a[begin:end].to(dev) for a in arrays)
+        z_b, u_b, zn_b = (a[begin:end].to(dev) for a in arrays)
+        if difference:
+            zn_b = torch.sub(zn_b, z_b, out=scratch.get("difference", *zn_b.shape))
+        yield z_b, u_b, zn_b
 
 
 def _sum_over_rows(
@@ -460,10 +507,12 @@ def _sum_over_rows(
     chunk_size: int,
     dev: torch.device,
     shapes: list[tuple[int, int]],
-    add_block: Callable[[list[torch.Tensor], tuple[torch.Tensor, ...]], None],
+    add_block: Callable[[list[torch.Tensor], tuple[torch.Tensor, ...], _Scratch], None],
+    difference: bool = False,
 ) -> list[torch.Tensor]:
-    """``sum_b f(block_b)`` over the row blocks of ``(z, u, z_next)``, accumulated by
-    ``add_block(accs, (z_b, u_b, z_next_b))`` into float64 tensors of ``shapes``.
+    """``sum_b f(block_b)`` over the row blocks of ``(z, u, z_next)`` (``z_next - z`` with
+    ``difference``), accumulated by ``add_block(accs, (z_b, u_b, z_next_b))`` into float64
+    tensors of ``shapes``; ``scratch`` holds the calling thread's buffers.
 
     On the CPU the rows are split into ``torch.get_num_threads()`` contiguous ranges (one below
     ``2 * _MIN_ROWS_PER_THREAD`` rows), one per Python thread with one BLAS thread each, summed
@@ -483,8 +532,9 @@ def _sum_over_rows(
             # of its own for every product.
             torch.set_num_threads(1)
         accs = [torch.zeros(shape, dtype=torch.float64, device=dev) for shape in shapes]
-        for parts in _row_chunks(arrays, start, stop, chunk_size, dev):
-            add_block(accs, parts)
+        scratch = _Scratch(dev)
+        for parts in _row_chunks(arrays, start, stop, chunk_size, dev, difference, scratch):
+            add_block(accs, parts, scratch)
         return accs
 
     bounds = [n_rows * i // workers for i in range(workers + 1)]
@@ -526,7 +576,8 @@ def _refined_factor(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The Gram's factor with its ill-resolved subspace recomputed from the data.
 
-    The eigenvalues of the unit-diagonal Gram carry an absolute error of about ``eps ||G||``,
+    Here D stands for the differenced data ``[z, u, z_next - z]`` whose Gram ``gram`` is. The
+    eigenvalues of the unit-diagonal Gram carry an absolute error of about ``eps ||G||``,
     so its eigenpairs below ``_REFINE_BELOW ||G||`` are unreliable and the rest are accurate.
     A second pass over the data forms ``W = D S V_k C`` for the k unreliable eigenvectors
     ``V_k``, with ``C = (lambda_k + shift)^(-1/2)`` scaling W to norm ~1 (the preconditioning of
@@ -543,13 +594,16 @@ def _refined_factor(
     exactly that of the distinct columns ``D_u`` with the copies' columns repeated, and each
     copy no longer adds an exactly-zero direction to refine. The second pass checks that they
     are equal bit for bit; if any is not, the factor is refined again without merging them.
+    A column whose sum of squares is exactly 0 is zero (or below 1e-154 in every entry) and
+    gets a zero column of the factor: the constant's difference is one.
     """
     scaled, norms = _scaled_gram(gram, p, q)
     n = q + p
+    zero = (gram.diagonal() == 0).cpu().tolist()
     copy_of = _equal_column_candidates(scaled, norms)
-    factor = _refine_distinct(z, u, z_next, scaled, norms, copy_of, params, dev, p, q)
+    factor = _refine_distinct(z, u, z_next, scaled, norms, copy_of, zero, params, dev, p, q)
     if factor is None:
-        factor = _refine_distinct(z, u, z_next, scaled, norms, list(range(n)), params, dev, p, q)
+        factor = _refine_distinct(z, u, z_next, scaled, norms, list(range(n)), zero, params, dev, p, q)
         assert factor is not None
     else:
         # The copies' norms are those of their originals (equal data; the sums may round apart).
@@ -578,15 +632,17 @@ def _refine_distinct(
     scaled: torch.Tensor,
     norms: torch.Tensor,
     copy_of: list[int],
+    zero: list[bool],
     params: FitParams,
     dev: torch.device,
     p: int,
     q: int,
 ) -> torch.Tensor | None:
-    """The refined factor (n, n) of the columns ``j == copy_of[j]``, the others copied from
-    their originals; ``None`` if some copy is not bitwise equal to its original in the data."""
+    """The refined factor (n, n) of the nonzero columns ``j == copy_of[j]`` of the differenced
+    data, the copies copied from their originals and the ``zero`` ones zero; ``None`` if some
+    copy is not bitwise equal to its original in the data."""
     n = q + p
-    keep = [j for j in range(n) if copy_of[j] == j]
+    keep = [j for j in range(n) if copy_of[j] == j and not zero[j]]
     pairs = [(copy_of[j], j) for j in range(n) if copy_of[j] != j]
     keep_t = torch.tensor(keep, device=dev)
     evals, evecs = torch.linalg.eigh(scaled[keep_t][:, keep_t])
@@ -598,37 +654,36 @@ def _refine_distinct(
         inv_root = (evals[:k].clamp(min=0.0) + shift).rsqrt()
         project = torch.zeros((n, k), dtype=torch.float64, device=dev)
         project[keep_t] = (evecs[:, :k] * inv_root) / norms[keep_t, None]
-        # Column pairs to compare, as runs of consecutive columns within (z, u, z_next): slices
-        # compare in place, without gathering columns.
-        runs: list[list[int]] = []  # [array i, first column i, array j, first column j, length]
-        for i, j in pairs:
-            (ai, ci), (aj, cj) = _array_column(i, p, q), _array_column(j, p, q)
-            last = runs[-1] if runs else None
-            if last and last[0] == ai and last[2] == aj and ci == last[1] + last[4] and cj == last[3] + last[4]:
-                last[4] += 1
-            else:
-                runs.append([ai, ci, aj, cj, 1])
-        def add_block(accs: list[torch.Tensor], parts: tuple[torch.Tensor, ...]) -> None:
+        # One column at a time: a 1-D strided comparison costs half of a 2-D one over the same
+        # entries.
+        columns = [(_array_column(i, p, q), _array_column(j, p, q)) for i, j in pairs]
+
+        def add_block(accs: list[torch.Tensor], parts: tuple[torch.Tensor, ...], scratch: _Scratch) -> None:
             small_gram, unequal = accs
             if k:
                 z_c, u_c, zn_c = parts
-                w = z_c @ project[:p]
+                w = torch.mm(z_c, project[:p], out=scratch.get("w", len(z_c), k))
                 w.addmm_(u_c, project[p:q]).addmm_(zn_c, project[q:])
                 small_gram.addmm_(w.T, w)
-            for ai, ci, aj, cj, length in runs:
-                if not torch.equal(parts[ai][:, ci : ci + length], parts[aj][:, cj : cj + length]):
+            for (ai, ci), (aj, cj) in columns:
+                if not torch.equal(parts[ai][:, ci], parts[aj][:, cj]):
                     unequal += 1
 
-        small_gram, unequal = _sum_over_rows(z, u, z_next, params.chunk_size, dev, [(k, k), (1, 1)], add_block)
+        small_gram, unequal = _sum_over_rows(
+            z, u, z_next, params.chunk_size, dev, [(k, k), (1, 1)], add_block, difference=True
+        )
         if bool(unequal.item() > 0):
             return None
         if k:
             mu, vecs = torch.linalg.eigh(small_gram)
             small = (mu.clamp(min=0.0).sqrt()[:, None] * vecs.T) / inv_root
             distinct = torch.cat([distinct, small @ evecs[:, :k].T])
-    factor = torch.zeros((n, n), dtype=torch.float64, device=dev)
+    # A last, zero column stands for the zero columns of the data.
+    distinct = torch.cat([distinct, torch.zeros((len(keep), 1), dtype=torch.float64, device=dev)], dim=1)
     position = {j: c for c, j in enumerate(keep)}
-    factor[: len(keep)] = distinct[:, torch.tensor([position[copy_of[j]] for j in range(n)], device=dev)]
+    source = [len(keep) if zero[copy_of[j]] else position[copy_of[j]] for j in range(n)]
+    factor = torch.zeros((n, n), dtype=torch.float64, device=dev)
+    factor[: len(keep)] = distinct[:, torch.tensor(source, device=dev)]
     return factor
 
 
@@ -866,80 +921,92 @@ def _solve_l1(
     ``tol ||Y||_F^2`` (the criterion of scikit-learn's Lasso), which certifies the objective's
     accuracy rather than merely a small step. Collinear observables make FISTA slow to finish,
     so every ``_POLISH_EVERY`` iterations the KKT system on the current support and signs is
-    solved exactly and kept if its duality gap meets the tolerance.
+    solved exactly; it is the answer if its duality gap meets the tolerance, and FISTA restarts
+    from it if its gap is at least below the iterate's (the polished point then fixes most of
+    the support, and the few coordinates it gets wrong are corrected within ~100 steps).
+
+    The iterations run in NumPy on the CPU whatever the device: on (q, p) matrices of a few
+    dozen rows each of torch's operations costs several times its arithmetic.
     """
-    gram = x_f.T @ x_f
-    cross = x_f.T @ y_f
+    x_np, y_np = x_f.cpu().numpy(), y_f.cpu().numpy()
+    gram = x_np.T @ x_np
+    cross = x_np.T @ y_np
     lipschitz = float(sv[0].item()) ** 2
     shrink = params.alpha / lipschitz
-    target = params.tol * float(torch.sum(y_f * y_f).item())
-    theta, _, _ = _solve_ls(x_f, y_f, left, sv, right_h, r, params, warnings)
-    momentum = theta.clone()
-    t = 1.0
+    target = params.tol * float(np.sum(y_np * y_np))
+    theta = _solve_ls(x_f, y_f, left, sv, right_h, r, params, warnings)[0].cpu().numpy()
+    momentum = theta.copy()
+    # The outputs are independent lassos: each column keeps its own momentum and restarts.
+    t = np.ones(theta.shape[1])
     gap = math.inf
-    iterations = 0
+    iterations = restarts = 0
     polished = False
     for iterations in range(1, params.max_iter + 1):
         grad_step = momentum - (gram @ momentum - cross) / lipschitz
-        new = torch.sign(grad_step) * (grad_step.abs() - shrink).clamp(min=0.0)
+        new = np.sign(grad_step) * np.maximum(np.abs(grad_step) - shrink, 0.0)
         delta = new - theta
-        if float(torch.sum((momentum - new) * delta).item()) > 0.0:
-            t, momentum = 1.0, new
-        else:
-            t_next = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
-            momentum = new + ((t - 1.0) / t_next) * delta
-            t = t_next
+        restart = np.einsum("ij,ij->j", momentum - new, delta) > 0.0
+        t_next = np.where(restart, 1.0, 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t)))
+        momentum = new + np.where(restart, 0.0, (t - 1.0) / t_next) * delta
+        t = t_next
         theta = new
         if iterations % _GAP_EVERY == 0 or iterations == params.max_iter:
-            gap = _lasso_duality_gap(x_f, y_f, theta, params.alpha)
+            gaps = _lasso_duality_gaps(x_np, y_np, theta, params.alpha)
+            gap = float(gaps.sum())
             if gap <= target:
                 break
             if iterations % _POLISH_EVERY == 0 or iterations == params.max_iter:
                 candidate = _polish_support(gram, cross, theta, params.alpha)
-                candidate_gap = _lasso_duality_gap(x_f, y_f, candidate, params.alpha)
-                if candidate_gap <= target:
-                    theta, gap, polished = candidate, candidate_gap, True
+                candidate_gaps = _lasso_duality_gaps(x_np, y_np, candidate, params.alpha)
+                if float(candidate_gaps.sum()) <= target:
+                    theta, gap, polished = candidate, float(candidate_gaps.sum()), True
                     break
+                if float(candidate_gaps.sum()) < gap:
+                    theta, momentum, gap = candidate, candidate.copy(), float(candidate_gaps.sum())
+                    t = np.ones_like(t)
+                    restarts += 1
     converged = gap <= target
     if not converged:
         warnings.append(
             f"l1 did not converge in max_iter = {params.max_iter} iterations "
             f"(duality gap {gap:.1e} > tol * ||Z+||^2 = {target:.1e})"
         )
-    nnz = int(torch.count_nonzero(theta).item())
+    nnz = int(np.count_nonzero(theta))
     details = {
         "alpha": params.alpha,
         "iterations": iterations,
         "converged": converged,
         "duality_gap": gap,
         "polished": polished,
+        "restarts_from_polish": restarts,
         "nnz": nnz,
-        "sparsity": 1.0 - nnz / theta.numel(),
+        "sparsity": 1.0 - nnz / theta.size,
     }
-    return theta, r, {"l1": details}
+    return torch.from_numpy(theta).to(x_f.device), r, {"l1": details}
 
 
-def _polish_support(gram: torch.Tensor, cross: torch.Tensor, theta: torch.Tensor, alpha: float) -> torch.Tensor:
+def _polish_support(gram: np.ndarray, cross: np.ndarray, theta: np.ndarray, alpha: float) -> np.ndarray:
     """Per output, solve ``G_SS theta_S = H_S - alpha sign(theta_S)`` on the support S of theta."""
-    polished = torch.zeros_like(theta)
+    polished = np.zeros_like(theta)
     for i in range(theta.shape[1]):
         support = theta[:, i] != 0
-        if bool(support.any()):
-            g_ss = gram[support][:, support]
-            rhs = cross[support, i] - alpha * torch.sign(theta[support, i])
-            polished[support, i] = torch.linalg.pinv(g_ss, hermitian=True) @ rhs
+        if support.any():
+            g_ss = gram[np.ix_(support, support)]
+            rhs = cross[support, i] - alpha * np.sign(theta[support, i])
+            polished[support, i] = np.linalg.pinv(g_ss, hermitian=True) @ rhs
     return polished
 
 
-def _lasso_duality_gap(x_f: torch.Tensor, y_f: torch.Tensor, theta: torch.Tensor, alpha: float) -> float:
-    """Primal minus the dual value of the residual rescaled into the dual feasible set, per output."""
+def _lasso_duality_gaps(x_f: np.ndarray, y_f: np.ndarray, theta: np.ndarray, alpha: float) -> np.ndarray:
+    """Per output (p,): primal minus the dual value of the residual rescaled into the dual
+    feasible set."""
     resid = y_f - x_f @ theta
-    corr_max = (x_f.T @ resid).abs().amax(dim=0)
-    scale = torch.clamp(alpha / corr_max.clamp(min=1e-300), max=1.0)
-    rr = torch.sum(resid * resid, dim=0)
-    primal = 0.5 * rr + alpha * theta.abs().sum(dim=0)
-    dual = scale * torch.sum(y_f * resid, dim=0) - 0.5 * scale * scale * rr
-    return float(torch.sum(primal - dual).item())
+    corr_max = np.abs(x_f.T @ resid).max(axis=0)
+    scale = np.minimum(alpha / np.maximum(corr_max, 1e-300), 1.0)
+    rr = np.sum(resid * resid, axis=0)
+    primal = 0.5 * rr + alpha * np.abs(theta).sum(axis=0)
+    dual = scale * np.sum(y_f * resid, axis=0) - 0.5 * scale * scale * rr
+    return primal - dual
 
 
 _SOLVERS: dict[str, _Solver] = {"ls": _solve_ls, "tls": _solve_tls, "l1": _solve_l1}

@@ -195,6 +195,43 @@ def test_refined_with_repeated_columns_matches_numpy_svd_and_lstsq() -> None:
     assert default.info["dependent"]["duplicates"] == [[1, 7], [2, 8]]
 
 
+def test_refined_on_sampled_flow_data_matches_numpy_svd_and_lstsq() -> None:
+    """Snapshots of a slow flow (dt = 0.01): z_next lies within ~dt of z column by column and
+    the fit's residual is ~1e-8 of the data, the structure the refined route factors as
+    ``[z, u, z_next - z]``. Singular values, predictions and residuals must still agree with
+    NumPy's SVD and lstsq; the constant column's difference is exactly zero."""
+    rng = np.random.default_rng(27)
+    dt, steps, flights = 0.01, 400, 25
+    rows = []
+    for _ in range(flights):
+        x = rng.uniform(-1.0, 1.0, 2)
+        for _ in range(steps + 1):
+            rows.append(x)
+            x = x + dt * np.array([x[1], -x[0] - 0.3 * x[1] + 0.1 * x[0] ** 2])
+    xs = np.array(rows).reshape(flights, steps + 1, 2)
+    u = 1e-3 * rng.standard_normal((flights * steps, 1))
+
+    def lift(x: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.ones(len(x)), x, x[:, 0] ** 2, x[:, 0] * x[:, 1], x[:, :1]])
+
+    z = lift(xs[:, :-1].reshape(-1, 2))
+    zn = lift(xs[:, 1:].reshape(-1, 2)) + 1e-8 * rng.standard_normal((len(z), 6))
+    zn[:, 0] = 1.0
+    omega = np.hstack([z, u])
+    res = fit(z, zn, u, "ls", rtol=1e-14)
+    scaled = omega / np.linalg.norm(omega, axis=0)
+    sv = np.linalg.svd(scaled, compute_uv=False)
+    q = omega.shape[1]
+    assert res.rank == q - 1  # the repeated x1
+    assert np.max(np.abs(res.singular_values[: q - 1] - sv[: q - 1])) < 1e-14 * sv[0]
+    k_ref = np.linalg.lstsq(omega, zn, rcond=1e-14)[0]
+    k = np.hstack([res.A, res.B])
+    assert np.linalg.norm(omega @ (k.T - k_ref)) < 1e-12 * np.linalg.norm(zn)
+    resid_ref = np.sqrt(np.mean((zn - omega @ k_ref) ** 2, axis=0))
+    np.testing.assert_allclose(res.residual_rms[1:], resid_ref[1:], rtol=1e-6)
+    assert res.residual_rms[0] < 1e-14
+
+
 def test_columns_the_gram_calls_equal_but_that_differ_are_not_merged(monkeypatch: pytest.MonkeyPatch) -> None:
     import pipeline.regression as regression
 
@@ -323,6 +360,11 @@ def test_l1_finishes_collinear_problems_by_solving_the_kkt_system_on_the_support
     alpha = 0.01
     res = fit(z, zn, u, "l1", alpha=alpha, max_iter=1000)
     assert res.info["l1"]["converged"] and res.info["l1"]["polished"]
+    assert_lasso_kkt(res, z, zn, u, alpha)
+
+
+def assert_lasso_kkt(res: object, z: np.ndarray, zn: np.ndarray, u: np.ndarray, alpha: float) -> None:
+    """The lasso's optimality conditions on the column-scaled problem, from the data."""
     omega = np.hstack([z, u])
     cx, cy = np.linalg.norm(omega, axis=0), np.linalg.norm(zn, axis=0)
     theta = (np.hstack([res.A, res.B]) * cx / cy[:, None]).T
@@ -330,6 +372,27 @@ def test_l1_finishes_collinear_problems_by_solving_the_kkt_system_on_the_support
     on = theta != 0
     np.testing.assert_allclose(corr[on], alpha * np.sign(theta[on]), atol=1e-8)
     assert np.all(np.abs(corr[~on]) <= alpha * (1 + 1e-8))
+
+
+def test_l1_on_a_redundant_lifting_converges_with_per_output_momentum() -> None:
+    """A lifting like the paper's (a constant, exact duplicates, near-collinear products) with
+    eleven outputs: one momentum and restart for all outputs let the slowest set the pace and
+    needed 2,530 iterations; per-output momentum with the support polish needs 1,600."""
+    rng = np.random.default_rng(2)
+    n = 4000
+    t = np.linspace(0, 40, n)
+    base = np.column_stack([np.sin(t * w + ph) for w, ph in zip(rng.uniform(0.2, 2, 5), rng.uniform(0, 6, 5))])
+    base += 1e-3 * rng.standard_normal(base.shape)
+    z = np.column_stack([np.ones(n), base, base[:, :2], base[:, 0] * base[:, 1],
+                         base[:, 0] + 1e-3 * base[:, 2] * base[:, 3]])
+    u = 0.1 * rng.standard_normal((n, 1))
+    p = z.shape[1]
+    zn = (z @ (np.eye(p) + 0.01 * rng.standard_normal((p, p))).T + u @ rng.standard_normal((1, p))
+          + 1e-4 * rng.standard_normal(z.shape))
+    zn[:, 0] = 1.0
+    res = fit(z, zn, u, "l1", alpha=1e-3, max_iter=2000)
+    assert res.info["l1"]["converged"], res.info["l1"]
+    assert_lasso_kkt(res, z, zn, u, 1e-3)
 
 
 @pytest.mark.parametrize("method", METHODS)
