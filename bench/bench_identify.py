@@ -260,17 +260,23 @@ def main() -> None:
                           f"{row['prediction_diff_vs_qr']:.1e}")
     timed = {row["case"]: row["time_s"] for row in rows if row["n"] == TARGET_N and "time_s" in row}
     targets = None
+    l1_rows = [row for row in rows if row["n"] == TARGET_N and row["case"] == "ours_l1" and "l1" in row]
+    l1_converged = bool(l1_rows) and all(row["l1"]["converged"] for row in l1_rows)
     if REFERENCE_CASE in timed:
         targets = {
             "n": TARGET_N,
             "default_s": timed[REFERENCE_CASE], "default_target_s": TARGET_DEFAULT_S,
             "default_met": timed[REFERENCE_CASE] <= TARGET_DEFAULT_S,
             "methods_s": {c: timed.get(c) for c in METHOD_CASES}, "methods_target_s": TARGET_METHOD_S,
-            "methods_met": all(timed.get(c) is not None and timed[c] <= TARGET_METHOD_S for c in METHOD_CASES),
+            # A time counts only for a finished fit: l1 must have met its duality-gap tolerance.
+            "l1_converged": l1_converged,
+            "methods_met": l1_converged
+            and all(timed.get(c) is not None and timed[c] <= TARGET_METHOD_S for c in METHOD_CASES),
         }
         print(f"targets at {TARGET_N:,}: default {timed[REFERENCE_CASE]:.3f} s (<= {TARGET_DEFAULT_S} s: "
               f"{'met' if targets['default_met'] else 'NOT met'}); every method <= {TARGET_METHOD_S} s: "
-              f"{'met' if targets['methods_met'] else 'NOT met'}")
+              f"{'met' if targets['methods_met'] else 'NOT met'}"
+              f"{'' if l1_converged else ' (l1 did not converge)'}")
     result = {
         "benchmark": "identify",
         "targets": targets,

@@ -935,15 +935,17 @@ def _solve_l1(
     shrink = params.alpha / lipschitz
     target = params.tol * float(np.sum(y_np * y_np))
     theta = _solve_ls(x_f, y_f, left, sv, right_h, r, params, warnings)[0].cpu().numpy()
+    polish = _SupportPolish(gram, cross, params.alpha)
     momentum = theta.copy()
     # The outputs are independent lassos: each column keeps its own momentum and restarts.
     t = np.ones(theta.shape[1])
     gap = math.inf
     iterations = restarts = 0
     polished = False
+    gram_step, cross_step = gram / lipschitz, cross / lipschitz
     for iterations in range(1, params.max_iter + 1):
-        grad_step = momentum - (gram @ momentum - cross) / lipschitz
-        new = np.sign(grad_step) * np.maximum(np.abs(grad_step) - shrink, 0.0)
+        grad_step = momentum - gram_step @ momentum + cross_step
+        new = grad_step - np.clip(grad_step, -shrink, shrink)  # soft threshold
         delta = new - theta
         restart = np.einsum("ij,ij->j", momentum - new, delta) > 0.0
         t_next = np.where(restart, 1.0, 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t)))
@@ -956,7 +958,7 @@ def _solve_l1(
             if gap <= target:
                 break
             if iterations % _POLISH_EVERY == 0 or iterations == params.max_iter:
-                candidate = _polish_support(gram, cross, theta, params.alpha)
+                candidate = polish(theta)
                 candidate_gaps = _lasso_duality_gaps(x_np, y_np, candidate, params.alpha)
                 if float(candidate_gaps.sum()) <= target:
                     theta, gap, polished = candidate, float(candidate_gaps.sum()), True
@@ -985,16 +987,28 @@ def _solve_l1(
     return torch.from_numpy(theta).to(x_f.device), r, {"l1": details}
 
 
-def _polish_support(gram: np.ndarray, cross: np.ndarray, theta: np.ndarray, alpha: float) -> np.ndarray:
-    """Per output, solve ``G_SS theta_S = H_S - alpha sign(theta_S)`` on the support S of theta."""
-    polished = np.zeros_like(theta)
-    for i in range(theta.shape[1]):
-        support = theta[:, i] != 0
-        if support.any():
-            g_ss = gram[np.ix_(support, support)]
-            rhs = cross[support, i] - alpha * np.sign(theta[support, i])
-            polished[support, i] = np.linalg.pinv(g_ss, hermitian=True) @ rhs
-    return polished
+class _SupportPolish:
+    """Per output, the solution of ``G_SS theta_S = H_S - alpha sign(theta_S)`` on the support S
+    of theta; outputs whose signs did not change since the last call keep their solution (the
+    solves were a third of FISTA's time)."""
+
+    def __init__(self, gram: np.ndarray, cross: np.ndarray, alpha: float) -> None:
+        self._gram, self._cross, self._alpha = gram, cross, alpha
+        self._signs: np.ndarray | None = None
+        self._polished = np.zeros_like(cross)
+
+    def __call__(self, theta: np.ndarray) -> np.ndarray:
+        signs = np.sign(theta)
+        changed = range(theta.shape[1]) if self._signs is None else np.flatnonzero((signs != self._signs).any(axis=0))
+        for i in changed:
+            support = signs[:, i] != 0
+            self._polished[:, i] = 0.0
+            if support.any():
+                g_ss = self._gram[np.ix_(support, support)]
+                rhs = self._cross[support, i] - self._alpha * signs[support, i]
+                self._polished[support, i] = np.linalg.pinv(g_ss, hermitian=True) @ rhs
+        self._signs = signs
+        return self._polished.copy()
 
 
 def _lasso_duality_gaps(x_f: np.ndarray, y_f: np.ndarray, theta: np.ndarray, alpha: float) -> np.ndarray:
