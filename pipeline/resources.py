@@ -73,20 +73,22 @@ def _split_flights(sim: Mapping[str, Any], split: str) -> tuple[int, tuple[str, 
     return sum(c.n for c in cases), keys
 
 
-def _flights(sim: Mapping[str, Any]) -> tuple[dict[str, int], float, tuple[str, ...]] | None:
-    """(flights per split, steps per flight, the keys that drive both) of a simulate section,
-    ``None`` if its values are invalid (the stage's own checks report those)."""
+def _flights(
+    sim: Mapping[str, Any],
+) -> tuple[dict[str, int], float, dict[str, tuple[str, ...]], tuple[str, ...]] | None:
+    """(flights per split, steps per flight, the keys that set each split's flights, the keys of
+    the steps) of a simulate section, ``None`` if its values are invalid (the stage's own checks
+    report those)."""
     duration, dt = _number(sim.get("duration")), _number(sim.get("dt"))
     if None in (duration, dt) or dt <= 0 or duration <= 0:
         return None
-    counts, keys = {}, ()
+    counts, keys = {}, {}
     for split in ("train", "test"):
         flights = _split_flights(sim, split)
         if flights is None:
             return None
-        counts[split], split_keys = flights
-        keys += split_keys
-    return counts, duration / dt, keys + ("simulate.duration", "simulate.dt")
+        counts[split], keys[split] = flights
+    return counts, duration / dt, keys, ("simulate.duration", "simulate.dt")
 
 
 def _lifted_dim(config: Mapping[str, Any]) -> int | None:
@@ -107,7 +109,8 @@ def estimate(stage: str, config: Mapping[str, Any]) -> Estimate | None:
     sizes = _flights(sim)
     if sizes is None:
         return None
-    per_split, n, sim_keys = sizes
+    per_split, n, split_keys, step_keys = sizes
+    sim_keys = split_keys["train"] + split_keys["test"] + step_keys
     k = sum(per_split.values())
     steps = k * (n + 1)
     flights = f"{k} flights x {n:.3g} steps"
@@ -117,14 +120,22 @@ def estimate(stage: str, config: Mapping[str, Any]) -> Estimate | None:
     if p is None:
         return None
     loaded = steps * TRAJECTORY_BYTES_PER_STEP
-    lifted = steps * (_F64 * (2 * p + _INPUTS) + 3 * _F64)
+    snapshot_bytes = _F64 * (2 * p + _INPUTS) + 3 * _F64
+    lifted = steps * snapshot_bytes
+    # lift lifts only the training flights, and identify reads only those.
+    train_steps = per_split["train"] * (n + 1)
+    lifted_train = train_steps * snapshot_bytes
     keys = sim_keys + ("lift.observables",)
-    why = f"{flights}, p = {p}"
+    train_keys = split_keys["train"] + step_keys + ("lift.observables",)
+    train_why = f"{per_split['train']} training flights x {n:.3g} steps, p = {p}"
     if stage == "lift":
-        # The trajectories, every lifted state and the two snapshot matrices, with temporaries.
-        return Estimate(loaded + 2 * steps * _F64 * p + 2 * lifted, why, keys)
+        # The trajectories, the training flights' lifted states and their two snapshot matrices,
+        # with temporaries.
+        return Estimate(loaded + 2 * train_steps * _F64 * p + 2 * lifted_train,
+                        f"{flights} loaded, {train_why}", keys)
     if stage == "identify":
-        return Estimate(2 * lifted, why, keys)
+        return Estimate(2 * lifted_train, train_why, train_keys)
+    why = f"{flights}, p = {p}"
     if stage == "evaluate":
         ev = config["evaluate"]
         try:

@@ -747,6 +747,14 @@ def test_the_memory_guard_counts_what_the_stages_make(built: Path):
     assert one.why.endswith("the flights of 1 controller") and three.why.endswith("of 3 controllers")
     assert three.bytes > one.bytes
     assert estimate("evaluate", "evaluate.windows_per_flight=30").bytes > three.bytes
+    # lift and identify hold only the training flights' snapshots: held-out flights add only
+    # lift's loaded trajectories (40 float64 channels per step), nothing to identify.
+    more_test = "+simulate.test.counts.lemniscate=100"
+    assert estimate("identify", more_test).bytes == estimate("identify").bytes
+    assert estimate("identify").why.startswith("4 training flights x 400 steps")
+    added = estimate("lift", more_test).bytes - estimate("lift").bytes
+    assert added == 2 * (100 - 1) * 401 * resources.TRAJECTORY_BYTES_PER_STEP  # 2 headings, 1 flight each before
+    assert estimate("identify", "+simulate.train.counts.lemniscate=100").bytes > estimate("identify").bytes
 
 def test_over_long_folder_names(tmp_path: Path, capsys):
     long = tmp_path / ("x" * 300) / "tree"
