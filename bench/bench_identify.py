@@ -28,6 +28,8 @@ with ``svd_rank=-1`` on ``z_next`` and ``svd_rank_omega`` = our numerical rank, 
 the rank deficient Omega's zero singular values would make it meaningless (without the
 ``ours_ls`` case it gets 0, PyDMD's optimal hard threshold). ``prediction_diff_vs_qr`` is the
 distance of a model's one-step predictions from the QR path's, the accuracy the default claims.
+``floor_gram`` is not a fit but one torch product ``D^T D`` of the assembled data, the least
+any of these reads and computes; the targets are recorded beside it.
 """
 
 from __future__ import annotations
@@ -47,7 +49,10 @@ from typing import Any
 import numpy as np
 
 CASES = ("ours_ls", "ours_ls_qr", "ours_ls_gram", "ours_tls", "ours_l1", "numpy_lstsq", "pykoop_edmd",
-         "pydmd_dmdc")
+         "pydmd_dmdc", "floor_gram")
+# Not a fit: one torch product D^T D of the assembled (M, 74) data on the same threads, the
+# issue's floor; every fit reads the data at least this once.
+FLOOR_CASE = "floor_gram"
 REFERENCE_CASE = "ours_ls"  # the default (accumulate=refined); time ratios are taken against it
 QR_CASE = "ours_ls_qr"  # accuracy of the default is also measured against the Householder QR path
 STEPS_PER_FLIGHT = 3000  # the paper's 30 s at dt = 0.01 s
@@ -109,6 +114,18 @@ def _solver(case: str, rank: int) -> Any:
                     extras[key] = {k: v for k, v in res.info[key].items() if k != "augmented_singular_values"}
             return np.hstack([res.A, res.B]), extras
 
+    elif case == FLOOR_CASE:
+        import torch
+
+        def solve(z: np.ndarray, zn: np.ndarray, u: np.ndarray) -> tuple[None, dict]:
+            data = assembled.get(len(z))
+            if data is None:  # assembled once per size, outside the timed runs after the warm-up
+                data = assembled.setdefault(len(z), torch.from_numpy(np.hstack([z, u, zn])))
+            data.T @ data
+            return None, {}
+
+        assembled: dict[int, Any] = {}
+
     elif case == "numpy_lstsq":
 
         def solve(z: np.ndarray, zn: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, dict]:
@@ -143,6 +160,8 @@ def worker(case: str, n: int, data_dir: Path, rank: int, repeats: int) -> dict[s
     u = np.load(data_dir / "u.npy")[:n]
     solve = _solver(case, rank)
     solve(z[:WARMUP], zn[:WARMUP], u[:WARMUP])
+    if case == FLOOR_CASE:
+        solve(z, zn, u)  # assembles the data outside the timed runs
     before = _status_mib("VmRSS")
     with open("/proc/self/clear_refs", "w") as f:
         f.write("5")  # resets VmHWM to the current resident set
@@ -157,7 +176,7 @@ def worker(case: str, n: int, data_dir: Path, rank: int, repeats: int) -> dict[s
         spent, runs = spent + elapsed, runs + 1
     peak = _status_mib("VmHWM")
     return {"time_s": best, "cpu_s": best_cpu, "runs": runs, "peak_rss_delta_mib": peak - before,
-            "K": k.tolist(), **extras}
+            "K": None if k is None else k.tolist(), **extras}
 
 
 def _run_case(case: str, n: int, data_dir: Path, rank: int, repeats: int, timeout: float) -> dict[str, Any]:
@@ -235,8 +254,15 @@ def main() -> None:
                     rows.append(row)
                     print(f"{n:>9} {case:<13} failed: {out['error']}")
                     continue
-                k = np.array(out.pop("K"))
+                k = out.pop("K")
                 row.update(out)
+                if k is None:  # the floor: a time, no model
+                    row["time_ratio_vs_ours"] = None if ref_time is None else out["time_s"] / ref_time
+                    rows.append(row)
+                    print(f"{n:>9} {case:<13} {out['time_s']:>9.4f} "
+                          f"{'-' if ref_time is None else format(row['time_ratio_vs_ours'], '.2f'):>7}")
+                    continue
+                k = np.array(k)
                 if case == REFERENCE_CASE:
                     rank, ref_time = out["rank"], out["time_s"]
                 row.update(_accuracy(k, refs, z, zn, u, spread))
@@ -272,6 +298,8 @@ def main() -> None:
             "l1_converged": l1_converged,
             "methods_met": l1_converged
             and all(timed.get(c) is not None and timed[c] <= TARGET_METHOD_S for c in METHOD_CASES),
+            # The same run's floor, to judge the targets against what this machine can do.
+            "floor_s": timed.get(FLOOR_CASE),
         }
         print(f"targets at {TARGET_N:,}: default {timed[REFERENCE_CASE]:.3f} s (<= {TARGET_DEFAULT_S} s: "
               f"{'met' if targets['default_met'] else 'NOT met'}); every method <= {TARGET_METHOD_S} s: "

@@ -229,17 +229,16 @@ def fit(
     dev = torch.device(params.device)
     scaled, scale = _factor(z, u, z_next, params, dev, traj, step)
     x_f, y_f = scaled[:, :q], scaled[:, q:]
-    left, sv, right_h = torch.linalg.svd(x_f, full_matrices=False)
-
     warnings: list[str] = []
-    numerical, r, rtol_eff = _numerical_rank(sv, params, warnings)
-    dependent = _dependent_columns(x_f, right_h[numerical:].T, p, numerical, q, rtol_eff, warnings)
     with _one_thread(dev):
         # (n, n) factors: BLAS threads only wait for each other on matrices this small (FISTA's
-        # thousands of steps took seconds when other processes held the cores).
+        # thousands of steps took seconds when other processes held the cores, and one eigh or
+        # SVD of the factor 40 ms instead of 1 ms).
+        left, sv, right_h = torch.linalg.svd(x_f, full_matrices=False)
+        numerical, r, rtol_eff = _numerical_rank(sv, params, warnings)
+        dependent = _dependent_columns(x_f, right_h[numerical:].T, p, numerical, q, rtol_eff, warnings)
         theta, r, extra = _SOLVERS[params.method](x_f, y_f, left, sv, right_h, r, params, warnings)
-
-    resid = torch.linalg.norm(y_f - x_f @ theta, dim=0)
+        resid = torch.linalg.norm(y_f - x_f @ theta, dim=0)
     k_mat = (theta * scale[q:] / scale[:q, None]).T.cpu().numpy()
 
     sv_np = sv.cpu().numpy()
@@ -645,7 +644,8 @@ def _refine_distinct(
     keep = [j for j in range(n) if copy_of[j] == j and not zero[j]]
     pairs = [(copy_of[j], j) for j in range(n) if copy_of[j] != j]
     keep_t = torch.tensor(keep, device=dev)
-    evals, evecs = torch.linalg.eigh(scaled[keep_t][:, keep_t])
+    with _one_thread(dev):
+        evals, evecs = torch.linalg.eigh(scaled[keep_t][:, keep_t])
     top = float(evals[-1].item())
     k = int((evals < _REFINE_BELOW * top).sum().item())
     distinct = evals[k:].clamp(min=0.0).sqrt()[:, None] * evecs[:, k:].T
@@ -675,7 +675,8 @@ def _refine_distinct(
         if bool(unequal.item() > 0):
             return None
         if k:
-            mu, vecs = torch.linalg.eigh(small_gram)
+            with _one_thread(dev):
+                mu, vecs = torch.linalg.eigh(small_gram)
             small = (mu.clamp(min=0.0).sqrt()[:, None] * vecs.T) / inv_root
             distinct = torch.cat([distinct, small @ evecs[:, :k].T])
     # A last, zero column stands for the zero columns of the data.
@@ -715,7 +716,8 @@ def _scaled_factor(acc: torch.Tensor, is_qr: bool, p: int, q: int) -> tuple[torc
     # Factor the unit-diagonal Gram: eigh's absolute error ~eps ||G|| would otherwise wipe out
     # columns that are orders of magnitude smaller than the largest.
     scaled, norms = _scaled_gram(acc, p, q)
-    evals, evecs = torch.linalg.eigh(scaled)
+    with _one_thread(acc.device):
+        evals, evecs = torch.linalg.eigh(scaled)
     return evals.clamp(min=0.0).sqrt()[:, None] * evecs.T, norms
 
 
@@ -1004,9 +1006,11 @@ class _SupportPolish:
             support = signs[:, i] != 0
             self._polished[:, i] = 0.0
             if support.any():
-                g_ss = self._gram[np.ix_(support, support)]
+                # torch, on the caller's one BLAS thread: NumPy's LAPACK would spread a 39 x 39
+                # eigendecomposition over its threads (15x slower on two loaded cores).
+                g_ss = torch.from_numpy(self._gram[np.ix_(support, support)])
                 rhs = self._cross[support, i] - self._alpha * signs[support, i]
-                self._polished[support, i] = np.linalg.pinv(g_ss, hermitian=True) @ rhs
+                self._polished[support, i] = torch.linalg.pinv(g_ss, hermitian=True).numpy() @ rhs
         self._signs = signs
         return self._polished.copy()
 
