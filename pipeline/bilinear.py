@@ -1,4 +1,4 @@
-"""Bilinear input terms of the lifted model: ``z+ = A z + B u + N ((z_S - z_S*) kron (u - u*))``.
+"""Bilinear input terms of the lifted model: ``z+ = A z + B u + N [(z_S - z_S*) kron (u - u*), quad(u - u*)]``.
 
 Why: the quadrotor's translational dynamics ``v_dot = R e3 (sum of thrusts) / m - g e3`` multiply
 a state function (the thrust axis ``R e3``) by the input, and its rotational kinematics multiply
@@ -16,6 +16,16 @@ the fit can represent (they shift terms between ``A``, ``B`` and the constant co
 make ``(A, B)`` exactly the model's linearisation at hover, which is what the LQR and the MPC are
 designed with: the controllers stay linear (README, "Bilinear input terms", a departure from the
 paper) and ``N`` is only the correction away from hover.
+
+``quad(u - u*)`` (``identify.input_quadratic``, off by default) are the ``m (m + 1) / 2`` products
+``(u_i - u*_i)(u_j - u*_j)``, ``i <= j``. Why: the one-step map of the rigid body is not linear in
+the thrusts held over a step. ``omega_dot = J^-1 (tau(u) - omega x J omega)`` gives, at third
+order in ``dt``, ``-(dt^3 / 3) J^-1 (alpha x J alpha)`` with ``alpha = J^-1 tau(u)``, a quadratic form of
+the thrusts (RK4 keeps it to ``dt^4``). With the training dither it is ~1e-5 rad/s a step, larger than
+everything else the lifted model leaves out. Least squares without these columns pushes it into the
+coefficients of the state terms, differently for each training mixture, and a family left out of
+training is then predicted 5x worse (README, "Leave one family out"). Their gradient vanishes at
+``u*``, so ``(A, B)`` stay the hover linearisation.
 """
 
 from __future__ import annotations
@@ -54,8 +64,11 @@ class Bilinear:
         ``z_S*``: their values at hover in the lifting's frame.
     u_offset : (m,) array
         ``u*``: the hover thrusts, N.
-    N : (p, s * m) array or None
-        The fitted coefficients of the products (``None`` before the fit).
+    N : (p, s * m + q) array or None
+        The fitted coefficients of the products (``None`` before the fit); ``q = m (m + 1) / 2``
+        with ``input_quadratic``, else 0.
+    input_quadratic : bool
+        Whether the products ``(u_i - u*_i)(u_j - u*_j)``, ``i <= j``, are terms too.
     """
 
     names: tuple[str, ...]
@@ -63,17 +76,21 @@ class Bilinear:
     z_offset: Array
     u_offset: Array
     N: Array | None = None
+    input_quadratic: bool = False
 
     @classmethod
     def from_names(cls, lifting: Lifting, names: Sequence[str], u_hover: ArrayLike,
-                   key: str = "bilinear") -> "Bilinear":
+                   key: str = "bilinear", input_quadratic: bool = False) -> "Bilinear":
         """The (unfitted) terms of ``names`` in ``lifting`` about hover (``u_hover`` (m,), N).
 
         Raises
         ------
         ConfigError
-            Key ``key`` for a name the lifting does not have, a repeated name, or a non-list.
+            Key ``key`` for a name the lifting does not have, a repeated name, or a non-list;
+            key ``input_quadratic`` for a value that is not a boolean.
         """
+        if not isinstance(input_quadratic, (bool, np.bool_)):
+            raise ConfigError("input_quadratic", f"must be true or false, got {input_quadratic!r}")
         if isinstance(names, str) or not isinstance(names, Sequence):
             raise ConfigError(key, f"must be a list of lifted coordinate names, got {names!r}")
         names = tuple(str(n) for n in names)
@@ -86,7 +103,7 @@ class Bilinear:
         columns = np.array([lifting.names.index(n) for n in names], dtype=np.int64)
         z_hover = lifting.lift(hover_state(), hover_state())
         return cls(names, columns, np.asarray(z_hover[columns], dtype=np.float64).reshape(-1),
-                   np.asarray(u_hover, dtype=np.float64).reshape(-1))
+                   np.asarray(u_hover, dtype=np.float64).reshape(-1), input_quadratic=bool(input_quadratic))
 
     @classmethod
     def none(cls, m: int = INPUT_DIM) -> "Bilinear":
@@ -95,7 +112,7 @@ class Bilinear:
 
     @classmethod
     def from_arrays(cls, names: ArrayLike, columns: ArrayLike, z_offset: ArrayLike, u_offset: ArrayLike,
-                    N: ArrayLike, p: int, source: str = "model") -> "Bilinear":
+                    N: ArrayLike, p: int, source: str = "model", input_quadratic: bool = False) -> "Bilinear":
         """Fitted terms as stored in ``identify/model.npz``, shapes checked against ``p`` lifted coordinates.
 
         Raises
@@ -109,29 +126,43 @@ class Bilinear:
         u_offset = np.asarray(u_offset, dtype=np.float64).reshape(-1)
         N = np.asarray(N, dtype=np.float64)
         s, m = len(names), u_offset.size
-        if columns.shape != (s,) or z_offset.shape != (s,) or N.shape != (p, s * m) or \
+        width = s * m + (m * (m + 1) // 2 if input_quadratic else 0)
+        if columns.shape != (s,) or z_offset.shape != (s,) or N.shape != (p, width) or \
                 (s and (columns.min() < 0 or columns.max() >= p)):
             raise DataError(f"{source}: bilinear terms do not fit together ({s} names, columns "
-                            f"{columns.shape}, offsets {z_offset.shape}, N {N.shape}, p = {p}, m = {m})")
-        return cls(names, columns, z_offset, u_offset, N)
+                            f"{columns.shape}, offsets {z_offset.shape}, N {N.shape}, p = {p}, m = {m}, "
+                            f"input_quadratic = {bool(input_quadratic)})")
+        return cls(names, columns, z_offset, u_offset, N, bool(input_quadratic))
 
     @property
     def size(self) -> int:
         """Number ``s`` of coordinates that multiply the inputs."""
         return len(self.names)
 
+    @property
+    def n_columns(self) -> int:
+        """Number of product columns: ``s * m``, plus ``m (m + 1) / 2`` with ``input_quadratic``."""
+        m = self.u_offset.size
+        return self.size * m + (m * (m + 1) // 2 if self.input_quadratic else 0)
+
     def products(self, z: ArrayLike, u: ArrayLike) -> Array:
-        """The regressors ``(z_S - z_S*) kron (u - u*)``, (..., s * m): entry ``i * m + j`` is coordinate ``i`` times input ``j``."""
+        """The regressors (..., n_columns): ``(z_S - z_S*) kron (u - u*)`` (entry ``i * m + j`` is
+        coordinate ``i`` times input ``j``), then with ``input_quadratic`` the ``(u_i - u*_i)(u_j - u*_j)``,
+        ``i <= j``, in row-major order of the upper triangle."""
         z, u = np.asarray(z, dtype=np.float64), np.asarray(u, dtype=np.float64)
         dz, du = z[..., self.columns] - self.z_offset, u - self.u_offset
-        return (dz[..., :, None] * du[..., None, :]).reshape(dz.shape[:-1] + (-1,))
+        out = (dz[..., :, None] * du[..., None, :]).reshape(dz.shape[:-1] + (-1,))
+        if not self.input_quadratic:
+            return out
+        rows, cols = np.triu_indices(du.shape[-1])
+        return np.concatenate([out, du[..., rows] * du[..., cols]], axis=-1)
 
     def fitted(self, B_ext: ArrayLike) -> tuple[Array, "Bilinear"]:
-        """``B`` (p, m) and these terms with ``N`` of a fit on the inputs ``[u, products]`` (p, m + s m)."""
+        """``B`` (p, m) and these terms with ``N`` of a fit on the inputs ``[u, products]`` (p, m + n_columns)."""
         B_ext = np.asarray(B_ext, dtype=np.float64)
         m = self.u_offset.size
-        if B_ext.shape[1] != m * (1 + self.size):
-            raise DataError(f"input matrix has {B_ext.shape[1]} columns, expected {m * (1 + self.size)}")
+        if B_ext.shape[1] != m + self.n_columns:
+            raise DataError(f"input matrix has {B_ext.shape[1]} columns, expected {m + self.n_columns}")
         return B_ext[:, :m].copy(), replace(self, N=B_ext[:, m:].copy())
 
     def term(self, z: ArrayLike, u: ArrayLike) -> Array:
@@ -143,7 +174,7 @@ class Bilinear:
     def inputs(self, z: ArrayLike, u: ArrayLike) -> Array:
         """The regression's input columns ``[u, products]`` (..., m + s m)."""
         u = np.asarray(u, dtype=np.float64)
-        return np.concatenate([u, self.products(z, u)], axis=-1) if self.size else u
+        return np.concatenate([u, self.products(z, u)], axis=-1) if self.n_columns else u
 
 
 def hover_thrusts(params: dict, source: str = "params") -> Array:
@@ -188,5 +219,6 @@ class Predictor:
         if not lifting.is_fitted:
             raise ArtifactError(source, "predictor_lifting: RBF centres missing (the lifting was never fitted)")
         terms = Bilinear.from_arrays(model["bilinear"], model["bilinear_columns"], model["bilinear_z_offset"],
-                                     model["u_hover"], model["N"], lifting.dim, source)
+                                     model["u_hover"], model["N"], lifting.dim, source,
+                                     bool(model["bilinear_input_quadratic"]))
         return cls(model["predictor_A"], model["predictor_B"], model["predictor_C"], lifting, terms)

@@ -15,7 +15,7 @@ Array = NDArray[np.float64]
 
 def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLike,
             bilinear: Bilinear | None = None) -> Array:
-    """Roll ``z+ = A z + B u (+ N ((z_S - z_S*) kron (u - u*)))`` from ``z0`` and map back with ``x = C z``.
+    """Roll ``z+ = A z + B u (+ N (bilinear products))`` from ``z0`` and map back with ``x = C z``.
 
     Parameters
     ----------
@@ -37,7 +37,7 @@ def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLik
     z = np.asarray(z0, dtype=np.float64).copy()
     u = np.asarray(u, dtype=np.float64)
     out = np.empty(u.shape[:2] + (C.shape[0],))
-    with_terms = bilinear is not None and bilinear.size > 0
+    with_terms = bilinear is not None and bilinear.n_columns > 0
     for k in range(u.shape[1]):
         z_next = z @ A.T + u[:, k] @ B.T
         if with_terms:

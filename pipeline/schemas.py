@@ -107,6 +107,8 @@ MODEL = {
     "predictor_names": text("p_pred"), "predictor_lifting": json_text(required=("observables",)),
     "N": real("p_pred", None), "bilinear": text(None), "bilinear_columns": integer(None, minimum=0),
     "bilinear_z_offset": real(None), "u_hover": real(4),
+    # 1: N's last m (m + 1) / 2 columns are the thrusts' own products (identify.input_quadratic).
+    "bilinear_input_quadratic": integer(minimum=0),
 }
 LQR = {
     "K": real(4, "q"), "T": real("q", "p"), "K_lifted": real(4, "p"), "P": real("q", "q"),

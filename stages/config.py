@@ -106,6 +106,7 @@ class IdentifyConfig:
     chunk_size: int = MISSING
     device: str = MISSING
     bilinear: list[str] = field(default=MISSING)
+    input_quadratic: bool = MISSING
     control_observables: Optional[list[Any]] = MISSING
     predictor_observables: Optional[list[Any]] = MISSING
     # Only conf/identify/l1.yaml carries this section: its hyperparameters belong to that method.

@@ -5,7 +5,7 @@ is a config group, ``identify=ls|tls|l1|dmdc`` (``conf/identify/<method>.yaml``,
 hyperparameters). ``identify=dmdc`` is the nominal DMDc baseline: least squares on the state coordinates
 alone (identity observables), whatever the lift stage's observables and ``identify.bilinear`` /
 ``identify.control_observables`` were. ``identify.bilinear`` adds input products to the prediction
-model (:mod:`pipeline.bilinear`); ``identify.predictor_observables`` and ``identify.control_observables`` pick
+model (:mod:`pipeline.bilinear`), ``identify.input_quadratic`` the thrusts' own products; ``identify.predictor_observables`` and ``identify.control_observables`` pick
 the prediction model's and the controllers' (linear) model's coordinates out of the lifted ones
 (``null``: all of them; README, "Bilinear input terms").
 """
@@ -58,12 +58,12 @@ def body(run: StageRun) -> str:
     lifting = run.load_lifting("lift/lifted.npz", data)
     z, z_next, u = data["z"][train], data["z_next"][train], data["u"][train]
     names, control_entries = list(cfg["bilinear"] or []), cfg["control_observables"]
-    predictor_entries = cfg["predictor_observables"]
+    predictor_entries, quadratic = cfg["predictor_observables"], cfg["input_quadratic"]
     fit_kwargs = dict(traj=data["traj"][train], step=data["step"][train], **dataclasses.asdict(params))
     with config_section("identify"):
         if method == "dmdc":
             # The nominal baseline: linear, on the state alone, one model for prediction and control.
-            names, control_entries, predictor_entries = [], None, None
+            names, control_entries, predictor_entries, quadratic = [], None, None, False
             cols = lifting.state_columns
             z, z_next = z[:, cols], z_next[:, cols]
             lifting = Lifting.from_config([{"name": "x"}])
@@ -73,7 +73,8 @@ def body(run: StageRun) -> str:
         if predictor_entries is not None:
             lifting, cols = lifting.subset(list(predictor_entries), key="predictor_observables")
             z, z_next = z[:, cols], z_next[:, cols]
-        terms = bilinear_terms.Bilinear.from_names(lifting, names, data["u_hover"])
+        terms = bilinear_terms.Bilinear.from_names(lifting, names, data["u_hover"],
+                                                   input_quadratic=quadratic)
         try:
             result = regression.fit(z, z_next, terms.inputs(z, u), **fit_kwargs)
             B, terms = terms.fitted(result.B)
@@ -95,11 +96,12 @@ def body(run: StageRun) -> str:
         "condition_number": np.float64(c_result.condition_number),
         "rank": np.int64(c_result.rank), "residual_rms": c_result.residual_rms,
         "info": json.dumps(c_result.info, sort_keys=True),
-        # What open-loop prediction uses: z+ = A z + B u + N ((z_S - z_S*) kron (u - u*)).
+        # What open-loop prediction uses: z+ = A z + B u + N [(z_S - z_S*) kron (u - u*), quad(u - u*)].
         "predictor_A": result.A, "predictor_B": B, "predictor_C": lifting.C,
         "predictor_names": np.array(lifting.names), "predictor_lifting": lifting.to_json(),
         "N": terms.N, "bilinear": np.array(terms.names, dtype=str), "bilinear_columns": terms.columns,
         "bilinear_z_offset": terms.z_offset, "u_hover": terms.u_offset,
+        "bilinear_input_quadratic": np.int64(terms.input_quadratic),
     })
     for warning in dict.fromkeys(result.info.get("warnings", []) + c_result.info.get("warnings", [])):
         print(f"identify: warning: {warning}")
@@ -112,6 +114,7 @@ def body(run: StageRun) -> str:
 
     head = f"method={method}, {int(train.sum()):,} snapshots, "
     bil = f", {terms.size} x {B.shape[1]} bilinear terms" if terms.size else ""
+    bil += ", quadratic thrust terms" if terms.input_quadratic else ""
     if control_entries is None:
         return head + describe(result, lifting) + bil
     return head + f"predictor {describe(result, lifting)}{bil}; controller {describe(c_result, control)}"

@@ -55,7 +55,8 @@ def body(run: StageRun) -> str:
             if identify_cfg["predictor_observables"] is not None:
                 lifting, cols = lifting.subset(list(identify_cfg["predictor_observables"]), key="predictor_observables")
                 z, z_next = z[..., cols], z_next[..., cols]
-            terms = Bilinear.from_names(lifting, list(identify_cfg["bilinear"] or []), u_hover)
+            terms = Bilinear.from_names(lifting, list(identify_cfg["bilinear"] or []), u_hover,
+                                        input_quadratic=identify_cfg["input_quadratic"])
             z, z_next = z.reshape(-1, lifting.dim), z_next.reshape(-1, lifting.dim)
             result = regression.fit(z, z_next, terms.inputs(z, u[train].reshape(-1, u.shape[-1])),
                                     traj=np.repeat(np.arange(n), steps), step=np.tile(np.arange(steps), n),

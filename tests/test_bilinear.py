@@ -28,19 +28,20 @@ def fit(z, z_next, u, terms, **kwargs):
     return (result, *terms.fitted(result.B))
 
 
-def exactly_bilinear(rng, p=6, m=3, cols=(1, 4)):
-    """A random system z+ = A z + B u + N ((z_S - z*) kron (u - u*)) and data from it."""
+def exactly_bilinear(rng, p=6, m=3, cols=(1, 4), input_quadratic=False):
+    """A random system z+ = A z + B u + N [(z_S - z*) kron (u - u*), quad(u - u*)] and data from it."""
     terms = Bilinear(tuple(f"z{c}" for c in cols), np.array(cols), rng.normal(size=len(cols)),
-                     rng.normal(size=m))
+                     rng.normal(size=m), input_quadratic=input_quadratic)
     A = 0.9 * np.linalg.qr(rng.normal(size=(p, p)))[0]
-    B, N = rng.normal(size=(p, m)), 0.3 * rng.normal(size=(p, len(cols) * m))
+    B, N = rng.normal(size=(p, m)), 0.3 * rng.normal(size=(p, terms.n_columns))
     z, u = rng.normal(size=(400, p)), rng.normal(size=(400, m))
     z_next = z @ A.T + u @ B.T + terms.products(z, u) @ N.T
     return A, B, N, terms, z, u, z_next
 
 
-def test_an_exactly_bilinear_system_is_recovered_exactly():
-    A, B, N, terms, z, u, z_next = exactly_bilinear(np.random.default_rng(1))
+@pytest.mark.parametrize("input_quadratic", [False, True])
+def test_an_exactly_bilinear_system_is_recovered_exactly(input_quadratic):
+    A, B, N, terms, z, u, z_next = exactly_bilinear(np.random.default_rng(1), input_quadratic=input_quadratic)
     result, B_fit, fitted = fit(z, z_next, u, terms, method="ls")
     np.testing.assert_allclose(result.A, A, atol=1e-10)
     np.testing.assert_allclose(B_fit, B, atol=1e-10)
@@ -62,10 +63,11 @@ def test_a_linear_model_cannot_fit_it_and_a_plain_fit_is_the_linear_one():
     assert np.max(np.abs(z_next - z @ linear.A.T - u @ B_lin.T)) > 0.1
 
 
-def test_products_vanish_at_hover_so_A_B_are_the_hover_linearisation():
+@pytest.mark.parametrize("input_quadratic", [False, True])
+def test_products_vanish_at_hover_so_A_B_are_the_hover_linearisation(input_quadratic):
     """d z+/d z and d z+/d u at (z*, u*) are A and B: the controllers' model."""
-    A, B, N, terms, *_ = exactly_bilinear(np.random.default_rng(4))
-    terms = Bilinear(terms.names, terms.columns, terms.z_offset, terms.u_offset, N)
+    A, B, N, terms, *_ = exactly_bilinear(np.random.default_rng(4), input_quadratic=input_quadratic)
+    terms = Bilinear(terms.names, terms.columns, terms.z_offset, terms.u_offset, N, input_quadratic)
     z_star = np.zeros(A.shape[0])
     z_star[terms.columns] = terms.z_offset
     step = lambda z, u: z @ A.T + u @ B.T + terms.term(z, u)  # noqa: E731
@@ -84,6 +86,45 @@ def test_terms_are_taken_about_the_level_state_and_hover_thrust():
     np.testing.assert_allclose(terms.z_offset, np.eye(3).reshape(-1, order="F"))  # R = I, vec by columns
     np.testing.assert_allclose(terms.u_offset, 0.18 * 9.81 / 4)
     np.testing.assert_allclose(terms.products(lifting.lift(hover_state(), hover_state()), terms.u_offset), 0.0)
+
+
+def test_input_quadratic_products_are_the_upper_triangle_of_the_outer_product():
+    terms = Bilinear(("a",), np.array([0]), np.array([0.5]), np.array([1.0, 2.0, 3.0]), input_quadratic=True)
+    z, u = np.array([[2.0, 9.0]]), np.array([[2.0, 4.0, 7.0]])
+    du = u[0] - terms.u_offset  # [1, 2, 4]
+    expected = np.concatenate([1.5 * du, [1, 2, 4, 4, 8, 16]])
+    np.testing.assert_allclose(terms.products(z, u)[0], expected)
+    assert terms.n_columns == 9
+    with pytest.raises(ConfigError, match="input_quadratic"):
+        Bilinear.from_names(attitude_lifting(), R9, np.ones(4), input_quadratic="yes")
+
+
+def test_thrust_products_are_what_the_rigid_body_one_step_map_lacks():
+    """The RK4 step of the body rates under thrusts held over it has a term quadratic in the
+    thrusts, -(dt^3 / 3) J^-1 (alpha x J alpha) with alpha = J^-1 tau(u): with quad(u - u*) the
+    default predictor's regressors fit the simulator's rate update ~10x closer than without, on
+    random states and dithered thrusts (a second, independent model: pipeline.dynamics)."""
+    from pipeline.dynamics import QuadrotorParams, rk4_step
+
+    rng = np.random.default_rng(7)
+    params, dt, n = QuadrotorParams(), 0.01, 4000
+    x = np.zeros((n, 13))
+    q = np.concatenate([np.ones((n, 1)), 0.2 * rng.normal(size=(n, 3))], axis=1)
+    x[:, 6:10] = q / np.linalg.norm(q, axis=1, keepdims=True)
+    x[:, 3:6], x[:, 10:13] = rng.normal(size=(n, 3)), 0.3 * rng.normal(size=(n, 3))  # rad/s, as flown
+    u_star = hover_thrusts({"mass": params.mass, "gravity": params.gravity})
+    u = u_star + rng.uniform(-0.1, 0.1, size=(n, 4))
+    rates = rk4_step(x, u, params, dt)[:, 10:13]
+    lifting = attitude_lifting()
+    z = lifting.lift(x, x)
+    residual = {}
+    for quadratic in (False, True):
+        terms = Bilinear.from_names(lifting, R9 + ["omega_x", "omega_y", "omega_z"], u_star,
+                                    input_quadratic=quadratic)
+        regressors = np.concatenate([z, terms.inputs(z, u)], axis=1)
+        coef = np.linalg.lstsq(regressors, rates, rcond=None)[0]
+        residual[quadratic] = np.sqrt(np.mean((regressors @ coef - rates) ** 2))
+    assert residual[True] < residual[False] / 10, residual
 
 
 @pytest.mark.parametrize("names, match", [(["R[0,0]", "R[0,0]"], "repeats"), (["nope"], "not a coordinate"),
@@ -153,10 +194,17 @@ def test_predictor_reads_back_from_model_arrays():
     p = lifting.dim
     model = {"predictor_A": np.eye(p), "predictor_B": np.zeros((p, 4)), "predictor_C": lifting.C,
              "predictor_lifting": lifting.to_json(), "N": np.ones((p, 12)), "bilinear": np.array(terms.names),
-             "bilinear_columns": terms.columns, "bilinear_z_offset": terms.z_offset, "u_hover": terms.u_offset}
+             "bilinear_columns": terms.columns, "bilinear_z_offset": terms.z_offset, "u_hover": terms.u_offset,
+             "bilinear_input_quadratic": np.int64(0)}
     pred = Predictor.from_model(model, "model.npz")
     assert pred.lifting.names == lifting.names and pred.bilinear.names == terms.names
     np.testing.assert_array_equal(pred.bilinear.N, np.ones((p, 12)))
+    assert not pred.bilinear.input_quadratic
+    # With the thrusts' own products N has 10 more columns, and the flag says so.
+    model.update(N=np.ones((p, 22)), bilinear_input_quadratic=np.int64(1))
+    assert Predictor.from_model(model, "model.npz").bilinear.n_columns == 22
+    with pytest.raises(DataError, match="do not fit together"):
+        Predictor.from_model({**model, "N": np.ones((p, 12))}, "model.npz")
 
 
 def test_poly_products_equal_the_powers_they_name():

@@ -90,7 +90,8 @@ def test_every_artifact_exists_and_loads(tree: Path):
     assert model["predictor_A"].shape == (pp, pp) and model["predictor_B"].shape == (pp, 4) and pp <= p
     assert set(model["predictor_names"]) <= set(lifted["names"]) and str(model["method"]) == "ls"
     s = model["bilinear"].size
-    assert model["N"].shape == (pp, 4 * s) and model["bilinear_columns"].shape == (s,)
+    quad = 10 * int(model["bilinear_input_quadratic"])  # the thrusts' own products (i <= j)
+    assert model["N"].shape == (pp, 4 * s + quad) and model["bilinear_columns"].shape == (s,)
     pc = model["A"].shape[0]
     assert model["B"].shape == (pc, 4) and set(model["names"]) <= set(lifted["names"])
     lqr = np.load(tree / "design/lqr.npz")
@@ -130,6 +131,7 @@ def test_table_recomputed_from_windows_and_flights(tree: Path):
     A, B, C, N = (model[k] for k in ("predictor_A", "predictor_B", "predictor_C", "N"))
     cols, z_star, u_star = model["bilinear_columns"], model["bilinear_z_offset"], model["u_hover"]
     assert cols.size == 12 and np.allclose(u_star, u_star[0])  # improved: (R, omega) kron u about hover
+    assert int(model["bilinear_input_quadratic"]) == 1 and N.shape[1] == 12 * 4 + 10
     x, u = sim["x"][windows["flights"]], sim["u"][windows["flights"]]
     with (tree / "evaluate/nrmse.csv").open() as fh:
         table = {(int(r["horizon"]), r["group"]): float(r["mean"]) for r in csv.DictReader(fh)}
@@ -150,6 +152,8 @@ def test_table_recomputed_from_windows_and_flights(tree: Path):
             for j in range(s, min(s + k, int(h))):
                 du = u_win[:, j] - u_star
                 prod = np.einsum("wi,wj->wij", z[:, cols] - z_star, du).reshape(len(z), n_coords * 4)
+                # improved's identify.input_quadratic: the thrusts' own products, i <= j.
+                prod = np.concatenate([prod] + [du[:, [a]] * du[:, a:] for a in range(4)], axis=1)
                 z = z @ A.T + u_win[:, j] @ B.T + prod @ N.T
                 seg.append(z @ C.T)
             parts.append(from_frame(np.stack(seg, axis=1), x0[:, None]))

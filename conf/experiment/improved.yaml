@@ -12,6 +12,12 @@ identify:
   # of R and omega with each motor thrust about hover (12 x 4 extra input columns).
   bilinear: ["R[0,0]", "R[1,0]", "R[2,0]", "R[0,1]", "R[1,1]", "R[2,1]", "R[0,2]", "R[1,2]", "R[2,2]",
              omega_x, omega_y, omega_z]
+  # And the products of the motor thrusts about hover with each other (10 more input columns): the
+  # rigid body's one-step rate update is quadratic in the thrusts held over a step (dt^3 term of
+  # J^-1 (alpha x J alpha), alpha = J^-1 tau(u)); without them least squares pushes that term into
+  # the state coefficients and a left-out family (fast helices) is predicted 5x worse than in
+  # distribution (README, "Leave one family out").
+  input_quadratic: true
   # The controllers' model: the state alone in the heading frame (14 coordinates), linear, fitted
   # on the same snapshots. Measured against the lift=heading coordinates (29) on improved's 80
   # held-out flights: 0 / 80 diverged with both, hover recovery 100 / 100 against 98 / 100, and
