@@ -7,20 +7,22 @@ The paper's lifting (eq. ``lift``) is
 built here from named, composable *families*, each chosen by one config entry
 ``{"name": <family>, ...params}``:
 
-=============  ====  =========================================================================
-family         size  coordinates
-=============  ====  =========================================================================
-``const``      1     ``1``
-``x``          13    the state itself (``p_x`` ... ``omega_z``, see :mod:`pipeline.state`)
-``p``          3     position ``p_x, p_y, p_z`` (m)
-``pdot``       3     velocity ``v_x, v_y, v_z`` (m/s); named like the state, since it *is* it
-``sin_p``      3     ``sin(p_x)`` ...  (argument in m, as the paper writes it)
-``cos_p``      3     ``cos(p_x)`` ...
-``R``          9     ``R[i,j]``: vec of the body->world rotation matrix
-``R_omega``    9     ``R_omega[i,j]``: vec(R hat(omega)) (1/s)
-``poly``       var.  monomials of ``coords`` of total degree 2..``degree`` (``p_x*v_y``, ``p_x^2``)
-``rbf``        var.  ``n_centres`` radial basis functions of ``coords`` (``rbf0(p_x,p_y)``)
-=============  ====  =========================================================================
+====================  ====  =========================================================================
+family                size  coordinates
+====================  ====  =========================================================================
+``const``             1     ``1``
+``x``                 13    the state itself (``p_x`` ... ``omega_z``, see :mod:`pipeline.state`)
+``p``                 3     position ``p_x, p_y, p_z`` (m)
+``pdot``              3     velocity ``v_x, v_y, v_z`` (m/s); named like the state, since it *is* it
+``sin_p``             3     ``sin(p_x)`` ...  (argument in m, as the paper writes it)
+``cos_p``             3     ``cos(p_x)`` ...
+``R``                 9     ``R[i,j]``: vec of the body->world rotation matrix
+``R_omega``           9     ``R_omega[i,j]``: vec(R hat(omega)) (1/s)
+``thrust_axis_rate``  3     ``R_omega[i,2]``: ``R hat(omega) e3``, the rate of the thrust axis (1/s)
+``thrust_axis_rate2`` 3     ``R_omega2[i,2]``: ``R hat(omega)^2 e3`` (1/s^2), the drift part of its rate
+``poly``              var.  monomials of ``coords`` of total degree 2..``degree`` (``p_x*v_y``, ``p_x^2``)
+``rbf``               var.  ``n_centres`` radial basis functions of ``coords`` (``rbf0(p_x,p_y)``)
+====================  ====  =========================================================================
 
 Conventions
 -----------
@@ -229,6 +231,50 @@ class _RotationRate(_Family):
         return _vec(r @ hat(x[..., ANGULAR_VELOCITY]))
 
 
+class _ThrustAxisRate(_Family):
+    """``R hat(omega) e3``: the rate of the thrust axis ``R e3`` (1/s), column 2 of ``R hat(omega)``.
+
+    Over one step of length ``dt`` the translational dynamics ``v_dot = R e3 T / m - g e3`` turn
+    the thrust with the axis: ``v+ = v + dt (R e3 T / m - g e3) + (dt^2 / 2) (R hat(omega) e3) T / m + ...``.
+    The second term is a product of these coordinates with the thrust, which ``identify.bilinear``
+    can name; without it the velocity update's ~1e-6 m/s a step is left to the other coefficients
+    (README, "Leave one family out"). The names are those of the same functions in ``R_omega``.
+    """
+
+    family = "thrust_axis_rate"
+
+    def names(self) -> list[str]:
+        return [f"R_omega[{i},2]" for i in range(3)]
+
+    def evaluate(self, x: Array) -> Array:
+        r = quat_to_rotmat(x[..., QUATERNION])
+        w = x[..., ANGULAR_VELOCITY]
+        # R (omega x e3) = R[:, 0] omega_y - R[:, 1] omega_x
+        return r[..., :, 0] * w[..., 1:2] - r[..., :, 1] * w[..., 0:1]
+
+
+class _ThrustAxisRate2(_Family):
+    """``R hat(omega)^2 e3`` (1/s^2): the input-free part of the thrust axis's second derivative.
+
+    ``d^2/dt^2 (R e3) = R hat(omega)^2 e3 + R hat(omega_dot) e3``; over a step the velocity update
+    has ``(dt^3 / 6)`` times it times ``T / m``. With ``identify.bilinear`` naming these
+    coordinates that term is a product the regression can fit, which fast and turning flights
+    need (README, "Leave one family out").
+    """
+
+    family = "thrust_axis_rate2"
+
+    def names(self) -> list[str]:
+        return [f"R_omega2[{i},2]" for i in range(3)]
+
+    def evaluate(self, x: Array) -> Array:
+        r = quat_to_rotmat(x[..., QUATERNION])
+        w = x[..., ANGULAR_VELOCITY]
+        wx, wy, wz = w[..., 0:1], w[..., 1:2], w[..., 2:3]
+        # hat(omega)^2 e3 = omega x (omega x e3) = (wx wz, wy wz, -(wx^2 + wy^2))
+        return r[..., :, 0] * (wx * wz) + r[..., :, 1] * (wy * wz) - r[..., :, 2] * (wx * wx + wy * wy)
+
+
 class _Poly(_Family):
     """All monomials of ``coords`` with total degree 2..``degree``."""
 
@@ -326,6 +372,8 @@ _FIXED_FAMILIES: dict[str, Callable[[], _Family]] = {
     "cos_p": lambda: _PositionTrig("cos_p", "cos", np.cos),
     "R": _Rotation,
     "R_omega": _RotationRate,
+    "thrust_axis_rate": _ThrustAxisRate,
+    "thrust_axis_rate2": _ThrustAxisRate2,
 }
 _PARAMETRIC_FAMILIES: dict[str, dict[str, Any]] = {
     # family -> {param: default}; a default of None marks a required parameter.

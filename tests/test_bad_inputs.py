@@ -355,13 +355,14 @@ def test_artifacts_dir_in_proc():
 # --------------------------------------------------------------------------------------------
 
 BIG_RBF = "lift.observables=[{name:const},{name:x},{name:rbf,coords:[p_x,p_y,p_z],n_centres:%d}]"
-LINEAR = ("identify.bilinear=[]", "identify.control_observables=null")  # one linear model on those observables
+LINEAR = ("identify.bilinear=[]", "identify.input_quadratic=false",
+          "identify.control_observables=null")  # one linear model on those observables
 
 
 @pytest.mark.parametrize(("overrides", "failing", "needle"), [
     # 4 training flights of 8 steps: 32 snapshots for p + m = 29 + 4 regressors.
-    # (improved's predictor: 51 coordinates, 4 + 48 input columns with the bilinear terms)
-    (("simulate.duration=0.08",), "identify", "too few snapshots: M = 32 < q = p + m = 103"),
+    # (improved's predictor: 57 coordinates, 4 + 72 + 10 input columns with the bilinear terms)
+    (("simulate.duration=0.08",), "identify", "too few snapshots: M = 32 < q = p + m = 143"),
     # 140 training states, 140 RBF centres: p + m = 158 regressors.
     (("simulate.duration=0.35", BIG_RBF % 140, *LINEAR), "identify", "too few snapshots: M = 140 < q = p + m = 158"),
     (("simulate.duration=0.35", BIG_RBF % 200, *LINEAR), "lift", "n_centres=200 exceeds the 140 training states"),

@@ -120,6 +120,36 @@ def test_r_omega_is_the_time_derivative_of_r_along_a_rotating_body():
         np.testing.assert_allclose(z_0[w_cols], d_r, atol=1e-7)
 
 
+def test_thrust_axis_rates_are_the_derivatives_of_the_thrust_axis_along_a_rotating_body():
+    """At constant body rate, d/dt (R e3) = R hat(omega) e3 and d^2/dt^2 (R e3) = R hat(omega)^2 e3
+    (the omega_dot part vanishes): central differences of R(t) = R0 expm(t hat(omega)) from scipy."""
+    rng = np.random.default_rng(4)
+    r0 = Rotation.random(random_state=5).as_matrix()
+    omega = np.array([-0.6, 1.1, 1.7])
+    lifting = Lifting.from_config([{"name": "x"}, {"name": "R"}, {"name": "thrust_axis_rate"},
+                                   {"name": "thrust_axis_rate2"}, {"name": "R_omega"}], dedup=True)
+    axis = [lifting.names.index(f"R[{i},2]") for i in range(3)]
+    rate = [lifting.names.index(f"R_omega[{i},2]") for i in range(3)]
+    rate2 = [lifting.names.index(f"R_omega2[{i},2]") for i in range(3)]
+    # The same functions as R_omega's third column, so dedup keeps one of each.
+    assert lifting.dim == 13 + 9 + 3 + 3 + 6
+    h = 1e-3
+
+    def state(t: float) -> np.ndarray:
+        x = np.zeros(13)
+        x[:6] = rng.normal(size=6)
+        x[6:10] = Rotation.from_matrix(r0 @ expm(t * skew(omega))).as_quat(scalar_first=True)
+        x[10:13] = omega
+        return x
+
+    for t in (0.0, 0.8, 2.3):
+        z_minus, z_0, z_plus = lifting(np.stack([state(t - h), state(t), state(t + h)]))
+        np.testing.assert_allclose(z_0[rate], (z_plus[axis] - z_minus[axis]) / (2 * h), atol=1e-6)
+        np.testing.assert_allclose(z_0[rate2], (z_plus[axis] - 2 * z_0[axis] + z_minus[axis]) / h ** 2,
+                                   atol=1e-5)
+        assert np.linalg.norm(z_0[rate2]) > 0.5  # not trivially zero
+
+
 def test_poly_monomials():
     rng = np.random.default_rng(4)
     x, _ = random_states(rng, 5)
@@ -288,7 +318,7 @@ def test_config_errors_name_key_and_valid_values(entries, key, pattern):
 
 def test_valid_family_list_is_complete():
     assert OBSERVABLE_FAMILIES == ("R", "R_omega", "const", "cos_p", "p", "pdot", "poly", "rbf",
-                                   "sin_p", "x")
+                                   "sin_p", "thrust_axis_rate", "thrust_axis_rate2", "x")
 
 
 def test_data_and_artifact_errors():

@@ -8,10 +8,12 @@ defaults:
 experiment: improved
 identify:
   # Two models fitted on the one lifted data set (README, "Bilinear input terms").
-  # The prediction model: every lifted coordinate (lift=heading_attitude, 51), with the products
-  # of R and omega with each motor thrust about hover (12 x 4 extra input columns).
+  # The prediction model: every lifted coordinate (lift=heading_attitude, 57), with the products
+  # of R, omega and the thrust axis's rates R hat(omega) e3, R hat(omega)^2 e3 with each motor
+  # thrust about hover (18 x 4 extra input columns).
   bilinear: ["R[0,0]", "R[1,0]", "R[2,0]", "R[0,1]", "R[1,1]", "R[2,1]", "R[0,2]", "R[1,2]", "R[2,2]",
-             omega_x, omega_y, omega_z]
+             omega_x, omega_y, omega_z, "R_omega[0,2]", "R_omega[1,2]", "R_omega[2,2]",
+             "R_omega2[0,2]", "R_omega2[1,2]", "R_omega2[2,2]"]
   # And the products of the motor thrusts about hover with each other (10 more input columns): the
   # rigid body's one-step rate update is quadratic in the thrusts held over a step (dt^3 term of
   # J^-1 (alpha x J alpha), alpha = J^-1 tau(u)); without them least squares pushes that term into
