@@ -13,7 +13,9 @@ experiment: helix
 identify:
   # As experiment=improved (README, "Bilinear input terms").
   bilinear: ["R[0,0]", "R[1,0]", "R[2,0]", "R[0,1]", "R[1,1]", "R[2,1]", "R[0,2]", "R[1,2]", "R[2,2]",
-             omega_x, omega_y, omega_z]
+             omega_x, omega_y, omega_z, "R_omega[0,2]", "R_omega[1,2]", "R_omega[2,2]",
+             "R_omega2[0,2]", "R_omega2[1,2]", "R_omega2[2,2]"]
+  input_quadratic: true
   # The controllers' model: the state alone in the heading frame (14 coordinates), linear, fitted
   # on the same snapshots. Measured against the lift=heading coordinates (29) on improved's 80
   # held-out flights: 0 / 80 diverged with both, hover recovery 100 / 100 against 98 / 100, and
