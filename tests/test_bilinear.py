@@ -56,6 +56,29 @@ def test_an_exactly_bilinear_system_is_recovered_exactly(input_quadratic):
                                np.stack(truth, axis=1), atol=1e-9)
 
 
+def test_l1_with_the_bilinear_and_quadratic_columns_recovers_a_sparse_system():
+    """identify=l1 on the extended inputs [u, products]: the support of a sparse exactly bilinear
+    system with thrust-product terms is recovered, N included, and FISTA converges."""
+    rng = np.random.default_rng(8)
+    p, m = 5, 2
+    # Small offsets keep the product columns nearly uncorrelated with z and u (the lasso recovers a
+    # support only when the true columns are not well represented by the others).
+    terms = Bilinear(("z1", "z3"), np.array([1, 3]), 0.1 * rng.normal(size=2), 0.1 * rng.normal(size=m),
+                     input_quadratic=True)
+    q = p + m + terms.n_columns  # 5 + 2 + 4 + 3
+    theta = rng.uniform(0.5, 1.5, (p, q)) * rng.choice([-1.0, 1.0], (p, q))
+    theta[rng.random((p, q)) < 0.7] = 0.0
+    theta[:, p + m:][:, [0, -1]] = [[1.0, -0.8]] * p  # a product and a thrust square in every row
+    z, u = rng.normal(size=(3000, p)), rng.normal(size=(3000, m))
+    regressors = np.concatenate([z, terms.inputs(z, u)], axis=1)
+    z_next = regressors @ theta.T + 0.01 * rng.normal(size=(3000, p))
+    result, B, fitted = fit(z, z_next, u, terms, method="l1", alpha=0.02)
+    estimate = np.concatenate([result.A, B, fitted.N], axis=1)
+    np.testing.assert_array_equal(estimate != 0, theta != 0)
+    np.testing.assert_allclose(estimate, theta, atol=0.1)  # lasso shrinks by ~alpha in scaled units
+    assert result.info["l1"]["converged"]
+
+
 def test_a_linear_model_cannot_fit_it_and_a_plain_fit_is_the_linear_one():
     A, B, N, terms, z, u, z_next = exactly_bilinear(np.random.default_rng(3))
     linear, B_lin, none = fit(z, z_next, u, Bilinear.none(u.shape[1]), method="ls")
