@@ -17,9 +17,15 @@ R9 = [f"R[{i},{j}]" for j in range(3) for i in range(3)]
 POLY = {"name": "poly", "coords": ["q_w", "q_x", "q_y", "q_z", "omega_x", "omega_y", "omega_z"], "degree": 2}
 
 
+#: improved's identify.bilinear (conf/experiment/improved.yaml).
+DEFAULT_TERMS = R9 + ["omega_x", "omega_y", "omega_z"] + [f"R_omega[{i},2]" for i in range(3)] + \
+    [f"R_omega2[{i},2]" for i in range(3)]
+
+
 def attitude_lifting() -> Lifting:
-    """The default predictor's lifting (conf/lift/heading_attitude.yaml)."""
-    return Lifting.from_config(paper_observables() + [{"name": "R"}, POLY], dedup=True, frame="heading")
+    """The default predictor's lifting (conf/lift/heading_attitude.yaml) and the paper's coordinates."""
+    return Lifting.from_config(paper_observables() + [{"name": "R"}, POLY, {"name": "thrust_axis_rate"},
+                                                      {"name": "thrust_axis_rate2"}], dedup=True, frame="heading")
 
 
 def fit(z, z_next, u, terms, **kwargs):
@@ -142,8 +148,7 @@ def test_thrust_products_are_what_the_rigid_body_one_step_map_lacks():
     z = lifting.lift(x, x)
     residual = {}
     for quadratic in (False, True):
-        terms = Bilinear.from_names(lifting, R9 + ["omega_x", "omega_y", "omega_z"], u_star,
-                                    input_quadratic=quadratic)
+        terms = Bilinear.from_names(lifting, DEFAULT_TERMS, u_star, input_quadratic=quadratic)
         regressors = np.concatenate([z, terms.inputs(z, u)], axis=1)
         coef = np.linalg.lstsq(regressors, rates, rcond=None)[0]
         residual[quadratic] = np.sqrt(np.mean((regressors @ coef - rates) ** 2))
@@ -191,11 +196,11 @@ def test_default_predictor_is_symmetric_under_rotation_and_translation(flights, 
     lifting = attitude_lifting()
     rng = np.random.default_rng(0)
     p = lifting.dim
-    terms = Bilinear.from_names(lifting, R9, np.full(4, 0.44))
+    terms = Bilinear.from_names(lifting, DEFAULT_TERMS, np.full(4, 0.44), input_quadratic=True)
     A = np.eye(p) + 0.01 * rng.normal(size=(p, p)) / np.sqrt(p)
     B = 0.01 * rng.normal(size=(p, 4))
     terms = Bilinear(terms.names, terms.columns, terms.z_offset, terms.u_offset,
-                     0.01 * rng.normal(size=(p, 36)))
+                     0.01 * rng.normal(size=(p, terms.n_columns)), True)
     traj, start = np.array([0, 1, 2, 1]), np.array([0, 50, 120, 300])
     shift = [3.0, -7.0, 2.5]
     y = rotate_translate(x, angle, shift)

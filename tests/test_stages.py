@@ -130,8 +130,9 @@ def test_table_recomputed_from_windows_and_flights(tree: Path):
     assert lifting.frame == "heading"
     A, B, C, N = (model[k] for k in ("predictor_A", "predictor_B", "predictor_C", "N"))
     cols, z_star, u_star = model["bilinear_columns"], model["bilinear_z_offset"], model["u_hover"]
-    assert cols.size == 12 and np.allclose(u_star, u_star[0])  # improved: (R, omega) kron u about hover
-    assert int(model["bilinear_input_quadratic"]) == 1 and N.shape[1] == 12 * 4 + 10
+    # improved: (R, omega, R hat(omega) e3, R hat(omega)^2 e3) kron u about hover, and the thrust products
+    assert cols.size == 18 and np.allclose(u_star, u_star[0])
+    assert int(model["bilinear_input_quadratic"]) == 1 and N.shape[1] == 18 * 4 + 10
     x, u = sim["x"][windows["flights"]], sim["u"][windows["flights"]]
     with (tree / "evaluate/nrmse.csv").open() as fh:
         table = {(int(r["horizon"]), r["group"]): float(r["mean"]) for r in csv.DictReader(fh)}
