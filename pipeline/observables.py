@@ -232,46 +232,33 @@ class _RotationRate(_Family):
 
 
 class _ThrustAxisRate(_Family):
-    """``R hat(omega) e3``: the rate of the thrust axis ``R e3`` (1/s), column 2 of ``R hat(omega)``.
+    """Rates of the thrust axis ``R e3``: ``R hat(omega) e3`` (order 1, 1/s; column 2 of
+    ``R hat(omega)``) or ``R hat(omega)^2 e3`` (order 2, 1/s^2).
 
+    ``d/dt (R e3) = R hat(omega) e3`` and ``d^2/dt^2 (R e3) = R hat(omega)^2 e3 + R hat(omega_dot) e3``.
     Over one step of length ``dt`` the translational dynamics ``v_dot = R e3 T / m - g e3`` turn
-    the thrust with the axis: ``v+ = v + dt (R e3 T / m - g e3) + (dt^2 / 2) (R hat(omega) e3) T / m + ...``.
-    The second term is a product of these coordinates with the thrust, which ``identify.bilinear``
-    can name; without it the velocity update's ~1e-6 m/s a step is left to the other coefficients
-    (README, "Leave one family out"). The names are those of the same functions in ``R_omega``.
+    the thrust with the axis: ``v+ = v + dt (R e3 T / m - g e3) + (dt^2 / 2) (R hat(omega) e3) T / m
+    + (dt^3 / 6) (R hat(omega)^2 e3 + ...) T / m + ...``. These are products of these coordinates
+    with the thrust, which ``identify.bilinear`` can name; without them the velocity update's
+    ~1e-6 m/s a step is left to the other coefficients (README, "Leave one family out"). The
+    order-1 names are those of the same functions in ``R_omega``.
     """
 
-    family = "thrust_axis_rate"
+    def __init__(self, order: int) -> None:
+        self.order = order
+        self.family = "thrust_axis_rate" if order == 1 else "thrust_axis_rate2"
 
     def names(self) -> list[str]:
-        return [f"R_omega[{i},2]" for i in range(3)]
+        label = "R_omega" if self.order == 1 else "R_omega2"
+        return [f"{label}[{i},2]" for i in range(3)]
 
     def evaluate(self, x: Array) -> Array:
         r = quat_to_rotmat(x[..., QUATERNION])
-        w = x[..., ANGULAR_VELOCITY]
-        # R (omega x e3) = R[:, 0] omega_y - R[:, 1] omega_x
-        return r[..., :, 0] * w[..., 1:2] - r[..., :, 1] * w[..., 0:1]
-
-
-class _ThrustAxisRate2(_Family):
-    """``R hat(omega)^2 e3`` (1/s^2): the input-free part of the thrust axis's second derivative.
-
-    ``d^2/dt^2 (R e3) = R hat(omega)^2 e3 + R hat(omega_dot) e3``; over a step the velocity update
-    has ``(dt^3 / 6)`` times it times ``T / m``. With ``identify.bilinear`` naming these
-    coordinates that term is a product the regression can fit, which fast and turning flights
-    need (README, "Leave one family out").
-    """
-
-    family = "thrust_axis_rate2"
-
-    def names(self) -> list[str]:
-        return [f"R_omega2[{i},2]" for i in range(3)]
-
-    def evaluate(self, x: Array) -> Array:
-        r = quat_to_rotmat(x[..., QUATERNION])
-        w = x[..., ANGULAR_VELOCITY]
-        wx, wy, wz = w[..., 0:1], w[..., 1:2], w[..., 2:3]
-        # hat(omega)^2 e3 = omega x (omega x e3) = (wx wz, wy wz, -(wx^2 + wy^2))
+        wx, wy, wz = (x[..., ANGULAR_VELOCITY][..., k:k + 1] for k in range(3))
+        if self.order == 1:
+            # R (omega x e3) = R[:, 0] omega_y - R[:, 1] omega_x
+            return r[..., :, 0] * wy - r[..., :, 1] * wx
+        # R omega x (omega x e3) = R (wx wz, wy wz, -(wx^2 + wy^2))
         return r[..., :, 0] * (wx * wz) + r[..., :, 1] * (wy * wz) - r[..., :, 2] * (wx * wx + wy * wy)
 
 
@@ -372,8 +359,8 @@ _FIXED_FAMILIES: dict[str, Callable[[], _Family]] = {
     "cos_p": lambda: _PositionTrig("cos_p", "cos", np.cos),
     "R": _Rotation,
     "R_omega": _RotationRate,
-    "thrust_axis_rate": _ThrustAxisRate,
-    "thrust_axis_rate2": _ThrustAxisRate2,
+    "thrust_axis_rate": lambda: _ThrustAxisRate(1),
+    "thrust_axis_rate2": lambda: _ThrustAxisRate(2),
 }
 _PARAMETRIC_FAMILIES: dict[str, dict[str, Any]] = {
     # family -> {param: default}; a default of None marks a required parameter.

@@ -95,6 +95,16 @@ def test_fixed_families_match_direct_formulas():
                 rw[i, j], abs=1e-13)
 
 
+def spinning_state(rng: np.random.Generator, r0: np.ndarray, omega: np.ndarray, t: float) -> np.ndarray:
+    """A state of a body spinning at constant body rate omega, R(t) = R0 expm(t hat(omega)), at time
+    t (quaternion from scipy, a second implementation), with a random position and velocity."""
+    x = np.zeros(13)
+    x[:6] = rng.normal(size=6)
+    x[6:10] = Rotation.from_matrix(r0 @ expm(t * skew(omega))).as_quat(scalar_first=True)
+    x[10:13] = omega
+    return x
+
+
 def test_r_omega_is_the_time_derivative_of_r_along_a_rotating_body():
     # A body spinning at constant body rate omega: R(t) = R0 expm(t hat(omega)); the quaternions
     # come from scipy, a second implementation.
@@ -106,15 +116,8 @@ def test_r_omega_is_the_time_derivative_of_r_along_a_rotating_body():
     w_cols = [lifting.names.index(f"R_omega[{i},{j}]") for j in range(3) for i in range(3)]
     h = 1e-4
 
-    def state(t: float) -> np.ndarray:
-        x = np.zeros(13)
-        x[:6] = rng.normal(size=6)
-        x[6:10] = Rotation.from_matrix(r0 @ expm(t * skew(omega))).as_quat(scalar_first=True)
-        x[10:13] = omega
-        return x
-
     for t in (0.0, 0.37, 1.9):
-        z_minus, z_0, z_plus = lifting(np.stack([state(t - h), state(t), state(t + h)]))
+        z_minus, z_0, z_plus = lifting(np.stack([spinning_state(rng, r0, omega, t + d) for d in (-h, 0.0, h)]))
         np.testing.assert_allclose(z_0[r_cols], vec(r0 @ expm(t * skew(omega))), atol=1e-12)
         d_r = (z_plus[r_cols] - z_minus[r_cols]) / (2 * h)
         np.testing.assert_allclose(z_0[w_cols], d_r, atol=1e-7)
@@ -135,15 +138,8 @@ def test_thrust_axis_rates_are_the_derivatives_of_the_thrust_axis_along_a_rotati
     assert lifting.dim == 13 + 9 + 3 + 3 + 6
     h = 1e-3
 
-    def state(t: float) -> np.ndarray:
-        x = np.zeros(13)
-        x[:6] = rng.normal(size=6)
-        x[6:10] = Rotation.from_matrix(r0 @ expm(t * skew(omega))).as_quat(scalar_first=True)
-        x[10:13] = omega
-        return x
-
     for t in (0.0, 0.8, 2.3):
-        z_minus, z_0, z_plus = lifting(np.stack([state(t - h), state(t), state(t + h)]))
+        z_minus, z_0, z_plus = lifting(np.stack([spinning_state(rng, r0, omega, t + d) for d in (-h, 0.0, h)]))
         np.testing.assert_allclose(z_0[rate], (z_plus[axis] - z_minus[axis]) / (2 * h), atol=1e-6)
         np.testing.assert_allclose(z_0[rate2], (z_plus[axis] - 2 * z_0[axis] + z_minus[axis]) / h ** 2,
                                    atol=1e-5)
