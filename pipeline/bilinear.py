@@ -21,8 +21,8 @@ paper) and ``N`` is only the correction away from hover.
 ``(u_i - u*_i)(u_j - u*_j)``, ``i <= j``. Why: the one-step map of the rigid body is not linear in
 the thrusts held over a step. ``omega_dot = J^-1 (tau(u) - omega x J omega)`` gives, at third
 order in ``dt``, ``-(dt^3 / 3) J^-1 (alpha x J alpha)`` with ``alpha = J^-1 tau(u)``, a quadratic form of
-the thrusts (RK4 keeps it to ``dt^4``). With the training dither it is ~1e-5 rad/s a step, larger than
-everything else the lifted model leaves out. Least squares without these columns pushes it into the
+the thrusts (RK4 keeps it to ``dt^4``). With the training dither it is ~6e-6 rad/s (RMS) a step,
+larger than everything else the lifted model leaves out. Least squares without these columns pushes it into the
 coefficients of the state terms, differently for each training mixture, and a family left out of
 training is then predicted 5x worse (README, "Leave one family out"). Their gradient vanishes at
 ``u*``, so ``(A, B)`` stay the hover linearisation.
@@ -172,7 +172,7 @@ class Bilinear:
         return self.products(z, u) @ self.N.T
 
     def inputs(self, z: ArrayLike, u: ArrayLike) -> Array:
-        """The regression's input columns ``[u, products]`` (..., m + s m)."""
+        """The regression's input columns ``[u, products]`` (..., m + n_columns)."""
         u = np.asarray(u, dtype=np.float64)
         return np.concatenate([u, self.products(z, u)], axis=-1) if self.n_columns else u
 
