@@ -54,3 +54,17 @@ def test_no_value_lives_in_the_schema():
     assert len(values) > 50 and set(values) == {"???", None}
     assert schema.identify.l1 is None
     assert not OmegaConf.missing_keys(config()) and not OmegaConf.missing_keys(config("experiment=paper"))
+
+
+@pytest.mark.parametrize("overrides", [("experiment=paper",), ("study=noise",), ("study=data",)])
+def test_the_paper_and_the_studies_fit_one_linear_model(overrides):
+    """improved's prediction-model extras (bilinear terms, thrust products) stay out of the paper
+    experiment and of the studies composed on top of the default experiment."""
+    cfg = config(*overrides)
+    assert list(cfg.identify.bilinear) == [] and cfg.identify.input_quadratic is False
+    assert cfg.identify.control_observables is None
+
+
+def test_improved_predicts_with_the_thrust_products():
+    cfg = config()
+    assert cfg.identify.input_quadratic is True and len(cfg.identify.bilinear) == 18

@@ -15,6 +15,7 @@ simulate:
   mcap: false              # recordings nobody opens; writing them is most of simulate's time
 identify:                  # one linear model, as the paper (not improved's bilinear predictor beside a state-only controller model)
   bilinear: []
+  input_quadratic: false
   predictor_observables: null
   control_observables: null
 design:
