@@ -918,8 +918,8 @@ def _solve_l1(
 ) -> tuple[torch.Tensor, int, dict[str, Any]]:
     """``min 0.5 ||Y - X Theta||_F^2 + alpha ||Theta||_1`` by FISTA with adaptive restart.
 
-    Warm-started at the least-squares solution; the gradient restart of O'Donoghue & Candes
-    (2015) helps on the strongly convex part. Stops when the duality gap is below
+    Warm-started, per output, at the least-squares solution or at zero; the gradient restart
+    of O'Donoghue & Candes (2015) helps on the strongly convex part. Stops when the duality gap is below
     ``tol ||Y||_F^2`` (the criterion of scikit-learn's Lasso), which certifies the objective's
     accuracy rather than merely a small step. Collinear observables make FISTA slow to finish,
     so every ``_POLISH_EVERY`` iterations the KKT system on the current support and signs is
@@ -937,6 +937,13 @@ def _solve_l1(
     shrink = params.alpha / lipschitz
     target = params.tol * float(np.sum(y_np * y_np))
     theta = _solve_ls(x_f, y_f, left, sv, right_h, r, params, warnings)[0].cpu().numpy()
+    # Per output, start from the least-squares solution or from zero, whichever is closer to
+    # optimal: on ill-conditioned liftings the LS coefficients along weak directions can be so
+    # large that their L1 norm dwarfs the data (duality gap 1e3 against ||Z+||^2 = 35 for the
+    # paper experiment), and FISTA shrinks them at the pace of those weak directions.
+    zero = np.zeros_like(theta)
+    theta = np.where(_lasso_duality_gaps(x_np, y_np, zero, params.alpha)
+                     < _lasso_duality_gaps(x_np, y_np, theta, params.alpha), zero, theta)
     polish = _SupportPolish(gram, cross, params.alpha)
     momentum = theta.copy()
     # The outputs are independent lassos: each column keeps its own momentum and restarts.

@@ -363,6 +363,24 @@ def test_l1_finishes_collinear_problems_by_solving_the_kkt_system_on_the_support
     assert_lasso_kkt(res, z, zn, u, alpha)
 
 
+def test_l1_starts_from_zero_where_least_squares_is_far_from_the_lasso() -> None:
+    """Two columns within 1e-9 of two others and noisy successors: least squares puts
+    coefficients of ~1e7 on the weak directions, whose L1 norm FISTA would shrink only at their
+    pace (2,000 steps left a duality gap of 7e5 and |A| ~ 9e6). Started where the gap is
+    smaller, per output, the lasso is solved to its KKT conditions."""
+    rng = np.random.default_rng(30)
+    n = 3000
+    base = rng.standard_normal((n, 3))
+    z = np.column_stack([base, base[:, 0] + 1e-9 * rng.standard_normal(n),
+                         base[:, 1] + 1e-9 * rng.standard_normal(n)])
+    u = rng.standard_normal((n, 1))
+    zn = z[:, :3] @ rng.standard_normal((3, 5)) + 0.3 * rng.standard_normal((n, 5))
+    res = fit(z, zn, u, "l1", alpha=1e-2, max_iter=2000)
+    assert res.info["l1"]["converged"], res.info["l1"]
+    assert np.abs(res.A).max() < 10.0
+    assert_lasso_kkt(res, z, zn, u, 1e-2)
+
+
 def assert_lasso_kkt(res: object, z: np.ndarray, zn: np.ndarray, u: np.ndarray, alpha: float) -> None:
     """The lasso's optimality conditions on the column-scaled problem, from the data."""
     omega = np.hstack([z, u])
