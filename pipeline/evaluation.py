@@ -220,14 +220,14 @@ class EvaluationResult:
 def hover_recovery(
     params: QuadrotorParams, controllers: Mapping[str, Controller], x0: Array, n_steps: int, dt: float,
     success_position: float, success_attitude: float, progress: bool = False, yaw: Array | float = 0.0,
-    limits: DivergenceLimits | None = None,
+    limits: DivergenceLimits | None = None, reference_params: QuadrotorParams | None = None,
 ) -> list[dict[str, Any]]:
     """How often each controller brings the vehicle from ``x0`` back to hover at the origin.
 
     Parameters
     ----------
     params
-        Vehicle parameters.
+        Parameters of the vehicle flown.
     controllers
         Name -> controller, each flown from every initial state.
     x0 : (n, 13) array
@@ -243,6 +243,9 @@ def hover_recovery(
         Heading of each trial's hover reference, rad.
     limits
         When a trial counts as diverged (:class:`~pipeline.simulation.DivergenceLimits`).
+    reference_params
+        The vehicle the hover reference's feedforward thrust is computed for, the one the
+        controllers believe they fly (default ``params``).
 
     Returns
     -------
@@ -251,7 +254,7 @@ def hover_recovery(
         max final position error (m; NaN when every trial diverged).
     """
     n = x0.shape[0]
-    ref = hover_reference(n, n_steps, dt, params, yaw=yaw)
+    ref = hover_reference(n, n_steps, dt, params if reference_params is None else reference_params, yaw=yaw)
     labels = [f"hover/{i}" for i in range(n)]
     rows = []
     for name, controller in controllers.items():

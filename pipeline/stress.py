@@ -1,16 +1,20 @@
-"""Where the motor limits bind: very fast flights and hover recovery from large offsets.
+"""Where the motor limits bind: very fast flights and hover recovery from large offsets; and a
+true vehicle that is not the one the models and controllers were built for.
 
 The controllers of the registry fly (a) fast reference flights drawn from a trajectory family
 with its own parameter ranges and (b) hover recoveries from large random offsets, and are scored
 as in :mod:`pipeline.evaluation` (tracking RMS per state group after the start transient, hover
 success), plus how often their commands sat on a motor limit (:class:`LimitMonitor`): the share
 that shows the limits bind. Applied thrusts never leave the limits (the simulator clips); for the
-MPC the stats say whether its own plan respected them (``max_bound_violation``).
+MPC the stats say whether its own plan respected them (``max_bound_violation``). The mismatch
+scenario flies the same two kinds of test on :func:`mismatched` parameters: the controllers,
+their model and the references keep the nominal vehicle.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -84,6 +88,28 @@ class LimitMonitor:
         return self.saturated / self.commands if self.commands else 0.0
 
 
+def mismatched(params: QuadrotorParams, mass_scale: float, inertia_scale: float) -> QuadrotorParams:
+    """The true vehicle of the mismatch scenario: ``params`` with the mass scaled by
+    ``mass_scale`` and every inertia by ``inertia_scale``, the motors and their limits unchanged.
+
+    Raises
+    ------
+    ConfigError
+        ``mass_scale`` or ``inertia_scale`` not a finite number > 0 (keys ``mismatch.*``), or a
+        vehicle the motors cannot hold up (hover thrust at the upper limit).
+    """
+    for key, value in (("mass_scale", mass_scale), ("inertia_scale", inertia_scale)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value < np.inf:
+            raise ConfigError(f"mismatch.{key}", f"must be a finite number > 0, got {value!r}")
+    lift = params.thrust_max / params.hover_thrust
+    if not mass_scale < lift:
+        raise ConfigError("mismatch.mass_scale", f"must be < {lift:.3g}: the motors' {params.thrust_max:.4g} N "
+                          f"each could not hold up {mass_scale:g} x the mass")
+    return dataclasses.replace(params, mass=params.mass * mass_scale,
+                               inertia=tuple(j * inertia_scale for j in params.inertia),
+                               motor_thrust_max=params.thrust_max)
+
+
 @dataclass(frozen=True)
 class StressSettings:
     """What :func:`stress_test` flies.
@@ -107,30 +133,33 @@ class StressSettings:
     success_position: float
     success_attitude: float
 
-    def validate(self, duration: float, dt: float) -> None:
-        """Raise ConfigError (key = field name) for values that do not fit flights of ``duration`` s."""
+    def validate(self, duration: float, dt: float, flights: str = "fast", hover: str = "hover") -> None:
+        """Raise ConfigError for values that do not fit flights of ``duration`` s, keyed by the
+        config blocks ``flights`` and ``hover`` and the field."""
         if not 0.0 <= self.score_after < duration:
-            raise ConfigError("fast.score_after", f"must be in [0, {duration:g}) s, got {self.score_after}")
+            raise ConfigError(f"{flights}.score_after", f"must be in [0, {duration:g}) s, got {self.score_after}")
         if isinstance(self.hover_trials, bool) or self.hover_trials < 1:
-            raise ConfigError("hover.n_trials", f"must be >= 1, got {self.hover_trials}")
+            raise ConfigError(f"{hover}.n_trials", f"must be >= 1, got {self.hover_trials}")
         if round(self.hover_duration / dt) < 1:
-            raise ConfigError("hover.duration", f"must be >= dt = {dt:g} s, got {self.hover_duration}")
+            raise ConfigError(f"{hover}.duration", f"must be >= dt = {dt:g} s, got {self.hover_duration}")
         for key in ("success_position", "success_attitude"):
             if not getattr(self, key) > 0:
-                raise ConfigError(f"hover.{key}", f"must be > 0, got {getattr(self, key)}")
+                raise ConfigError(f"{hover}.{key}", f"must be > 0, got {getattr(self, key)}")
 
 
 def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Controller]],
                 fast: Reference, fast_offsets: Array, hover_offsets: Array, hover_yaw: Array,
                 dt: float, settings: StressSettings,
-                limits: DivergenceLimits | None = None,
+                limits: DivergenceLimits | None = None, label: str = "fast",
+                nominal: QuadrotorParams | None = None,
                 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, Any], dict[str, list[str]]]:
     """Fly every controller on the fast references and the hover recoveries.
 
     Parameters
     ----------
     params
-        Vehicle parameters.
+        Parameters of the vehicle flown (the true one: :func:`mismatched` for the mismatch
+        scenario; the controllers carry their own).
     builders
         Name -> builder of a fresh controller (:func:`pipeline.controller_registry.controller_builders`).
     fast
@@ -147,6 +176,11 @@ def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Con
         :class:`StressSettings`.
     limits
         When a flight or trial counts as diverged (:class:`~pipeline.simulation.DivergenceLimits`).
+    label
+        Prefix of the flights' names in the divergence notes (``"fast/3"``).
+    nominal
+        The vehicle the controllers and the references (their feedforward) assume, when it is
+        not ``params`` (the mismatch scenario); ``fast`` must be computed for it too.
 
     Returns
     -------
@@ -169,7 +203,7 @@ def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Con
     for name, build in builders.items():
         monitor = LimitMonitor(build(), params)
         flown, fast_notes = simulate_each(params, monitor, fast, dt, x0=x0_fast,
-                                          labels=[f"fast/{i}" for i in range(fast.n_flights)], limits=limits)
+                                          labels=[f"{label}/{i}" for i in range(fast.n_flights)], limits=limits)
         notes[name] = [n for n in fast_notes if n]
         n_div = sum(xu is None for xu in flown)
         for group, err in tracking_errors(flown, fast, start).items():
@@ -177,7 +211,8 @@ def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Con
                               "n_diverged": n_div, "saturated_share": monitor.saturated_share})
         hover_monitor = LimitMonitor(build(), params)
         row = hover_recovery(params, {name: hover_monitor}, x0, hover_steps, dt, settings.success_position,
-                             settings.success_attitude, yaw=hover_yaw, limits=limits)[0]
+                             settings.success_attitude, yaw=hover_yaw, limits=limits,
+                             reference_params=nominal)[0]
         hover_rows.append({**row, "saturated_share": hover_monitor.saturated_share})
         for phase, m in (("fast", monitor), ("hover", hover_monitor)):
             if hasattr(m.controller, "stats"):

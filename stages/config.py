@@ -181,9 +181,18 @@ class HoverStressConfig:
 
 
 @dataclass
+class MismatchStressConfig:
+    mass_scale: float = MISSING
+    inertia_scale: float = MISSING
+    flights: FastStressConfig = field(default_factory=FastStressConfig)
+    hover: HoverStressConfig = field(default_factory=HoverStressConfig)
+
+
+@dataclass
 class StressConfig:
     fast: FastStressConfig = field(default_factory=FastStressConfig)
     hover: HoverStressConfig = field(default_factory=HoverStressConfig)
+    mismatch: MismatchStressConfig = field(default_factory=MismatchStressConfig)
 
 
 @dataclass

@@ -1,4 +1,5 @@
-# `make stress` (stages.stress): where the motor limits bind. Not part of `make reproduce`.
+# `make stress` (stages.stress): where the motor limits bind, and a vehicle that is not the one the
+# models and controllers were built for. Not part of `make reproduce`.
 fast:                      # very fast flights
   n_flights: 20
   family: helix            # trajectory family of pipeline.trajectories
@@ -17,3 +18,21 @@ hover:                     # hover recovery from large offsets
   offset: {position: 2.0, velocity: 0.0, attitude_deg: 60.0, angular_velocity: 4.0}   # m, m/s, deg, rad/s
   success_position: 0.05   # m, final position error for a success
   success_attitude_deg: 2.0  # deg, final attitude error for a success
+mismatch:                  # the true vehicle heavier and slower to turn than the nominal one everything was built for
+  mass_scale: 1.2          # true mass / nominal (a payload); the motors and their limits stay nominal
+  inertia_scale: 1.3       # true inertia / nominal, every axis
+  flights:                 # held-out-like flights, references from the nominal vehicle
+    n_flights: 20
+    family: helix
+    yaw_mode: tangent
+    duration: 10.0         # s
+    score_after: 5.0       # s left out of the tracking RMS (start transient), as evaluate
+    ranges: {radius: [1.0, 5.0], height: [1.0, 6.0], angular_rate: [0.3, 0.8]}   # the helix family's
+    offset: {position: 0.0, velocity: 0.0, attitude_deg: 0.0, angular_velocity: 0.0}
+  hover:                   # evaluate's hover recovery on the mismatched vehicle
+    n_trials: 100
+    duration: 10.0         # s
+    random_heading: true
+    offset: {position: 1.0, velocity: 0.0, attitude_deg: 30.0, angular_velocity: 2.0}
+    success_position: 0.05
+    success_attitude_deg: 2.0
