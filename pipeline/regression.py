@@ -7,10 +7,12 @@ The paper's EDMDc (eqs. dmdc/edmdc, Algorithm 1) in row-snapshot form: with lift
 All methods see the data only through a small factor of the augmented data
 ``D = [z, u, z_next]`` (M, n), n = q + p: an (n, n) matrix ``R`` with ``R^T R = D^T D``, built by
 streaming over chunks of snapshots, so memory beyond the data is O(n^2) plus one chunk.
-``accumulate="refined"`` (default) sums ``D^T D`` and then, in a second pass, recomputes the
-part of it that the sum cannot resolve (its eigenpairs below 1e-4 of the largest, preconditioned
-as in shifted CholeskyQR2): singular values come out about as accurate as from QR (to ~1e-14 of
-the largest) at the cost of one Gram plus a product with the ill-resolved directions.
+``accumulate="refined"`` (default) sums the Gram of ``[z, u, z_next - z]`` (successors lie
+within O(dt) of their predecessors, so the differences carry their own scale; the factor of D
+follows exactly) and then, in a second pass, recomputes the part of it that the sum cannot
+resolve (its eigenpairs below 1e-4 of the largest, preconditioned as in shifted CholeskyQR2):
+singular values come out about as accurate as from QR (to ~1e-14 of the largest) at the cost of
+one Gram plus a product with the ill-resolved directions.
 Columns equal bit for bit (checked) are factored once, and on the CPU the passes split the
 snapshots over ``torch.get_num_threads()`` threads (bitwise reproducible per thread count).
 ``accumulate="qr"`` keeps the R factor of a streaming Householder QR (backward stable, about
