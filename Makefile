@@ -41,23 +41,17 @@ test: $(STAMP) $(SWEEP_STAMP)
 test-slow: $(STAMP) $(SWEEP_STAMP)
 	$(PY) -m pytest -m slow
 
-# The experiments run side by side, one process each (they share nothing but the two cores, and
-# each process keeps its own thread count, so the bytes do not change). The default experiment
-# (EXPERIMENT, the longest chain of stages) keeps the terminal, its progress bars and a core's
-# priority; the others run at `nice` BACKGROUND_NICE, their lines prefixed with their name.
+# The experiments run side by side, one child process each, forked by stages.launch after it has
+# imported torch, python-control and matplotlib once (each child sets up its own config and thread
+# counts, so the bytes do not change; an experiment whose stat stamp says it is up to date is not
+# started). The default experiment (EXPERIMENT, the longest chain of stages) keeps the terminal,
+# its progress bars and a core's priority; the others run at `nice` BACKGROUND_NICE, their lines
+# prefixed with their name.
 FOREGROUND := $(if $(filter $(EXPERIMENT),$(EXPERIMENTS)),$(EXPERIMENT),$(lastword $(EXPERIMENTS)))
 BACKGROUND_NICE ?= 10
 reproduce: $(STAMP)
 	@echo "== experiments $(EXPERIMENTS) -> artifacts/<experiment>/, side by side"
-	@status=0; pids=""; \
-	for e in $(filter-out $(FOREGROUND),$(EXPERIMENTS)); do \
-	  ( set -o pipefail; nice -n $(BACKGROUND_NICE) $(PY) -m stages.reproduce experiment=$$e \
-	    artifacts_dir=artifacts/$$e $(ARGS) 2>&1 | sed -u "s|^|[$$e] |" ) & pids="$$pids $$!"; \
-	done; \
-	$(PY) -m stages.reproduce experiment=$(FOREGROUND) artifacts_dir=artifacts/$(FOREGROUND) $(ARGS) \
-	  || status=$$?; \
-	for p in $$pids; do wait $$p || status=$$?; done; \
-	exit $$status
+	$(PY) -m stages.launch --foreground $(FOREGROUND) --nice $(BACKGROUND_NICE) $(EXPERIMENTS) -- $(ARGS)
 	$(PY) -m stages.report $(addprefix artifacts/,$(EXPERIMENTS)) --out artifacts/report.md
 
 simulate lift identify design evaluate stress: $(STAMP)
