@@ -7,6 +7,11 @@ STAMP := $(VENV)/.installed
 # Fixed thread counts keep float reductions, and so artifacts, byte-identical across runs.
 export OMP_NUM_THREADS ?= 2
 export MKL_NUM_THREADS ?= 2
+# numpy's and scipy's OpenBLAS (torch has MKL): one thread. Their products are small and many (a
+# re-lifted prediction is thousands of (K, 51) steps); with three experiments on two cores, a
+# second BLAS thread mostly waited for a core: evaluate's predictions took 3.6-6.8 CPU s with two
+# threads under load 3-4, against 1.0 s with one, for the same bytes.
+export OPENBLAS_NUM_THREADS ?= 1
 export PYTHONHASHSEED := 0
 # Idle OpenMP threads sleep instead of spinning: the experiments run side by side on few cores,
 # and spinning threads took the cores from the working ones (-20 % CPU time in identify). The

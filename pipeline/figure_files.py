@@ -38,7 +38,14 @@ def save_figure(fig: Any, path_without_ext: str | Path) -> tuple[Path, Path]:
     base = Path(path_without_ext)
     png = base.with_name(base.name + ".png")
     pdf = base.with_name(base.name + ".pdf")
-    for path, fmt, metadata in ((png, "png", _PNG_METADATA), (pdf, "pdf", _PDF_METADATA)):
-        with atomic_write(path) as fh:
-            fig.savefig(fh, format=fmt, dpi=DPI, metadata=metadata)
+    engine = fig.get_layout_engine()
+    try:
+        for path, fmt, metadata in ((png, "png", _PNG_METADATA), (pdf, "pdf", _PDF_METADATA)):
+            with atomic_write(path) as fh:
+                fig.savefig(fh, format=fmt, dpi=DPI, metadata=metadata)
+            # The PNG's draw has placed the axes (constrained layout measures every text, about
+            # a third of a figure's draw); the PDF keeps that placement instead of redoing it.
+            fig.set_layout_engine("none")
+    finally:
+        fig.set_layout_engine(engine)
     return png, pdf

@@ -35,7 +35,8 @@ VERSION = 1
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SOURCE_FOLDERS = ("pipeline", "stages", "conf")
 #: Environment variables that reach the composed config or the numbers.
-ENVIRONMENT = ("KOOPMAN_QUAD_CACHE", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "PYTHONHASHSEED")
+ENVIRONMENT = ("KOOPMAN_QUAD_CACHE", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+               "PYTHONHASHSEED")
 #: Names in ``artifacts_dir`` that hold no outputs (locks are touched by every run).
 _PROBE_NAME = STAMP_NAME + ".tmp"
 _SKIPPED = frozenset({".locks", STAMP_NAME, _PROBE_NAME})
