@@ -17,6 +17,14 @@ export PYTHONHASHSEED := 0
 # and spinning threads took the cores from the working ones (-20 % CPU time in identify). The
 # thread counts, and so the bytes, are unchanged.
 export OMP_WAIT_POLICY ?= PASSIVE
+# Memory the stages free is kept and reused instead of being handed back to the kernel and
+# faulted in again (page faults of 2 MB huge pages took 2-4 s of system time in lift and simulate
+# on this VM, varying from run to run): numpy does not ask for huge pages, and glibc keeps freed
+# blocks below 1 GiB in the heap. Numbers and bytes are unchanged; a process keeps the memory it
+# has used until it ends.
+export NUMPY_MADVISE_HUGEPAGE ?= 0
+export MALLOC_MMAP_THRESHOLD_ ?= 1073741824
+export MALLOC_TRIM_THRESHOLD_ ?= 4294967296
 ARGS ?=
 # Experiments `make reproduce` runs (conf/experiment/*.yaml), each into artifacts/<name>/.
 EXPERIMENTS ?= paper improved helix
