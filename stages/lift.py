@@ -14,6 +14,7 @@ import json
 
 import numpy as np
 from omegaconf import DictConfig
+from tqdm import tqdm
 
 from pipeline.bilinear import hover_thrusts
 from pipeline.errors import ConfigError, DataError
@@ -56,18 +57,26 @@ def anchor_steps(n_steps: int, window: int) -> np.ndarray:
     return (np.arange(n_steps) // window) * window
 
 
-def lift_snapshots(lifting: Lifting, x: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def lift_snapshots(lifting: Lifting, x: np.ndarray, window: int,
+                   progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fit ``lifting`` on the flights ``x`` (K, N+1, 13) and lift each of their snapshot pairs.
 
     Returns ``z``, ``z_next`` (K, N, p) and the anchor step (N,) of each pair's frame (0 for a
-    ``world`` lifting).
+    ``world`` lifting). The flights are lifted one by one (``progress``: a bar over them); every
+    observable is a function of one state, so that gives the same numbers as lifting them all
+    at once.
     """
-    n_steps = x.shape[1] - 1
+    n_flights, n_steps = x.shape[0], x.shape[1] - 1
     heading = lifting.frame == "heading"
     anchor = anchor_steps(n_steps, window) if heading else np.zeros(n_steps, dtype=np.int64)
     frame_x = to_frame(x[:, :-1], x[:, anchor]) if heading else x[:, :-1]
     lifting.fit(frame_x.reshape(-1, x.shape[-1]))
-    return lifting(frame_x), lifting.lift(x[:, 1:], x[:, anchor]), anchor
+    z = np.empty((n_flights, n_steps, lifting.dim))
+    z_next = np.empty_like(z)
+    for i in tqdm(range(n_flights), desc="lift", unit=" flights", leave=False, disable=not progress):
+        z[i] = lifting(frame_x[i])
+        z_next[i] = lifting.lift(x[i, 1:], x[i, anchor])
+    return z, z_next, anchor
 
 
 def body(run: StageRun) -> str:
@@ -83,7 +92,7 @@ def body(run: StageRun) -> str:
     if train.size == 0:
         raise DataError(f"{source}: no training flights to lift (every flight's split is 'test')")
     with config_section("lift"):
-        z, z_next, anchor = lift_snapshots(lifting, x[train], window)
+        z, z_next, anchor = lift_snapshots(lifting, x[train], window, run.progress)
     run.save_npz("lifted.npz", {
         "z": z.reshape(-1, lifting.dim),
         "z_next": z_next.reshape(-1, lifting.dim),
