@@ -13,6 +13,7 @@ a stage's ``main``, with every user error as one line (exit 2) and Ctrl-C as one
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import io
 import math
@@ -21,6 +22,7 @@ import signal
 import sys
 import tempfile
 import time
+import traceback
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -107,11 +109,15 @@ class StageRun:
     staging: Path | None = None
     dims: Dims = field(default_factory=Dims)
     _figure_bar: Any = field(default=None, repr=False)
+    #: Children writing outputs beside the body (:meth:`write_aside`): pid -> read end of a pipe.
+    _aside: dict[int, int] = field(default_factory=dict, repr=False)
+    _quiet: bool = field(default=False, repr=False)
 
     @property
     def progress(self) -> bool:
-        """Whether to show progress bars: asked for, and stderr is a terminal."""
-        return bool(self.cfg.progress) and sys.stderr.isatty()
+        """Whether to show progress bars: asked for, stderr is a terminal, and this is not a
+        quiet child of :meth:`write_aside` (whose bars would overwrite the body's)."""
+        return bool(self.cfg.progress) and sys.stderr.isatty() and not self._quiet
 
     @property
     def _base(self) -> Path:
@@ -176,11 +182,73 @@ class StageRun:
         figure_files.save_figure(fig, self.path(rel_stem))
         self._figure_bar.update(2)
 
+    def write_aside(self, rels: list[str], write: Callable[[], None], progress: bool = False) -> None:
+        """Call ``write()`` in a forked child process while the body goes on with other work.
+
+        ``write`` writes exactly the outputs ``rels`` (relative to the stage's folder) through this
+        run's writers, from data the body already holds; encoding and compressing a recording is
+        pure Python, so a second process is the way to use a second core for it. The child's
+        bytes are the ones the body would have written itself. The runner waits for every child
+        once the body has returned (:meth:`join_aside`); a child's failure fails the stage, a
+        :class:`PipelineError` with its one line. Modules ``write`` needs must be imported
+        before (a child must not import: another thread may hold the import lock). The child
+        shows progress bars only with ``progress`` (the body must show none meanwhile: the bars
+        would overwrite each other).
+        """
+        for rel in rels:
+            self._record(rel)
+        read_fd, write_fd = os.pipe()
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        pid = os.fork()
+        if pid == 0:  # the child: never returns
+            status = 1
+            try:
+                os.close(read_fd)
+                self._quiet, self._aside = not progress, {}
+                write()
+                status = 0
+            except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises
+                kind = "pipeline" if isinstance(exc, PipelineError) else "bug"
+                text = str(exc) if kind == "pipeline" else traceback.format_exc()
+                with contextlib.suppress(OSError):
+                    os.write(write_fd, f"{kind}\n{text}".encode())
+            finally:
+                os._exit(status)
+        os.close(write_fd)
+        self._aside[pid] = read_fd
+
+    def join_aside(self) -> None:
+        """Wait for the children of :meth:`write_aside`; raise the first one's failure."""
+        failure = None
+        while self._aside:
+            pid, read_fd = self._aside.popitem()
+            with os.fdopen(read_fd, "rb") as fh:
+                report = fh.read().decode(errors="replace")
+            _, status = os.waitpid(pid, 0)
+            code = os.waitstatus_to_exitcode(status)
+            if code != 0 and failure is None:
+                kind, _, text = report.partition("\n")
+                if kind == "pipeline":
+                    failure = PipelineError(text)
+                else:
+                    failure = RuntimeError(f"stage {self.stage}: a child writing its outputs "
+                                           f"ended with status {code}\n{text}")
+        if failure is not None:
+            raise failure
+
     def close(self) -> None:
-        """End the stage's progress bars."""
+        """End the stage's progress bars; stop children still writing (the body failed)."""
         if self._figure_bar is not None:
             self._figure_bar.close()
             self._figure_bar = None
+        for pid, read_fd in self._aside.items():
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(pid, 0)
+            os.close(read_fd)
+        self._aside = {}
 
 
 #: Top-level config keys that decide how a stage runs, never what it computes: left out of every
@@ -499,6 +567,7 @@ def _compute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str], root:
                    staging=staging.dir)
     try:
         summary = body(run)
+        run.join_aside()
     finally:
         run.close()
     if not run.outputs:

@@ -56,6 +56,19 @@ def _closed_loop_mcap(run: StageRun, t: np.ndarray, flown: dict, notes: dict, x_
     run.write_mcap("closed_loop.mcap", flights.channels, flights.messages)
 
 
+def _write_mcaps(run: StageRun, result: EvaluationResult, flights: Flights, cfg: dict) -> None:
+    """``prediction.mcap`` (the first windows of the figure's horizon) and ``closed_loop.mcap``
+    (the flights of :func:`_mcap_subset`, every controller)."""
+    x_pred, x_true, p_traj, p_start = result.predictions[min(result.predictions)]
+    n_mcap = min(5, x_pred.shape[0])
+    _prediction_mcap(run, flights.t, x_pred[:n_mcap], x_true[:n_mcap], p_traj, p_start, np.array(flights.labels))
+    keep = _mcap_subset(np.array(flights.family), int(cfg["mcap_flights"]))
+    reference, partial = result.closed_loop_reference, result.partial
+    _closed_loop_mcap(run, reference.t, {name: [f[i] for i in keep] for name, f in partial.items()},
+                      {name: [n[i] for i in keep] for name, n in result.notes.items()},
+                      reference.x[keep], [flights.labels[i] for i in keep])
+
+
 def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) -> str:
     prov = run.provenance
     figures = ["nrmse_horizon", "prediction", "closed_loop", "flight_3d"]
@@ -199,6 +212,10 @@ def body(run: StageRun) -> str:
                           builders, int(run.cfg.seed), run.progress, pred.bilinear,
                           DivergenceLimits.from_config(section(run.cfg, "divergence")))
 
+    if cfg["mcap"]:
+        # Encoding the recordings is pure Python: a child process writes them while this one
+        # draws the figures.
+        run.write_aside(["prediction.mcap", "closed_loop.mcap"], lambda: _write_mcaps(run, result, flights, cfg))
     run.write_text("nrmse.csv", tables.to_csv(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.md", tables.to_markdown(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.tex", tables.to_latex(
@@ -226,9 +243,6 @@ def body(run: StageRun) -> str:
     save_figure(plots.plot_state_grid(t_win, [
         ("true", x_true[0], STYLES["reference"]), ("Koopman prediction", x_pred[0], STYLES["koopman_lqr"])],
         title=f"{h_fig}-step open-loop prediction, flight {flights.labels[p_traj[0]]}"), "figures/prediction")
-    n_mcap = min(5, x_pred.shape[0])
-    if cfg["mcap"]:
-        _prediction_mcap(run, t, x_pred[:n_mcap], x_true[:n_mcap], p_traj, p_start, np.array(flights.labels))
 
     notes = {name: dict(zip(flights.labels, n)) for name, n in result.notes.items()}
     run.write_text("closed_loop.csv", tables.to_csv(result.closed_loop_rows, CLOSED_LOOP_COLUMNS))
@@ -253,11 +267,6 @@ def body(run: StageRun) -> str:
     save_figure(plots.plot_flight_3d([("reference", reference.x[0, :, 0:3], STYLES["reference"])]
                                          + [(n, xs[:, 0:3], s) for n, xs, s in shown],
                                          title=f"held-out flight {flights.labels[0]}"), "figures/flight_3d")
-    keep = _mcap_subset(np.array(flights.family), int(cfg["mcap_flights"]))
-    if cfg["mcap"]:
-        _closed_loop_mcap(run, reference.t, {name: [f[i] for i in keep] for name, f in partial.items()},
-                          {name: [n[i] for i in keep] for name, n in result.notes.items()},
-                          reference.x[keep], [flights.labels[i] for i in keep])
     run.write_text("report.md", _report(run, result, design, model), at_root=True)
 
     mean_h = next(r["mean"] for r in result.nrmse_rows if r["group"] == MEAN_ROW)

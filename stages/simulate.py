@@ -123,6 +123,19 @@ def body(run: StageRun) -> str:
         "controller": {"name": "geometric_pd", **controller.gains()},
         "excitation": cfg["excitation"], "flights": reference.describe,
     }
+    # The MCAP is for looking at flights (Foxglove); every number is in the npz. Writing every
+    # flight of a large envelope would dominate the whole pipeline's time. It is encoded and
+    # written in a child process (with its progress bar) while this one writes the npz.
+    if cfg["mcap"]:  # sweeps may switch it off
+        per_case = cfg["mcap_flights_per_case"]
+        keep = [j for j, label in enumerate(labels) if per_case is None or int(label.rsplit("/", 1)[1]) < per_case]
+
+        def write_mcap() -> None:
+            flights = recording.flights(reference.t, x[keep], reference.x[keep], u[keep], [labels[j] for j in keep])
+            run.write_mcap("trajectories.mcap", flights.channels, flights.messages,
+                           metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
+
+        run.write_aside(["trajectories.mcap"], write_mcap, progress=True)
     run.save_npz("trajectories.npz", {
         "t": reference.t, "x": x, "u": u, "x_ref": reference.x, "acc_ref": reference.acc,
         "jerk_ref": reference.jerk, "u_ref": reference.u, "split": np.array(splits),
@@ -130,14 +143,6 @@ def body(run: StageRun) -> str:
         "yaw_mode": np.array([d["yaw_mode"] for d in describe]),
         "params": json.dumps(meta, sort_keys=True),
     })
-    # The MCAP is for looking at flights (Foxglove); every number is in the npz. Writing every
-    # flight of a large envelope would dominate the whole pipeline's time.
-    if cfg["mcap"]:  # sweeps may switch it off
-        per_case = cfg["mcap_flights_per_case"]
-        keep = [j for j, label in enumerate(labels) if per_case is None or int(label.rsplit("/", 1)[1]) < per_case]
-        flights = recording.flights(reference.t, x[keep], reference.x[keep], u[keep], [labels[j] for j in keep])
-        run.write_mcap("trajectories.mcap", flights.channels, flights.messages,
-                       metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
     n_steps = u.shape[0] * u.shape[1]
     n_test = len(labels) - n_train
     return f"{len(labels)} flights ({n_train} train, {n_test} test), {n_steps:,} steps"
