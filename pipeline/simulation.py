@@ -137,7 +137,7 @@ def _reason(x: Array, x_ref: Array, limits: DivergenceLimits | None) -> str:
 def _fly(
     params: QuadrotorParams, controller: Controller, reference: Reference, dt: float, x0: ArrayLike | None,
     excitation: Excitation | None, rng: np.random.Generator | None, labels: Sequence[str] | None,
-    progress: bool, limits: DivergenceLimits | None, freeze: bool,
+    progress: bool, limits: DivergenceLimits | None, freeze: bool, excited: NDArray[np.bool_] | None = None,
 ) -> tuple[Array, Array, NDArray[np.intp], list[str], list[str]]:
     """The closed loop of :func:`simulate` and :func:`simulate_each`.
 
@@ -161,7 +161,16 @@ def _fly(
     if excitation is not None and excitation.enabled:
         if rng is None:
             raise ValueError("an enabled excitation needs a seeded rng")
-        dither = excitation.sample(n_flights, n_steps, rng)
+        if excited is None:
+            dither = excitation.sample(n_flights, n_steps, rng)
+        else:
+            # Only the flights ``excited`` are dithered, with the draws a batch of just those would
+            # get; the others add zeros (``u + 0.0`` is ``u``), so one batch flies both kinds.
+            excited = np.asarray(excited, dtype=bool)
+            if excited.shape != (n_flights,):
+                raise ValueError(f"excited must have shape ({n_flights},), got {excited.shape}")
+            dither = np.zeros((n_flights, n_steps, INPUT_DIM))
+            dither[excited] = excitation.sample(int(excited.sum()), n_steps, rng)
 
     xs = np.empty((n_flights, n_steps + 1, STATE_DIM))
     us = np.empty((n_flights, n_steps, INPUT_DIM))
@@ -242,6 +251,7 @@ def simulate(
     labels: Sequence[str] | None = None,
     progress: bool = False,
     limits: DivergenceLimits | None = None,
+    excited: ArrayLike | None = None,
 ) -> tuple[Array, Array]:
     """Fly ``K`` vehicles along their references in closed loop.
 
@@ -274,6 +284,10 @@ def simulate(
     limits
         The physical divergence criterion; ``None``: only a non-finite state or one past
         :data:`RUNAWAY_BOUND` diverges.
+    excited
+        Optional (K,) mask of the flights the excitation applies to (default: all); they get
+        the dither a batch of only those flights would get from ``rng``. Flying flights with
+        and without dither in one batch costs the per-step overhead once.
 
     Returns
     -------
@@ -289,7 +303,7 @@ def simulate(
         the reason, and holds the states and thrusts of every flight flown until then.
     """
     xs, us, valid, notes, _ = _fly(params, controller, reference, dt, x0, excitation, rng, labels, progress,
-                                   limits, freeze=False)
+                                   limits, freeze=False, excited=None if excited is None else np.asarray(excited))
     first = next((note for note in notes if note), None)
     if first is not None:
         k = int(valid[0])

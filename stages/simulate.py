@@ -107,12 +107,9 @@ def body(run: StageRun) -> str:
     # is then scored on held-out flights flown by the paper's protocol.
     dither_rng = np.random.default_rng(np.random.SeedSequence([seed, _DITHER_STREAM]))
     n_train = refs[0].n_flights
-    flown = [simulate(params, controller, ref, cfg["dt"], excitation=exc, rng=dither_rng,
-                      labels=labs, progress=run.progress)
-             for ref, exc, labs in zip(refs, (excitation, None), (labels[:n_train], labels[n_train:]))
-             if ref.n_flights]
-    x = np.concatenate([f[0] for f in flown])
-    u = np.concatenate([f[1] for f in flown])
+    # One batch for both splits (the per-step cost is mostly per batch, not per flight).
+    x, u = simulate(params, controller, reference, cfg["dt"], excitation=excitation, rng=dither_rng,
+                    labels=labels, progress=run.progress, excited=np.arange(len(labels)) < n_train)
     # Noise on the recorded training states only (own seed stream; the flights stay clean and the
     # held-out flights are scored noise-free).
     x[:n_train] = MeasurementNoise(**cfg["measurement_noise"]).apply(
