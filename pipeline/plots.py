@@ -23,6 +23,16 @@ if TYPE_CHECKING:
 
 
 
+def preload() -> None:
+    """Import what drawing and saving any of these figures needs (matplotlib is otherwise
+    imported by the first figure), e.g. before forking processes that draw: a forked child
+    should not import."""
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.backends.backend_pdf  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+    import mpl_toolkits.mplot3d  # noqa: F401
+
+
 def _new_figure(width_in: float, height_in: float) -> Figure:
     # matplotlib only when a figure is drawn (it is most of a stage's import time).
     from matplotlib.backends.backend_agg import FigureCanvasAgg

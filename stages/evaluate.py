@@ -69,6 +69,19 @@ def _write_mcaps(run: StageRun, result: EvaluationResult, flights: Flights, cfg:
                       reference.x[keep], [flights.labels[i] for i in keep])
 
 
+def _closed_loop_figures(run: StageRun, result: EvaluationResult, label: str) -> None:
+    """The first held-out flight flown by every controller: the state grid and the 3D path (a
+    diverged flight drawn up to its divergence, and said so in the legend)."""
+    reference, partial = result.closed_loop_reference, result.partial
+    shown = [(plots.diverged_label(name, result.notes[name][0], reference.t, len(partial[name][0][0])),
+              partial[name][0][0], STYLES.get(name, {})) for name in partial]
+    run.save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
+                                          title=f"closed loop, held-out flight {label}"), "figures/closed_loop")
+    run.save_figure(plots.plot_flight_3d([("reference", reference.x[0, :, 0:3], STYLES["reference"])]
+                                         + [(n, xs[:, 0:3], s) for n, xs, s in shown],
+                                         title=f"held-out flight {label}"), "figures/flight_3d")
+
+
 def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) -> str:
     prov = run.provenance
     figures = ["nrmse_horizon", "prediction", "closed_loop", "flight_3d"]
@@ -214,8 +227,13 @@ def body(run: StageRun) -> str:
 
     if cfg["mcap"]:
         # Encoding the recordings is pure Python: a child process writes them while this one
-        # draws the figures.
+        # writes the tables and figures.
         run.write_aside(["prediction.mcap", "closed_loop.mcap"], lambda: _write_mcaps(run, result, flights, cfg))
+    if cfg["figures"]:
+        # And another draws the closed-loop figures while this one draws the open-loop ones.
+        plots.preload()
+        run.write_aside([f"figures/{name}.{ext}" for name in ("closed_loop", "flight_3d") for ext in ("png", "pdf")],
+                        lambda: _closed_loop_figures(run, result, flights.labels[0]))
     run.write_text("nrmse.csv", tables.to_csv(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.md", tables.to_markdown(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.tex", tables.to_latex(
@@ -257,22 +275,12 @@ def body(run: StageRun) -> str:
          if any(hasattr(c, "stats") for c in made)}, indent=2, sort_keys=True) + "\n")
     run.write_text("hover_recovery.csv", tables.to_csv(result.hover_rows, HOVER_COLUMNS))
     run.write_text("hover_recovery.md", tables.to_markdown(result.hover_rows, HOVER_COLUMNS))
-    reference, partial = result.closed_loop_reference, result.partial
-    # Diverged flights are drawn up to their divergence, and say so in the legend.
-    shown = [(plots.diverged_label(name, result.notes[name][0], reference.t, len(partial[name][0][0])),
-              partial[name][0][0], STYLES.get(name, {})) for name in partial]
-    save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
-                                          title=f"closed loop, held-out flight {flights.labels[0]}"),
-                    "figures/closed_loop")
-    save_figure(plots.plot_flight_3d([("reference", reference.x[0, :, 0:3], STYLES["reference"])]
-                                         + [(n, xs[:, 0:3], s) for n, xs, s in shown],
-                                         title=f"held-out flight {flights.labels[0]}"), "figures/flight_3d")
     run.write_text("report.md", _report(run, result, design, model), at_root=True)
 
     mean_h = next(r["mean"] for r in result.nrmse_rows if r["group"] == MEAN_ROW)
     diverged = sum(r["n_diverged"] for r in result.closed_loop_rows if r["group"] == "position")
     return (f"{len(result.windows['traj'])} windows on {sel.size} flights, mean NRMSE {mean_h:.3f} % at "
-            f"H={cfg['horizons'][0]}; closed loop {len(partial)} controllers x {sel.size} flights, {diverged} diverged")
+            f"H={cfg['horizons'][0]}; closed loop {len(result.partial)} controllers x {sel.size} flights, {diverged} diverged")
 
 
 main = hydra_entry(("evaluate",), {"evaluate": body}, {"evaluate": configure})

@@ -69,13 +69,12 @@ def _prefixed(name: str, text: str) -> str:
 def _import_heavy() -> None:
     """What the stages import on the way (done lazily in a single stage's process)."""
     import control  # noqa: F401
-    import matplotlib.backends.backend_agg  # noqa: F401
-    import matplotlib.backends.backend_pdf  # noqa: F401
-    import matplotlib.figure  # noqa: F401
-    import mpl_toolkits.mplot3d  # noqa: F401
     import torch  # noqa: F401
 
     import stages.reproduce  # noqa: F401
+    from pipeline import plots
+
+    plots.preload()
 
 
 def _child(argv: list[str], nice: int, out_fd: int | None) -> int:
