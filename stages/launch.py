@@ -34,22 +34,18 @@ from stages import _stamp
 
 def _parse(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog="python -m stages.launch",
-        description="Run stages.reproduce for several experiments side by side (make reproduce).")
+        prog="python -m stages.launch", usage="%(prog)s [options] EXPERIMENT... [-- OVERRIDE...]",
+        description="Run stages.reproduce for several experiments side by side (make reproduce).",
+        epilog="Hydra overrides after -- go to every experiment, e.g. -- seed=1 evaluate.figures=false.")
     parser.add_argument("experiments", nargs="+", help="experiment names (conf/experiment/)")
     parser.add_argument("--foreground", help="the experiment that keeps the terminal and priority "
                                              "(default: the last)")
     parser.add_argument("--nice", type=int, default=10, help="niceness of the other experiments")
     parser.add_argument("--artifacts", default="artifacts",
                         help="each experiment writes into ARTIFACTS/<experiment>")
-    parser.add_argument("overrides", nargs="*", default=[],
-                        help="after --: Hydra overrides passed to every experiment")
-    if "--" in argv:
-        cut = argv.index("--")
-        args = parser.parse_args(argv[:cut])
-        args.overrides = argv[cut + 1:]
-    else:
-        args = parser.parse_args(argv)
+    cut = argv.index("--") if "--" in argv else len(argv)
+    args = parser.parse_args(argv[:cut])
+    args.overrides = argv[cut + 1:]
     if args.foreground is None:
         args.foreground = args.experiments[-1]
     if args.foreground not in args.experiments:
