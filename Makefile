@@ -7,11 +7,24 @@ STAMP := $(VENV)/.installed
 # Fixed thread counts keep float reductions, and so artifacts, byte-identical across runs.
 export OMP_NUM_THREADS ?= 2
 export MKL_NUM_THREADS ?= 2
+# numpy's and scipy's OpenBLAS (torch has MKL): one thread. Their products are small and many (a
+# re-lifted prediction is thousands of (K, 51) steps); with three experiments on two cores, a
+# second BLAS thread mostly waited for a core: evaluate's predictions took 3.6-6.8 CPU s with two
+# threads under load 3-4, against 1.0 s with one, for the same bytes.
+export OPENBLAS_NUM_THREADS ?= 1
 export PYTHONHASHSEED := 0
 # Idle OpenMP threads sleep instead of spinning: the experiments run side by side on few cores,
 # and spinning threads took the cores from the working ones (-20 % CPU time in identify). The
 # thread counts, and so the bytes, are unchanged.
 export OMP_WAIT_POLICY ?= PASSIVE
+# Memory the stages free is kept and reused instead of being handed back to the kernel and
+# faulted in again (page faults of 2 MB huge pages took 2-4 s of system time in lift and simulate
+# on this VM, varying from run to run): numpy does not ask for huge pages, and glibc keeps freed
+# blocks below 1 GiB in the heap. Numbers and bytes are unchanged; a process keeps the memory it
+# has used until it ends.
+export NUMPY_MADVISE_HUGEPAGE ?= 0
+export MALLOC_MMAP_THRESHOLD_ ?= 1073741824
+export MALLOC_TRIM_THRESHOLD_ ?= 4294967296
 ARGS ?=
 # Experiments `make reproduce` runs (conf/experiment/*.yaml), each into artifacts/<name>/.
 EXPERIMENTS ?= paper improved helix
@@ -41,23 +54,17 @@ test: $(STAMP) $(SWEEP_STAMP)
 test-slow: $(STAMP) $(SWEEP_STAMP)
 	$(PY) -m pytest -m slow
 
-# The experiments run side by side, one process each (they share nothing but the two cores, and
-# each process keeps its own thread count, so the bytes do not change). The default experiment
-# (EXPERIMENT, the longest chain of stages) keeps the terminal, its progress bars and a core's
-# priority; the others run at `nice` BACKGROUND_NICE, their lines prefixed with their name.
+# The experiments run side by side, one child process each, forked by stages.launch after it has
+# imported torch, python-control and matplotlib once (each child sets up its own config and thread
+# counts, so the bytes do not change; an experiment whose stat stamp says it is up to date is not
+# started). The default experiment (EXPERIMENT, the longest chain of stages) keeps the terminal,
+# its progress bars and a core's priority; the others run at `nice` BACKGROUND_NICE, their lines
+# prefixed with their name.
 FOREGROUND := $(if $(filter $(EXPERIMENT),$(EXPERIMENTS)),$(EXPERIMENT),$(lastword $(EXPERIMENTS)))
 BACKGROUND_NICE ?= 10
 reproduce: $(STAMP)
 	@echo "== experiments $(EXPERIMENTS) -> artifacts/<experiment>/, side by side"
-	@status=0; pids=""; \
-	for e in $(filter-out $(FOREGROUND),$(EXPERIMENTS)); do \
-	  ( set -o pipefail; nice -n $(BACKGROUND_NICE) $(PY) -m stages.reproduce experiment=$$e \
-	    artifacts_dir=artifacts/$$e $(ARGS) 2>&1 | sed -u "s|^|[$$e] |" ) & pids="$$pids $$!"; \
-	done; \
-	$(PY) -m stages.reproduce experiment=$(FOREGROUND) artifacts_dir=artifacts/$(FOREGROUND) $(ARGS) \
-	  || status=$$?; \
-	for p in $$pids; do wait $$p || status=$$?; done; \
-	exit $$status
+	$(PY) -m stages.launch --foreground $(FOREGROUND) --nice $(BACKGROUND_NICE) $(EXPERIMENTS) -- $(ARGS)
 	$(PY) -m stages.report $(addprefix artifacts/,$(EXPERIMENTS)) --out artifacts/report.md
 
 simulate lift identify design evaluate stress: $(STAMP)

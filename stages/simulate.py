@@ -107,12 +107,9 @@ def body(run: StageRun) -> str:
     # is then scored on held-out flights flown by the paper's protocol.
     dither_rng = np.random.default_rng(np.random.SeedSequence([seed, _DITHER_STREAM]))
     n_train = refs[0].n_flights
-    flown = [simulate(params, controller, ref, cfg["dt"], excitation=exc, rng=dither_rng,
-                      labels=labs, progress=run.progress)
-             for ref, exc, labs in zip(refs, (excitation, None), (labels[:n_train], labels[n_train:]))
-             if ref.n_flights]
-    x = np.concatenate([f[0] for f in flown])
-    u = np.concatenate([f[1] for f in flown])
+    # One batch for both splits (the per-step cost is mostly per batch, not per flight).
+    x, u = simulate(params, controller, reference, cfg["dt"], excitation=excitation, rng=dither_rng,
+                    labels=labels, progress=run.progress, excited=np.arange(len(labels)) < n_train)
     # Noise on the recorded training states only (own seed stream; the flights stay clean and the
     # held-out flights are scored noise-free).
     x[:n_train] = MeasurementNoise(**cfg["measurement_noise"]).apply(
@@ -123,6 +120,19 @@ def body(run: StageRun) -> str:
         "controller": {"name": "geometric_pd", **controller.gains()},
         "excitation": cfg["excitation"], "flights": reference.describe,
     }
+    # The MCAP is for looking at flights (Foxglove); every number is in the npz. Writing every
+    # flight of a large envelope would dominate the whole pipeline's time. It is encoded and
+    # written in a child process (with its progress bar) while this one writes the npz.
+    if cfg["mcap"]:  # sweeps may switch it off
+        per_case = cfg["mcap_flights_per_case"]
+        keep = [j for j, label in enumerate(labels) if per_case is None or int(label.rsplit("/", 1)[1]) < per_case]
+
+        def write_mcap() -> None:
+            flights = recording.flights(reference.t, x[keep], reference.x[keep], u[keep], [labels[j] for j in keep])
+            run.write_mcap("trajectories.mcap", flights.channels, flights.messages,
+                           metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
+
+        run.write_aside(["trajectories.mcap"], write_mcap, progress=True)
     run.save_npz("trajectories.npz", {
         "t": reference.t, "x": x, "u": u, "x_ref": reference.x, "acc_ref": reference.acc,
         "jerk_ref": reference.jerk, "u_ref": reference.u, "split": np.array(splits),
@@ -130,14 +140,6 @@ def body(run: StageRun) -> str:
         "yaw_mode": np.array([d["yaw_mode"] for d in describe]),
         "params": json.dumps(meta, sort_keys=True),
     })
-    # The MCAP is for looking at flights (Foxglove); every number is in the npz. Writing every
-    # flight of a large envelope would dominate the whole pipeline's time.
-    if cfg["mcap"]:  # sweeps may switch it off
-        per_case = cfg["mcap_flights_per_case"]
-        keep = [j for j, label in enumerate(labels) if per_case is None or int(label.rsplit("/", 1)[1]) < per_case]
-        flights = recording.flights(reference.t, x[keep], reference.x[keep], u[keep], [labels[j] for j in keep])
-        run.write_mcap("trajectories.mcap", flights.channels, flights.messages,
-                       metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
     n_steps = u.shape[0] * u.shape[1]
     n_test = len(labels) - n_train
     return f"{len(labels)} flights ({n_train} train, {n_test} test), {n_steps:,} steps"
