@@ -279,7 +279,7 @@ def main() -> None:
             # The default runs first (its time is the ratios' base): its distance from the QR
             # path, the accuracy it claims, is filled in once that has run.
             for row in rows:
-                if (row["n"] == n and row["case"] != QR_CASE and "error" not in row
+                if (row["n"] == n and row["case"] in models and row["case"] != QR_CASE and "error" not in row
                         and "prediction_diff_vs_qr" not in row and "qr" in refs):
                     row.update(_accuracy(models[row["case"]], {"qr": refs["qr"]}, z, zn, u, spread))
                     print(f"{n:>9} {row['case']:<13} prediction difference from {QR_CASE}: "
