@@ -11,6 +11,7 @@ defaults:
   - controller: [koopman_lqr, pid, local_lqr]   # what evaluate flies, in this order (README "Koopman MPC": add koopman_mpc)
   - stress: default
   - divergence: default   # when a closed-loop flight counts as diverged (evaluate, stress)
+  - world: ideal          # what the vehicle flies in beyond the rigid body (conf/world/, docs/world.md)
   - experiment: improved
   - study: none            # a sweep preset from conf/study/ (README "Studies"), e.g. study=noise
   - override hydra/job_logging: disabled

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.controller_registry import ControllerContext, register
-from pipeline.dynamics import QuadrotorParams, cross, mixer_matrix, vehicle_blocks, wrench_to_thrusts
+from pipeline.dynamics import QuadrotorParams, cross, mixer_matrix, rotmat_t, vehicle_blocks, wrench_to_thrusts
 from pipeline.errors import ConfigError
 from pipeline.metrics import wrap_angle
 from pipeline.rotation import quat_to_euler
@@ -55,39 +55,10 @@ def clip_thrusts(u: Array, params: QuadrotorParams) -> Array:
     return np.minimum(u, params.thrust_max, out=u)
 
 
-# R(q) entries are quadratic forms in q: R.flat = _ROT_COEF @ (q[_ROT_LEFT] * q[_ROT_RIGHT]), written
-# homogeneously (w^2 + x^2 - y^2 - z^2 rather than 1 - 2 (y^2 + z^2)), exact for unit quaternions.
-_ROT_LEFT = np.array([0, 1, 2, 3, 0, 0, 0, 1, 1, 2])
-_ROT_RIGHT = np.array([0, 1, 2, 3, 1, 2, 3, 2, 3, 3])
-_ROT_COEF = np.array(
-    [
-        # ww  xx   yy   zz   wx   wy   wz   xy   xz   yz
-        [1.0, 1.0, -1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # R00
-        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -2.0, 2.0, 0.0, 0.0],  # R01
-        [0.0, 0.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 2.0, 0.0],  # R02
-        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0, 2.0, 0.0, 0.0],  # R10
-        [1.0, -1.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # R11
-        [0.0, 0.0, 0.0, 0.0, -2.0, 0.0, 0.0, 0.0, 0.0, 2.0],  # R12
-        [0.0, 0.0, 0.0, 0.0, 0.0, -2.0, 0.0, 0.0, 2.0, 0.0],  # R20
-        [0.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 2.0],  # R21
-        [1.0, -1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # R22
-    ]
-)
-
-
 # Flat (row-major) indices of (R21, R02, R10) and (R12, R20, R01): vee of the skew part of R is
 # half their difference.
 _SKEW_PLUS = np.array([7, 2, 3])
 _SKEW_MINUS = np.array([5, 6, 1])
-
-
-def _rotmat_t(q_t: Array) -> Array:
-    """Rotation matrices (3, 3, K) of unit quaternions given component-major (4, K).
-
-    Same matrices as :func:`pipeline.rotation.quat_to_rotmat`, in the layout the controller
-    computes in, from one product gather and one small matrix product.
-    """
-    return (_ROT_COEF @ (q_t[_ROT_LEFT] * q_t[_ROT_RIGHT])).reshape(3, 3, -1)
 
 
 def _require(key: str, value: float, *, allow_zero: bool = False) -> None:
@@ -191,7 +162,7 @@ class GeometricPD:
         force += self.params.mass * ref.acc.T
         force[2] += self.params.mass * self.params.gravity
         # One conversion for the vehicle and the reference attitudes together.
-        rots = _rotmat_t(np.concatenate([xt[6:10], rt[6:10]], axis=1))
+        rots = rotmat_t(np.concatenate([xt[6:10], rt[6:10]], axis=1))
         rot = rots[:, :, :n]  # rot[i, j, k] = R_k[i, j]
         thrust = np.einsum("ik,ik->k", force, rot[:, 2])
 
@@ -332,7 +303,7 @@ class CascadedPID:
         tilt = self.max_tilt
         euler_d = np.stack([np.clip(roll_d, -tilt, tilt), np.clip(pitch_d, -tilt, tilt), yaw_d], axis=1)
 
-        thrust = np.einsum("ik,ik->k", force.T, _rotmat_t(x[:, 6:10].T)[:, 2])
+        thrust = np.einsum("ik,ik->k", force.T, rotmat_t(x[:, 6:10].T)[:, 2])
         e_eta = wrap_angle(euler_d - euler[:n])
         lim = self.attitude_integral_limit
         self._int_eta = np.clip(self._int_eta + e_eta * self.dt, -lim, lim)

@@ -13,7 +13,7 @@ which keeps a single vehicle cheap (few NumPy calls) and many vehicles vectorise
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
@@ -274,11 +274,15 @@ def state_derivative(x: ArrayLike, u: ArrayLike, params: QuadrotorParams) -> Arr
     return _derivative_t(xt, s, tab).T
 
 
-def rk4_step(x: ArrayLike, u: ArrayLike, params: QuadrotorParams, dt: float) -> Array:
+def rk4_step(x: ArrayLike, u: ArrayLike, params: QuadrotorParams, dt: float,
+             drag: tuple[ArrayLike, ArrayLike] | None = None) -> Array:
     """Advance ``K`` vehicles by one classical Runge-Kutta-4 step of length ``dt``.
 
     The thrusts are held constant over the step (zero-order hold); the quaternion is renormalised
-    afterwards so its norm does not drift over long flights.
+    afterwards so its norm does not drift over long flights. With ``drag = (d, wind)`` the
+    vehicles also feel linear body drag ``-R diag(d) R^T (v - wind)`` (N, ``d`` (3,) in N / (m/s)
+    along the body axes, ``wind`` (K, 3) m/s in the world frame, held over the step), evaluated
+    at every stage of the integrator.
 
     Parameters
     ----------
@@ -299,17 +303,68 @@ def rk4_step(x: ArrayLike, u: ArrayLike, params: QuadrotorParams, dt: float) -> 
     xt = np.asarray(x, dtype=np.float64).reshape(-1, STATE_DIM).T
     s = tab.input_gain @ np.asarray(u, dtype=np.float64).reshape(-1, INPUT_DIM).T
     new = np.empty(xt.shape)
+    if drag is None:
+        for block in vehicle_blocks(xt.shape[1]):
+            new[:, block] = _rk4_t(xt[:, block], s[:, block], tab, dt)
+        return new.T
+    gain = np.asarray(drag[0], dtype=np.float64).reshape(3, 1) / params.mass
+    wind_t = np.asarray(drag[1], dtype=np.float64).reshape(-1, 3).T
     for block in vehicle_blocks(xt.shape[1]):
-        new[:, block] = _rk4_t(xt[:, block], s[:, block], tab, dt)
+        field = _with_drag(tab, gain, wind_t[:, block])
+        new[:, block] = _rk4_t(xt[:, block], s[:, block], tab, dt, field)
     return new.T
 
 
-def _rk4_t(xt: Array, s: Array, tab: _Tables, dt: float) -> Array:
+# R(q) entries are quadratic forms in q: R.flat = _ROT_COEF @ (q[_ROT_LEFT] * q[_ROT_RIGHT]), written
+# homogeneously (w^2 + x^2 - y^2 - z^2 rather than 1 - 2 (y^2 + z^2)), exact for unit quaternions.
+_ROT_LEFT = np.array([0, 1, 2, 3, 0, 0, 0, 1, 1, 2])
+_ROT_RIGHT = np.array([0, 1, 2, 3, 1, 2, 3, 2, 3, 3])
+_ROT_COEF = np.array(
+    [
+        # ww  xx   yy   zz   wx   wy   wz   xy   xz   yz
+        [1.0, 1.0, -1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # R00
+        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -2.0, 2.0, 0.0, 0.0],  # R01
+        [0.0, 0.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 2.0, 0.0],  # R02
+        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0, 2.0, 0.0, 0.0],  # R10
+        [1.0, -1.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # R11
+        [0.0, 0.0, 0.0, 0.0, -2.0, 0.0, 0.0, 0.0, 0.0, 2.0],  # R12
+        [0.0, 0.0, 0.0, 0.0, 0.0, -2.0, 0.0, 0.0, 2.0, 0.0],  # R20
+        [0.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 2.0],  # R21
+        [1.0, -1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # R22
+    ]
+)
+
+
+def rotmat_t(q_t: Array) -> Array:
+    """Rotation matrices (3, 3, K) of unit quaternions given component-major (4, K).
+
+    Same matrices as :func:`pipeline.rotation.quat_to_rotmat` (for a non-unit ``q``: ``|q|^2``
+    times those of ``q / |q|``), in the component-major layout of the batched kernels, from one
+    product gather and one small matrix product.
+    """
+    return (_ROT_COEF @ (q_t[_ROT_LEFT] * q_t[_ROT_RIGHT])).reshape(3, 3, -1)
+
+
+def _with_drag(tab: _Tables, gain: Array, wind_t: Array) -> Callable[[Array, Array, _Tables], Array]:
+    """The vector field ``(xt, s, tab) -> xdot`` plus the drag acceleration ``-R diag(gain) R^T (v - wind)``."""
+    def field(xt: Array, s: Array, tab: _Tables) -> Array:
+        out = _derivative_t(xt, s, tab)
+        q = xt[6:10]
+        # R of q / |q| in the homogeneous quadratic form (the stage quaternions are not unit).
+        rot = rotmat_t(q) / np.einsum("ik,ik->k", q, q)
+        body = np.einsum("ijk,ik->jk", rot, xt[3:6] - wind_t)
+        out[3:6] -= np.einsum("ijk,jk->ik", rot, gain * body)
+        return out
+    return field
+
+
+def _rk4_t(xt: Array, s: Array, tab: _Tables, dt: float,
+           field: Callable[[Array, Array, _Tables], Array] = _derivative_t) -> Array:
     half = 0.5 * dt
-    k1 = _derivative_t(xt, s, tab)
-    k2 = _derivative_t(xt + half * k1, s, tab)
-    k3 = _derivative_t(xt + half * k2, s, tab)
-    k4 = _derivative_t(xt + dt * k3, s, tab)
+    k1 = field(xt, s, tab)
+    k2 = field(xt + half * k1, s, tab)
+    k3 = field(xt + half * k2, s, tab)
+    k4 = field(xt + dt * k3, s, tab)
     k2 += k3
     k2 *= 2.0
     k2 += k1

@@ -31,6 +31,7 @@ from pipeline.simulation import DivergenceLimits, simulate_each
 from pipeline.state import STATE_GROUPS
 from pipeline.tables import PAPER_NRMSE
 from pipeline.trajectories import Reference, hover_reference
+from pipeline.world import World
 
 Array = NDArray[np.float64]
 #: A controller to evaluate: built on demand, once per closed-loop experiment.
@@ -38,7 +39,7 @@ ControllerBuilder = Callable[[], Controller]
 #: Units of each state group's absolute errors.
 GROUP_UNITS: dict[str, str] = {"position": "m", "velocity": "m/s", "euler": "rad", "angular_velocity": "rad/s"}
 # Seed streams of the evaluation, below the run's seed.
-_WINDOW_STREAM, _CURVE_STREAM, _OFFSET_STREAM, _HOVER_STREAM, _BOOTSTRAP_STREAM = range(5)
+_WINDOW_STREAM, _CURVE_STREAM, _OFFSET_STREAM, _HOVER_STREAM, _BOOTSTRAP_STREAM, _WORLD_STREAM = range(6)
 
 
 @dataclass(frozen=True)
@@ -221,6 +222,7 @@ def hover_recovery(
     params: QuadrotorParams, controllers: Mapping[str, Controller], x0: Array, n_steps: int, dt: float,
     success_position: float, success_attitude: float, progress: bool = False, yaw: Array | float = 0.0,
     limits: DivergenceLimits | None = None, reference_params: QuadrotorParams | None = None,
+    world: World | None = None, world_seed: Sequence[int] = (),
 ) -> list[dict[str, Any]]:
     """How often each controller brings the vehicle from ``x0`` back to hover at the origin.
 
@@ -246,6 +248,8 @@ def hover_recovery(
     reference_params
         The vehicle the hover reference's feedforward thrust is computed for, the one the
         controllers believe they fly (default ``params``).
+    world, world_seed
+        The world flown in (:func:`~pipeline.simulation.simulate`); ``None``: the ideal one.
 
     Returns
     -------
@@ -259,7 +263,7 @@ def hover_recovery(
     rows = []
     for name, controller in controllers.items():
         flown, _ = simulate_each(params, controller, ref, dt, x0=x0, labels=labels, progress=progress,
-                                 limits=limits)
+                                 limits=limits, world=world, world_seed=world_seed)
         ok = np.array([xu is not None for xu in flown], dtype=bool)
         final = np.array([xu[0][-1] for xu in flown if xu is not None]).reshape(-1, x0.shape[1])
         err = state_error(final, ref.x[ok, -1])
@@ -365,7 +369,7 @@ def _tracking_rows(name: str, flown: list[tuple[Array, Array] | None], reference
 def evaluate(
     A: Array, B: Array, C: Array, lifting: Lifting, flights: Flights, params: QuadrotorParams, dt: float,
     settings: EvaluationSettings, controllers: Mapping[str, ControllerBuilder], seed: int, progress: bool = False,
-    bilinear: Bilinear | None = None, limits: DivergenceLimits | None = None,
+    bilinear: Bilinear | None = None, limits: DivergenceLimits | None = None, world: World | None = None,
 ) -> EvaluationResult:
     """The whole evaluation of an identified model and of the controllers on held-out flights.
 
@@ -391,6 +395,10 @@ def evaluate(
         Progress bars for the simulations.
     limits
         When a closed-loop flight or hover trial counts as diverged.
+    world
+        The world the closed loop and hover recovery are flown in (every controller meets the same
+        wind and sensor errors on a flight); ``None``: the ideal one. ``flights.x`` are the true
+        states: predictions start from and are scored against them.
 
     Returns
     -------
@@ -441,7 +449,8 @@ def evaluate(
     cl_scoped: dict[str, list[dict[str, Any]]] = {k: [] for k in ("family", "yaw_mode")}
     for name, build in controllers.items():
         partial[name], notes[name] = simulate_each(params, build(), reference, dt, x0=x0, labels=labels,
-                                                   progress=progress, limits=limits, partial=True)
+                                                   progress=progress, limits=limits, partial=True, world=world,
+                                                   world_seed=(int(seed), 5, _WORLD_STREAM))
         flown[name] = [None if note else xu for xu, note in zip(partial[name], notes[name])]
         cl_rows += _tracking_rows(name, flown[name], reference, np.ones(len(ids), dtype=bool), settings, boot, {})
         for key in cl_scoped:
@@ -457,7 +466,8 @@ def evaluate(
                        settings.hover_offset.sample(hover_rng, n_hover))
     hover_rows = hover_recovery(params, {name: build() for name, build in controllers.items()}, hover_x0,
                                 int(round(settings.hover_duration / dt)), dt, settings.success_position,
-                                settings.success_attitude, progress, yaw=yaw, limits=limits)
+                                settings.success_attitude, progress, yaw=yaw, limits=limits, world=world,
+                                world_seed=(int(seed), 5, _WORLD_STREAM))
     return EvaluationResult(
         nrmse_rows=nrmse_rows, scoped_rows=scoped, windows=windows, predictions=predictions,
         curve_steps=np.arange(1, settings.max_horizon + 1), curve=curve, closed_loop_reference=reference,

@@ -77,11 +77,24 @@ class MeasurementNoise:
             return x
         shape = x.shape[:-1] + (3,)
         s = {g: self.level * float(v) for g, v in self.std.items()}
-        x[..., POSITION] += rng.normal(0.0, s["position"], shape)
-        x[..., VELOCITY] += rng.normal(0.0, s["velocity"], shape)
-        rotvec = rng.normal(0.0, s["attitude"], shape)
-        angle = np.linalg.norm(rotvec, axis=-1)
-        axis = np.divide(rotvec, angle[..., None], out=np.zeros_like(rotvec), where=angle[..., None] > 0)
-        x[..., QUATERNION] = quat_multiply(x[..., QUATERNION], axis_angle_to_quat(axis, angle))
-        x[..., ANGULAR_VELOCITY] += rng.normal(0.0, s["angular_velocity"], shape)
-        return x
+        offsets = np.concatenate([rng.normal(0.0, s[g], shape) for g in NOISE_GROUPS], axis=-1)
+        return perturb_states(x, offsets, out=x)
+
+
+def perturb_states(x: NDArray[np.float64], offsets: NDArray[np.float64],
+                   out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """States ``x`` (..., 13) with measurement errors ``offsets`` (..., 12): position (m),
+    velocity (m/s) and angular velocity (rad/s) added, the attitude error a body rotation vector
+    (rad) applied on the right of the quaternion (the result stays a unit quaternion).
+
+    Written into ``out`` (may be ``x`` itself), else into a new array.
+    """
+    out = np.array(x, dtype=np.float64) if out is None else out
+    out[..., POSITION] += offsets[..., 0:3]
+    out[..., VELOCITY] += offsets[..., 3:6]
+    rotvec = offsets[..., 6:9]
+    angle = np.linalg.norm(rotvec, axis=-1)
+    axis = np.divide(rotvec, angle[..., None], out=np.zeros_like(rotvec), where=angle[..., None] > 0)
+    out[..., QUATERNION] = quat_multiply(out[..., QUATERNION], axis_angle_to_quat(axis, angle))
+    out[..., ANGULAR_VELOCITY] += offsets[..., 9:12]
+    return out

@@ -16,7 +16,9 @@ from pipeline.controllers import Controller, Excitation, clip_thrusts, start_fli
 from pipeline.dynamics import QuadrotorParams, rk4_step
 from pipeline.errors import ConfigError, SimulationDiverged
 from pipeline.state import ANGULAR_VELOCITY, INPUT_DIM, POSITION, QUATERNION, STATE_DIM, VELOCITY
+from pipeline.noise import perturb_states
 from pipeline.trajectories import Reference, ReferenceSample
+from pipeline.world import Plant, World
 
 Array = NDArray[np.float64]
 
@@ -138,11 +140,13 @@ def _fly(
     params: QuadrotorParams, controller: Controller, reference: Reference, dt: float, x0: ArrayLike | None,
     excitation: Excitation | None, rng: np.random.Generator | None, labels: Sequence[str] | None,
     progress: bool, limits: DivergenceLimits | None, freeze: bool, excited: NDArray[np.bool_] | None = None,
-) -> tuple[Array, Array, NDArray[np.intp], list[str], list[str]]:
+    world: World | None = None, world_seed: Sequence[int] = (),
+) -> tuple[Array, Array, NDArray[np.intp], list[str], list[str], Recorded]:
     """The closed loop of :func:`simulate` and :func:`simulate_each`.
 
-    Returns the states (K, N+1, 13) and thrusts (K, N, 4), each flight's count of valid states
-    (``N+1`` where it did not diverge), its divergence message (``""`` where none) and the labels.
+    Returns the true states (K, N+1, 13) and commanded thrusts (K, N, 4), each flight's count of
+    valid states (``N+1`` where it did not diverge), its divergence message (``""`` where none),
+    the labels, and what the world added (:class:`Recorded`).
     Without ``freeze`` it returns at the first step where any flight diverges (the counts are
     then that step for every flight). With ``freeze`` a diverged flight is frozen: from then on
     it is fed its reference state, so the batch flies on with the same shapes (and so the same
@@ -174,6 +178,14 @@ def _fly(
 
     xs = np.empty((n_flights, n_steps + 1, STATE_DIM))
     us = np.empty((n_flights, n_steps, INPUT_DIM))
+    plant = offsets = applied = None
+    if world is not None and not world.ideal:
+        # The world's draws for every flight, keyed by its label (so a flight's wind and noise
+        # do not depend on the batch), and the motors, latency and air around the rigid body.
+        realisation = world.realise(world_seed, labels, n_steps, dt)
+        offsets = realisation.offsets
+        plant = Plant(world, params, realisation, dt)
+        applied = np.empty((n_flights, n_steps, INPUT_DIM))
     valid = np.full(n_flights, n_steps + 1, dtype=np.intp)
     notes = [""] * n_flights
     frozen = np.zeros(n_flights, dtype=bool)
@@ -205,7 +217,7 @@ def _fly(
     with bar, np.errstate(all="ignore"):
         bad = _out_of_bounds(x, reference.x[:, 0], limits)
         if bad.any() and diverge(bad, reference.x[:, 0], 0):
-            return xs, us, valid, notes, labels
+            return xs, us, valid, notes, labels, _recorded(world, xs, offsets, applied)
         # Time-major (step, component, vehicle) blocks: reading one step of the (K, N+1, .)
         # arrays touches K scattered places, so each block is transposed once and every step then
         # reads and writes contiguous (component, vehicle) slices, the integrator's layout.
@@ -219,11 +231,16 @@ def _fly(
             x_block = np.empty((k1 - k0, STATE_DIM, n_flights))
             u_block = np.empty((k1 - k0, INPUT_DIM, n_flights))
             for i in range(k1 - k0):
-                u = controller(x, ReferenceSample(ref_x[i].T, ref_acc[i].T, ref_u[i].T))
+                seen = x if offsets is None else perturb_states(x, offsets[k0 + i])
+                u = controller(seen, ReferenceSample(ref_x[i].T, ref_acc[i].T, ref_u[i].T))
                 if block_dither is not None:
                     u = u + block_dither[i].T
                 u = clip_thrusts(u, params)
-                x = rk4_step(x, u, params, dt)
+                if plant is None:
+                    x = rk4_step(x, u, params, dt)
+                else:
+                    x, thrust = plant.step(x, u, k0 + i)
+                    applied[:, k0 + i] = thrust
                 u_block[i] = u.T
                 bad = _out_of_bounds(x, ref_next[:, i], limits) & ~frozen
                 if frozen.any():
@@ -233,11 +250,37 @@ def _fly(
                 if stop:
                     xs[:, k0 + 1:k0 + i + 2] = x_block[:i + 1].transpose(2, 0, 1)
                     us[:, k0:k0 + i + 1] = u_block[:i + 1].transpose(2, 0, 1)
-                    return xs, us, valid, notes, labels
+                    return xs, us, valid, notes, labels, _recorded(world, xs, offsets, applied)
             xs[:, k0 + 1:k1 + 1] = x_block.transpose(2, 0, 1)
             us[:, k0:k1] = u_block.transpose(2, 0, 1)
             bar.update(k1 - k0)
-    return xs, us, valid, notes, labels
+    return xs, us, valid, notes, labels, _recorded(world, xs, offsets, applied)
+
+
+@dataclass(frozen=True)
+class Recorded:
+    """What a non-ideal world adds to a flight's record (``None`` in the ideal world).
+
+    Attributes
+    ----------
+    x_measured
+        (K, N+1, 13) states as the sensors reported them (what the controllers saw), or ``None``
+        where the sensors are perfect.
+    u_applied
+        (K, N, 4) mean thrusts the rotors gave over each step, N (after latency, motor lag and
+        faults), or ``None``.
+    """
+
+    x_measured: Array | None = None
+    u_applied: Array | None = None
+
+
+def _recorded(world: World | None, xs: Array, offsets: Array | None, applied: Array | None) -> Recorded:
+    if world is None or world.ideal:
+        return Recorded()
+    with np.errstate(all="ignore"):  # the steps after an early stop are never written
+        measured = None if offsets is None else perturb_states(xs, offsets.transpose(1, 0, 2))
+    return Recorded(measured, applied)
 
 
 def simulate(
@@ -252,13 +295,17 @@ def simulate(
     progress: bool = False,
     limits: DivergenceLimits | None = None,
     excited: ArrayLike | None = None,
+    world: World | None = None,
+    world_seed: Sequence[int] = (),
 ) -> tuple[Array, Array]:
     """Fly ``K`` vehicles along their references in closed loop.
 
     At step ``k`` the controller sees the state and the reference at ``t_k`` (what
     :meth:`~pipeline.trajectories.Reference.sample` gives); its command plus the excitation is
     clipped to the motor limits (actuator saturation, so a command already at a limit plus dither
-    is clipped again), held over the step and integrated with RK4.
+    is clipped again), held over the step and integrated with RK4. In a non-ideal ``world`` the
+    controller sees the measured state instead, and the command reaches the rigid body through
+    the world's latency and motors, with its drag and wind (:class:`~pipeline.world.Plant`).
 
     Parameters
     ----------
@@ -288,13 +335,19 @@ def simulate(
         Optional (K,) mask of the flights the excitation applies to (default: all); they get
         the dither a batch of only those flights would get from ``rng``. Flying flights with
         and without dither in one batch costs the per-step overhead once.
+    world
+        The world flown in (:class:`~pipeline.world.World`); ``None`` or an ideal one: the
+        rigid body alone, the controllers seeing the true state.
+    world_seed
+        Entropy of the world's draws; flight ``label`` draws from ``[*world_seed, crc32(label)]``.
 
     Returns
     -------
     x
-        (K, N+1, 13) states.
+        (K, N+1, 13) true states.
     u
-        (K, N, 4) applied motor thrusts, N.
+        (K, N, 4) commanded motor thrusts (clipped to the motor limits), N; in the ideal world
+        also the applied ones.
 
     Raises
     ------
@@ -302,13 +355,36 @@ def simulate(
         At the first step where a flight diverges; names the (first such) flight, the time and
         the reason, and holds the states and thrusts of every flight flown until then.
     """
-    xs, us, valid, notes, _ = _fly(params, controller, reference, dt, x0, excitation, rng, labels, progress,
-                                   limits, freeze=False, excited=None if excited is None else np.asarray(excited))
+    xs, us, _ = fly(params, controller, reference, dt, x0, excitation, rng, labels, progress, limits, excited,
+                    world, world_seed)
+    return xs, us
+
+
+def fly(
+    params: QuadrotorParams,
+    controller: Controller,
+    reference: Reference,
+    dt: float,
+    x0: ArrayLike | None = None,
+    excitation: Excitation | None = None,
+    rng: np.random.Generator | None = None,
+    labels: Sequence[str] | None = None,
+    progress: bool = False,
+    limits: DivergenceLimits | None = None,
+    excited: ArrayLike | None = None,
+    world: World | None = None,
+    world_seed: Sequence[int] = (),
+) -> tuple[Array, Array, Recorded]:
+    """:func:`simulate`, also returning what the world recorded (:class:`Recorded`): the measured
+    states and the thrusts the rotors gave."""
+    xs, us, valid, notes, _, recorded = _fly(
+        params, controller, reference, dt, x0, excitation, rng, labels, progress, limits, freeze=False,
+        excited=None if excited is None else np.asarray(excited), world=world, world_seed=world_seed)
     first = next((note for note in notes if note), None)
     if first is not None:
         k = int(valid[0])
         raise DivergedFlight(first, xs[:, :k].copy(), us[:, :max(k - 1, 0)].copy())
-    return xs, us
+    return xs, us, recorded
 
 
 def rollout(params: QuadrotorParams, x0: ArrayLike, u: ArrayLike, dt: float) -> Array:
@@ -349,6 +425,8 @@ def simulate_each(
     progress: bool = False,
     limits: DivergenceLimits | None = None,
     partial: bool = False,
+    world: World | None = None,
+    world_seed: Sequence[int] = (),
 ) -> tuple[list[tuple[Array, Array] | None], list[str]]:
     """Like :func:`simulate`, but a diverging flight does not void the others.
 
@@ -362,6 +440,8 @@ def simulate_each(
     partial
         Return a diverged flight's states and thrusts up to its divergence instead of ``None``
         (its note says it diverged).
+    world, world_seed
+        The world flown in, as in :func:`simulate`; the states returned are the true ones.
 
     Returns
     -------
@@ -371,8 +451,8 @@ def simulate_each(
     notes
         Per flight the divergence message, ``""`` where it did not diverge.
     """
-    xs, us, valid, notes, _ = _fly(params, controller, reference, dt, x0, None, None, labels, progress, limits,
-                                   freeze=True)
+    xs, us, valid, notes, _, _ = _fly(params, controller, reference, dt, x0, None, None, labels, progress, limits,
+                                      freeze=True, world=world, world_seed=world_seed)
     flown: list[tuple[Array, Array] | None] = []
     for j, note in enumerate(notes):
         k = int(valid[j])

@@ -50,7 +50,7 @@ PATH_MAX = 4096
 
 #: Stage -> (config sections it depends on, inputs as relative path -> producing stage).
 STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
-    "simulate": (("seed", "vehicle", "simulate"), {}),
+    "simulate": (("seed", "vehicle", "simulate", "world"), {}),
     "lift": (("seed", "lift"), {"simulate/trajectories.npz": "simulate"}),
     "identify": (("identify",), {"lift/lifted.npz": "lift"}),
     # vehicle and simulate.dt: the true vehicle's hover closed loop in design/modes.md.

@@ -203,6 +203,54 @@ class DivergenceConfig:
 
 
 @dataclass
+class WindConfig:
+    speed: float = MISSING
+    direction_deg: Optional[float] = MISSING
+    turbulence: bool = MISSING
+    altitude: float = MISSING
+
+
+@dataclass
+class MotorsConfig:
+    time_constant: float = MISSING
+    thrust_coefficient: float = MISSING
+    speed_min: Optional[float] = MISSING
+    speed_max: Optional[float] = MISSING
+
+
+@dataclass
+class SensorsConfig:
+    noise: dict[str, float] = MISSING
+    bias_walk: dict[str, float] = MISSING
+
+
+@dataclass
+class PayloadConfig:
+    time: Optional[float] = MISSING
+    mass: float = MISSING
+    inertia: list[float] = field(default=MISSING)
+
+
+@dataclass
+class MotorFaultConfig:
+    time: Optional[float] = MISSING
+    motor: int = MISSING
+    efficiency: float = MISSING
+
+
+@dataclass
+class WorldConfig:
+    name: str = MISSING
+    wind: WindConfig = field(default_factory=WindConfig)
+    drag: list[float] = field(default=MISSING)
+    motors: MotorsConfig = field(default_factory=MotorsConfig)
+    latency_steps: int = MISSING
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    payload: PayloadConfig = field(default_factory=PayloadConfig)
+    motor_fault: MotorFaultConfig = field(default_factory=MotorFaultConfig)
+
+
+@dataclass
 class Config:
     artifacts_dir: str = MISSING
     sweep_name: str = MISSING
@@ -225,6 +273,7 @@ class Config:
     controller: dict[str, Any] = MISSING
     stress: StressConfig = field(default_factory=StressConfig)
     divergence: DivergenceConfig = field(default_factory=DivergenceConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
 
 
 def register() -> None:

@@ -25,7 +25,7 @@ from stages._runner import RUNTIME_KEYS, StageRun, config_section, hydra_entry, 
 from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
 from stages.identify import LIFTED_SCHEMA
 from stages.lift import TRAJECTORIES_SCHEMA
-from stages.simulate import vehicle_params
+from stages.simulate import vehicle_params, world_of
 
 #: Plot styles of the paper's comparison figure (reference red, PID blue, Koopman black).
 STYLES = {
@@ -172,6 +172,7 @@ def configure(run_cfg: DictConfig) -> None:
     check_controllers(section(run_cfg, "controller"), vehicle_params(run_cfg))
     with config_section("divergence"):
         DivergenceLimits.from_config(section(run_cfg, "divergence"))
+    world_of(run_cfg)
 
 
 def _recording(builders: dict) -> tuple[dict, dict[str, list]]:
@@ -212,8 +213,10 @@ def body(run: StageRun) -> str:
         sel = np.flatnonzero(traj_data["split"] == cfg["split"])
         if sel.size == 0:
             raise ConfigError("split", f"no {cfg['split']} flights in simulate/trajectories.npz")
+        # Predictions start from, and are scored against, the true state (``x_true``, written
+        # where the world's sensors are not perfect; else ``x`` is the truth).
         flights = Flights(
-            t=traj_data["t"], x=traj_data["x"][sel], u=traj_data["u"][sel],
+            t=traj_data["t"], x=traj_data.get("x_true", traj_data["x"])[sel], u=traj_data["u"][sel],
             reference=Reference(traj_data["t"], *(traj_data[k][sel] for k in ("x_ref", "acc_ref", "jerk_ref", "u_ref"))),
             labels=[str(s) for s in labels[sel]], family=[str(s) for s in family[sel]],
             yaw_mode=[str(s) for s in yaw_mode[sel]],
@@ -223,7 +226,7 @@ def body(run: StageRun) -> str:
         pred = Predictor.from_model(model, str(run.inputs["identify/model.npz"]))
         result = evaluate(pred.A, pred.B, pred.C, pred.lifting, flights, params, dt, settings(cfg),
                           builders, int(run.cfg.seed), run.progress, pred.bilinear,
-                          DivergenceLimits.from_config(section(run.cfg, "divergence")))
+                          DivergenceLimits.from_config(section(run.cfg, "divergence")), world_of(run.cfg))
 
     if cfg["mcap"]:
         # Encoding the recordings is pure Python: a child process writes them while this one

@@ -17,7 +17,8 @@ from pipeline.controllers import Excitation, GeometricPD
 from pipeline.dynamics import QuadrotorParams
 from pipeline.errors import ConfigError
 from pipeline.noise import MeasurementNoise
-from pipeline.simulation import simulate
+from pipeline.simulation import fly
+from pipeline.world import World
 from pipeline.trajectories import FlightCase, Reference, flight_cases, sample_flight_set, time_grid
 from stages._runner import StageRun, config_section, hydra_entry, section
 
@@ -26,6 +27,13 @@ from stages._runner import StageRun, config_section, hydra_entry, section
 _STREAMS = {"train": 1, "test": 2}
 _DITHER_STREAM = 3
 _NOISE_STREAM = 4
+_WORLD_STREAM = 5
+
+
+def world_of(cfg: DictConfig) -> World:
+    """The validated world of the config (``world`` section)."""
+    with config_section("world"):
+        return World.from_config(section(cfg, "world"))
 
 
 def vehicle_params(cfg: DictConfig) -> QuadrotorParams:
@@ -76,6 +84,8 @@ def configure(run_cfg: DictConfig) -> tuple[QuadrotorParams, GeometricPD, Excita
             excitation.validate()
         with config_section("measurement_noise"):
             MeasurementNoise(**cfg["measurement_noise"]).validate()
+    world_of(run_cfg)
+    with config_section("simulate"):
         # Family ranges and the sweep rate: one one-step flight per case.
         sample_flight_set([dataclasses.replace(c, n=1) for c in _cases(cfg, "train") + _cases(cfg, "test")],
                           0, 0, cfg["dt"], cfg["dt"], params, cfg["yaw"]["sweep_rate"])
@@ -85,6 +95,7 @@ def configure(run_cfg: DictConfig) -> tuple[QuadrotorParams, GeometricPD, Excita
 def body(run: StageRun) -> str:
     cfg = section(run.cfg, "simulate")
     params, controller, excitation = configure(run.cfg)
+    world = world_of(run.cfg)
     seed = int(run.cfg.seed)
     with config_section("simulate"):
         # Every flight has its own seed stream (sample_flight_set), so adding flights or cases
@@ -107,9 +118,13 @@ def body(run: StageRun) -> str:
     # is then scored on held-out flights flown by the paper's protocol.
     dither_rng = np.random.default_rng(np.random.SeedSequence([seed, _DITHER_STREAM]))
     n_train = refs[0].n_flights
-    # One batch for both splits (the per-step cost is mostly per batch, not per flight).
-    x, u = simulate(params, controller, reference, cfg["dt"], excitation=excitation, rng=dither_rng,
-                    labels=labels, progress=run.progress, excited=np.arange(len(labels)) < n_train)
+    # One batch for both splits (the per-step cost is mostly per batch, not per flight). In a
+    # non-ideal world the data controller flies on the measured state, and the record (``x``,
+    # what identification reads) is the measured one; ``x_true`` keeps the truth.
+    x_true, u, world_record = fly(params, controller, reference, cfg["dt"], excitation=excitation, rng=dither_rng,
+                                  labels=labels, progress=run.progress, excited=np.arange(len(labels)) < n_train,
+                                  world=world, world_seed=(seed, _WORLD_STREAM))
+    x = x_true if world_record.x_measured is None else world_record.x_measured.copy()
     # Noise on the recorded training states only (own seed stream; the flights stay clean and the
     # held-out flights are scored noise-free).
     x[:n_train] = MeasurementNoise(**cfg["measurement_noise"]).apply(
@@ -120,6 +135,11 @@ def body(run: StageRun) -> str:
         "controller": {"name": "geometric_pd", **controller.gains()},
         "excitation": cfg["excitation"], "flights": reference.describe,
     }
+    # The ideal world's files are those of the rigid body alone, byte for byte.
+    world_arrays = {}
+    if not world.ideal:
+        meta["world"] = section(run.cfg, "world")
+        world_arrays = {"x_true": x_true, "u_applied": world_record.u_applied}
     # The MCAP is for looking at flights (Foxglove); every number is in the npz. Writing every
     # flight of a large envelope would dominate the whole pipeline's time. It is encoded and
     # written in a child process (with its progress bar) while this one writes the npz.
@@ -128,7 +148,14 @@ def body(run: StageRun) -> str:
         keep = [j for j, label in enumerate(labels) if per_case is None or int(label.rsplit("/", 1)[1]) < per_case]
 
         def write_mcap() -> None:
-            flights = recording.flights(reference.t, x[keep], reference.x[keep], u[keep], [labels[j] for j in keep])
+            # /flight/<label>/state is the true state; a non-ideal world's sensors add
+            # /flight/<label>/measured.
+            flights = recording.flights(reference.t, x_true[keep], reference.x[keep], u[keep],
+                                        [labels[j] for j in keep])
+            if world_record.x_measured is not None:
+                t_ns = artifacts.seconds_to_ns(reference.t)
+                for j in keep:
+                    flights += recording.states(f"/flight/{labels[j]}/measured", t_ns, world_record.x_measured[j])
             run.write_mcap("trajectories.mcap", flights.channels, flights.messages,
                            metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
 
@@ -138,7 +165,7 @@ def body(run: StageRun) -> str:
         "jerk_ref": reference.jerk, "u_ref": reference.u, "split": np.array(splits),
         "labels": np.array(labels), "family": np.array([d["family"] for d in describe]),
         "yaw_mode": np.array([d["yaw_mode"] for d in describe]),
-        "params": json.dumps(meta, sort_keys=True),
+        "params": json.dumps(meta, sort_keys=True), **world_arrays,
     })
     n_steps = u.shape[0] * u.shape[1]
     n_test = len(labels) - n_train

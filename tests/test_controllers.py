@@ -7,8 +7,8 @@ import re
 import numpy as np
 import pytest
 
-from pipeline.controllers import CascadedPID, Excitation, GeometricPD, _rotmat_t, clip_thrusts
-from pipeline.dynamics import VEHICLE_BLOCK, QuadrotorParams, hover_state
+from pipeline.controllers import CascadedPID, Excitation, GeometricPD, clip_thrusts
+from pipeline.dynamics import VEHICLE_BLOCK, QuadrotorParams, hover_state, rotmat_t
 from pipeline.errors import ConfigError, SimulationDiverged
 from pipeline.rotation import quat_to_euler, quat_to_rotmat
 from pipeline.simulation import DivergenceLimits, _out_of_bounds, _reason, rollout, simulate
@@ -75,7 +75,7 @@ def position_error(x: np.ndarray, ref: Reference) -> np.ndarray:
 def test_component_major_rotation_matrices_match_rotation_module() -> None:
     q = np.random.default_rng(0).normal(size=(20, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
-    np.testing.assert_allclose(_rotmat_t(q.T).transpose(2, 0, 1), quat_to_rotmat(q), atol=1e-15)
+    np.testing.assert_allclose(rotmat_t(q.T).transpose(2, 0, 1), quat_to_rotmat(q), atol=1e-15)
 
 
 def test_pd_batches_larger_than_a_block_match_single_vehicles() -> None:
