@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.signal import savgol_filter
 
 from pipeline.errors import ConfigError
 from pipeline.rotation import axis_angle_to_quat, quat_multiply
@@ -98,3 +99,50 @@ def perturb_states(x: NDArray[np.float64], offsets: NDArray[np.float64],
     out[..., QUATERNION] = quat_multiply(out[..., QUATERNION], axis_angle_to_quat(axis, angle))
     out[..., ANGULAR_VELOCITY] += offsets[..., 9:12]
     return out
+
+
+#: Ways :class:`Smoother` can smooth recorded states.
+SMOOTHING_METHODS: tuple[str, ...] = ("none", "savgol")
+
+
+@dataclass(frozen=True)
+class Smoother:
+    """Zero-phase smoothing of recorded flights before they are lifted (config ``lift.smooth``).
+
+    Attributes
+    ----------
+    method
+        ``"none"`` (the records as they are) or ``"savgol"``: a Savitzky-Golay filter along time,
+        each component a least-squares polynomial of degree ``order`` over a centred window of
+        ``window`` samples (edges: the polynomial fitted to the first / last window). The
+        quaternion's components are filtered alike and renormalised.
+    window
+        Samples per window (odd, > ``order``).
+    order
+        Polynomial degree.
+    """
+
+    method: str = "none"
+    window: int = 11
+    order: int = 3
+
+    def validate(self) -> None:
+        """Raise ConfigError (key = field name) for an unknown method or an invalid window."""
+        if self.method not in SMOOTHING_METHODS:
+            raise ConfigError("method", f"unknown method {self.method!r}; valid: {', '.join(SMOOTHING_METHODS)}")
+        for key in ("window", "order"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ConfigError(key, f"must be an integer >= 0, got {value!r}")
+        if self.window % 2 == 0 or self.window <= self.order:
+            raise ConfigError("window", f"must be odd and > order = {self.order}, got {self.window}")
+
+    def apply(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Flights ``x`` (K, T, 13) smoothed along time (a new array; ``x`` itself for ``none``)."""
+        if self.method == "none":
+            return x
+        if x.shape[1] < self.window:
+            raise ConfigError("window", f"longer than the flights ({x.shape[1]} samples), got {self.window}")
+        out = savgol_filter(x, self.window, self.order, axis=1, mode="interp")
+        out[..., QUATERNION] /= np.linalg.norm(out[..., QUATERNION], axis=-1, keepdims=True)
+        return out

@@ -83,11 +83,19 @@ class SimulateConfig:
 
 
 @dataclass
+class SmoothConfig:
+    method: str = MISSING
+    window: int = MISSING
+    order: int = MISSING
+
+
+@dataclass
 class LiftConfig:
     observables: list[Any] = field(default=MISSING)
     dedup: bool = MISSING
     frame: str = MISSING
     frame_window: int = MISSING
+    smooth: SmoothConfig = field(default_factory=SmoothConfig)
 
 
 @dataclass

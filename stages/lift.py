@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from pipeline.bilinear import hover_thrusts
 from pipeline.errors import ConfigError, DataError
+from pipeline.noise import Smoother
 from pipeline.observables import Lifting, to_frame
 from stages._runner import StageRun, config_section, hydra_entry, section
 
@@ -43,6 +44,8 @@ def configure(run_cfg: DictConfig) -> Lifting:
         window = cfg["frame_window"]
         if isinstance(window, bool) or not isinstance(window, int) or window < 1:
             raise ConfigError("frame_window", f"must be an integer >= 1 (steps), got {window!r}")
+        with config_section("smooth"):
+            Smoother(**cfg["smooth"]).validate()
         return Lifting.from_config(cfg["observables"], dedup=cfg["dedup"], seed=int(run_cfg.seed),
                                    frame=cfg["frame"])
 
@@ -91,8 +94,11 @@ def body(run: StageRun) -> str:
     train = np.flatnonzero(split == "train")
     if train.size == 0:
         raise DataError(f"{source}: no training flights to lift (every flight's split is 'test')")
+    with config_section("lift.smooth"):
+        # Noisy records (a non-ideal world's sensors): smoothed before anything is lifted.
+        x_train = Smoother(**section(run.cfg, "lift")["smooth"]).apply(x[train])
     with config_section("lift"):
-        z, z_next, anchor = lift_snapshots(lifting, x[train], window, run.progress)
+        z, z_next, anchor = lift_snapshots(lifting, x_train, window, run.progress)
     run.save_npz("lifted.npz", {
         "z": z.reshape(-1, lifting.dim),
         "z_next": z_next.reshape(-1, lifting.dim),

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.signal import savgol_coeffs
 
 from pipeline.errors import ConfigError
-from pipeline.noise import NOISE_GROUPS, MeasurementNoise
+from pipeline.noise import NOISE_GROUPS, MeasurementNoise, Smoother
 from pipeline.rotation import quat_conjugate, quat_multiply
 
 STD = {"position": 0.01, "velocity": 0.02, "attitude": 0.03, "angular_velocity": 0.04}
@@ -83,4 +84,33 @@ def test_the_stage_records_noisy_training_flights_of_clean_flights(tmp_path):
 def test_bad_values_name_their_key(level, std, key):
     with pytest.raises(ConfigError) as err:
         MeasurementNoise(level, std).validate()
+    assert err.value.key == key
+
+
+def test_smoothing_keeps_polynomials_and_cuts_white_noise():
+    """Savitzky-Golay of order 3 reproduces a cubic exactly (also at the edges) and divides white
+    noise's variance by about its centre coefficient's inverse; quaternions come out unit."""
+    t = np.linspace(0.0, 1.0, 200)
+    x = np.zeros((2, t.size, 13))
+    x[..., 0] = 1.0 + t - 2.0 * t**2 + 0.5 * t**3
+    x[..., 6] = 1.0
+    smoother = Smoother("savgol", 21, 3)
+    smoother.validate()
+    np.testing.assert_allclose(smoother.apply(x)[..., 0], x[..., 0], atol=1e-12)
+    rng = np.random.default_rng(0)
+    noisy = x.copy()
+    noisy[..., 3] = rng.normal(0.0, 1.0, (2, t.size))
+    noisy[..., 6:10] += rng.normal(0.0, 0.01, (2, t.size, 4))
+    out = smoother.apply(noisy)
+    centre = out[:, 20:-20, 3]
+    assert centre.var() == pytest.approx(savgol_coeffs(21, 3)[10], rel=0.15)
+    np.testing.assert_allclose(np.linalg.norm(out[..., 6:10], axis=-1), 1.0, atol=1e-14)
+    assert Smoother().apply(noisy) is noisy
+
+
+@pytest.mark.parametrize("kw, key", [({"method": "kalman"}, "method"), ({"window": 10}, "window"),
+                                     ({"window": 3, "order": 3}, "window"), ({"order": -1}, "order")])
+def test_bad_smoothing_names_its_key(kw, key):
+    with pytest.raises(ConfigError) as err:
+        Smoother(**{"method": "savgol", **kw}).validate()
     assert err.value.key == key
