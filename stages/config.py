@@ -149,6 +149,21 @@ class HoverRecoveryConfig:
 
 
 @dataclass
+class WorldScenariosConfig:
+    n_trials: int = MISSING
+    duration: float = MISSING
+    score_after: float = MISSING
+    steady_window: float = MISSING
+    wind_forces: list[float] = field(default=MISSING)
+    event_time: float = MISSING
+    payload_scale: float = MISSING
+    fault_motor: int = MISSING
+    fault_efficiency: float = MISSING
+    tolerance: float = MISSING
+    recovery_time: float = MISSING
+
+
+@dataclass
 class EvaluateConfig:
     horizons: list[int] = field(default=MISSING)
     windows_per_flight: int = MISSING
@@ -165,6 +180,7 @@ class EvaluateConfig:
     hover_recovery: HoverRecoveryConfig = field(default_factory=HoverRecoveryConfig)
     figures: bool = MISSING
     mcap: bool = MISSING
+    world_scenarios: WorldScenariosConfig = field(default_factory=WorldScenariosConfig)
 
 
 @dataclass

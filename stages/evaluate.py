@@ -21,6 +21,8 @@ from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, O
 from pipeline.metrics import MEAN_ROW
 from pipeline.simulation import DivergenceLimits
 from pipeline.trajectories import Reference
+from pipeline.world import World
+from pipeline.world_scenarios import ScenarioSettings, disturbances, wind_levels
 from stages._runner import RUNTIME_KEYS, StageRun, config_section, hydra_entry, section
 from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
 from stages.identify import LIFTED_SCHEMA
@@ -41,6 +43,11 @@ CLOSED_LOOP_COLUMNS = ["controller", "group", "rms_mean", "ci_low", "ci_high", "
                        "n_diverged"]
 HOVER_COLUMNS = ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
                  "median_final_position_error", "max_final_position_error"]
+WIND_COLUMNS = ["controller", "wind_force", "wind_speed", "n_trials", "n_diverged", "position_rms",
+                "position_rms_ci_low", "position_rms_ci_high", "steady_offset", "steady_offset_ci_low",
+                "steady_offset_ci_high", "steady_offset_max"]
+DISTURBANCE_COLUMNS = ["controller", "event", "n_trials", "n_diverged", "n_recovered", "max_error_after",
+                       "max_error_after_ci_low", "max_error_after_ci_high", "recovery_time"]
 
 
 def _prediction_mcap(run: StageRun, t: np.ndarray, x_pred: np.ndarray, x_true: np.ndarray,
@@ -82,7 +89,29 @@ def _closed_loop_figures(run: StageRun, result: EvaluationResult, label: str) ->
                                          title=f"held-out flight {label}"), "figures/flight_3d")
 
 
-def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) -> str:
+def _world_lines(world: World) -> list[str]:
+    """The report's world: what the vehicle flew in and which state is which."""
+    if world.ideal:
+        return [f"World: `{world.name}` (the rigid body alone; the controllers and the records see the true "
+                "state; docs/world.md).", ""]
+    return [f"World: `{world.name}` (docs/world.md): the controllers saw the measured state; the training "
+            "records are measured (`simulate/trajectories.npz` `x`, MCAP `/flight/<label>/measured`), "
+            "the truth is `x_true` (MCAP `/flight/<label>/state`); predictions start from and are scored "
+            "against the true state.", ""]
+
+
+def _scenario_lines(scenarios: dict[str, list[dict]]) -> list[str]:
+    """The hover scenarios of a non-ideal world (none in the ideal one)."""
+    if not scenarios:
+        return []
+    return ["## Hover against mean wind (force at hover; position RMS after `score_after`, steady offset "
+            "over the last `steady_window`)", "", tables.to_markdown(scenarios["wind"], WIND_COLUMNS),
+            "## Hover through a payload step and a motor fault", "",
+            tables.to_markdown(scenarios["disturbances"], DISTURBANCE_COLUMNS)]
+
+
+def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict, world: World,
+            scenarios: dict[str, list[dict]]) -> str:
     prov = run.provenance
     figures = ["nrmse_horizon", "prediction", "closed_loop", "flight_3d"]
     inflated = [f"{scope} {r[scope]}: {r['group']} (H={r['horizon']})" for scope, rows in result.scoped_rows.items()
@@ -96,6 +125,7 @@ def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) 
         f"(DARE residual {design['dare_residual']:.2e}); open-loop prediction by "
         f"p = {model['predictor_A'].shape[0]} with {np.asarray(model['bilinear']).size} bilinear coordinates "
         f"(README, \"Bilinear input terms\").", "",
+        *_world_lines(world),
         "## Open-loop prediction NRMSE (%) on held-out flights (paper Table II beside ours)", "",
         f"Mean ± std over windows, 95 % bootstrap CI of the mean (flights resampled), absolute RMS error "
         f"and RMS of the true signal in the group's unit; `inflated` marks rows whose true signal is "
@@ -113,6 +143,7 @@ def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) 
         tables.to_markdown(result.closed_loop_scoped_rows["yaw_mode"], ["yaw_mode"] + CLOSED_LOOP_COLUMNS),
         "## Hover recovery from random offsets (random heading)", "",
         tables.to_markdown(result.hover_rows, HOVER_COLUMNS),
+        *_scenario_lines(scenarios),
         "## Figures", "",
         "![spectrum](design/figures/spectrum.png)", "",
         *[f"![{f}](evaluate/figures/{f}.png)\n" for f in figures],
@@ -173,6 +204,8 @@ def configure(run_cfg: DictConfig) -> None:
     with config_section("divergence"):
         DivergenceLimits.from_config(section(run_cfg, "divergence"))
     world_of(run_cfg)
+    with config_section("evaluate.world_scenarios"):
+        ScenarioSettings.from_config(cfg["world_scenarios"])
 
 
 def _recording(builders: dict) -> tuple[dict, dict[str, list]]:
@@ -224,9 +257,18 @@ def body(run: StageRun) -> str:
         builders, built = _recording(controller_builders(section(run.cfg, "controller"),
                                                          ControllerContext(params, dt, lifting, model, design)))
         pred = Predictor.from_model(model, str(run.inputs["identify/model.npz"]))
+        world = world_of(run.cfg)
+        limits = DivergenceLimits.from_config(section(run.cfg, "divergence"))
         result = evaluate(pred.A, pred.B, pred.C, pred.lifting, flights, params, dt, settings(cfg),
-                          builders, int(run.cfg.seed), run.progress, pred.bilinear,
-                          DivergenceLimits.from_config(section(run.cfg, "divergence")), world_of(run.cfg))
+                          builders, int(run.cfg.seed), run.progress, pred.bilinear, limits, world)
+        scenarios = {}
+        if not world.ideal:
+            with config_section("world_scenarios"):
+                scenario = ScenarioSettings.from_config(cfg["world_scenarios"])
+            # Own seed stream (the evaluation's are [seed, 5, 0..5]).
+            args = (params, builders, world, dt, scenario, (int(run.cfg.seed), 5, 6), limits,
+                    int(cfg["n_bootstrap"]), float(cfg["confidence"]))
+            scenarios = {"wind": wind_levels(*args), "disturbances": disturbances(*args)}
 
     if cfg["mcap"]:
         # Encoding the recordings is pure Python: a child process writes them while this one
@@ -278,7 +320,12 @@ def body(run: StageRun) -> str:
          if any(hasattr(c, "stats") for c in made)}, indent=2, sort_keys=True) + "\n")
     run.write_text("hover_recovery.csv", tables.to_csv(result.hover_rows, HOVER_COLUMNS))
     run.write_text("hover_recovery.md", tables.to_markdown(result.hover_rows, HOVER_COLUMNS))
-    run.write_text("report.md", _report(run, result, design, model), at_root=True)
+    for name, rows in scenarios.items():
+        columns = WIND_COLUMNS if name == "wind" else DISTURBANCE_COLUMNS
+        stem = "wind_levels" if name == "wind" else "disturbances"
+        run.write_text(f"{stem}.csv", tables.to_csv(rows, columns))
+        run.write_text(f"{stem}.md", tables.to_markdown(rows, columns))
+    run.write_text("report.md", _report(run, result, design, model, world, scenarios), at_root=True)
 
     mean_h = next(r["mean"] for r in result.nrmse_rows if r["group"] == MEAN_ROW)
     diverged = sum(r["n_diverged"] for r in result.closed_loop_rows if r["group"] == "position")

@@ -27,3 +27,15 @@ hover_recovery:        # stabilise hover at the origin from random offsets
   success_attitude_deg: 2.0  # deg, final attitude error for a success
 figures: true          # draw evaluate/figures/*; the studies' sweeps switch them off
 mcap: true             # write prediction.mcap and closed_loop.mcap; the studies' sweeps switch them off
+world_scenarios:       # hover in a non-ideal world (pipeline/world_scenarios.py; skipped in world=ideal)
+  n_trials: 20         # per controller and condition, random heading; same trials, wind and noise for every controller
+  duration: 10.0       # s
+  score_after: 5.0     # s left out of the wind levels' position RMS
+  steady_window: 2.0   # s: steady offset = |mean position error| over the last this many seconds
+  wind_forces: [0.0, 0.5, 1.0, 1.5]   # N, mean wind as its drag force at hover (speed = force / world.drag[0])
+  event_time: 2.0      # s, when the payload is added and when the motor fails
+  payload_scale: 1.3   # mass and inertia after the payload step / nominal
+  fault_motor: 0
+  fault_efficiency: 0.8  # the failed motor's share of its thrust
+  tolerance: 0.02      # m: recovered = within this of the hover point ...
+  recovery_time: 3.0   # s ... within this long after the event, and staying there
