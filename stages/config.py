@@ -80,6 +80,7 @@ class SimulateConfig:
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
     measurement_noise: MeasurementNoiseConfig = field(default_factory=MeasurementNoiseConfig)
     mcap: bool = MISSING
+    record_input: str = MISSING
 
 
 @dataclass

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -24,6 +25,11 @@ NRMSE_COLUMNS = {"horizon": "int", "group": "str", "mean": "float", "std": "floa
 CLOSED_LOOP_COLUMNS = {"controller": "str", "group": "str", "rms_mean": "float", "n_flights": "int",
                        "n_diverged": "int"}
 HOVER_COLUMNS = {"controller": "str", "n_trials": "int", "success_rate": "float", "n_diverged": "int"}
+WIND_COLUMNS = {"controller": "str", "wind_force": "float", "n_trials": "int", "n_diverged": "int",
+                "position_rms": "float", "steady_offset": "float"}
+DISTURBANCE_COLUMNS = {"controller": "str", "event": "str", "n_trials": "int", "n_diverged": "int",
+                       "n_recovered": "int", "max_error_after": "float"}
+_WORLD_LINE = re.compile(r"^World: `([^`]+)`", re.MULTILINE)
 
 
 def _rows(path: Path, columns: dict[str, str]) -> list[dict[str, str]]:
@@ -42,16 +48,40 @@ def _rms_cell(row: dict[str, str]) -> float | str:
     return rms
 
 
+def world_of(experiment: Path) -> str:
+    """The world an experiment flew in, as its own report names it (``ideal`` before worlds existed)."""
+    report = experiment / "report.md"
+    match = _WORLD_LINE.search(report.read_text()) if report.is_file() else None
+    return match.group(1) if match else "ideal"
+
+
+def _world_tables(experiments: list[Path]) -> list[str]:
+    """Wind levels and disturbances of the experiments flown in a non-ideal world, side by side."""
+    lines = []
+    for stem, columns, keys, title in (
+            ("wind_levels", WIND_COLUMNS, ["wind_force"], "Hover against mean wind (drag force at hover, N)"),
+            ("disturbances", DISTURBANCE_COLUMNS, ["event"], "Hover through a payload step and a motor fault")):
+        table = [{"experiment": e.name, **r} for e in experiments if (e / "evaluate" / f"{stem}.csv").is_file()
+                 for r in _rows(e / "evaluate" / f"{stem}.csv", columns)]
+        if table:
+            lines += [f"## {title}", "", tables.to_markdown(table, ["experiment", *columns])]
+    return lines
+
+
 def build(experiments: list[Path], out: Path) -> str:
     """The combined report's Markdown for experiment folders ``experiments``."""
     names = [e.name for e in experiments]
+    worlds = {e.name: world_of(e) for e in experiments}
     nrmse = {e.name: _rows(e / "evaluate" / "nrmse.csv", NRMSE_COLUMNS) for e in experiments}
     closed = {e.name: _rows(e / "evaluate" / "closed_loop.csv", CLOSED_LOOP_COLUMNS) for e in experiments}
     hover = {e.name: _rows(e / "evaluate" / "hover_recovery.csv", HOVER_COLUMNS) for e in experiments}
     horizons = sorted({int(r["horizon"]) for rows in nrmse.values() for r in rows})
     lines = ["# koopman-quad: experiments side by side", "",
              "Open-loop prediction NRMSE (%), mean ± std over windows of held-out flights, beside the "
-             "paper's Table II. Each experiment's own report has its config, code version and figures.", ""]
+             "paper's Table II. Each experiment's own report has its config, code version and figures.", "",
+             "Worlds (docs/world.md): " + ", ".join(f"`{n}` in `{w}`" for n, w in worlds.items()) + ". In a "
+             "non-ideal world the controllers fly on the measured state and every score is against the true one.",
+             ""]
     for h in horizons:
         table = []
         for group in GROUPS:
@@ -65,12 +95,13 @@ def build(experiments: list[Path], out: Path) -> str:
     table = []
     for name in names:
         for r in closed[name]:
-            table.append({"experiment": name, "controller": r["controller"], "group": r["group"],
-                          "rms_mean": _rms_cell(r), "n_diverged": r["n_diverged"]})
-    lines += [tables.to_markdown(table, ["experiment", "controller", "group", "rms_mean", "n_diverged"]),
+            table.append({"experiment": name, "world": worlds[name], "controller": r["controller"],
+                          "group": r["group"], "rms_mean": _rms_cell(r), "n_diverged": r["n_diverged"]})
+    lines += [tables.to_markdown(table, ["experiment", "world", "controller", "group", "rms_mean", "n_diverged"]),
               "## Hover recovery from random offsets", ""]
-    table = [{"experiment": name, **r} for name in names for r in hover[name]]
-    lines += [tables.to_markdown(table, ["experiment", "controller", "n_trials", "success_rate", "n_diverged"])]
+    table = [{"experiment": name, "world": worlds[name], **r} for name in names for r in hover[name]]
+    lines += [tables.to_markdown(table, ["experiment", "world", "controller", "n_trials", "success_rate", "n_diverged"])]
+    lines += _world_tables(experiments)
     modes = [(name, e / "design" / "modes.md") for name, e in zip(names, experiments)]
     if any(path.is_file() for _, path in modes):
         lines += ["## Slowest closed-loop modes and the observables they live on", ""]

@@ -28,6 +28,8 @@ _STREAMS = {"train": 1, "test": 2}
 _DITHER_STREAM = 3
 _NOISE_STREAM = 4
 _WORLD_STREAM = 5
+#: What ``simulate.record_input`` may name.
+RECORD_INPUTS = ("commanded", "rotor")
 
 
 def world_of(cfg: DictConfig) -> World:
@@ -84,6 +86,9 @@ def configure(run_cfg: DictConfig) -> tuple[QuadrotorParams, GeometricPD, Excita
             excitation.validate()
         with config_section("measurement_noise"):
             MeasurementNoise(**cfg["measurement_noise"]).validate()
+        if cfg["record_input"] not in RECORD_INPUTS:
+            raise ConfigError("record_input",
+                              f"must be one of {', '.join(RECORD_INPUTS)}, got {cfg['record_input']!r}")
     world_of(run_cfg)
     with config_section("simulate"):
         # Family ranges and the sweep rate: one one-step flight per case.
@@ -139,7 +144,12 @@ def body(run: StageRun) -> str:
     world_arrays = {}
     if not world.ideal:
         meta["world"] = section(run.cfg, "world")
-        world_arrays = {"x_true": x_true, "u_applied": world_record.u_applied}
+        meta["record_input"] = cfg["record_input"]
+        # ``u`` is what identification and prediction read: the commands, or the rotors' thrusts
+        # (behind the latency and the motors' lag, which a model of the commands has to learn).
+        world_arrays = {"x_true": x_true, "u_commanded": u, "u_applied": world_record.u_applied}
+        if cfg["record_input"] == "rotor":
+            u = world_record.u_applied
     # The MCAP is for looking at flights (Foxglove); every number is in the npz. Writing every
     # flight of a large envelope would dominate the whole pipeline's time. It is encoded and
     # written in a child process (with its progress bar) while this one writes the npz.

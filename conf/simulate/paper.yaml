@@ -37,3 +37,4 @@ measurement_noise:       # Gaussian noise on the recorded states of the training
     velocity: 0.01        # m/s
     attitude: 0.005       # rad
     angular_velocity: 0.01  # rad/s
+record_input: commanded  # the thrusts the records (`u`) hold: commanded (what the flight computer sent) | rotor (k_f omega^2 of the measured rotor speeds, e.g. ESC telemetry; the same in world=ideal); docs/world.md
