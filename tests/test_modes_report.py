@@ -49,6 +49,19 @@ def test_report_says_diverged_where_no_flight_was_scored(tmp_path: Path):
     paper = write_experiment(tmp_path / "paper", "nan", 3)
     ours = write_experiment(tmp_path / "ours", "0.042", 1)
     text = report.build([paper, ours], tmp_path / "report.md")
-    assert "| paper | koopman_lqr | position | diverged 3/3 | 3 |" in text
-    assert "| ours | koopman_lqr | position | 0.0420 | 1 |" in text
+    assert "| paper | ideal | koopman_lqr | position | diverged 3/3 | 3 |" in text
+    assert "| ours | ideal | koopman_lqr | position | 0.0420 | 1 |" in text
     assert "nan" not in text
+
+
+def test_report_names_each_world_and_shows_its_wind_levels(tmp_path: Path):
+    ideal = write_experiment(tmp_path / "improved", "0.01", 0)
+    real = write_experiment(tmp_path / "realistic", "0.2", 0)
+    (real / "report.md").write_text("# x\n\nWorld: `realistic` (docs/world.md): ...\n")
+    (real / "evaluate" / "wind_levels.csv").write_text(
+        "controller,wind_force,n_trials,n_diverged,position_rms,steady_offset\nkoopman_lqr,1.0,20,2,0.3,0.25\n")
+    text = report.build([ideal, real], tmp_path / "report.md")
+    assert "`improved` in `ideal`, `realistic` in `realistic`" in text
+    assert "| realistic | realistic | koopman_lqr | position | 0.2000 | 0 |" in text
+    assert "| realistic | koopman_lqr | 1.0 | 20 | 2 | 0.3 | 0.25 |" in text
+    assert "payload" not in text
