@@ -12,11 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import savgol_filter
 
 from pipeline.errors import ConfigError
+from pipeline.lazy import lazy_import
 from pipeline.rotation import axis_angle_to_quat, quat_multiply
 from pipeline.state import ANGULAR_VELOCITY, POSITION, QUATERNION, STATE_DIM, VELOCITY
+
+scipy_signal = lazy_import("scipy.signal")
 
 #: Groups whose noise is set separately, with their units.
 NOISE_GROUPS: dict[str, str] = {
@@ -143,6 +145,6 @@ class Smoother:
             return x
         if x.shape[1] < self.window:
             raise ConfigError("window", f"longer than the flights ({x.shape[1]} samples), got {self.window}")
-        out = savgol_filter(x, self.window, self.order, axis=1, mode="interp")
+        out = scipy_signal.savgol_filter(x, self.window, self.order, axis=1, mode="interp")
         out[..., QUATERNION] /= np.linalg.norm(out[..., QUATERNION], axis=-1, keepdims=True)
         return out

@@ -33,14 +33,15 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import expm, solve_continuous_lyapunov
 
 from pipeline.dynamics import QuadrotorParams, rk4_step
 from pipeline.errors import ConfigError
+from pipeline.lazy import lazy_import
 from pipeline.noise import NOISE_GROUPS, perturb_states
 from pipeline.rotation import quat_to_rotmat
 
 Array = NDArray[np.float64]
+scipy_linalg = lazy_import("scipy.linalg")
 
 #: One foot, m (the turbulence model's scales are given in feet).
 FOOT = 0.3048
@@ -150,11 +151,11 @@ def discretise(A: Array, B: Array, dt: float) -> tuple[Array, Array, Array]:
     m[:n, :n] = -A
     m[:n, n:] = B @ B.T
     m[n:, n:] = A.T
-    e = expm(m * dt)
+    e = scipy_linalg.expm(m * dt)
     phi = e[n:, n:].T
     q = phi @ e[:n, n:]
     q = 0.5 * (q + q.T)
-    p = solve_continuous_lyapunov(A, -B @ B.T)
+    p = scipy_linalg.solve_continuous_lyapunov(A, -B @ B.T)
     return phi, q, 0.5 * (p + p.T)
 
 
