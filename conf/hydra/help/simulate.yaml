@@ -4,6 +4,7 @@ app_name: python -m stages.simulate
 header: |
   ${hydra.help.app_name}: PD-tracked flights of the 6-DOF quadrotor (training and held-out).
   It writes simulate/trajectories.npz (states, thrusts, references) and simulate/trajectories.mcap (Foxglove).
+  world=realistic flies them in wind, drag, motor lag, latency and sensor noise (docs/world.md).
   Every path is under artifacts_dir; a stage whose inputs, config and code are unchanged
   prints "up to date" (force=true reruns it). README.md, "Stages", says more.
 
