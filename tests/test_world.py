@@ -261,3 +261,25 @@ def test_the_ideal_world_flies_the_rigid_body_bit_for_bit():
         got = simulate(PARAMS, GeometricPD(PARAMS), ref, DT, x0=x0, world=world, world_seed=(1,))
         for a, b in zip(base, got):
             assert a.tobytes() == b.tobytes()
+
+
+def test_realistic_records_keep_the_true_and_the_measured_state(tmp_path):
+    """experiment=realistic: ``x`` holds the measured states, ``x_true`` the truth, ``u`` the rotor
+    thrusts beside the commanded ones; the MCAP carries both states; world=ideal adds no key."""
+    from mcap.reader import make_reader
+    from test_stages import run_stage
+
+    run_stage("simulate", tmp_path / "real", "experiment=realistic")
+    run_stage("simulate", tmp_path / "ideal")
+    real = np.load(tmp_path / "real" / "simulate" / "trajectories.npz")
+    ideal = np.load(tmp_path / "ideal" / "simulate" / "trajectories.npz")
+    assert {"x_true", "u_commanded", "u_applied"} <= set(real.files)
+    assert not {"x_true", "u_commanded", "u_applied"} & set(ideal.files)
+    err = real["x"][..., 0:3] - real["x_true"][..., 0:3]
+    assert 0.003 < err.std() < 0.02
+    np.testing.assert_array_equal(real["u"], real["u_applied"])
+    assert not np.array_equal(real["u"], real["u_commanded"])
+    with open(tmp_path / "real" / "simulate" / "trajectories.mcap", "rb") as fh:
+        topics = {c.topic for c in make_reader(fh).get_summary().channels.values()}
+    label = str(real["labels"][0])
+    assert {f"/flight/{label}/state", f"/flight/{label}/measured"} <= topics
