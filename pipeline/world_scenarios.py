@@ -107,8 +107,8 @@ def _trials(settings: ScenarioSettings, params: QuadrotorParams, dt: float, rng:
     return ref, [f"hover/{i}" for i in range(settings.n_trials)]
 
 
-def _ci(values: Array, settings_rng: tuple[int, float, np.random.Generator]) -> tuple[float, float]:
-    n_boot, level, rng = settings_rng
+def _ci(values: Array, boot: tuple[int, float, np.random.Generator]) -> tuple[float, float]:
+    n_boot, level, rng = boot
     if values.size == 0:
         return math.nan, math.nan
     return bootstrap_mean_ci(values, None, n_boot, level, rng)
