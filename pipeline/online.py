@@ -348,7 +348,7 @@ def warm_dlqr(A: Array, B: Array, Q: Array, R: Array, K0: Array | None = None, t
     Each step solves the Lyapunov equation of the closed loop ``A - B K`` and improves the gain
     ``K <- (R + B^T P B)^-1 B^T P A``; from a stabilising ``K0`` every iterate stabilises and the
     iteration converges quadratically to the DARE solution (Hewer 1971), so a gain designed on
-    a nearby model needs one to three solves. Without a stabilising ``K0``, or when it does not
+    a nearby model needs a few solves. Without a stabilising ``K0``, or when it does not
     converge in ``max_iter`` steps, the DARE is solved from scratch (:func:`pipeline.control_design.dlqr`).
 
     Parameters
