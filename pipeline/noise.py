@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.signal import savgol_filter
 
 from pipeline.errors import ConfigError
 from pipeline.rotation import axis_angle_to_quat, quat_multiply
@@ -77,11 +78,71 @@ class MeasurementNoise:
             return x
         shape = x.shape[:-1] + (3,)
         s = {g: self.level * float(v) for g, v in self.std.items()}
-        x[..., POSITION] += rng.normal(0.0, s["position"], shape)
-        x[..., VELOCITY] += rng.normal(0.0, s["velocity"], shape)
-        rotvec = rng.normal(0.0, s["attitude"], shape)
-        angle = np.linalg.norm(rotvec, axis=-1)
-        axis = np.divide(rotvec, angle[..., None], out=np.zeros_like(rotvec), where=angle[..., None] > 0)
-        x[..., QUATERNION] = quat_multiply(x[..., QUATERNION], axis_angle_to_quat(axis, angle))
-        x[..., ANGULAR_VELOCITY] += rng.normal(0.0, s["angular_velocity"], shape)
-        return x
+        offsets = np.concatenate([rng.normal(0.0, s[g], shape) for g in NOISE_GROUPS], axis=-1)
+        return perturb_states(x, offsets, out=x)
+
+
+def perturb_states(x: NDArray[np.float64], offsets: NDArray[np.float64],
+                   out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """States ``x`` (..., 13) with measurement errors ``offsets`` (..., 12): position (m),
+    velocity (m/s) and angular velocity (rad/s) added, the attitude error a body rotation vector
+    (rad) applied on the right of the quaternion (the result stays a unit quaternion).
+
+    Written into ``out`` (may be ``x`` itself), else into a new array.
+    """
+    out = np.array(x, dtype=np.float64) if out is None else out
+    out[..., POSITION] += offsets[..., 0:3]
+    out[..., VELOCITY] += offsets[..., 3:6]
+    rotvec = offsets[..., 6:9]
+    angle = np.linalg.norm(rotvec, axis=-1)
+    axis = np.divide(rotvec, angle[..., None], out=np.zeros_like(rotvec), where=angle[..., None] > 0)
+    out[..., QUATERNION] = quat_multiply(out[..., QUATERNION], axis_angle_to_quat(axis, angle))
+    out[..., ANGULAR_VELOCITY] += offsets[..., 9:12]
+    return out
+
+
+#: Ways :class:`Smoother` can smooth recorded states.
+SMOOTHING_METHODS: tuple[str, ...] = ("none", "savgol")
+
+
+@dataclass(frozen=True)
+class Smoother:
+    """Zero-phase smoothing of recorded flights before they are lifted (config ``lift.smooth``).
+
+    Attributes
+    ----------
+    method
+        ``"none"`` (the records as they are) or ``"savgol"``: a Savitzky-Golay filter along time,
+        each component a least-squares polynomial of degree ``order`` over a centred window of
+        ``window`` samples (edges: the polynomial fitted to the first / last window). The
+        quaternion's components are filtered alike and renormalised.
+    window
+        Samples per window (odd, > ``order``).
+    order
+        Polynomial degree.
+    """
+
+    method: str = "none"
+    window: int = 11
+    order: int = 3
+
+    def validate(self) -> None:
+        """Raise ConfigError (key = field name) for an unknown method or an invalid window."""
+        if self.method not in SMOOTHING_METHODS:
+            raise ConfigError("method", f"unknown method {self.method!r}; valid: {', '.join(SMOOTHING_METHODS)}")
+        for key in ("window", "order"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ConfigError(key, f"must be an integer >= 0, got {value!r}")
+        if self.window % 2 == 0 or self.window <= self.order:
+            raise ConfigError("window", f"must be odd and > order = {self.order}, got {self.window}")
+
+    def apply(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Flights ``x`` (K, T, 13) smoothed along time (a new array; ``x`` itself for ``none``)."""
+        if self.method == "none":
+            return x
+        if x.shape[1] < self.window:
+            raise ConfigError("window", f"longer than the flights ({x.shape[1]} samples), got {self.window}")
+        out = savgol_filter(x, self.window, self.order, axis=1, mode="interp")
+        out[..., QUATERNION] /= np.linalg.norm(out[..., QUATERNION], axis=-1, keepdims=True)
+        return out

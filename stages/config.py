@@ -83,11 +83,19 @@ class SimulateConfig:
 
 
 @dataclass
+class SmoothConfig:
+    method: str = MISSING
+    window: int = MISSING
+    order: int = MISSING
+
+
+@dataclass
 class LiftConfig:
     observables: list[Any] = field(default=MISSING)
     dedup: bool = MISSING
     frame: str = MISSING
     frame_window: int = MISSING
+    smooth: SmoothConfig = field(default_factory=SmoothConfig)
 
 
 @dataclass
@@ -141,6 +149,21 @@ class HoverRecoveryConfig:
 
 
 @dataclass
+class WorldScenariosConfig:
+    n_trials: int = MISSING
+    duration: float = MISSING
+    score_after: float = MISSING
+    steady_window: float = MISSING
+    wind_forces: list[float] = field(default=MISSING)
+    event_time: float = MISSING
+    payload_scale: float = MISSING
+    fault_motor: int = MISSING
+    fault_efficiency: float = MISSING
+    tolerance: float = MISSING
+    recovery_time: float = MISSING
+
+
+@dataclass
 class EvaluateConfig:
     horizons: list[int] = field(default=MISSING)
     windows_per_flight: int = MISSING
@@ -157,6 +180,7 @@ class EvaluateConfig:
     hover_recovery: HoverRecoveryConfig = field(default_factory=HoverRecoveryConfig)
     figures: bool = MISSING
     mcap: bool = MISSING
+    world_scenarios: WorldScenariosConfig = field(default_factory=WorldScenariosConfig)
 
 
 @dataclass
@@ -203,6 +227,54 @@ class DivergenceConfig:
 
 
 @dataclass
+class WindConfig:
+    speed: float = MISSING
+    direction_deg: Optional[float] = MISSING
+    turbulence: bool = MISSING
+    altitude: float = MISSING
+
+
+@dataclass
+class MotorsConfig:
+    time_constant: float = MISSING
+    thrust_coefficient: float = MISSING
+    speed_min: Optional[float] = MISSING
+    speed_max: Optional[float] = MISSING
+
+
+@dataclass
+class SensorsConfig:
+    noise: dict[str, float] = MISSING
+    bias_walk: dict[str, float] = MISSING
+
+
+@dataclass
+class PayloadConfig:
+    time: Optional[float] = MISSING
+    mass: float = MISSING
+    inertia: list[float] = field(default=MISSING)
+
+
+@dataclass
+class MotorFaultConfig:
+    time: Optional[float] = MISSING
+    motor: int = MISSING
+    efficiency: float = MISSING
+
+
+@dataclass
+class WorldConfig:
+    name: str = MISSING
+    wind: WindConfig = field(default_factory=WindConfig)
+    drag: list[float] = field(default=MISSING)
+    motors: MotorsConfig = field(default_factory=MotorsConfig)
+    latency_steps: int = MISSING
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    payload: PayloadConfig = field(default_factory=PayloadConfig)
+    motor_fault: MotorFaultConfig = field(default_factory=MotorFaultConfig)
+
+
+@dataclass
 class Config:
     artifacts_dir: str = MISSING
     sweep_name: str = MISSING
@@ -225,6 +297,7 @@ class Config:
     controller: dict[str, Any] = MISSING
     stress: StressConfig = field(default_factory=StressConfig)
     divergence: DivergenceConfig = field(default_factory=DivergenceConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
 
 
 def register() -> None:
