@@ -171,6 +171,34 @@ class Bilinear:
             raise DataError("bilinear terms not fitted (N is missing)")
         return self.products(z, u) @ self.N.T
 
+    def input_jacobian(self, z: ArrayLike, u: ArrayLike) -> Array:
+        """``d term / d u`` (K, p, m) at states ``z`` (K, p) and inputs ``u`` (K, m) of a fitted model."""
+        if self.N is None:
+            raise DataError("bilinear terms not fitted (N is missing)")
+        z, u = np.atleast_2d(np.asarray(z, np.float64)), np.atleast_2d(np.asarray(u, np.float64))
+        m, s = self.u_offset.size, self.size
+        dz, du = z[:, self.columns] - self.z_offset, u - self.u_offset
+        jac = np.einsum("pim,ki->kpm", self.N[:, :s * m].reshape(-1, s, m), dz)
+        if self.input_quadratic:
+            rows, cols = np.triu_indices(m)
+            quad = self.N[:, s * m:]
+            # d (du_a du_b) / d du_j = [a = j] du_b + [b = j] du_a
+            for c, (a, b) in enumerate(zip(rows, cols)):
+                jac[:, :, a] += quad[:, c][None] * du[:, b:b + 1]
+                jac[:, :, b] += quad[:, c][None] * du[:, a:a + 1]
+        return jac
+
+    def state_jacobian(self, z: ArrayLike, u: ArrayLike) -> Array:
+        """``d term / d z`` (K, p, p) at states ``z`` (K, p) and inputs ``u`` (K, m) of a fitted model
+        (non-zero only in the columns of ``z_S``)."""
+        if self.N is None:
+            raise DataError("bilinear terms not fitted (N is missing)")
+        z, u = np.atleast_2d(np.asarray(z, np.float64)), np.atleast_2d(np.asarray(u, np.float64))
+        m, s = self.u_offset.size, self.size
+        jac = np.zeros(z.shape[:1] + (self.N.shape[0], z.shape[1]))
+        jac[:, :, self.columns] = np.einsum("pim,km->kpi", self.N[:, :s * m].reshape(-1, s, m), u - self.u_offset)
+        return jac
+
     def inputs(self, z: ArrayLike, u: ArrayLike) -> Array:
         """The regression's input columns ``[u, products]`` (..., m + n_columns)."""
         u = np.asarray(u, dtype=np.float64)
