@@ -40,8 +40,9 @@ Array = NDArray[np.float64]
 
 #: Modules whose controllers register themselves on import.
 BUILTIN_MODULES: tuple[str, ...] = ("pipeline.controllers", "pipeline.lqr_control", "pipeline.mpc")
-#: Keys of a controller option that are not parameters of the controller.
-RESERVED_KEYS: tuple[str, ...] = ("type", "module")
+#: Keys of a controller option that are not parameters of the controller (``estimator``: the
+#: estimator option it flies with, :mod:`pipeline.estimation`).
+RESERVED_KEYS: tuple[str, ...] = ("type", "module", "estimator")
 
 
 @dataclass(frozen=True)

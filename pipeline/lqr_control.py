@@ -11,17 +11,18 @@ feedforward thrusts: ``u = u_ref - K (error)``, clipped to the motor limits.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipeline.control_design import PHYSICAL_DIM, dlqr
+from pipeline.control_design import PHYSICAL_DIM, dlqr, physical_state_map
 from pipeline.controller_registry import ControllerContext, no_parameters, register
 from pipeline.controllers import clip_thrusts
 from pipeline.dynamics import QuadrotorParams, hover_state, rk4_step
-from pipeline.observables import Lifting, to_frame
+from pipeline.errors import ConfigError, ModelError
+from pipeline.observables import Lifting, _heading_twist, _yaw_rotation, to_frame
 from pipeline.rotation import axis_angle_to_quat, quat_conjugate, quat_multiply
 from pipeline.state import ANGULAR_VELOCITY, INPUT_DIM, POSITION, QUATERNION, VELOCITY
 from pipeline.trajectories import ReferenceSample
@@ -86,30 +87,134 @@ def sample_offsets(rng: np.random.Generator, n: int, position: float, velocity: 
     return out
 
 
-def hover_linearization(params: QuadrotorParams, dt: float, step: float = 1e-6) -> tuple[Array, Array]:
-    """Discrete Jacobians ``(A (12, 12), B (12, 4))`` of the RK4 map at hover, in error coordinates.
+def linearize_at_hover(step_map: Callable[[Array, Array], Array], u0: Array, step: float = 1e-6,
+                       *, from_successor: bool = False) -> tuple[Array, Array]:
+    """Discrete Jacobians ``(A (12, 12), B (12, 4))`` of a one-step map at level hover (heading 0),
+    in error coordinates (:func:`state_error`).
 
-    Central differences of :func:`pipeline.dynamics.rk4_step` (the map the simulator applies)
-    about ``x = hover, u = m g / 4``; ``step`` is the perturbation of each coordinate.
+    Central differences of ``step_map(x (K, 13), u (K, 4)) -> (K, 13)`` about ``x = hover``,
+    ``u = u0`` (4,); ``step`` is the perturbation of each coordinate. The errors of the
+    perturbed successors are taken from hover, or with ``from_successor`` from the successor of
+    hover itself (a map that holds hover only to a residual, as an identified model does).
     """
     x0 = hover_state()
-    u0 = np.full(INPUT_DIM, params.hover_thrust)
     eye = np.eye(PHYSICAL_DIM) * step
-    ref = np.repeat(x0[None], 2 * PHYSICAL_DIM, axis=0)
     x_pm = perturb(x0, np.concatenate([eye, -eye]))
-    nxt = rk4_step(x_pm, np.repeat(u0[None], 2 * PHYSICAL_DIM, axis=0), params, dt)
-    err = state_error(nxt, ref)
+    centre = step_map(x0[None], u0[None]) if from_successor else x0[None]
+    nxt = step_map(x_pm, np.repeat(u0[None], 2 * PHYSICAL_DIM, axis=0))
+    err = state_error(nxt, np.repeat(centre, 2 * PHYSICAL_DIM, axis=0))
     A = (err[:PHYSICAL_DIM] - err[PHYSICAL_DIM:]).T / (2 * step)
     du = np.eye(INPUT_DIM) * step
-    u_pm = np.concatenate([u0 + du, u0 - du])
-    nxt_u = rk4_step(np.repeat(x0[None], 2 * INPUT_DIM, axis=0), u_pm, params, dt)
-    err_u = state_error(nxt_u, ref[: 2 * INPUT_DIM])
+    nxt_u = step_map(np.repeat(x0[None], 2 * INPUT_DIM, axis=0), np.concatenate([u0 + du, u0 - du]))
+    err_u = state_error(nxt_u, np.repeat(centre, 2 * INPUT_DIM, axis=0))
     B = (err_u[:INPUT_DIM] - err_u[INPUT_DIM:]).T / (2 * step)
     return A, B
 
 
+def hover_linearization(params: QuadrotorParams, dt: float, step: float = 1e-6) -> tuple[Array, Array]:
+    """Discrete Jacobians ``(A (12, 12), B (12, 4))`` of the RK4 map at hover, in error coordinates.
+
+    :func:`linearize_at_hover` of :func:`pipeline.dynamics.rk4_step` (the map the simulator
+    applies) about ``u = m g / 4``.
+    """
+    return linearize_at_hover(lambda x, u: rk4_step(x, u, params, dt),
+                              np.full(INPUT_DIM, params.hover_thrust), step)
+
+
+#: Physical disturbance channels of the offset-free controllers and estimators: centre-of-mass
+#: acceleration (world frame, m/s^2) and angular acceleration (body frame, rad/s^2), three each.
+DISTURBANCE_CHANNELS: tuple[str, ...] = ("force", "torque")
+#: Error-state components a steady-state target holds at the reference: position and yaw (as
+#: many as there are motors; the tilt is free, so that thrust can lean into a constant force).
+TRACKED_COMPONENTS: tuple[int, ...] = (0, 1, 2, 8)
+
+
+def disturbance_matrix(dt: float, channels: tuple[str, ...] = DISTURBANCE_CHANNELS) -> Array:
+    """``E`` (12, 3 c): how constant accelerations of ``channels`` move the error state in one step.
+
+    ``force`` (centre-of-mass acceleration ``a``): ``dp = dt^2 / 2 a``, ``dv = dt a``; ``torque``
+    (angular acceleration ``alpha``): ``dtheta = dt^2 / 2 alpha``, ``domega = dt alpha``.
+    """
+    blocks = []
+    for ch in channels:
+        col = np.zeros((PHYSICAL_DIM, 3))
+        first = 0 if ch == "force" else 6
+        col[first:first + 3] = 0.5 * dt * dt * np.eye(3)
+        col[first + 3:first + 6] = dt * np.eye(3)
+        blocks.append(col)
+    return np.hstack(blocks) if blocks else np.zeros((PHYSICAL_DIM, 0))
+
+
+
+class DisturbanceTarget:
+    """Steady-state targets of an offset-free controller for a disturbance estimate.
+
+    In the design coordinates ``xi = T (z - z_ref)``, ``v = u - u_ref``, a constant disturbance
+    ``d`` (6,) ``[a, alpha]`` enters the model as ``xi+ = A xi + B v + B_d d`` with
+    ``B_d = T J E``: ``E`` from :func:`disturbance_matrix`, ``J`` the lifting's Jacobian at
+    hover (:func:`lifting_jacobian_at_hover`). The target ``(xi_s, v_s)`` is the model's steady
+    state with the tracked components (:data:`TRACKED_COMPONENTS`) and the quaternion's scalar
+    part on the reference (``H xi_s = 0``; Muske and Badgwell 2002):
+
+        [[A - I, B], [H, 0]] [xi_s; v_s] = [-B_d d; 0],
+
+    linear in ``d``, so solved once for a basis: ``xi_s = M_x d``, ``v_s = M_u d``. The world-frame
+    acceleration is turned into the frame of the reference heading first (a heading-frame model).
+
+    Parameters
+    ----------
+    lifting
+        The controllers' lifting.
+    A, B : (n, n), (n, 4)
+        Design model.
+    T : (n, p)
+        Design coordinates.
+    C : (13, p)
+        The model's state selection ``x = C z``.
+    dt
+        Control period, s.
+
+    Raises
+    ------
+    ModelError
+        The model has no steady state that holds the tracked components for some disturbance
+        (the target system is singular).
+    """
+
+    def __init__(self, lifting: Lifting, A: ArrayLike, B: ArrayLike, T: ArrayLike, C: ArrayLike, dt: float) -> None:
+        A, B, T = (np.asarray(m, np.float64) for m in (A, B, T))
+        self.frame = lifting.frame
+        Bd = T @ lifting_jacobian_at_hover(lifting) @ disturbance_matrix(dt)
+        C = np.asarray(C, np.float64)
+        # q_w held too: to first order a unit quaternion's scalar part does not move, and a linear
+        # model would otherwise "hold" a vertical force by scaling the quaternion.
+        H = np.vstack([physical_state_map(C)[list(TRACKED_COMPONENTS)], C[QUATERNION][:1]]) @ T.T
+        # pipeline.targets builds on this module (align_quaternions): imported here, not at the top.
+        from pipeline.targets import steady_state
+
+        # Linear in d: the targets of the unit disturbances, once.
+        basis = steady_state(A, B, H, np.zeros((Bd.shape[1], H.shape[0])), B_d=Bd, d=np.eye(Bd.shape[1]))
+        miss = float(np.max(basis.residual)) / max(float(np.max(np.abs(Bd))), 1e-300)
+        if not miss < 1e-6:
+            raise ModelError(f"no steady-state target holds position and yaw under a constant disturbance "
+                             f"(relative residual {miss:.2g} of the target system)")
+        self.M_x, self.M_u = basis.z.T, basis.u.T
+
+    def __call__(self, d: Array, ref_x: Array) -> tuple[Array, Array]:
+        """Targets ``xi_s`` (K, n) and ``v_s`` (K, 4) for disturbances ``d`` (K, 6) at references ``ref_x`` (K, 13)."""
+        if self.frame != "world":
+            d = d.copy()
+            rot = _yaw_rotation(_heading_twist(ref_x))  # frame -> world
+            d[:, 0:3] = np.einsum("kji,kj->ki", rot, d[:, 0:3])
+        return d @ self.M_x.T, d @ self.M_u.T
+
+
 class KoopmanLQR:
     """Koopman-LQR tracking: ``u = u_ref - K_lifted (Xi(x) - Xi(x_ref))``, clipped.
+
+    Offset-free with a ``target`` (:class:`DisturbanceTarget`): given the disturbance estimate
+    ``d`` of its estimator (:meth:`set_disturbance`, each step before the call), the law
+    regulates to the steady-state target, ``u = u_ref + v_s - K (xi - xi_s)``.
 
     Parameters
     ----------
@@ -119,22 +224,38 @@ class KoopmanLQR:
         The lifting the model was identified with (``Xi``).
     gain
         (4, p) gain on the full lifted deviation, ``K T`` of the design stage.
+    target
+        Steady-state targets for a disturbance estimate, with ``K`` (4, n) the design-coordinate
+        gain; None: no disturbance is used.
     """
 
-    def __init__(self, params: QuadrotorParams, lifting: Lifting, gain: ArrayLike) -> None:
+    def __init__(self, params: QuadrotorParams, lifting: Lifting, gain: ArrayLike,
+                 target: tuple[DisturbanceTarget, ArrayLike] | None = None) -> None:
         self.params = params
         self.lifting = lifting
         self.gain = np.asarray(gain, dtype=np.float64)
         if self.gain.shape != (INPUT_DIM, lifting.dim):
             raise ValueError(f"gain: expected shape ({INPUT_DIM}, {lifting.dim}), got {self.gain.shape}")
+        self.target = None if target is None else target[0]
+        self._K = None if target is None else np.asarray(target[1], np.float64)
+        self._d: Array | None = None
 
     def reset(self, n_vehicles: int) -> None:
-        """Stateless: nothing to reset."""
+        """Forget the disturbance estimate."""
+        self._d = None
+
+    def set_disturbance(self, d: Array | None) -> None:
+        """The disturbance estimate (K, 6) ``[a (m/s^2, world), alpha (rad/s^2, body)]`` for the next call."""
+        self._d = d
 
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:
         # A heading-frame lifting is evaluated in the frame of the current reference.
         e = self.lifting.lift(align_quaternions(x, ref.x), ref.x) - self.lifting.lift(ref.x, ref.x)
-        return clip_thrusts(ref.u - e @ self.gain.T, self.params)
+        u = ref.u - e @ self.gain.T
+        if self.target is not None and self._d is not None:
+            xi_s, v_s = self.target(self._d, ref.x)
+            u += v_s + xi_s @ self._K.T
+        return clip_thrusts(u, self.params)
 
 
 class LocalLQR:
@@ -167,9 +288,24 @@ class LocalLQR:
         return clip_thrusts(ref.u - e @ self.gain.T, self.params)
 
 
-@register("koopman_lqr", check=no_parameters)
+def _check_offset_free(cfg: Mapping[str, Any], params: QuadrotorParams) -> None:
+    unknown = sorted(set(cfg) - {"offset_free"})
+    if unknown:
+        raise ConfigError(unknown[0], "unknown parameter (valid: offset_free)")
+    if not isinstance(cfg.get("offset_free", True), bool):
+        raise ConfigError("offset_free", f"must be true or false, got {cfg['offset_free']!r}")
+
+
+def disturbance_target(ctx: ControllerContext) -> DisturbanceTarget:
+    """:class:`DisturbanceTarget` of the identified model and design of ``ctx``."""
+    d = ctx.design
+    return DisturbanceTarget(ctx.lifting, d["A_design"], d["B_design"], d["T"], ctx.model["C"], ctx.dt)
+
+
+@register("koopman_lqr", check=_check_offset_free)
 def _build_koopman_lqr(cfg: Mapping[str, Any], ctx: ControllerContext) -> KoopmanLQR:
-    return KoopmanLQR(ctx.params, ctx.lifting, ctx.design["K_lifted"])
+    target = (disturbance_target(ctx), ctx.design["K"]) if cfg.get("offset_free", True) else None
+    return KoopmanLQR(ctx.params, ctx.lifting, ctx.design["K_lifted"], target)
 
 
 @register("local_lqr", check=no_parameters)

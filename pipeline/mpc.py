@@ -59,7 +59,7 @@ from pipeline.controller_registry import ControllerContext, register
 from pipeline.controllers import clip_thrusts
 from pipeline.dynamics import QuadrotorParams
 from pipeline.errors import ConfigError
-from pipeline.lqr_control import align_quaternions
+from pipeline.lqr_control import DisturbanceTarget, align_quaternions, disturbance_target
 from pipeline.observables import Lifting
 from pipeline.state import INPUT_DIM
 from pipeline.trajectories import Reference, ReferenceSample
@@ -298,12 +298,19 @@ class KoopmanMPC:
         LQR gain of the design (the fallback of last resort).
     settings
         :class:`MpcSettings`.
+    target
+        Steady-state targets for a disturbance estimate (offset-free, :meth:`set_disturbance`):
+        the plan regulates ``xi - xi_s`` and ``v - v_s``, and the motor limits bound
+        ``u_ref + v_s + v``, so the thrust the disturbance takes is no longer available to the plan.
     """
 
     def __init__(self, params: QuadrotorParams, lifting: Lifting, A_z: ArrayLike, B_z: ArrayLike,
                  T: ArrayLike, A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike,
-                 P: ArrayLike, K: ArrayLike, settings: MpcSettings) -> None:
+                 P: ArrayLike, K: ArrayLike, settings: MpcSettings,
+                 target: DisturbanceTarget | None = None) -> None:
         settings.validate()
+        self.target = target
+        self._dist: Array | None = None
         self.params, self.lifting, self.settings = params, lifting, settings
         self.A_z, self.B_z = np.asarray(A_z, np.float64), np.asarray(B_z, np.float64)
         self.T, self.K = np.asarray(T, np.float64), np.asarray(K, np.float64)
@@ -330,6 +337,10 @@ class KoopmanMPC:
         self._plan_age = np.full(n_vehicles, self.qp.horizon)  # no plan yet
         self._frozen = np.zeros(n_vehicles, dtype=bool)
         self._k = 0
+
+    def set_disturbance(self, d: Array | None) -> None:
+        """The disturbance estimate (K, 6) ``[a (m/s^2, world), alpha (rad/s^2, body)]`` for the next call."""
+        self._dist = d
 
     def freeze(self, frozen: NDArray[np.bool_]) -> None:
         """Stop planning for the flights ``frozen`` (K,) (diverged,
@@ -360,6 +371,12 @@ class KoopmanMPC:
         # A heading-frame lifting is evaluated in the frame of the current reference (as the LQR).
         xi0 = (self.lifting.lift(align_quaternions(x, ref.x), ref.x) - self.lifting.lift(ref.x, ref.x)) @ self.T.T
         u_ref = self._u_ref[:, k:k + N]
+        if self.target is not None and self._dist is not None:
+            # Offset-free: regulate to the disturbance's steady-state target; in the shifted
+            # coordinates the model and the QP are the same, the limits move by v_s.
+            xi_s, v_s = self.target(self._dist, ref.x)
+            xi0 = xi0 - xi_s
+            u_ref = u_ref + v_s[:, None]
         g = (xi0 @ self.qp.F0.T if self._d is None
              else self.qp.gradient(xi0, self._d[:, k:k + N].reshape(self._n, -1)))
         lo, hi = self.qp.move_bounds(p.motor_thrust_min - u_ref, p.thrust_max - u_ref)
@@ -385,7 +402,7 @@ class KoopmanMPC:
                 u[i] = self._plan_u[i, age]
                 self.stats.fallback_plan += 1
             else:
-                u[i] = ref.u[i] - self.K @ xi0[i]
+                u[i] = u_ref[i, 0] - self.K @ xi0[i]
                 self.stats.fallback_lqr += 1
         keep = ~fallback
         self._plan[keep] = plan[keep]
@@ -424,11 +441,15 @@ class KoopmanMPC:
 
 
 def _check_mpc(cfg: Mapping[str, Any], params: QuadrotorParams) -> None:
+    cfg = dict(cfg)
+    if not isinstance(cfg.pop("offset_free", True), bool):
+        raise ConfigError("offset_free", "must be true or false")
     MpcSettings(**cfg).validate()
 
 
 @register("koopman_mpc", check=_check_mpc)
 def _build_mpc(cfg: Mapping[str, Any], ctx: ControllerContext) -> KoopmanMPC:
-    d = ctx.design
+    d, cfg = ctx.design, dict(cfg)
+    target = disturbance_target(ctx) if cfg.pop("offset_free", True) else None
     return KoopmanMPC(ctx.params, ctx.lifting, ctx.model["A"], ctx.model["B"], d["T"], d["A_design"],
-                      d["B_design"], d["Q"], d["R"], d["P"], d["K"], MpcSettings(**cfg))
+                      d["B_design"], d["Q"], d["R"], d["P"], d["K"], MpcSettings(**cfg), target)

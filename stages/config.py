@@ -223,6 +223,8 @@ class Config:
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     # Controller name -> option of the `controller` group (type + parameters, each option its own).
     controller: dict[str, Any] = MISSING
+    # Estimator name -> option of the `estimator` group (type + parameters); controllers name theirs.
+    estimator: dict[str, Any] = field(default_factory=dict)
     stress: StressConfig = field(default_factory=StressConfig)
     divergence: DivergenceConfig = field(default_factory=DivergenceConfig)
 

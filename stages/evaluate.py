@@ -17,6 +17,7 @@ from pipeline import plots, recording, tables
 from pipeline.bilinear import Predictor
 from pipeline.controller_registry import ControllerContext, check_controllers, controller_builders
 from pipeline.errors import ConfigError
+from pipeline.estimation import EstimatorContext, check_estimators, with_estimators
 from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate
 from pipeline.metrics import MEAN_ROW
 from pipeline.simulation import DivergenceLimits
@@ -170,6 +171,7 @@ def configure(run_cfg: DictConfig) -> None:
         # Bootstrap level and group names; the flights' length is checked once they are read.
         settings(cfg).validate(10**12, 1e-6)
     check_controllers(section(run_cfg, "controller"), vehicle_params(run_cfg))
+    check_estimators(section(run_cfg, "estimator"), section(run_cfg, "controller"))
     with config_section("divergence"):
         DivergenceLimits.from_config(section(run_cfg, "divergence"))
 
@@ -218,8 +220,11 @@ def body(run: StageRun) -> str:
             labels=[str(s) for s in labels[sel]], family=[str(s) for s in family[sel]],
             yaw_mode=[str(s) for s in yaw_mode[sel]],
         )
-        builders, built = _recording(controller_builders(section(run.cfg, "controller"),
-                                                         ControllerContext(params, dt, lifting, model, design)))
+        ctx = ControllerContext(params, dt, lifting, model, design)
+        train = traj_data["split"] == "train"
+        builders, built = _recording(with_estimators(
+            controller_builders(section(run.cfg, "controller"), ctx), section(run.cfg, "controller"),
+            section(run.cfg, "estimator"), EstimatorContext(ctx, (traj_data["x"][train], traj_data["u"][train]))))
         pred = Predictor.from_model(model, str(run.inputs["identify/model.npz"]))
         result = evaluate(pred.A, pred.B, pred.C, pred.lifting, flights, params, dt, settings(cfg),
                           builders, int(run.cfg.seed), run.progress, pred.bilinear,

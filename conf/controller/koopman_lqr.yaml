@@ -1,3 +1,5 @@
 # Koopman-LQR: u = u_ref - K T (Xi(x) - Xi(x_ref)), the gain of design/lqr.npz (no parameters here).
 koopman_lqr:
   type: koopman_lqr
+  estimator: kalman      # what it acts on (conf/estimator/; docs/estimation.md)
+  offset_free: true      # regulate to the steady-state target of the estimated disturbance

@@ -1,0 +1,3 @@
+# The raw measurement: the controller acts on what the sensors report.
+none:
+  type: none
