@@ -185,10 +185,16 @@ class DisturbanceTarget:
         A, B, T = (np.asarray(m, np.float64) for m in (A, B, T))
         self.frame = lifting.frame
         Bd = T @ lifting_jacobian_at_hover(lifting) @ disturbance_matrix(dt)
+        self.B_d = Bd
         C = np.asarray(C, np.float64)
         # q_w held too: to first order a unit quaternion's scalar part does not move, and a linear
-        # model would otherwise "hold" a vertical force by scaling the quaternion.
-        H = np.vstack([physical_state_map(C)[list(TRACKED_COMPONENTS)], C[QUATERNION][:1]]) @ T.T
+        # model would otherwise "hold" a vertical force by scaling the quaternion. Its own model
+        # row is dropped for that constraint (projected out), which keeps the system square.
+        q_w = C[QUATERNION][0] @ T.T
+        H = np.vstack([physical_state_map(C)[list(TRACKED_COMPONENTS)] @ T.T, q_w])
+        w = q_w / np.linalg.norm(q_w)
+        keep = np.eye(len(w)) - np.outer(w, w)
+        A, B, Bd = np.eye(len(w)) - keep @ (np.eye(len(w)) - A), keep @ B, keep @ Bd
         # pipeline.targets builds on this module (align_quaternions): imported here, not at the top.
         from pipeline.targets import steady_state
 
