@@ -100,9 +100,9 @@ class RecursiveSettings:
         change: the old information then only slows the new fit); ``inf`` never.
     """
 
-    forgetting: float = 0.995
+    forgetting: float = 0.95
     mode: str = "directional"
-    prior_weight: float = 100.0
+    prior_weight: float = 1000.0
     min_excitation: float = 1e-6
     max_change: float = math.inf
     reset_condition: float = 1e12

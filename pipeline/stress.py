@@ -1,5 +1,6 @@
-"""Where the motor limits bind: very fast flights and hover recovery from large offsets; and a
-true vehicle that is not the one the models and controllers were built for.
+"""Where the motor limits bind: very fast flights and hover recovery from large offsets; a true
+vehicle that is not the one the models and controllers were built for; and a vehicle that
+changes in flight (payload added or dropped, a weak motor, a larger airframe: :func:`fly_online`).
 
 The controllers of the registry fly (a) fast reference flights drawn from a trajectory family
 with its own parameter ranges and (b) hover recoveries from large random offsets, and are scored
@@ -13,9 +14,10 @@ their model and the references keep the nominal vehicle.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 import dataclasses
 from dataclasses import dataclass
+import math
 from typing import Any
 
 import numpy as np
@@ -26,8 +28,10 @@ from pipeline.dynamics import QuadrotorParams, hover_state
 from pipeline.errors import ConfigError
 from pipeline.evaluation import hover_recovery, tracking_errors
 from pipeline.lqr_control import perturb
+from pipeline.metrics import bootstrap_mean_ci
 from pipeline.simulation import DivergenceLimits, simulate_each
 from pipeline.trajectories import Reference, ReferenceSample
+from pipeline.world import MotorFault, Payload, World
 
 Array = NDArray[np.float64]
 
@@ -219,3 +223,157 @@ def stress_test(params: QuadrotorParams, builders: Mapping[str, Callable[[], Con
                 stats.setdefault(name, {})[phase] = m.controller.stats.to_dict()
     return fast_rows, hover_rows, stats, notes
 
+
+
+# --------------------------------------------------------------------------------------------
+# a vehicle that changes in flight
+# --------------------------------------------------------------------------------------------
+
+def scaled_vehicle(params: QuadrotorParams, size: float, mass_exponent: float, inertia_exponent: float) -> QuadrotorParams:
+    """``params`` scaled to ``size`` times the length: arm and rotor torque constant by ``size``,
+    mass by ``size ** mass_exponent``, inertia by ``size ** inertia_exponent`` (geometric
+    similarity: 3 and 5), motor limits keeping the thrust-to-weight ratio.
+
+    Raises
+    ------
+    ConfigError
+        A scale or exponent that is not a finite number (scale > 0), keys ``online.large_vehicle.*``.
+    """
+    for key, value, low in (("size", size, 0.0), ("mass_exponent", mass_exponent, -np.inf),
+                            ("inertia_exponent", inertia_exponent, -np.inf)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (low < value < np.inf):
+            raise ConfigError(f"online.large_vehicle.{key}", f"must be a finite number{' > 0' if low == 0 else ''}, "
+                              f"got {value!r}")
+    mass = size ** mass_exponent
+    return dataclasses.replace(params, mass=params.mass * mass, inertia=tuple(j * size ** inertia_exponent
+                                                                            for j in params.inertia),
+                               arm_length=params.arm_length * size, c_tau=params.c_tau * size,
+                               motor_thrust_max=params.thrust_max * mass)
+
+
+@dataclass(frozen=True)
+class PayloadDrop(World):
+    """A world whose vehicle carries ``payload`` (mass, inertia added) until ``drop_time`` s and
+    flies without it from then on (:class:`~pipeline.world.Payload` only adds)."""
+
+    carried: Payload = dataclasses.field(default_factory=Payload)
+    drop_time: float = 0.0
+
+    @property
+    def ideal(self) -> bool:
+        return False
+
+    def vehicle_at(self, params: QuadrotorParams, step: int, dt: float) -> QuadrotorParams:
+        return self.carried.vehicle(params) if step < int(np.ceil(self.drop_time / dt - 1e-9)) else params
+
+
+@dataclass(frozen=True)
+class OnlineScenario:
+    """One row group of ``stress/online.csv``: the vehicle flown and what changes when.
+
+    Attributes
+    ----------
+    name
+        Scenario name in the table.
+    plant
+        Parameters of the vehicle flown from t = 0 (the controllers keep the nominal ones).
+    world
+        The world flown in (its payload step, drop or motor fault).
+    change_at
+        When the vehicle changes, s (0: it differs from the start).
+    """
+
+    name: str
+    plant: QuadrotorParams
+    world: World
+    change_at: float
+
+
+def online_scenarios(params: QuadrotorParams, cfg: Mapping[str, Any]) -> list[OnlineScenario]:
+    """The scenarios of config section ``stress.online`` (keys ``change_at``, ``payload_scale``,
+    ``fault_motor``, ``fault_efficiencies``, ``large_vehicle.{size, mass_exponent, inertia_exponent}``):
+    payload added, payload dropped, one motor at each efficiency, and the scaled vehicle."""
+    t, scale = float(cfg["change_at"]), float(cfg["payload_scale"])
+    if not scale >= 1.0:
+        raise ConfigError("online.payload_scale", f"must be >= 1, got {scale}")
+    payload = Payload(t, params.mass * (scale - 1.0), tuple(j * (scale - 1.0) for j in params.inertia))
+    large = cfg["large_vehicle"]
+    out = [OnlineScenario(f"payload +{scale - 1:.0%}", params, World(payload=payload), t),
+           OnlineScenario(f"payload -{scale - 1:.0%}", params,
+                          PayloadDrop(carried=dataclasses.replace(payload, time=0.0), drop_time=t), t)]
+    for eff in cfg["fault_efficiencies"]:
+        try:
+            fault = MotorFault(t, int(cfg["fault_motor"]), float(eff))
+            fault.validate()
+        except ConfigError as err:
+            raise ConfigError(f"online.fault_{err.key}", err.message) from None
+        out.append(OnlineScenario(f"motor {fault.motor} at {fault.efficiency:.0%}", params, World(motor_fault=fault), t))
+    size = large["size"]
+    out.append(OnlineScenario(f"vehicle x{size:g}", scaled_vehicle(params, size, large["mass_exponent"],
+                                                                  large["inertia_exponent"]), World(), 0.0))
+    return out
+
+
+def recovery_time(error: Array, start: int, dt: float, tolerance: float) -> float:
+    """Seconds after step ``start`` until ``error`` (N+1,) stays within ``tolerance`` to the end
+    (0 if it never leaves; inf if it is outside at the end)."""
+    outside = np.flatnonzero(error[start:] > tolerance)
+    if outside.size == 0:
+        return 0.0
+    last = int(outside[-1])
+    return math.inf if start + last == error.size - 1 else (last + 1) * dt
+
+
+def fly_online(scenario: OnlineScenario, builders: Mapping[str, Callable[[], Controller]], reference: Reference,
+               dt: float, tolerance: float, settle: float, seed: Sequence[int], limits: DivergenceLimits | None,
+               n_boot: int, level: float) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, Any]]:
+    """Fly every controller through one scenario.
+
+    Returns
+    -------
+    rows
+        Per controller: ``scenario``, ``controller``, ``n_flights``, ``n_diverged``,
+        ``recovery_time_s`` (median over flights of :func:`recovery_time` after the change, inf
+        when more than half never recover; a diverged flight never does), ``n_recovered``,
+        ``pos_rms_before`` (m, mean over flights of the position RMS before the change, from
+        ``settle`` s on; NaN without a before), ``pos_rms_after`` (m, from ``change_at + settle``
+        to the end) with its bootstrap CI.
+    flown
+        Controller -> ``(flights, notes, traces)``: what :func:`pipeline.simulation.simulate_each`
+        flew (partial records of diverged flights) and the online controller's trace (or None).
+    stats
+        Controller -> its statistics (``stats.to_dict()``), where it keeps them.
+    """
+    k_change = int(round(scenario.change_at / dt))
+    k_settle = int(round(settle / dt))
+    labels = [f"{scenario.name}/{i}" for i in range(reference.n_flights)]
+    rng = np.random.default_rng([*map(int, seed), 4])
+    rows, flown_all, stats = [], {}, {}
+    for name, build in builders.items():
+        controller = build()
+        flown, notes = simulate_each(scenario.plant, controller, reference, dt, labels=labels, limits=limits,
+                                     partial=True, world=scenario.world, world_seed=seed)
+        times, before, after = [], [], []
+        for i, (x, _) in enumerate(flown):
+            err = np.linalg.norm(x[:, 0:3] - reference.x[i, :x.shape[0], 0:3], axis=1)
+            if notes[i]:
+                times.append(math.inf)
+                continue
+            times.append(recovery_time(err, k_change, dt, tolerance))
+            if k_change > k_settle:
+                before.append(math.sqrt(float(np.mean(err[k_settle:k_change] ** 2))))
+            after.append(math.sqrt(float(np.mean(err[k_change + k_settle:] ** 2))))
+        n_div = sum(bool(n) for n in notes)
+        after_arr = np.array(after)
+        ci = bootstrap_mean_ci(after_arr, None, n_boot, level, rng) if after_arr.size else (math.nan, math.nan)
+        rows.append({"scenario": scenario.name, "controller": name, "n_flights": reference.n_flights,
+                     "n_diverged": n_div, "recovery_time_s": float(np.median(times)),
+                     "n_recovered": int(np.isfinite(times).sum()),
+                     "pos_rms_before": float(np.mean(before)) if before else math.nan,
+                     "pos_rms_after": float(after_arr.mean()) if after_arr.size else math.nan,
+                     "pos_rms_after_ci_low": ci[0], "pos_rms_after_ci_high": ci[1]})
+        inner = getattr(controller, "controller", controller)
+        flown_all[name] = (flown, notes, getattr(inner, "trace", None))
+        if hasattr(inner, "stats"):
+            stats[name] = inner.stats.to_dict()
+    return rows, flown_all, stats

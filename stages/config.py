@@ -213,10 +213,36 @@ class MismatchStressConfig:
 
 
 @dataclass
+class LargeVehicleConfig:
+    size: float = MISSING
+    mass_exponent: float = MISSING
+    inertia_exponent: float = MISSING
+
+
+@dataclass
+class OnlineStressConfig:
+    n_flights: int = MISSING
+    family: str = MISSING
+    yaw_mode: str = MISSING
+    duration: float = MISSING
+    ranges: dict[str, Any] = MISSING
+    change_at: float = MISSING
+    settle: float = MISSING
+    tolerance: float = MISSING
+    payload_scale: float = MISSING
+    fault_motor: int = MISSING
+    fault_efficiencies: list[float] = MISSING
+    large_vehicle: LargeVehicleConfig = field(default_factory=LargeVehicleConfig)
+    controllers: dict[str, Any] = MISSING
+    mcap_flights: int = MISSING
+
+
+@dataclass
 class StressConfig:
     fast: FastStressConfig = field(default_factory=FastStressConfig)
     hover: HoverStressConfig = field(default_factory=HoverStressConfig)
     mismatch: MismatchStressConfig = field(default_factory=MismatchStressConfig)
+    online: OnlineStressConfig = field(default_factory=OnlineStressConfig)
 
 
 @dataclass

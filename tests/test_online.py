@@ -5,16 +5,18 @@ python-control's DARE, and models that no gain can stabilise."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+from omegaconf import OmegaConf
 
 from pipeline.control_design import dlqr
 from pipeline.errors import ConfigError
 from pipeline.online import (OnlineSettings, RecursiveEDMDc, RecursiveSettings, Redesigner, warm_dlqr)
 from pipeline.regression import fit
 
-RNG = np.random.default_rng(20)
+REPO = Path(__file__).resolve().parent.parent
 
 
 def _snapshots(n: int, p: int = 6, m: int = 3, noise: float = 1e-3, seed: int = 0):
@@ -238,3 +240,10 @@ def test_the_swap_refuses_a_model_no_gain_stabilises_and_keeps_the_last_good_des
     strict = _redesigner(max_radius=good.radius - 1e-6)
     design, reason, _ = strict.design(A, B, good.K)
     assert design is None and reason == "closed-loop spectral radius above the bound"
+
+
+def test_the_controller_option_and_the_settings_defaults_agree():
+    """stress.online flies online_lqr with the settings' defaults: they must be the YAML's values."""
+    option = OmegaConf.to_container(OmegaConf.load(REPO / "conf/controller/online_lqr.yaml"))["online_lqr"]
+    option = {k: v for k, v in option.items() if k not in ("type", "module")}
+    assert OnlineSettings.from_config(option) == OnlineSettings()

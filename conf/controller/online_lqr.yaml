@@ -5,7 +5,7 @@ online_lqr:
   type: online_lqr
   module: pipeline.online
   # the recursive fit (pipeline.online.RecursiveSettings)
-  forgetting: 0.995          # lambda: weight of a snapshot one update old (memory 1 / (1 - lambda) = 200 steps, 2 s)
+  forgetting: 0.95           # lambda: weight of a snapshot one update old (memory 1 / (1 - lambda) = 20 steps along the regressor; docs/online.md: with 0.995 a motor at 80 % stayed 5 cm off, with 0.98 one at 60 % 1.3 cm)
   mode: directional          # directional (forget only along the incoming regressor) | exponential
   prior_weight: 1000.0       # weight of the identified model, in snapshots of unit scaled regressor; also what a reset restores
   min_excitation: 1.0e-6     # excitation test: skip a snapshot whose scaled regressor moved less (RMS per column) since the last one used

@@ -36,3 +36,24 @@ mismatch:                  # the true vehicle heavier and slower to turn than th
     offset: {position: 1.0, velocity: 0.0, attitude_deg: 30.0, angular_velocity: 2.0}
     success_position: 0.05
     success_attitude_deg: 2.0
+online:                    # a vehicle that changes in flight (docs/online.md): stress/online.{csv,md,mcap}
+  n_flights: 20            # flights per scenario and controller (the same references for each)
+  family: helix            # slow held-out-like helices, references and feedforward from the nominal vehicle
+  yaw_mode: tangent
+  duration: 20.0           # s
+  ranges: {radius: [1.0, 5.0], height: [1.0, 6.0], angular_rate: [0.3, 0.8]}
+  change_at: 10.0          # s: payload added / dropped, motor fault (the larger vehicle differs from t = 0)
+  settle: 3.0              # s after the start and after the change left out of pos_rms_before / pos_rms_after
+  tolerance: 0.02          # m: recovery_time_s = time after the change until |p - p_ref| stays below this
+  payload_scale: 1.3       # mass and inertia with the payload / nominal
+  fault_motor: 0
+  fault_efficiencies: [0.8, 0.6]   # share of its thrust the failed motor keeps
+  large_vehicle:           # a vehicle `size` times as long (geometric similarity), flown from the nominal model
+    size: 1.5
+    mass_exponent: 3.0     # mass ~ size^3
+    inertia_exponent: 5.0  # inertia ~ mass length^2 ~ size^5; arm and rotor torque constant ~ size, thrust-to-weight kept
+  mcap_flights: 2          # flights per scenario written to stress/online.mcap (every controller, the online model's channel)
+  controllers:             # side by side (options of the controller registry; estimator: options of the estimator group)
+    frozen: {type: koopman_lqr, estimator: none, offset_free: false}    # the identified model, fixed
+    offset_free: {type: koopman_lqr, estimator: kalman, offset_free: true}   # disturbance-estimating Koopman-LQR
+    online: {type: online_lqr, module: pipeline.online}   # parameters: conf/controller/online_lqr.yaml's defaults (pipeline.online.OnlineSettings)
