@@ -194,7 +194,8 @@ class RecursiveEDMDc:
         self.scale_in = _scales("scale_in", scale_in, self.q)
         self.scale_out = _scales("scale_out", scale_out, self.p)
         self._R = np.zeros((self.q, self.q), order="F")
-        self._theta = np.zeros((self.q, self.p))
+        self._theta = np.zeros((self.q, self.p), order="F")  # Fortran order: BLAS updates it in place
+        self._inv_in, self._inv_out = 1.0 / self.scale_in, 1.0 / self.scale_out
         self._eye = np.eye(self.q, order="F")
         self._last: Array | None = None
         self.counts = dict.fromkeys(OUTCOMES, 0)
@@ -269,11 +270,8 @@ class RecursiveEDMDc:
         ``"updated"``; a reset that followed is counted under ``"reset"`` as well.
         """
         st = self.settings
-        phi_s = np.asarray(phi, dtype=np.float64) / self.scale_in
-        y_s = np.asarray(y, dtype=np.float64) / self.scale_out
-        # One finite sum stands for every entry being finite (an overflow to inf is rejected too).
-        if not math.isfinite(float(phi_s @ phi_s) + float(y_s @ y_s)):
-            return self._count("non_finite")
+        phi_s = np.asarray(phi, dtype=np.float64) * self._inv_in
+        y_s = np.asarray(y, dtype=np.float64) * self._inv_out
         if self._last is not None and st.min_excitation > 0.0:
             step = phi_s - self._last
             if math.sqrt(float(step @ step) / self.q) < st.min_excitation:
@@ -283,8 +281,14 @@ class RecursiveEDMDc:
         g = blas.dtrsv(self._R, a)
         h = float(a @ a)
         e = y_s - phi_s @ self._theta
+        ee = float(e @ e)
+        # Nothing has changed yet; a non-finite entry makes h or ee non-finite (an overflow too).
+        if not math.isfinite(h + ee):
+            return self._count("non_finite")
+        if h == 0.0:  # phi = 0 carries no information
+            return self._count("unexcited")
         weight = self._weight(g, e, h, lam)
-        self._theta += (g * (weight / (lam + weight * h)))[:, None] * e
+        blas.dger(weight / (lam + weight * h), g, e, a=self._theta, overwrite_a=1)
         if st.mode == "exponential":
             if lam < 1.0:
                 self._R *= math.sqrt(lam)
@@ -300,9 +304,8 @@ class RecursiveEDMDc:
                                         phi_s / root, overwrite_qruv=True, check_finite=False)
         self._last = phi_s
         outcome = self._count("limited" if weight < 1.0 else "updated")
-        self.last_error = math.sqrt(float(e @ e) / self.p)
-        if self.last_error > st.reset_error \
-                or self._condition() > st.reset_condition:
+        self.last_error = math.sqrt(ee / self.p)
+        if self.last_error > st.reset_error or self._condition() > st.reset_condition:
             self.reset()
             self._count("reset")
         return outcome
