@@ -594,8 +594,9 @@ class OnlineKoopmanLQR:
     trace
         Per step (list of (K,) arrays): ``change`` (Frobenius norm of the scaled estimate's change
         from the prior, relative to the prior's), ``error`` (RMS scaled a-priori one-step error of
-        the snapshot folded in, NaN where none) and ``radius`` (closed-loop spectral radius of the
-        design in use, on its model).
+        the snapshot folded in, NaN where none), ``error_frozen`` (the identified model's error on
+        the same snapshot) and ``radius`` (closed-loop spectral radius of the design in use, on
+        its model).
     """
 
     def __init__(self, params: QuadrotorParams, lifting: Lifting, A: ArrayLike, B: ArrayLike, C: ArrayLike,
@@ -634,7 +635,7 @@ class OnlineKoopmanLQR:
         self._k = 0
         self._stack()
         self.stats = OnlineStats()
-        self.trace: dict[str, list[Array]] = {"change": [], "error": [], "radius": []}
+        self.trace: dict[str, list[Array]] = {"change": [], "error": [], "error_frozen": [], "radius": []}
 
     def preview(self, reference: Reference) -> None:
         """Bind the reference of the next flight (its next sample feeds the feedforward)."""
@@ -656,16 +657,19 @@ class OnlineKoopmanLQR:
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:
         st, k = self.settings, self._k
         active = np.flatnonzero(~self._frozen)
-        error = np.full(self._n, np.nan)
+        error, error_frozen = np.full(self._n, np.nan), np.full(self._n, np.nan)
         if self._prev is not None:
             z_prev, u_prev, x_prev = self._prev
             y = self.lifting.lift(x, x_prev)
+            phi = np.concatenate([z_prev, u_prev], axis=1)
             for i in active:
                 model = self.models[i]
-                outcome = model.update(np.concatenate([z_prev[i], u_prev[i]]), y[i])
+                outcome = model.update(phi[i], y[i])
                 self.stats.snapshots[outcome] += 1
                 if outcome in ("updated", "limited"):
                     error[i] = model.last_error
+                    frozen = (y[i] - self._prior @ phi[i]) * model._inv_out
+                    error_frozen[i] = math.sqrt(float(frozen @ frozen) / self.p)
         if k > 0 and k % st.redesign_every == 0:
             self._redesign(active, k)
         swapped = False
@@ -692,6 +696,7 @@ class OnlineKoopmanLQR:
         self._k += 1
         self.trace["change"].append(np.array([m.change for m in self.models]))
         self.trace["error"].append(error)
+        self.trace["error_frozen"].append(error_frozen)
         self.trace["radius"].append(np.array([d.radius for d in self.designs]))
         return u
 

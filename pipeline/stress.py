@@ -324,9 +324,41 @@ def recovery_time(error: Array, start: int, dt: float, tolerance: float) -> floa
     return math.inf if start + last == error.size - 1 else (last + 1) * dt
 
 
+def held_errors(trace: Mapping[str, list[Array]], key: str) -> Array:
+    """(steps, K) ``trace[key]`` with each step that folded no snapshot in (NaN) holding the last
+    value before it (NaN before the first)."""
+    values = np.array(trace[key], dtype=np.float64)
+    seen = np.isfinite(values)
+    last = np.maximum.accumulate(np.where(seen, np.arange(len(values))[:, None], -1), axis=0)
+    held = np.take_along_axis(values, np.maximum(last, 0), axis=0)
+    return np.where(last >= 0, held, np.nan)
+
+
+def _one_step_errors(trace: Mapping[str, list[Array]] | None, notes: Sequence[str], k_change: int, k_settle: int,
+                     k_after: int, dt: float) -> dict[str, float]:
+    keys = ("one_step_error_before", "one_step_error_after", "frozen_one_step_error_after", "one_step_recovery_s")
+    if trace is None or not trace["error"]:
+        return dict.fromkeys(keys, math.nan)
+    own, frozen = held_errors(trace, "error"), held_errors(trace, "error_frozen")
+    before, after, after_frozen, times = [], [], [], []
+    for i, note in enumerate(notes):
+        if note:
+            times.append(math.inf)
+            continue
+        after.append(float(np.nanmedian(own[k_change + k_after:, i])))
+        after_frozen.append(float(np.nanmedian(frozen[k_change + k_after:, i])))
+        if k_change <= k_settle:  # a vehicle different from the start has no nominal error to return to
+            continue
+        nominal = float(np.nanmedian(own[k_settle:k_change, i]))
+        before.append(nominal)
+        times.append(recovery_time(np.nan_to_num(own[:, i], nan=math.inf), k_change, dt, 2.0 * nominal))
+    med = (lambda v: float(np.median(v)) if v else math.nan)
+    return dict(zip(keys, (med(before), med(after), med(after_frozen), med(times))))
+
+
 def fly_online(scenario: OnlineScenario, builders: Mapping[str, Callable[[], Controller]], reference: Reference,
                dt: float, tolerance: float, settle: float, seed: Sequence[int], limits: DivergenceLimits | None,
-               n_boot: int, level: float) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, Any]]:
+               n_boot: int, level: float, prediction_after: float = 5.0) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, Any]]:
     """Fly every controller through one scenario.
 
     Returns
@@ -337,7 +369,14 @@ def fly_online(scenario: OnlineScenario, builders: Mapping[str, Callable[[], Con
         when more than half never recover; a diverged flight never does), ``n_recovered``,
         ``pos_rms_before`` (m, mean over flights of the position RMS before the change, from
         ``settle`` s on; NaN without a before), ``pos_rms_after`` (m, from ``change_at + settle``
-        to the end) with its bootstrap CI.
+        to the end) with its bootstrap CI; for a controller that keeps a trace (the online one),
+        ``one_step_error_before`` (median over flights of the median RMS scaled one-step error of
+        its model from ``settle`` s to the change), ``one_step_error_after`` and
+        ``frozen_one_step_error_after`` (the same from ``change_at + prediction_after`` s to the
+        end, of its model and of the identified one on the same snapshots), and
+        ``one_step_recovery_s`` (median over flights of the time after the change until its
+        model's error stays within twice its value before; inf if never; NaN, as the before,
+        when the vehicle differs from the start).
     flown
         Controller -> ``(flights, notes, traces)``: what :func:`pipeline.simulation.simulate_each`
         flew (partial records of diverged flights) and the online controller's trace (or None).
@@ -373,7 +412,9 @@ def fly_online(scenario: OnlineScenario, builders: Mapping[str, Callable[[], Con
                      "pos_rms_after": float(after_arr.mean()) if after_arr.size else math.nan,
                      "pos_rms_after_ci_low": ci[0], "pos_rms_after_ci_high": ci[1]})
         inner = getattr(controller, "controller", controller)
-        flown_all[name] = (flown, notes, getattr(inner, "trace", None))
+        trace = getattr(inner, "trace", None)
+        rows[-1].update(_one_step_errors(trace, notes, k_change, k_settle, int(round(prediction_after / dt)), dt))
+        flown_all[name] = (flown, notes, trace)
         if hasattr(inner, "stats"):
             stats[name] = inner.stats.to_dict()
     return rows, flown_all, stats

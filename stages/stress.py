@@ -27,7 +27,7 @@ from pipeline.estimation import EstimatorContext, check_estimators, with_estimat
 from pipeline.lqr_control import sample_offsets
 from pipeline.provenance import canonical_json
 from pipeline.simulation import DivergenceLimits
-from pipeline.stress import StressSettings, fly_online, mismatched, online_scenarios, stress_test
+from pipeline.stress import StressSettings, fly_online, held_errors, mismatched, online_scenarios, stress_test
 from pipeline.trajectories import sample_references
 from stages._runner import StageRun, config_section, hydra_entry, section
 from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
@@ -38,14 +38,15 @@ FAST_COLUMNS = ["controller", "group", "rms_mean", "rms_max", "n_flights", "n_di
 HOVER_COLUMNS = ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
                  "median_final_position_error", "max_final_position_error", "saturated_share"]
 ONLINE_COLUMNS = ["scenario", "controller", "n_flights", "n_diverged", "recovery_time_s", "n_recovered",
-                  "pos_rms_before", "pos_rms_after", "pos_rms_after_ci_low", "pos_rms_after_ci_high"]
+                  "pos_rms_before", "pos_rms_after", "pos_rms_after_ci_low", "pos_rms_after_ci_high",
+                  "one_step_error_before", "one_step_error_after", "frozen_one_step_error_after", "one_step_recovery_s"]
 # Fast flights and hover offsets draw from their own streams of the run's seed, and so do the
 # mismatch scenario's and the online scenarios'.
 _FAST_STREAM, _HOVER_STREAM = 11, 12
 _MISMATCH_FLIGHT_STREAM, _MISMATCH_HOVER_STREAM = 13, 14
 _ONLINE_STREAM = 15
 #: Fields of the online model's MCAP channel (pipeline.online.OnlineKoopmanLQR.trace).
-_MODEL_FIELDS = ("change", "error", "radius")
+_MODEL_FIELDS = ("change", "error", "error_frozen", "radius")
 
 
 def _offsets(rng: np.random.Generator, n: int, bounds: dict) -> np.ndarray:
@@ -206,8 +207,9 @@ def _online_recording(reference, scenario: str, flown: dict, n_flights: int, dt:
     """The first ``n_flights`` flights of a scenario, every controller: ``/online/<scenario>/<i>/<controller>/state``
     (a diverged flight up to its divergence), the reference, and for the online controller
     ``.../model``: ``change`` (how far its estimate has moved from the identified model, relative),
-    ``error`` (RMS scaled one-step error of the last snapshot it folded in) and ``radius`` (the
-    closed-loop spectral radius of the design in use)."""
+    ``error`` (RMS scaled one-step error of the last snapshot it folded in), ``error_frozen`` (the
+    identified model's on the same snapshot) and ``radius`` (the closed-loop spectral radius of
+    the design in use)."""
     rec = recording.Recording([], [])
     topic_scenario = scenario.replace(" ", "_").replace("%", "pct").replace("+", "plus").replace("-", "minus")
     t_ns = np.atleast_1d(seconds_to_ns(reference.t))
@@ -223,12 +225,8 @@ def _online_recording(reference, scenario: str, flown: dict, n_flights: int, dt:
                 continue
             topic = f"{base}/{name}/model"
             steps = min(len(trace["change"]), x.shape[0] - 1)
-            values = np.column_stack([np.array([trace[f][k][i] for k in range(steps)]) for f in _MODEL_FIELDS])
-            # The error is that of the last snapshot folded in (the excitation test skips some).
-            error = values[:, 1]
-            seen = np.isfinite(error)
-            last = np.maximum.accumulate(np.where(seen, np.arange(steps), -1))
-            error[:] = np.where(last >= 0, error[np.maximum(last, 0)], np.nan)
+            # The errors are those of the last snapshot folded in (the excitation test skips some).
+            values = np.column_stack([held_errors(trace, f)[:steps, i] for f in _MODEL_FIELDS])
             keep = np.isfinite(values).all(axis=1)
             messages = [(topic, int(t_ns[k]), canonical_json(dict(zip(_MODEL_FIELDS, map(float, values[k])))).encode())
                         for k in np.flatnonzero(keep)]

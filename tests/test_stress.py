@@ -61,7 +61,8 @@ def test_stress_stage_scores_every_controller_and_is_deterministic(tmp_path: Pat
               "stress.hover.n_trials=3", "stress.hover.duration=1.0", "stress.mismatch.flights.n_flights=2",
               "stress.mismatch.flights.duration=1.0", "stress.mismatch.flights.score_after=0.2",
               "stress.mismatch.hover.n_trials=2", "stress.mismatch.hover.duration=1.0",
-              "controller=[koopman_mpc,pid]"]
+              "stress.online.n_flights=2", "stress.online.duration=1.0", "stress.online.change_at=0.5",
+              "stress.online.settle=0.1", "stress.online.mcap_flights=1", "controller=[koopman_mpc,pid]"]
     proc = _run("stress", tmp_path, *stress)
     assert proc.returncode == 0, proc.stderr
     with open(tmp_path / "stress/hover.csv") as f:
@@ -72,8 +73,13 @@ def test_stress_stage_scores_every_controller_and_is_deterministic(tmp_path: Pat
         assert {r["group"] for r in csv.DictReader(f)} == {"position", "velocity", "euler", "angular_velocity"}
     with open(tmp_path / "stress/mismatch_hover.csv") as f:
         assert [int(r["n_trials"]) for r in csv.DictReader(f)] == [2, 2]
+    with open(tmp_path / "stress/online.csv") as f:
+        online = list(csv.DictReader(f))
+    assert [r["controller"] for r in online[:3]] == ["frozen", "offset_free", "online"]
+    assert len({r["scenario"] for r in online}) == 5 and all(int(r["n_flights"]) == 2 for r in online)
     stats = json.loads((tmp_path / "stress/stats.json").read_text())
-    assert set(stats) == {"koopman_mpc"} and stats["koopman_mpc"]["hover"]["steps"] == 3 * 100
+    assert set(stats) == {"koopman_mpc", "online"} and stats["koopman_mpc"]["hover"]["steps"] == 3 * 100
+    assert stats["online"]["online payload +30%"]["redesigns"] == 2 * 9  # every 10 steps of 100, two flights
     assert stats["koopman_mpc"]["mismatch_hover"]["steps"] == 2 * 100
     first = {p.name: p.read_bytes() for p in (tmp_path / "stress").iterdir() if p.is_file()}
     proc = _run("stress", tmp_path, *stress, "force=true")
