@@ -52,7 +52,7 @@ online:                    # a vehicle that changes in flight (docs/online.md): 
     size: 1.5
     mass_exponent: 1.0     # mass ~ size (geometric similarity, 3, loses every controller: docs/online.md)
     inertia_exponent: 3.0  # inertia ~ mass length^2; arm and rotor torque constant ~ size, thrust-to-weight kept
-  mcap_flights: 2          # flights per scenario written to stress/online.mcap (every controller, the online model's channel)
+  mcap_flights: 20         # flights per scenario written to stress/online.mcap, every controller and the online model's channel (20: all)
   controllers:             # side by side (options of the controller registry; estimator: options of the estimator group)
     frozen: {type: koopman_lqr, estimator: none, offset_free: false}    # the identified model, fixed
     offset_free: {type: koopman_lqr, estimator: kalman, offset_free: true}   # disturbance-estimating Koopman-LQR
