@@ -664,8 +664,10 @@ class OnlineKoopmanLQR:
             phi = np.concatenate([z_prev, u_prev], axis=1)
             for i in active:
                 model = self.models[i]
+                resets = model.counts["reset"]
                 outcome = model.update(phi[i], y[i])
                 self.stats.snapshots[outcome] += 1
+                self.stats.snapshots["reset"] += model.counts["reset"] - resets
                 if outcome in ("updated", "limited"):
                     error[i] = model.last_error
                     frozen = (y[i] - self._prior @ phi[i]) * model._inv_out
