@@ -72,7 +72,7 @@ def main() -> None:
         refs[name] = sample_references(cfg["family"], int(cfg["n_flights"]), np.random.default_rng([0, ONLINE_STREAM]),
                                        duration=cfg["duration"], dt=DT, params=params, yaw_mode=cfg["yaw_mode"],
                                        **cfg["ranges"])
-    online = controller_builders({"online": {"type": "online_lqr", "module": "pipeline.online"}},
+    online = controller_builders({"online": {"type": "online_lqr"}},
                                  _context(args.nominal, nominal))["online"]
     identified = controller_builders({"koopman_lqr": {"type": "koopman_lqr", "estimator": "none", "offset_free": False}},
                                      _context(args.large, large))["koopman_lqr"]

@@ -245,5 +245,5 @@ def test_the_swap_refuses_a_model_no_gain_stabilises_and_keeps_the_last_good_des
 def test_the_controller_option_and_the_settings_defaults_agree():
     """stress.online flies online_lqr with the settings' defaults: they must be the YAML's values."""
     option = OmegaConf.to_container(OmegaConf.load(REPO / "conf/controller/online_lqr.yaml"))["online_lqr"]
-    option = {k: v for k, v in option.items() if k not in ("type", "module")}
+    option = {k: v for k, v in option.items() if k != "type"}
     assert OnlineSettings.from_config(option) == OnlineSettings()

@@ -3,7 +3,6 @@
 # and how the defaults were measured.
 online_lqr:
   type: online_lqr
-  module: pipeline.online
   # the recursive fit (pipeline.online.RecursiveSettings)
   forgetting: 0.95           # lambda: weight of a snapshot one update old (memory 1 / (1 - lambda) = 20 steps along the regressor; docs/online.md: with 0.995 a motor at 80 % stayed 5 cm off, with 0.98 one at 60 % 1.3 cm)
   mode: directional          # directional (forget only along the incoming regressor) | exponential

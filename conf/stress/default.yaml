@@ -56,4 +56,4 @@ online:                    # a vehicle that changes in flight (docs/online.md): 
   controllers:             # side by side (options of the controller registry; estimator: options of the estimator group)
     frozen: {type: koopman_lqr, estimator: none, offset_free: false}    # the identified model, fixed
     offset_free: {type: koopman_lqr, estimator: kalman, offset_free: true}   # disturbance-estimating Koopman-LQR
-    online: {type: online_lqr, module: pipeline.online}   # parameters: conf/controller/online_lqr.yaml's defaults (pipeline.online.OnlineSettings)
+    online: {type: online_lqr}   # parameters: conf/controller/online_lqr.yaml's defaults (pipeline.online.OnlineSettings)
