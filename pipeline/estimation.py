@@ -11,10 +11,11 @@ Built in:
 - ``none`` (:class:`RawMeasurement`): the measurement itself.
 - ``kalman`` (:class:`DisturbanceKalman`): a steady-state Kalman filter on the controllers'
   identified model with a constant disturbance as augmented state (offset-free estimation after
-  Muske and Badgwell 2002; Pannocchia and Rawlings 2003). The disturbance is physical: an
-  acceleration of the centre of mass (world frame, m/s^2: wind, drag, a payload, a weak motor's
-  lost thrust) and an angular acceleration (body frame, rad/s^2: a weak motor's torque), each a
-  random walk. The filter runs in the 12-dimensional error coordinates of
+  Muske and Badgwell 2002; Pannocchia and Rawlings 2003). The disturbance
+  (:data:`~pipeline.lqr_control.DISTURBANCE_CHANNELS`, each a random walk) is an acceleration of
+  the centre of mass (world frame, m/s^2: wind, drag, a payload, a weak motor's lost thrust), an
+  angular acceleration (body frame, rad/s^2: a weak motor's torque) and the model's error in its
+  kinematic rows (a velocity and a rate), as many as measured error components. The filter runs in the 12-dimensional error coordinates of
   :func:`pipeline.lqr_control.state_error` (attitude as a body-frame rotation vector, so the
   quaternion stays a unit quaternion), in the heading frame of the current reference, where the
   model is identified; the gain solves the filter DARE of the model's hover linearisation.
@@ -42,8 +43,8 @@ from pipeline.control_design import PHYSICAL_DIM, pbh_report
 from pipeline.controller_registry import RESERVED_KEYS, ControllerContext
 from pipeline.controllers import Controller
 from pipeline.errors import ConfigError, ModelError
-from pipeline.lqr_control import (DISTURBANCE_CHANNELS, align_quaternions, disturbance_matrix, linearize_at_hover,
-                                  perturb, state_error)
+from pipeline.lqr_control import (DISTURBANCE_CHANNELS, align_quaternions, disturbance_matrix, lifting_jacobian_at_hover,
+                                  linearize_at_hover, perturb, rotate_disturbance, state_error)
 from pipeline.observables import _heading_twist, _yaw_rotation, from_frame, to_frame
 from pipeline.state import INPUT_DIM, STATE_DIM
 from pipeline.trajectories import Reference, ReferenceSample
@@ -75,7 +76,7 @@ class Estimator(Protocol):
 
     @property
     def disturbance(self) -> Array | None:
-        """Current disturbance estimate (K, 6) ``[a (m/s^2, world), alpha (rad/s^2, body)]``, or None."""
+        """Current disturbance estimate (K, 12) (:data:`~pipeline.lqr_control.DISTURBANCE_CHANNELS`), or None."""
 
 
 @dataclass(frozen=True)
@@ -276,16 +277,23 @@ def _build_none(cfg: Mapping[str, Any], ctx: EstimatorContext) -> RawMeasurement
 # the Kalman filter with a disturbance state
 # --------------------------------------------------------------------------------------------
 
-def model_step(lifting: Any, A: Array, B: Array, C: Array) -> Callable[[Array, Array, Array], Array]:
-    """One step of the identified model on physical states: ``f(x (K, 13), u (K, 4), anchor (K, 13))``.
+def model_step(lifting: Any, A: Array, B: Array, C: Array, unit_quaternion: bool = True,
+               B_d: Array | None = None) -> Callable[..., Array]:
+    """One step of the identified model on physical states: ``f(x (K, 13), u (K, 4), anchor (K, 13), d=None)``.
 
     ``x`` is lifted in the frame of ``anchor`` (a heading-frame model's frame), advanced by
-    ``z+ = A z + B u``, read back with ``C`` and returned in the world frame with a unit quaternion.
+    ``z+ = A z + B u (+ B_d d)``, read back with ``C`` and returned in the world frame; with
+    ``unit_quaternion`` its quaternion is normalised (a vehicle's is unit, a linear model's
+    prediction is not quite). ``d`` (K, n_d) is a disturbance in the anchor's frame.
     """
-    def step(x: Array, u: Array, anchor: Array) -> Array:
+    def step(x: Array, u: Array, anchor: Array, d: Array | None = None) -> Array:
         z = lifting.lift(align_quaternions(x, anchor), anchor)
-        nxt = lifting.to_world((z @ A.T + u @ B.T) @ C.T, anchor)
-        nxt[:, 6:10] /= np.linalg.norm(nxt[:, 6:10], axis=1, keepdims=True)
+        z_next = z @ A.T + u @ B.T
+        if d is not None:
+            z_next += d @ B_d.T
+        nxt = lifting.to_world(z_next @ C.T, anchor)
+        if unit_quaternion:
+            nxt[:, 6:10] /= np.linalg.norm(nxt[:, 6:10], axis=1, keepdims=True)
         return nxt
     return step
 
@@ -332,7 +340,7 @@ def kalman_gain(F: Array, H: Array, W: Array, V: Array) -> tuple[Array, Array]:
 
     ``P`` solves the filter DARE ``P = F P F^T - F P H^T (H P H^T + V)^-1 H P F^T + W``;
     ``L = P H^T (H P H^T + V)^-1`` updates the prior with the innovation,
-    ``x = x_prior + L (y - H x_prior)`` (the gain :func:`control.dlqe` returns).
+    ``x = x_prior + L (y - H x_prior)`` (:func:`control.dlqe` returns the predictor gain ``F L``).
     """
     P = scipy.linalg.solve_discrete_are(F.T, H.T, W, V)
     P = 0.5 * (P + P.T)
@@ -387,8 +395,8 @@ class KalmanSettings:
         measurement noise and the model's one-step error (``covariance: config``).
     disturbance_std
         Random-walk std of each disturbance channel per sqrt(s) (``force``: m/s^2/sqrt(s),
-        ``torque``: rad/s^2/sqrt(s)); how fast the disturbance estimate follows. 0 leaves a
-        channel out of the filter.
+        ``torque``: rad/s^2/sqrt(s), ``position``: m/s/sqrt(s), ``attitude``: rad/s/sqrt(s));
+        how fast the disturbance estimate follows. 0 leaves a channel out of the filter.
     input_delay
         Steps between a command and its effect on the vehicle (actuator latency): the model is
         driven with the command that many steps old.
@@ -399,7 +407,8 @@ class KalmanSettings:
         "position": 0.005, "velocity": 0.01, "attitude": 0.005, "angular_velocity": 0.01})
     process_std: dict[str, float] = field(default_factory=lambda: {
         "position": 1e-5, "velocity": 1e-3, "attitude": 1e-5, "angular_velocity": 1e-2})
-    disturbance_std: dict[str, float] = field(default_factory=lambda: {"force": 0.5, "torque": 2.0})
+    disturbance_std: dict[str, float] = field(default_factory=lambda: {
+        "force": 0.5, "torque": 2.0, "position": 1e-3, "attitude": 1e-3})
     input_delay: int = 0
 
     def validate(self) -> None:
@@ -429,7 +438,7 @@ class DisturbanceKalman:
     """Steady-state Kalman filter with a constant-disturbance augmented state (see module docstring).
 
     Filter state per vehicle: the world-frame state estimate (13,) and the disturbance
-    ``d = [a, alpha]`` (6,) (channels left out stay zero). Each update, in the heading frame of
+    ``d`` (12,) over :data:`~pipeline.lqr_control.DISTURBANCE_CHANNELS` (channels left out stay zero). Each update, in the heading frame of
     the current reference: predict with the identified model from the last estimate and the
     command ``input_delay`` steps old, plus the disturbance through :func:`disturbance_matrix`;
     correct with ``L`` times the innovation ``state_error(y, x_prior)`` (12,). The first update
@@ -481,7 +490,7 @@ class DisturbanceKalman:
 
     @property
     def disturbance(self) -> Array:
-        """Disturbance estimate (K, 6): ``a`` (m/s^2, world frame), ``alpha`` (rad/s^2, body frame)."""
+        """Disturbance estimate (K, 12) over :data:`~pipeline.lqr_control.DISTURBANCE_CHANNELS`."""
         return self._d
 
     def applied(self, u: Array) -> None:
@@ -494,22 +503,17 @@ class DisturbanceKalman:
             self._x, self._anchor = np.array(y, dtype=np.float64), anchor
             return self._x
         cmd = self._u[0] if len(self._u) == self.settings.input_delay + 1 else self._u[-1]
-        prior = self.step(self._x, cmd, self._anchor)
-        # The disturbance through E, applied in the frame of the step's anchor (world-frame
-        # acceleration rotated into it, body-frame angular acceleration as it is).
+        # The model from the last estimate in the last step's frame, the disturbance turned into it
+        # (world-frame channels) and entering through the lifted B_d, as the targets assume.
+        d_prev = rotate_disturbance(self._d, _yaw_rotation(_heading_twist(self._anchor)), to_world=False)
+        prior = self.step(self._x, cmd, self._anchor, d_prev)
         rot = _yaw_rotation(_heading_twist(anchor))  # frame -> world, (K, 3, 3)
-        d_frame = self._d.copy()
-        d_frame[:, 0:3] = np.einsum("kji,kj->ki", rot, self._d[:, 0:3])
         prior_f = to_frame(prior, anchor)
-        if self._columns.size:
-            prior_f = perturb(prior_f, d_frame[:, self._columns] @ self.E.T)
-        y_f = to_frame(y, anchor)
-        innovation = state_error(y_f, prior_f)
-        corr = innovation @ self.L.T
+        corr = state_error(to_frame(y, anchor), prior_f) @ self.L.T
         est_f = perturb(prior_f, corr[:, :PHYSICAL_DIM])
+        d_frame = rotate_disturbance(self._d, rot, to_world=False)
         d_frame[:, self._columns] += corr[:, PHYSICAL_DIM:]
-        self._d = d_frame.copy()
-        self._d[:, 0:3] = np.einsum("kij,kj->ki", rot, d_frame[:, 0:3])
+        self._d = rotate_disturbance(d_frame, rot, to_world=True)
         self._x, self._anchor = from_frame(est_f, anchor), anchor
         return self._x
 
@@ -526,7 +530,7 @@ def _build_kalman(cfg: Mapping[str, Any], ctx: EstimatorContext) -> DisturbanceK
     if c.lifting is None or not c.model:
         raise ModelError("the kalman estimator needs the identified model (identify/model.npz)")
     A, B, C = (np.asarray(c.model[k], np.float64) for k in ("A", "B", "C"))
-    step = model_step(c.lifting, A, B, C)
+    step = model_step(c.lifting, A, B, C, B_d=lifting_jacobian_at_hover(c.lifting) @ disturbance_matrix(c.dt))
     u0 = np.asarray(c.model["u_hover"], np.float64) if "u_hover" in c.model else np.full(INPUT_DIM, c.params.hover_thrust)
     hover = np.zeros((1, STATE_DIM))
     hover[0, 6] = 1.0

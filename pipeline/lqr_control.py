@@ -121,36 +121,58 @@ def hover_linearization(params: QuadrotorParams, dt: float, step: float = 1e-6) 
                               np.full(INPUT_DIM, params.hover_thrust), step)
 
 
-#: Physical disturbance channels of the offset-free controllers and estimators: centre-of-mass
-#: acceleration (world frame, m/s^2) and angular acceleration (body frame, rad/s^2), three each.
-DISTURBANCE_CHANNELS: tuple[str, ...] = ("force", "torque")
+#: Disturbance channels of the offset-free controllers and estimators, three components each:
+#: ``force`` a centre-of-mass acceleration (world frame, m/s^2), ``torque`` an angular
+#: acceleration (body frame, rad/s^2), ``position`` and ``attitude`` what the model gets wrong in
+#: its kinematic rows, as a velocity (world frame, m/s) and a rate (body frame, rad/s). With all
+#: four there are as many disturbances as measured error components, which makes the filter's
+#: steady-state innovation zero and so the tracking offset-free whatever the model's error
+#: (Pannocchia and Rawlings 2003); with force and torque alone the estimate is biased wherever
+#: the model is wrong at a steady state (measured: docs/estimation.md).
+DISTURBANCE_CHANNELS: tuple[str, ...] = ("force", "torque", "position", "attitude")
+#: The channels given in the world frame (the others are in the body frame).
+WORLD_FRAME_CHANNELS: tuple[str, ...] = ("force", "position")
 #: Error-state components a steady-state target holds at the reference: position and yaw (as
 #: many as there are motors; the tilt is free, so that thrust can lean into a constant force).
 TRACKED_COMPONENTS: tuple[int, ...] = (0, 1, 2, 8)
 
 
 def disturbance_matrix(dt: float, channels: tuple[str, ...] = DISTURBANCE_CHANNELS) -> Array:
-    """``E`` (12, 3 c): how constant accelerations of ``channels`` move the error state in one step.
+    """``E`` (12, 3 c): how constant disturbances of ``channels`` move the error state in one step.
 
-    ``force`` (centre-of-mass acceleration ``a``): ``dp = dt^2 / 2 a``, ``dv = dt a``; ``torque``
-    (angular acceleration ``alpha``): ``dtheta = dt^2 / 2 alpha``, ``domega = dt alpha``.
+    ``force`` (acceleration ``a``): ``dp = dt^2 / 2 a``, ``dv = dt a``; ``torque`` (angular
+    acceleration ``alpha``): ``dtheta = dt^2 / 2 alpha``, ``domega = dt alpha``; ``position``
+    (velocity ``b``): ``dp = dt b``; ``attitude`` (rate ``c``): ``dtheta = dt c``.
     """
     blocks = []
     for ch in channels:
         col = np.zeros((PHYSICAL_DIM, 3))
-        first = 0 if ch == "force" else 6
-        col[first:first + 3] = 0.5 * dt * dt * np.eye(3)
-        col[first + 3:first + 6] = dt * np.eye(3)
+        first = {"force": 0, "torque": 6, "position": 0, "attitude": 6}[ch]
+        if ch in ("force", "torque"):
+            col[first:first + 3] = 0.5 * dt * dt * np.eye(3)
+            col[first + 3:first + 6] = dt * np.eye(3)
+        else:
+            col[first:first + 3] = dt * np.eye(3)
         blocks.append(col)
     return np.hstack(blocks) if blocks else np.zeros((PHYSICAL_DIM, 0))
 
+
+def rotate_disturbance(d: Array, rot: Array, to_world: bool) -> Array:
+    """``d`` (K, 3 c) over all of :data:`DISTURBANCE_CHANNELS` with its world-frame channels turned
+    by ``rot`` (K, 3, 3) (frame -> world) into the world (``to_world``) or into the frame."""
+    out = d.copy()
+    spec = "kij,kj->ki" if to_world else "kji,kj->ki"
+    for ch in WORLD_FRAME_CHANNELS:
+        i = 3 * DISTURBANCE_CHANNELS.index(ch)
+        out[:, i:i + 3] = np.einsum(spec, rot, d[:, i:i + 3])
+    return out
 
 
 class DisturbanceTarget:
     """Steady-state targets of an offset-free controller for a disturbance estimate.
 
     In the design coordinates ``xi = T (z - z_ref)``, ``v = u - u_ref``, a constant disturbance
-    ``d`` (6,) ``[a, alpha]`` enters the model as ``xi+ = A xi + B v + B_d d`` with
+    ``d`` (12,) (:data:`DISTURBANCE_CHANNELS`) enters the model as ``xi+ = A xi + B v + B_d d`` with
     ``B_d = T J E``: ``E`` from :func:`disturbance_matrix`, ``J`` the lifting's Jacobian at
     hover (:func:`lifting_jacobian_at_hover`). The target ``(xi_s, v_s)`` is the model's steady
     state with the tracked components (:data:`TRACKED_COMPONENTS`) and the quaternion's scalar
@@ -173,6 +195,9 @@ class DisturbanceTarget:
         The model's state selection ``x = C z``.
     dt
         Control period, s.
+    unit_quaternion
+        Correct the target's quaternion scalar part for unit norm (a vehicle); False for a
+        linear system whose quaternion coordinates are free.
 
     Raises
     ------
@@ -181,11 +206,12 @@ class DisturbanceTarget:
         (the target system is singular).
     """
 
-    def __init__(self, lifting: Lifting, A: ArrayLike, B: ArrayLike, T: ArrayLike, C: ArrayLike, dt: float) -> None:
+    def __init__(self, lifting: Lifting, A: ArrayLike, B: ArrayLike, T: ArrayLike, C: ArrayLike, dt: float,
+                 unit_quaternion: bool = True) -> None:
+        self.unit_quaternion = unit_quaternion
         A, B, T = (np.asarray(m, np.float64) for m in (A, B, T))
         self.frame = lifting.frame
         Bd = T @ lifting_jacobian_at_hover(lifting) @ disturbance_matrix(dt)
-        self.B_d = Bd
         C = np.asarray(C, np.float64)
         # q_w held too: to first order a unit quaternion's scalar part does not move, and a linear
         # model would otherwise "hold" a vertical force by scaling the quaternion. Its own model
@@ -198,21 +224,35 @@ class DisturbanceTarget:
         # pipeline.targets builds on this module (align_quaternions): imported here, not at the top.
         from pipeline.targets import steady_state
 
-        # Linear in d: the targets of the unit disturbances, once.
-        basis = steady_state(A, B, H, np.zeros((Bd.shape[1], H.shape[0])), B_d=Bd, d=np.eye(Bd.shape[1]))
+        # Linear in d and in the scalar part's deviation: the targets of the unit disturbances and
+        # of a unit q_w deviation, once.
+        nd, ny = Bd.shape[1], H.shape[0]
+        y = np.zeros((nd + 1, ny))
+        y[nd, ny - 1] = 1.0
+        basis = steady_state(A, B, H, y, B_d=Bd, d=np.vstack([np.eye(nd), np.zeros((1, nd))]))
         miss = float(np.max(basis.residual)) / max(float(np.max(np.abs(Bd))), 1e-300)
         if not miss < 1e-6:
             raise ModelError(f"no steady-state target holds position and yaw under a constant disturbance "
                              f"(relative residual {miss:.2g} of the target system)")
-        self.M_x, self.M_u = basis.z.T, basis.u.T
+        self.M_x, self.M_u = basis.z[:nd].T, basis.u[:nd].T
+        self._w_x, self._w_u = basis.z[nd], basis.u[nd]
+        self._q_vec = C[QUATERNION][1:] @ T.T
 
     def __call__(self, d: Array, ref_x: Array) -> tuple[Array, Array]:
-        """Targets ``xi_s`` (K, n) and ``v_s`` (K, 4) for disturbances ``d`` (K, 6) at references ``ref_x`` (K, 13)."""
+        """Targets ``xi_s`` (K, n) and ``v_s`` (K, 4) for disturbances ``d`` (K, 12) at references ``ref_x`` (K, 13)."""
+        q_ref = ref_x[:, QUATERNION]
         if self.frame != "world":
-            d = d.copy()
-            rot = _yaw_rotation(_heading_twist(ref_x))  # frame -> world
-            d[:, 0:3] = np.einsum("kji,kj->ki", rot, d[:, 0:3])
-        return d @ self.M_x.T, d @ self.M_u.T
+            d = rotate_disturbance(d, _yaw_rotation(_heading_twist(ref_x)), to_world=False)
+            q_ref = to_frame(ref_x, ref_x)[:, QUATERNION]
+        xi_s, v_s = d @ self.M_x.T, d @ self.M_u.T
+        if not self.unit_quaternion:
+            return xi_s, v_s
+        # The tilt a disturbance asks for shortens the scalar part (a unit quaternion): one
+        # correction of q_w to second order, so that the target is a steady state of a vehicle
+        # whose quaternion stays unit.
+        q_vec = q_ref[:, 1:] + xi_s @ self._q_vec.T
+        dq_w = np.sqrt(np.maximum(1.0 - np.einsum("ki,ki->k", q_vec, q_vec), 0.0)) - np.abs(q_ref[:, 0])
+        return xi_s + dq_w[:, None] * self._w_x, v_s + dq_w[:, None] * self._w_u
 
 
 class KoopmanLQR:
@@ -251,7 +291,7 @@ class KoopmanLQR:
         self._d = None
 
     def set_disturbance(self, d: Array | None) -> None:
-        """The disturbance estimate (K, 6) ``[a (m/s^2, world), alpha (rad/s^2, body)]`` for the next call."""
+        """The disturbance estimate (K, 12) (:data:`DISTURBANCE_CHANNELS`) for the next call."""
         self._d = d
 
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:

@@ -339,7 +339,7 @@ class KoopmanMPC:
         self._k = 0
 
     def set_disturbance(self, d: Array | None) -> None:
-        """The disturbance estimate (K, 6) ``[a (m/s^2, world), alpha (rad/s^2, body)]`` for the next call."""
+        """The disturbance estimate (K, 12) (:data:`~pipeline.lqr_control.DISTURBANCE_CHANNELS`) for the next call."""
         self._dist = d
 
     def freeze(self, frozen: NDArray[np.bool_]) -> None:
