@@ -12,6 +12,7 @@ defaults:
   - estimator: [none, kalman]   # the estimators the controllers may name (controller.<name>.estimator; docs/estimation.md)
   - stress: default
   - divergence: default   # when a closed-loop flight counts as diverged (evaluate, stress)
+  - world: ideal          # what the vehicle flies in beyond the rigid body (conf/world/, docs/world.md)
   - experiment: improved
   - study: none            # a sweep preset from conf/study/ (README "Studies"), e.g. study=noise
   - override hydra/job_logging: disabled
