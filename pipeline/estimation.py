@@ -399,7 +399,11 @@ class KalmanSettings:
         how fast the disturbance estimate follows. 0 leaves a channel out of the filter.
     input_delay
         Steps between a command and its effect on the vehicle (actuator latency): the model is
-        driven with the command that many steps old.
+        driven with the command that many steps old, and the controller is handed the estimate
+        carried that many steps ahead through the commands already sent.
+    motor_time_constant
+        First-order lag (s) of the rotors' thrust behind the command; the model is driven with
+        the lagged thrust (the identified model takes it as applied at once). 0: no lag.
     """
 
     covariance: str = "residuals"
@@ -410,6 +414,7 @@ class KalmanSettings:
     disturbance_std: dict[str, float] = field(default_factory=lambda: {
         "force": 0.5, "torque": 2.0, "position": 1e-3, "attitude": 1e-3})
     input_delay: int = 0
+    motor_time_constant: float = 0.0
 
     def validate(self) -> None:
         """Raise ConfigError (key = field, ``field.group``) for an unknown or out-of-range value."""
@@ -427,6 +432,9 @@ class KalmanSettings:
         d = self.input_delay
         if isinstance(d, bool) or not isinstance(d, int) or d < 0:
             raise ConfigError("input_delay", f"must be an integer >= 0, got {d!r}")
+        tau = self.motor_time_constant
+        if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or tau < 0:
+            raise ConfigError("motor_time_constant", f"must be a finite number >= 0 s, got {tau!r}")
 
     @property
     def channels(self) -> tuple[str, ...]:
@@ -441,8 +449,10 @@ class DisturbanceKalman:
     ``d`` (12,) over :data:`~pipeline.lqr_control.DISTURBANCE_CHANNELS` (channels left out stay zero). Each update, in the heading frame of
     the current reference: predict with the identified model from the last estimate and the
     command ``input_delay`` steps old, plus the disturbance through :func:`disturbance_matrix`;
-    correct with ``L`` times the innovation ``state_error(y, x_prior)`` (12,). The first update
-    of a flight takes the measurement and a zero disturbance.
+    correct with ``L`` times the innovation ``state_error(y, x_prior)`` (12,); hand the controller
+    the estimate carried ``input_delay`` steps ahead through the commands sent but not yet
+    applied. The commands reach the model through the rotors' first-order lag
+    (``motor_time_constant``). The first update of a flight takes the measurement and a zero disturbance.
 
     Parameters
     ----------
@@ -461,6 +471,8 @@ class DisturbanceKalman:
     def __init__(self, step: Callable[[Array, Array, Array], Array], dt: float, F: Array, W: Array, V: Array,
                  settings: KalmanSettings) -> None:
         self.step, self.dt, self.settings = step, float(dt), settings
+        tau = float(settings.motor_time_constant)
+        self._lag = 0.0 if tau == 0 else 1.0 - math.exp(-self.dt / tau)
         self.W, self.V = W, V
         chans = settings.channels
         self.E = disturbance_matrix(self.dt, chans)
@@ -487,6 +499,7 @@ class DisturbanceKalman:
         self._d = np.zeros((n_vehicles, len(DISTURBANCE_CHANNELS) * 3))
         self._u: list[Array] = []
         self._anchor: Array | None = None
+        self._thrust: Array | None = None
 
     @property
     def disturbance(self) -> Array:
@@ -497,16 +510,25 @@ class DisturbanceKalman:
         self._u.append(np.array(u, dtype=np.float64))
         del self._u[:-(self.settings.input_delay + 1)]
 
+    def _rotor(self, thrust: Array | None, command: Array) -> tuple[Array, Array]:
+        """The rotors' thrust after one step towards ``command`` from ``thrust`` (None: at it) and the
+        mean thrust over the step (first-order lag ``motor_time_constant``; none when 0)."""
+        if self._lag == 0.0 or thrust is None:
+            return command, command
+        nxt = thrust + self._lag * (command - thrust)
+        return nxt, 0.5 * (thrust + nxt)
+
     def update(self, y: Array, ref: ReferenceSample) -> Array:
         anchor = ref.x
         if self._x is None:
             self._x, self._anchor = np.array(y, dtype=np.float64), anchor
-            return self._x
+            return self._ahead(anchor)
         cmd = self._u[0] if len(self._u) == self.settings.input_delay + 1 else self._u[-1]
+        self._thrust, mean = self._rotor(self._thrust, cmd)
         # The model from the last estimate in the last step's frame, the disturbance turned into it
         # (world-frame channels) and entering through the lifted B_d, as the targets assume.
         d_prev = rotate_disturbance(self._d, _yaw_rotation(_heading_twist(self._anchor)), to_world=False)
-        prior = self.step(self._x, cmd, self._anchor, d_prev)
+        prior = self.step(self._x, mean, self._anchor, d_prev)
         rot = _yaw_rotation(_heading_twist(anchor))  # frame -> world, (K, 3, 3)
         prior_f = to_frame(prior, anchor)
         corr = state_error(to_frame(y, anchor), prior_f) @ self.L.T
@@ -515,7 +537,20 @@ class DisturbanceKalman:
         d_frame[:, self._columns] += corr[:, PHYSICAL_DIM:]
         self._d = rotate_disturbance(d_frame, rot, to_world=True)
         self._x, self._anchor = from_frame(est_f, anchor), anchor
-        return self._x
+        return self._ahead(anchor)
+
+    def _ahead(self, anchor: Array) -> Array:
+        """The estimate carried ``input_delay`` steps ahead through the commands already sent: the
+        state the command computed now will meet (delay compensation, as a Smith predictor)."""
+        x, thrust = self._x, self._thrust
+        pending = self._u[1:]
+        if not pending:
+            return x
+        d = rotate_disturbance(self._d, _yaw_rotation(_heading_twist(anchor)), to_world=False)
+        for u in pending:
+            thrust, mean = self._rotor(thrust, u)
+            x = self.step(x, mean, anchor, d)
+        return x
 
 
 def _check_kalman(cfg: Mapping[str, Any]) -> None:
