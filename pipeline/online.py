@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import blas, lapack
+from scipy.linalg import blas
 
 from pipeline.control_design import check_weight, deviation_model, dlqr, lifted_state_weight, physical_state_map
 from pipeline.controller_registry import ControllerContext, register
@@ -250,10 +250,6 @@ class RecursiveEDMDc:
         """``||Theta - Theta_0||_F / ||Theta_0||_F``: how far the estimate has moved from where it
         started (the prior or the starting snapshots' fit)."""
         return float(np.linalg.norm(self._theta - self._theta_start)) / self._theta_start_norm
-
-    def predict(self, phi: ArrayLike) -> Array:
-        """``K phi`` (..., p) for regressors ``phi`` (..., q)."""
-        return (np.asarray(phi, dtype=np.float64) / self.scale_in) @ self._theta * self.scale_out
 
     def reset(self) -> None:
         """Information back to ``prior_weight`` times the identity (scaled units); the estimate stays."""
