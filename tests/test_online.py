@@ -12,8 +12,11 @@ import pytest
 from omegaconf import OmegaConf
 
 from pipeline.control_design import dlqr
+from pipeline.dynamics import QuadrotorParams
 from pipeline.errors import ConfigError
-from pipeline.online import (OnlineSettings, RecursiveEDMDc, RecursiveSettings, Redesigner, warm_dlqr)
+from pipeline.observables import Lifting
+from pipeline.online import (OnlineKoopmanLQR, OnlineSettings, RecursiveEDMDc, RecursiveSettings, Redesigner,
+                             warm_dlqr)
 from pipeline.regression import fit
 
 REPO = Path(__file__).resolve().parent.parent
@@ -247,3 +250,23 @@ def test_the_controller_option_and_the_settings_defaults_agree():
     option = OmegaConf.to_container(OmegaConf.load(REPO / "conf/controller/online_lqr.yaml"))["online_lqr"]
     option = {k: v for k, v in option.items() if k != "type"}
     assert OnlineSettings.from_config(option) == OnlineSettings()
+
+
+def test_the_controller_keeps_its_last_good_design_when_the_estimate_has_none():
+    lifting = Lifting.from_config([{"name": "const"}, {"name": "x"}], dedup=True, frame="heading")
+    A, B = _hover_like_model()
+    C = np.zeros((13, 14))
+    C[:, 1:] = np.eye(13)
+    ctrl = OnlineKoopmanLQR(QuadrotorParams(), lifting, A, B, C, 1e3 * np.eye(12), np.eye(4), OnlineSettings())
+    ctrl.reset(2)
+    good = ctrl.designs[0]
+    bad_A, bad_B = A.copy(), B.copy()
+    bad_A[7] = 0.0
+    bad_A[:, 7] = 0.0
+    bad_A[7, 7] = 1.05  # unstable, and no input reaches it
+    bad_B[7] = 0.0
+    ctrl.models[0] = RecursiveEDMDc(18, 14, prior=np.hstack([bad_A, bad_B]))
+    ctrl._redesign(np.array([0, 1]), 10)
+    assert ctrl.stats.refused == 1 and ctrl.stats.refusals == {"no stabilising DARE solution": 1}
+    assert ctrl._pending[0] is None and ctrl.designs[0] is good  # the last good design flies on
+    assert ctrl._pending[1] is not None  # the other vehicle's estimate is fine: swapped after apply_after
