@@ -289,28 +289,33 @@ class OnlineScenario:
     change_at: float
 
 
-def online_scenarios(params: QuadrotorParams, cfg: Mapping[str, Any]) -> list[OnlineScenario]:
+def online_scenarios(params: QuadrotorParams, cfg: Mapping[str, Any], world: World | None = None) -> list[OnlineScenario]:
     """The scenarios of config section ``stress.online`` (keys ``change_at``, ``payload_scale``,
     ``fault_motor``, ``fault_efficiencies``, ``large_vehicle.{size, mass_exponent, inertia_exponent}``):
-    payload added, payload dropped, one motor at each efficiency, and the scaled vehicle."""
+    payload added, payload dropped, one motor at each efficiency, and the scaled vehicle, each in
+    ``world`` (default the ideal one) with its own payload and fault."""
+    base = World() if world is None else world
     t, scale = float(cfg["change_at"]), float(cfg["payload_scale"])
     if not scale >= 1.0:
         raise ConfigError("online.payload_scale", f"must be >= 1, got {scale}")
     payload = Payload(t, params.mass * (scale - 1.0), tuple(j * (scale - 1.0) for j in params.inertia))
     large = cfg["large_vehicle"]
-    out = [OnlineScenario(f"payload +{scale - 1:.0%}", params, World(payload=payload), t),
-           OnlineScenario(f"payload -{scale - 1:.0%}", params,
-                          PayloadDrop(carried=dataclasses.replace(payload, time=0.0), drop_time=t), t)]
+    base = dataclasses.replace(base, payload=Payload(), motor_fault=MotorFault())
+    drop = PayloadDrop(**{f.name: getattr(base, f.name) for f in dataclasses.fields(World)},
+                       carried=dataclasses.replace(payload, time=0.0), drop_time=t)
+    out = [OnlineScenario(f"payload +{scale - 1:.0%}", params, dataclasses.replace(base, payload=payload), t),
+           OnlineScenario(f"payload -{scale - 1:.0%}", params, drop, t)]
     for eff in cfg["fault_efficiencies"]:
         try:
             fault = MotorFault(t, int(cfg["fault_motor"]), float(eff))
             fault.validate()
         except ConfigError as err:
             raise ConfigError(f"online.fault_{err.key}", err.message) from None
-        out.append(OnlineScenario(f"motor {fault.motor} at {fault.efficiency:.0%}", params, World(motor_fault=fault), t))
+        out.append(OnlineScenario(f"motor {fault.motor} at {fault.efficiency:.0%}", params,
+                                  dataclasses.replace(base, motor_fault=fault), t))
     size = large["size"]
     out.append(OnlineScenario(f"vehicle x{size:g}", scaled_vehicle(params, size, large["mass_exponent"],
-                                                                  large["inertia_exponent"]), World(), 0.0))
+                                                                  large["inertia_exponent"]), base, 0.0))
     return out
 
 

@@ -32,7 +32,7 @@ from pipeline.trajectories import sample_references
 from stages._runner import StageRun, config_section, hydra_entry, section
 from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
 from stages.lift import TRAJECTORIES_SCHEMA
-from stages.simulate import vehicle_params
+from stages.simulate import vehicle_params, world_of
 
 FAST_COLUMNS = ["controller", "group", "rms_mean", "rms_max", "n_flights", "n_diverged", "saturated_share"]
 HOVER_COLUMNS = ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
@@ -186,7 +186,7 @@ def _online(run: StageRun, cfg: dict, params: QuadrotorParams, dt: float, ctx: C
     n_boot, level = int(run.cfg.evaluate.n_bootstrap), float(run.cfg.evaluate.confidence)
     rows, rec = [], recording.Recording([], [])
     n_mcap = min(int(cfg["mcap_flights"]), reference.n_flights)
-    for scenario in online_scenarios(params, cfg):
+    for scenario in online_scenarios(params, cfg, world_of(run.cfg)):
         scenario_rows, flown, scenario_stats = fly_online(scenario, builders, reference, dt, float(cfg["tolerance"]),
                                                           float(cfg["settle"]), seed, limits, n_boot, level)
         rows += scenario_rows
