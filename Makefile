@@ -45,13 +45,19 @@ $(SWEEP_STAMP): requirements-sweep.lock $(STAMP)
 	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-sweep.lock
 	@touch $@
 
+# The `ingest` extra (ROS 2 bag and PX4 ULog readers), on top of the main lock.
+INGEST_STAMP := $(VENV)/.ingest-installed
+$(INGEST_STAMP): requirements-ingest.lock $(STAMP)
+	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-ingest.lock
+	@touch $@
+
 # The suite on TEST_JOBS pytest-xdist workers (one per core; 1 runs it in this process). A test
 # file stays on one worker (--dist loadfile), so its module fixtures are built once.
 TEST_JOBS ?= 2
-test: $(STAMP) $(SWEEP_STAMP)
+test: $(STAMP) $(SWEEP_STAMP) $(INGEST_STAMP)
 	$(PY) -m pytest -m "not slow" $(if $(filter-out 1,$(TEST_JOBS)),-n $(TEST_JOBS) --dist loadfile)
 
-test-slow: $(STAMP) $(SWEEP_STAMP)
+test-slow: $(STAMP) $(SWEEP_STAMP) $(INGEST_STAMP)
 	$(PY) -m pytest -m slow
 
 # The experiments run side by side, one child process each, forked by stages.launch after it has

@@ -178,13 +178,20 @@ class Bilinear:
 
 
 def hover_thrusts(params: dict, source: str = "params") -> Array:
-    """``u*`` (4,): each motor's hover thrust ``m g / 4``, N, from a ``params`` JSON with ``mass``, ``gravity``.
+    """``u*`` (4,): each motor's input at hover: the ``params`` JSON's ``hover_input`` (ingested
+    flights, in their input unit), else ``m g / 4`` N from its ``mass`` and ``gravity``.
 
     Raises
     ------
     DataError
-        ``params`` lacks a positive ``mass`` or ``gravity`` (``source`` names the file).
+        ``params`` has neither a finite ``hover_input`` of 4 entries nor a positive ``mass`` and
+        ``gravity`` (``source`` names the file).
     """
+    if params.get("hover_input") is not None:
+        u = np.asarray(params["hover_input"], dtype=np.float64)
+        if u.shape != (INPUT_DIM,) or not np.all(np.isfinite(u)):
+            raise DataError(f"{source}: params 'hover_input' must be {INPUT_DIM} finite numbers, got {params['hover_input']!r}")
+        return u
     try:
         mass, gravity = float(params["mass"]), float(params["gravity"])
     except (KeyError, TypeError, ValueError):

@@ -299,6 +299,7 @@ def build_provenance(
     artifacts_dir: str | os.PathLike[str],
     seed: int | None,
     root: str | os.PathLike[str],
+    sources: Mapping[str, str | os.PathLike[str]] | None = None,
 ) -> dict[str, Any]:
     """The provenance record for an artifact a stage is about to write.
 
@@ -318,6 +319,9 @@ def build_provenance(
     root
         Project root, for :func:`code_version` (whose source hash covers the modules that
         ``stages.<stage>`` runs).
+    sources
+        Files from outside the artifact tree the stage reads (a recorded flight): recorded as
+        ``sources`` {path as given: sha256}, part of the :func:`fingerprint`.
 
     Returns
     -------
@@ -344,6 +348,7 @@ def build_provenance(
         if not os.path.lexists(full):
             raise ArtifactError(full, f"input {name!r} missing")
         hashed[relative_artifact_path(path, artifacts_dir)] = sha256_file(full, reuse=True)
+    extra = {} if sources is None else {"sources": {str(p): sha256_file(p) for p in sources.values()}}
     return {
         "schema_version": SCHEMA_VERSION,
         "stage": stage,
@@ -354,6 +359,7 @@ def build_provenance(
         "code": code_version(root, f"stages.{stage}"),
         "versions": package_versions(),
         "seed": None if seed is None else int(seed),
+        **extra,
     }
 
 
@@ -439,6 +445,8 @@ def fingerprint(provenance: Mapping[str, Any]) -> str:
         "seed": provenance["seed"],
         "versions": provenance["versions"],
     }
+    if "sources" in provenance:
+        key["sources"] = provenance["sources"]
     return hashlib.sha256(canonical_json(key).encode()).hexdigest()
 
 

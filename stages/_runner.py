@@ -67,13 +67,22 @@ STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
     ),
     # Leave one family out (`make lofo`): its own experiment, not one of the five stages.
     "lofo": (("seed", "lift", "identify", "evaluate"), {"simulate/trajectories.npz": "simulate"}),
+    # Flights recorded elsewhere, written where simulate writes its own (FOLDERS): lift, identify,
+    # design and evaluate read them as they read simulated ones. Its source files are hashed
+    # into its provenance (``body.sources``), not listed as inputs (they lie outside artifacts_dir).
+    "ingest": (("ingest",), {}),
     # Where the motor limits bind (`make stress`): its own run, not one of the five stages either.
     "stress": (
         ("seed", "vehicle", "stress", "controller", "divergence"),
         {"simulate/trajectories.npz": "simulate", "identify/model.npz": "identify", "design/lqr.npz": "design"},
     ),
 }
-STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s not in ("lofo", "stress"))
+STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s not in ("lofo", "stress", "ingest"))
+#: Stage -> the stage folder it writes (and locks, and keeps its manifest in), where not its own.
+FOLDERS: dict[str, str] = {"ingest": "simulate"}
+#: Stages whose outputs hold data from outside the pipeline: another stage writing the same folder
+#: refuses to overwrite them without ``force=true``.
+IMPORTED: tuple[str, ...] = ("ingest",)
 
 
 @contextmanager
@@ -106,6 +115,8 @@ class StageRun:
     inputs: dict[str, Path]
     provenance: dict[str, Any]
     outputs: list[str] = field(default_factory=list)
+    #: The stage folder written (:data:`FOLDERS`); empty: the stage's own.
+    folder: str = ""
     staging: Path | None = None
     dims: Dims = field(default_factory=Dims)
     _figure_bar: Any = field(default=None, repr=False)
@@ -125,7 +136,7 @@ class StageRun:
 
     def path(self, rel: str) -> Path:
         """Where the output ``{stage}/{rel}`` is written while the stage runs (its staging area)."""
-        return self._base / self.stage / rel
+        return self._base / (self.folder or self.stage) / rel
 
     def load_npz(self, rel: str, schema: dict[str, Any] | None = None) -> tuple[dict, dict]:
         """Arrays and provenance of the input ``rel`` (relative to ``artifacts_dir``), checked
@@ -147,7 +158,7 @@ class StageRun:
         return lifting
 
     def _record(self, rel: str, at_root: bool = False) -> Path:
-        rel = rel if at_root else f"{self.stage}/{rel}"
+        rel = rel if at_root else f"{self.folder or self.stage}/{rel}"
         if not provenance.safe_relative_path(rel) or (at_root and "/" in rel):
             raise ValueError(f"output path {rel!r} must stay inside the stage's folder")
         if rel not in self.outputs:
@@ -352,9 +363,9 @@ def _manifest_path(root: Path, stage: str) -> Path:
     return root / stage / "manifest.json"
 
 
-def _is_fresh(root: Path, stage: str, fingerprint: str) -> bool:
+def _is_fresh(root: Path, folder: str, fingerprint: str, stage: str) -> bool:
     try:
-        manifest = provenance.read_manifest(_manifest_path(root, stage))
+        manifest = provenance.read_manifest(_manifest_path(root, folder))
     except ArtifactError:
         return False
     if manifest["fingerprint"] != fingerprint or manifest["stage"] != stage:
@@ -366,9 +377,20 @@ def _is_fresh(root: Path, stage: str, fingerprint: str) -> bool:
         except ArtifactError:
             return False
     # A file in the stage folder that the manifest does not list makes it incomplete.
-    listed = set(manifest["outputs"]) | {f"{stage}/manifest.json"}
+    listed = set(manifest["outputs"]) | {f"{folder}/manifest.json"}
     return all(p.relative_to(root).as_posix() in listed
-               for p in (root / stage).rglob("*") if not p.is_dir())
+               for p in (root / folder).rglob("*") if not p.is_dir())
+
+
+def _check_not_imported(root: Path, folder: str, stage: str) -> None:
+    """Refuse to replace data another stage brought in from outside (:data:`IMPORTED`)."""
+    try:
+        writer = provenance.read_manifest(_manifest_path(root, folder))["stage"]
+    except ArtifactError:
+        return
+    if writer != stage and writer in IMPORTED:
+        raise ArtifactError(root / folder, f"holds flights brought in by `python -m stages.{writer}`; "
+                                           f"`{stage}` would overwrite them: rerun with force=true to do so")
 
 
 def _check_not_stale(root: Path, input_specs: dict[str, str]) -> None:
@@ -486,6 +508,7 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
     result is published to the cache.
     """
     keys, input_specs = STAGES[stage]
+    folder = FOLDERS.get(stage, stage)
     settings = RunSettings.of(cfg)
     root = Path(cfg.artifacts_dir)
     _check_writable(root)
@@ -494,13 +517,14 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
             raise ArtifactError(root / rel, f"missing; run `python -m stages.{producer}` first")
     producers = sorted(set(input_specs.values()), key=list(STAGES).index)
     _finish_interrupted(root, producers, settings)
-    cache = StageCache(settings.cache_dir) if settings.cache else None
+    # The cache keys entries by stage and keeps their manifest in the stage's own folder.
+    cache = StageCache(settings.cache_dir) if settings.cache and folder == stage else None
     start = time.perf_counter()
-    with _locked(root, stage, producers, settings):
-        staging = Staging(root, stage)
+    with _locked(root, folder, producers, settings):
+        staging = Staging(root, folder)
         recovered = staging.recover()
         if recovered:
-            say(f"{stage}: {recovered} ({root / stage})")
+            say(f"{stage}: {recovered} ({root / folder})")
         artifacts.cleanup_stale_temps(root)
         inputs: dict[str, Path] = {}
         for rel, producer in input_specs.items():
@@ -512,16 +536,19 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
                 raise ArtifactError(path, f"missing; run `python -m stages.{producer}` first")
             inputs[rel] = path  # anything but a regular file is refused when it is hashed
         _check_not_stale(root, input_specs)
+        sources = getattr(body, "sources", None)
         prov = provenance.build_provenance(
             stage=stage, config=stage_config(cfg, keys), inputs={rel: rel for rel in inputs},
             artifacts_dir=root, seed=int(cfg.seed) if "seed" in keys or ALL_KEYS in keys else None,
-            root=REPO_ROOT,
+            root=REPO_ROOT, sources=sources(cfg) if sources is not None else None,
         )
         fp = provenance.fingerprint(prov)
-        if not cfg.force and _is_fresh(root, stage, fp):
-            say(f"{stage}: up to date ({root / stage})")
+        if not cfg.force and _is_fresh(root, folder, fp, stage):
+            say(f"{stage}: up to date ({root / folder})")
             _log(cache, stage, "up_to_date", fp, root, time.perf_counter() - start)
             return
+        if not cfg.force:
+            _check_not_imported(root, folder, stage)
         cache_lock = cache.lock(stage, fp) if cache is not None else None
         try:
             if cache_lock is not None:
@@ -540,8 +567,8 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
                     outcome = f"restored from cache (fingerprint {fp[:12]})"
                 else:
                     staging.start()
-                    outcome = _compute(stage, cfg, body, root, inputs, prov, fp, staging, cache)
-                staging.commit([rel for rel in manifest_outputs(staging, stage) if "/" not in rel])
+                    outcome = _compute(stage, cfg, body, root, inputs, prov, fp, staging, cache, folder)
+                staging.commit([rel for rel in manifest_outputs(staging, folder) if "/" not in rel])
             finally:
                 staging.discard()
         finally:
@@ -550,8 +577,8 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
     seconds = time.perf_counter() - start
     restored = outcome.startswith("restored")
     _log(cache, stage, "restored" if restored else "executed", fp, root, seconds)
-    say(f"{stage}: {outcome} -> {root / stage}/" if restored
-        else f"{stage}: {outcome} in {seconds:.1f} s -> {root / stage}/")
+    say(f"{stage}: {outcome} -> {root / folder}/" if restored
+        else f"{stage}: {outcome} in {seconds:.1f} s -> {root / folder}/")
 
 
 def manifest_outputs(staging: Staging, stage: str) -> list[str]:
@@ -561,10 +588,10 @@ def manifest_outputs(staging: Staging, stage: str) -> list[str]:
 
 def _compute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str], root: Path,
              inputs: dict[str, Path], prov: dict[str, Any], fp: str, staging: Staging,
-             cache: StageCache | None) -> str:
+             cache: StageCache | None, folder: str) -> str:
     """Run the body into ``staging``, write the manifest there and publish to the cache."""
     run = StageRun(stage=stage, cfg=cfg, root=root, inputs=inputs, provenance=prov,
-                   staging=staging.dir)
+                   staging=staging.dir, folder=folder)
     try:
         summary = body(run)
         run.join_aside()
@@ -572,7 +599,7 @@ def _compute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str], root:
         run.close()
     if not run.outputs:
         raise RuntimeError(f"stage {stage} wrote no outputs")
-    manifest_rel = f"{stage}/manifest.json"
+    manifest_rel = f"{folder}/manifest.json"
     unlisted = sorted(set(staging.files()) - set(run.outputs))
     if unlisted:
         # Written around StageRun's writers: it would be neither in the manifest nor atomic.

@@ -203,6 +203,26 @@ class DivergenceConfig:
 
 
 @dataclass
+class IngestConfig:
+    source: str = MISSING
+    files: list[str] = MISSING
+    test_files: list[str] = MISSING
+    test_every: int = MISSING
+    dt: float = MISSING
+    flight_duration: float = MISSING
+    max_gap: float = MISSING
+    max_jump: float = MISSING
+    max_attitude_jump: float = MISSING
+    reference_smoothing: int = MISSING
+    conventions: dict[str, Any] = MISSING
+    input: dict[str, Any] = MISSING
+    vehicle: dict[str, Any] = MISSING
+    ros2: dict[str, Any] = MISSING
+    ulog: dict[str, Any] = MISSING
+    csv: dict[str, Any] = MISSING
+
+
+@dataclass
 class Config:
     artifacts_dir: str = MISSING
     sweep_name: str = MISSING
@@ -225,6 +245,8 @@ class Config:
     controller: dict[str, Any] = MISSING
     stress: StressConfig = field(default_factory=StressConfig)
     divergence: DivergenceConfig = field(default_factory=DivergenceConfig)
+    # Flights recorded elsewhere (`python -m stages.ingest ingest=ros2|ulog|csv`); none by default.
+    ingest: Optional[IngestConfig] = None
 
 
 def register() -> None:
