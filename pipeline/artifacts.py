@@ -369,6 +369,22 @@ def load_npz(
     return arrays, provenance
 
 
+def read_npz_text(path: PathLike, key: str, *, producer: str | None = None) -> str:
+    """The text member ``key`` of an ``.npz`` artifact, reading no other member (a stage that
+    needs the record of a large file, e.g. the vehicle in ``trajectories.npz``'s ``params``).
+
+    Raises
+    ------
+    ArtifactError
+        Missing or corrupt file, or no text member ``key``.
+    """
+    path = Path(path)
+    members = _read_npz_members(path, producer, only=key)
+    if not isinstance(members.get(key), str):
+        raise ArtifactError(path, f"missing key {key!r} (a JSON text)")
+    return members[key]
+
+
 # --------------------------------------------------------------------------------------------
 # CSV tables
 # --------------------------------------------------------------------------------------------

@@ -307,6 +307,27 @@ def _ci(values: Array, clusters: Array | None, settings: EvaluationSettings, rng
     return bootstrap_mean_ci(values, clusters, settings.n_bootstrap, settings.confidence, rng)
 
 
+def _spread(values: Array) -> dict[str, float]:
+    """Mean, std, median and the fraction of blown-up (+inf) windows of per-window scores.
+
+    A blown-up window makes the mean and std +inf; the median says how the rest did."""
+    blown = ~np.isfinite(values)
+    return {"mean": float(values.mean()), "std": math.inf if blown.any() else float(values.std()),
+            "median": float(np.median(values)), "blown_up": float(blown.mean())}
+
+
+def finite_windows(x_pred: Array) -> NDArray[np.int64]:
+    """Indices of the prediction windows ``x_pred`` (W, H, d) that stayed finite throughout."""
+    return np.flatnonzero(np.isfinite(x_pred).all(axis=tuple(range(1, x_pred.ndim))))
+
+
+def _scores(x_pred: Array, x_true: Array) -> tuple[dict[str, Array], dict[str, Array]]:
+    """Per-window NRMSE and RMS error by group, a blown-up window's +inf (its inf - inf and
+    inf / inf are NaN without a warning, then +inf)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        return _unbounded(nrmse_by_group(x_pred, x_true)), _unbounded(rms_error_by_group(x_pred, x_true))
+
+
 def _unbounded(scores: dict[str, Array]) -> dict[str, Array]:
     """Per-window scores with a blown-up (NaN) prediction's entry as +inf, so it counts as the worst."""
     return {k: np.where(np.isnan(v), np.inf, v) for k, v in scores.items()}
@@ -323,7 +344,7 @@ def _nrmse_rows(horizon: int, sel: NDArray[np.bool_], nrmse: dict[str, Array], r
         # The median window's signal: a few large windows must not hide many tiny denominators.
         sig = float(np.median(signal[group][sel]))
         paper_mean, paper_std = PAPER_NRMSE[group]
-        rows.append({"horizon": horizon, **scope, "group": group, "mean": float(v.mean()), "std": float(v.std()),
+        rows.append({"horizon": horizon, **scope, "group": group, **_spread(v),
                      "ci_low": low, "ci_high": high, "paper_mean": paper_mean, "paper_std": paper_std,
                      "rms_error": float(np.sqrt(np.mean(rms[group][sel] ** 2))), "signal_rms": sig,
                      "unit": GROUP_UNITS[group], "inflated": bool(sig < settings.small_signal.get(group, 0.0)),
@@ -331,7 +352,7 @@ def _nrmse_rows(horizon: int, sel: NDArray[np.bool_], nrmse: dict[str, Array], r
     per_window = np.mean([nrmse[g][sel] for g in STATE_GROUPS], axis=0)
     low, high = _ci(per_window, traj[sel], settings, rng)
     paper_mean, paper_std = PAPER_NRMSE[MEAN_ROW]
-    rows.append({"horizon": horizon, **scope, "group": MEAN_ROW, "mean": float(per_window.mean()),
+    rows.append({"horizon": horizon, **scope, "group": MEAN_ROW, **_spread(per_window),
                  "std": float(np.mean([r["std"] for r in rows])), "ci_low": low, "ci_high": high,
                  "paper_mean": paper_mean, "paper_std": paper_std, "rms_error": "", "signal_rms": "", "unit": "",
                  "inflated": any(r["inflated"] for r in rows), "n_flights": rows[0]["n_flights"],
@@ -413,8 +434,7 @@ def evaluate(
         x_pred, x_true = predict_windows(A, B, C, lifting, flights.x, flights.u, traj, start, h,
                                          settings.relift_steps, bilinear)
         predictions[h] = (x_pred, x_true, traj, start)
-        nrmse = _unbounded(nrmse_by_group(x_pred, x_true))
-        rms = _unbounded(rms_error_by_group(x_pred, x_true))
+        nrmse, rms = _scores(x_pred, x_true)
         signal = signal_rms_by_group(x_true)
         everything = np.ones(traj.shape, dtype=bool)
         nrmse_rows += _nrmse_rows(h, everything, nrmse, rms, signal, traj, settings, boot, {})
@@ -428,7 +448,8 @@ def evaluate(
     c_traj, c_start = sample_windows_per_flight(stream(_CURVE_STREAM), ids, n_steps, settings.max_horizon, 1)
     x_pred, x_true = predict_windows(A, B, C, lifting, flights.x, flights.u, c_traj, c_start, settings.max_horizon,
                                      settings.relift_steps, bilinear)
-    curve = nrmse_by_horizon(x_pred, x_true)
+    with np.errstate(invalid="ignore", over="ignore"):  # blown-up windows: see _scores
+        curve = nrmse_by_horizon(x_pred, x_true)
 
     # Closed loop on every held-out reference, from random initial errors.
     n_cl = int(round(settings.closed_loop_duration / dt))
@@ -511,7 +532,7 @@ def leave_one_family_out(
             for name, (A, B, C, lifting, bilinear) in (("left_out", without), ("in_distribution", everything)):
                 x_pred, x_true = predict_windows(A, B, C, lifting, x, u, traj, start, h, settings.relift_steps,
                                                  bilinear)
-                nrmse = _unbounded(nrmse_by_group(x_pred, x_true))
+                nrmse = _scores(x_pred, x_true)[0]
                 scores[name] = {**nrmse, MEAN_ROW: np.mean([nrmse[g] for g in STATE_GROUPS], axis=0)}
             for group in (*STATE_GROUPS, MEAN_ROW):
                 out, ind = scores["left_out"][group], scores["in_distribution"][group]

@@ -38,12 +38,15 @@ def predict(A: ArrayLike, B: ArrayLike, C: ArrayLike, z0: ArrayLike, u: ArrayLik
     u = np.asarray(u, dtype=np.float64)
     out = np.empty(u.shape[:2] + (C.shape[0],))
     with_terms = bilinear is not None and bilinear.n_columns > 0
-    for k in range(u.shape[1]):
-        z_next = z @ A.T + u[:, k] @ B.T
-        if with_terms:
-            z_next += bilinear.term(z, u[:, k])
-        z = z_next
-        out[:, k] = z @ C.T
+    # An unstable model's rollout overflows to inf (then NaN): an outcome, scored as +inf by the
+    # evaluation, not a fault to warn about.
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(u.shape[1]):
+            z_next = z @ A.T + u[:, k] @ B.T
+            if with_terms:
+                z_next += bilinear.term(z, u[:, k])
+            z = z_next
+            out[:, k] = z @ C.T
     return out
 
 
@@ -95,13 +98,18 @@ def predict_windows(
     x_pred = np.empty(x_win[:, 1:].shape)
     x0 = x_win[:, 0]
     for k in range(0, horizon, segment):
-        part = predict(A, B, C, lifting.lift(x0, x0), u_win[:, k:k + segment], bilinear)
-        x_pred[:, k:k + segment] = lifting.to_world(part, x0[:, None])
-        # A predicted quaternion is only nearly unit; lifting it again as it is compounds the
-        # error through the quadratic R terms (the rollout blows up), so it goes back onto the
-        # unit sphere, where every state the model was fitted on lies.
-        x0 = x_pred[:, k + part.shape[1] - 1].copy()
-        x0[:, QUATERNION] /= np.linalg.norm(x0[:, QUATERNION], axis=-1, keepdims=True)
+        with np.errstate(over="ignore", invalid="ignore"):  # a blown-up window: see predict
+            part = predict(A, B, C, lifting.lift(x0, x0), u_win[:, k:k + segment], bilinear)
+            x_pred[:, k:k + segment] = lifting.to_world(part, x0[:, None])
+            # A predicted quaternion is only nearly unit; lifting it again as it is compounds the
+            # error through the quadratic R terms (the rollout blows up), so it goes back onto the
+            # unit sphere, where every state the model was fitted on lies.
+            x0 = x_pred[:, k + part.shape[1] - 1].copy()
+            x0[:, QUATERNION] /= np.linalg.norm(x0[:, QUATERNION], axis=-1, keepdims=True)
+    # Past a blow-up a window is NaN or inf in places: all of it non-finite beyond that step, so
+    # every score and recording sees the same thing.
+    bad = np.logical_or.accumulate(~np.isfinite(x_pred).all(axis=-1), axis=1)
+    x_pred[bad] = np.inf
     return x_pred, x_win[:, 1:]
 
 

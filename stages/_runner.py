@@ -53,8 +53,9 @@ STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
     "simulate": (("seed", "vehicle", "simulate"), {}),
     "lift": (("seed", "lift"), {"simulate/trajectories.npz": "simulate"}),
     "identify": (("identify",), {"lift/lifted.npz": "lift"}),
-    # vehicle and simulate.dt: the true vehicle's hover closed loop in design/modes.md.
-    "design": (("design", "vehicle", "simulate"), {"identify/model.npz": "identify"}),
+    # The flights' vehicle and dt (their params record): the true vehicle's hover closed loop in
+    # design/modes.md.
+    "design": (("design",), {"identify/model.npz": "identify", "simulate/trajectories.npz": "simulate"}),
     "evaluate": (
         # Its report shows the whole config (but the runtime keys), so all of it decides it.
         ("*",),

@@ -12,14 +12,15 @@ import json
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline import plots, schemas, tables
+from pipeline import artifacts, plots, schemas, tables
 from pipeline.control_design import (UNCONTROLLABLE_POLICIES, DesignResult, check_weight, design_lqr,
                                      deviation_model, physical_state_map)
+from pipeline.dynamics import QuadrotorParams
 from pipeline.errors import ConfigError
 from pipeline.lqr_control import describe_modes, hover_closed_loop_modes
 from pipeline.observables import Lifting
+from pipeline.vehicle import unknown_fields, vehicle_from_record
 from stages._runner import StageRun, config_section, hydra_entry, section
-from stages.simulate import vehicle_params
 
 MODEL_SCHEMA = schemas.MODEL
 #: What the controllers read from design/lqr.npz (n = design dimension).
@@ -52,19 +53,19 @@ def configure(run_cfg: DictConfig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def slowest_modes(result: DesignResult, A: np.ndarray, B: np.ndarray, C: np.ndarray, lifting: Lifting,
-                  names: list[str], run: StageRun, n: int) -> list[dict]:
+                  names: list[str], params: QuadrotorParams | None, dt: float, n: int) -> list[dict]:
     """The ``n`` slowest closed-loop modes, in one table: of the model (the deviation closed loop
     ``A_d - B_d K T``, eigenvectors on the physical error state and on the observables, modes the
-    design excluded flagged) and of the true vehicle at hover under the same gain."""
-    params = vehicle_params(run.cfg)
-    dt = float(run.cfg.simulate.dt)
+    design excluded flagged) and of the flights' vehicle ``params`` (``None``: unknown) at hover
+    under the same gain, steps of ``dt`` s."""
     A_d, B_d, T_d = deviation_model(A, B, lifting.constant_column)
     lam, V = np.linalg.eig(A_d - B_d @ result.lifted_gain @ T_d.T)
     lifted = T_d.T @ V
     n_excluded = len(result.report["excluded_modes"])
     model = describe_modes(lam, physical_state_map(C) @ lifted, dt, n, lifted=lifted, lifted_names=names,
                            excluded=result.eig_closed[len(result.eig_closed) - n_excluded:])
-    true = hover_closed_loop_modes(params, dt, lifting, result.lifted_gain, n)
+    # Flights ingested without the whole vehicle have no true vehicle to close the loop on.
+    true = [] if params is None else hover_closed_loop_modes(params, dt, lifting, result.lifted_gain, n)
     return ([{"closed_loop": "model A - B K", **r} for r in model]
             + [{"closed_loop": "true vehicle at hover", **r} for r in true])
 
@@ -77,7 +78,12 @@ def body(run: StageRun) -> str:
     names = [str(n) for n in model["names"]]
     result = design_lqr(model["A"], model["B"], model["C"], Q, R, lifting.constant_column,
                         cfg["pbh_tol"], names=names, uncontrollable=cfg["uncontrollable"])
-    mode_rows = slowest_modes(result, model["A"], model["B"], model["C"], lifting, names, run, int(cfg["n_modes"]))
+    # The vehicle that flew the model's flights, from their record (never the vehicle config).
+    source = str(run.inputs["simulate/trajectories.npz"])
+    record = json.loads(artifacts.read_npz_text(source, "params", producer="simulate"))
+    params = None if unknown_fields(record) else vehicle_from_record(record, source)
+    mode_rows = slowest_modes(result, model["A"], model["B"], model["C"], lifting, names, params,
+                              float(record["dt"]), int(cfg["n_modes"]))
     run.save_npz("lqr.npz", {
         "K": result.K, "K_lifted": result.lifted_gain, "Q_physical": Q, "P": result.P, "T": result.T,
         "A_design": result.A_design, "B_design": result.B_design, "Q": result.Q, "R": result.R,
@@ -91,12 +97,13 @@ def body(run: StageRun) -> str:
     run.write_text("modes.md", tables.to_markdown(mode_rows, MODE_COLUMNS))
     n_excluded = len(result.report["excluded_modes"])
     run.save_figure(plots.plot_spectrum(result.eig_open, result.eig_closed, n_excluded), "figures/spectrum")
-    slow = next(r for r in mode_rows if r["closed_loop"].startswith("true"))
+    slow = next((r for r in mode_rows if r["closed_loop"].startswith("true")), None)
     return (f"spectral radius open {result.spectral_radius_open:.6f} -> closed "
             f"{result.spectral_radius_closed:.6f}, DARE residual {result.dare_residual:.2e}; "
             f"slowest mode of the vehicle at hover: " + (
-                f"{slow['time_constant_s']:.2f} s" if slow["magnitude"] < 1 else f"UNSTABLE, |lambda| {slow['magnitude']:.4g}")
-            + f" ({slow['acts_on']})")
+                f"unknown ({', '.join(unknown_fields(record))} of the flights' vehicle unknown)" if slow is None
+                else f"{slow['time_constant_s']:.2f} s ({slow['acts_on']})" if slow["magnitude"] < 1
+                else f"UNSTABLE, |lambda| {slow['magnitude']:.4g} ({slow['acts_on']})"))
 
 
 main = hydra_entry(("design",), {"design": body}, {"design": configure})

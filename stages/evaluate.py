@@ -17,10 +17,11 @@ from pipeline import plots, recording, tables
 from pipeline.bilinear import Predictor
 from pipeline.controller_registry import ControllerContext, check_controllers, controller_builders
 from pipeline.errors import ConfigError
-from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate
+from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate, finite_windows
 from pipeline.metrics import MEAN_ROW
 from pipeline.simulation import DivergenceLimits
 from pipeline.trajectories import Reference
+from pipeline.vehicle import vehicle_from_record
 from stages._runner import RUNTIME_KEYS, StageRun, config_section, hydra_entry, section
 from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
 from stages.identify import LIFTED_SCHEMA
@@ -35,7 +36,7 @@ STYLES = {
     "local_lqr": {"color": "tab:green", "linestyle": "-."},
     "koopman_mpc": {"color": "tab:purple", "linestyle": ":"},
 }
-NRMSE_COLUMNS = ["horizon", "group", "mean", "std", "ci_low", "ci_high", "paper_mean", "paper_std",
+NRMSE_COLUMNS = ["horizon", "group", "mean", "std", "ci_low", "ci_high", "median", "blown_up", "paper_mean", "paper_std",
                  "rms_error", "signal_rms", "unit", "inflated", "n_flights", "n_windows"]
 CLOSED_LOOP_COLUMNS = ["controller", "group", "rms_mean", "ci_low", "ci_high", "rms_max", "unit", "n_flights",
                        "n_diverged"]
@@ -60,8 +61,10 @@ def _write_mcaps(run: StageRun, result: EvaluationResult, flights: Flights, cfg:
     """``prediction.mcap`` (the first windows of the figure's horizon) and ``closed_loop.mcap``
     (the flights of :func:`_mcap_subset`, every controller)."""
     x_pred, x_true, p_traj, p_start = result.predictions[min(result.predictions)]
-    n_mcap = min(5, x_pred.shape[0])
-    _prediction_mcap(run, flights.t, x_pred[:n_mcap], x_true[:n_mcap], p_traj, p_start, np.array(flights.labels))
+    # MCAP holds finite numbers only: blown-up windows (scored +inf) are left out of the recording.
+    shown = finite_windows(x_pred)[:5]
+    _prediction_mcap(run, flights.t, x_pred[shown], x_true[shown], p_traj[shown], p_start[shown],
+                     np.array(flights.labels))
     keep = _mcap_subset(np.array(flights.family), int(cfg["mcap_flights"]))
     reference, partial = result.closed_loop_reference, result.partial
     _closed_loop_mcap(run, reference.t, {name: [f[i] for i in keep] for name, f in partial.items()},
@@ -196,8 +199,11 @@ def _mcap_subset(family: np.ndarray, n: int) -> list[int]:
 def body(run: StageRun) -> str:
     configure(run.cfg)
     cfg = section(run.cfg, "evaluate")
-    params = vehicle_params(run.cfg)
     traj_data, _ = run.load_npz("simulate/trajectories.npz", TRAJECTORIES_SCHEMA)
+    # The vehicle that flew the flights (their record), never the vehicle config: the closed loops
+    # fly it in the simulator.
+    params = vehicle_from_record(json.loads(str(traj_data["params"])), str(run.inputs["simulate/trajectories.npz"]),
+                                 need="closed-loop scoring")
     run.load_npz("lift/lifted.npz", LIFTED_SCHEMA)  # validated: windows.npz refers to it
     model, _ = run.load_npz("identify/model.npz", MODEL_SCHEMA)
     design, _ = run.load_npz("design/lqr.npz", DESIGN_SCHEMA)
@@ -257,10 +263,11 @@ def body(run: StageRun) -> str:
     h_fig = min(result.predictions)
     x_pred, x_true, p_traj, p_start = result.predictions[h_fig]
     t = flights.t
-    t_win = t[p_start[0] + 1: p_start[0] + 1 + h_fig]
+    w = int(next(iter(finite_windows(x_pred)), 0))  # the first window that did not blow up
+    t_win = t[p_start[w] + 1: p_start[w] + 1 + h_fig]
     save_figure(plots.plot_state_grid(t_win, [
-        ("true", x_true[0], STYLES["reference"]), ("Koopman prediction", x_pred[0], STYLES["koopman_lqr"])],
-        title=f"{h_fig}-step open-loop prediction, flight {flights.labels[p_traj[0]]}"), "figures/prediction")
+        ("true", x_true[w], STYLES["reference"]), ("Koopman prediction", x_pred[w], STYLES["koopman_lqr"])],
+        title=f"{h_fig}-step open-loop prediction, flight {flights.labels[p_traj[w]]}"), "figures/prediction")
 
     notes = {name: dict(zip(flights.labels, n)) for name, n in result.notes.items()}
     run.write_text("closed_loop.csv", tables.to_csv(result.closed_loop_rows, CLOSED_LOOP_COLUMNS))
@@ -277,10 +284,12 @@ def body(run: StageRun) -> str:
     run.write_text("hover_recovery.md", tables.to_markdown(result.hover_rows, HOVER_COLUMNS))
     run.write_text("report.md", _report(run, result, design, model), at_root=True)
 
-    mean_h = next(r["mean"] for r in result.nrmse_rows if r["group"] == MEAN_ROW)
+    mean_row = next(r for r in result.nrmse_rows if r["group"] == MEAN_ROW)
     diverged = sum(r["n_diverged"] for r in result.closed_loop_rows if r["group"] == "position")
-    return (f"{len(result.windows['traj'])} windows on {sel.size} flights, mean NRMSE {mean_h:.3f} % at "
-            f"H={cfg['horizons'][0]}; closed loop {len(result.partial)} controllers x {sel.size} flights, {diverged} diverged")
+    blown = (f" ({100 * mean_row['blown_up']:.0f} % of windows blown up, median {mean_row['median']:.3f} %)"
+             if mean_row["blown_up"] else "")
+    return (f"{len(result.windows['traj'])} windows on {sel.size} flights, mean NRMSE {mean_row['mean']:.3f} % at "
+            f"H={cfg['horizons'][0]}{blown}; closed loop {len(result.partial)} controllers x {sel.size} flights, {diverged} diverged")
 
 
 main = hydra_entry(("evaluate",), {"evaluate": body}, {"evaluate": configure})
