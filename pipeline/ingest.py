@@ -169,7 +169,8 @@ def canonical_attitude(q: Array, conv: Conventions) -> Array:
     norm = np.linalg.norm(q, axis=1, keepdims=True)
     if not np.all(norm > 0.5):
         raise DataError(f"attitude quaternion of norm {float(norm.min()):.3g} (expected unit)")
-    q = q / norm
+    # Unit to rounding already: left as it is, so our own flights come back bit for bit.
+    q = np.where(np.abs(norm - 1.0) > 1e-12, q / norm, q)
     if conv.world == "ned":
         q = quat_multiply(_Q_NED_TO_ENU, q)
     if conv.body == "frd":

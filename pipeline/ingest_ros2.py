@@ -16,8 +16,8 @@ the bag's log time (``stamp: log`` uses the log time throughout).
 
 from __future__ import annotations
 
+import io
 import json
-import os
 from collections.abc import Mapping
 from typing import Any
 
@@ -201,11 +201,10 @@ def _time(seconds: float) -> dict[str, int]:
     return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
 
 
-def write_bag(path: str | os.PathLike[str], t: np.ndarray, x: np.ndarray, u: np.ndarray,
-              vehicle: Mapping[str, Any], odometry: str = "/odom", thrusts: str = "/thrusts",
-              gap: float = 1.0) -> None:
-    """Write flights as one ROS 2 MCAP bag: nav_msgs/Odometry (ENU/FLU, twist in the body frame)
-    and the motor thrusts (N) as std_msgs/Float64MultiArray, one after the other in time.
+def bag_bytes(t: np.ndarray, x: np.ndarray, u: np.ndarray, vehicle: Mapping[str, Any], odometry: str = "/odom",
+              thrusts: str = "/thrusts", gap: float = 1.0) -> bytes:
+    """Flights as one ROS 2 MCAP bag: nav_msgs/Odometry (ENU/FLU, twist in the body frame) and the
+    motor thrusts (N) as std_msgs/Float64MultiArray, one flight after the other in time.
 
     Parameters
     ----------
@@ -221,10 +220,11 @@ def write_bag(path: str | os.PathLike[str], t: np.ndarray, x: np.ndarray, u: np.
     Notes
     -----
     Stamps are whole nanoseconds, flights start at whole seconds, and the bag is written without
-    wall-clock data, so the same flights give the same bytes.
+    wall-clock data, so the same flights give the same bytes. ``python -m stages.export`` writes
+    the flights of ``simulate/trajectories.npz`` this way.
     """
     duration = float(t[-1])
-    with open(path, "wb") as fh:
+    with io.BytesIO() as fh:
         writer = Writer(fh, compression=CompressionType.ZSTD)
         writer.start(profile="ros2", library="koopman-quad")
         encoders, channels = {}, {}
@@ -255,3 +255,4 @@ def write_bag(path: str | os.PathLike[str], t: np.ndarray, x: np.ndarray, u: np.
                         {"layout": layout, "data": [float(v) for v in u[k, i]]}), ns, sequence=i)
         writer.add_metadata(VEHICLE_METADATA, {"params": json.dumps(dict(vehicle), sort_keys=True)})
         writer.finish()
+        return fh.getvalue()

@@ -72,13 +72,15 @@ STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
     # design and evaluate read them as they read simulated ones. Its source files are hashed
     # into its provenance (``body.sources``), not listed as inputs (they lie outside artifacts_dir).
     "ingest": (("ingest",), {}),
+    # The flights as ROS 2 bags (export/{train,test}.mcap), the way back in being ingest.
+    "export": ((), {"simulate/trajectories.npz": "simulate"}),
     # Where the motor limits bind (`make stress`): its own run, not one of the five stages either.
     "stress": (
         ("seed", "vehicle", "stress", "controller", "divergence"),
         {"simulate/trajectories.npz": "simulate", "identify/model.npz": "identify", "design/lqr.npz": "design"},
     ),
 }
-STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s not in ("lofo", "stress", "ingest"))
+STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s not in ("lofo", "stress", "ingest", "export"))
 #: Stage -> the stage folder it writes (and locks, and keeps its manifest in), where not its own.
 FOLDERS: dict[str, str] = {"ingest": "simulate"}
 #: Stages whose outputs hold data from outside the pipeline: another stage writing the same folder
@@ -172,6 +174,11 @@ class StageRun:
     def write_mcap(self, rel: str, channels: list, messages: Any, metadata: dict | None = None) -> None:
         artifacts.write_mcap(self._record(rel), channels, messages, metadata, provenance=self.provenance,
                              progress=self.progress)
+
+    def write_bytes(self, rel: str, data: bytes) -> None:
+        """Write ``data`` to ``{stage}/{rel}`` (a file in a format of its own, e.g. a ROS 2 bag)."""
+        with artifacts.atomic_write(self._record(rel)) as fh:
+            fh.write(data)
 
     def write_text(self, rel: str, text: str, at_root: bool = False) -> None:
         """Write ``text`` to ``{stage}/{rel}``, or to ``{artifacts_dir}/{rel}`` with ``at_root``."""
