@@ -290,3 +290,139 @@ def test_the_committed_samples_are_what_the_project_makes(tmp_path):
     for rel in ("ros2/train.mcap", "ros2/test.mcap", "px4/helix.ulg"):
         assert (tmp_path / rel).read_bytes() == (SAMPLES / rel).read_bytes(), rel
         assert (SAMPLES / rel).stat().st_size < 200_000
+
+
+_POSE_STAMPED = """std_msgs/Header header
+geometry_msgs/Pose pose
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+================================================================================
+MSG: geometry_msgs/Pose
+geometry_msgs/Point position
+geometry_msgs/Quaternion orientation
+================================================================================
+MSG: geometry_msgs/Point
+float64 x
+float64 y
+float64 z
+================================================================================
+MSG: geometry_msgs/Quaternion
+float64 x
+float64 y
+float64 z
+float64 w"""
+_TWIST_STAMPED = """std_msgs/Header header
+geometry_msgs/Twist twist
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+================================================================================
+MSG: geometry_msgs/Twist
+geometry_msgs/Vector3 linear
+geometry_msgs/Vector3 angular
+================================================================================
+MSG: geometry_msgs/Vector3
+float64 x
+float64 y
+float64 z"""
+
+
+def test_pose_twist_and_px4_actuator_motors_at_their_own_rates(tmp_path):
+    """A bag as a PX4 + ROS 2 stack might record it: PoseStamped and TwistStamped (world-frame
+    velocity) stamped by their headers, px4_msgs/ActuatorMotors (float32 commands, microsecond
+    ``timestamp``, no header) at 2.5x the rate."""
+    from mcap.writer import Writer
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from pipeline.ingest_ros2 import DEFINITIONS
+
+    sim = tmp_path / "sim"
+    run("simulate", sim, *FLIGHTS, "cache=false")
+    want = np.load(sim / "simulate" / "trajectories.npz")
+    t, x, u = want["t"], want["x"][0], want["u"][0]
+    thrust_max = 0.8829
+    path = tmp_path / "px4.mcap"
+    kinds = {"/pose": ("geometry_msgs/msg/PoseStamped", _POSE_STAMPED),
+             "/twist": ("geometry_msgs/msg/TwistStamped", _TWIST_STAMPED),
+             "/fmu/out/actuator_motors": ("px4_msgs/msg/ActuatorMotors", DEFINITIONS["px4_msgs/msg/ActuatorMotors"])}
+    with open(path, "wb") as fh:
+        writer = Writer(fh)
+        writer.start(profile="ros2", library="test")
+        channels, encode = {}, {}
+        for topic, (kind, text) in kinds.items():
+            channels[topic] = writer.register_channel(topic, "cdr", writer.register_schema(kind, "ros2msg", text.encode()))
+            encode[topic] = serialize_dynamic(kind, text)[kind]
+        messages = []
+        for i, ti in enumerate(t):
+            ns = 10**9 + int(round(ti * 1e9))
+            header = {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}, "frame_id": "map"}
+            q = x[i, 6:10]
+            messages.append((ns, "/pose", {"header": header, "pose": {
+                "position": dict(zip("xyz", map(float, x[i, 0:3]))),
+                "orientation": dict(zip("wxyz", map(float, q)))}}))
+            messages.append((ns, "/twist", {"header": header, "twist": {
+                "linear": dict(zip("xyz", map(float, x[i, 3:6]))), "angular": dict(zip("xyz", map(float, x[i, 10:13])))}}))
+            if i < u.shape[0]:
+                for extra_us in (0, 4000):  # the command repeated 4 ms later: a second, faster stream
+                    control = [float(c) for c in np.float32(u[i] / thrust_max)] + [float("nan")] * 8
+                    messages.append((ns + 1000 * extra_us, "/fmu/out/actuator_motors", {
+                        "timestamp": ns // 1000 + extra_us, "timestamp_sample": ns // 1000 + extra_us,
+                        "reversible_flags": 0, "control": control}))
+        for ns, topic, msg in sorted(messages, key=lambda m: m[0]):
+            writer.add_message(channels[topic], ns, encode[topic](msg), ns)
+        writer.finish()
+    root = tmp_path / "px4"
+    run("ingest", root, "ingest=ros2", f"ingest.files=[{path}]", "ingest.ros2.odometry=null", "ingest.ros2.pose=/pose",
+        "ingest.ros2.twist=/twist", "ingest.ros2.input=/fmu/out/actuator_motors", "ingest.ros2.input_field=control",
+        "ingest.conventions.velocity_frame=world", "ingest.input.kind=normalized", f"ingest.input.thrust_max={thrust_max}",
+        "cache=false")
+    got = np.load(root / "simulate" / "trajectories.npz")
+    np.testing.assert_allclose(got["x"][0], x, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(got["u"][0], u, rtol=0, atol=1e-7)  # float32 commands
+
+
+def test_a_ulog_with_local_position_attitude_and_rates_at_their_own_rates(tmp_path):
+    from samples import px4_columns
+    from ulog_writer import write_ulog
+
+    sim = tmp_path / "sim"
+    run("simulate", sim, *FLIGHTS, "cache=false")
+    want = np.load(sim / "simulate" / "trajectories.npz")
+    record = json.loads(str(want["params"]))
+    params = QuadrotorParams(**{k: record[k] for k in ("mass", "inertia", "arm_length", "c_tau", "gravity")})
+    topics = px4_columns(want["t"], want["x"][0], want["u"][0], params)
+    odom = topics["vehicle_odometry"][1]
+    us = odom["timestamp"]
+    # Body rates at twice the rate: the extra samples halfway, linearly interpolated (so the grid
+    # points' values are what resampling must give back).
+    mid = (us[:-1] + us[1:]) // 2
+    rates = np.concatenate([odom["angular_velocity"], 0.5 * (odom["angular_velocity"][:-1] + odom["angular_velocity"][1:])])
+    order = np.argsort(np.concatenate([us, mid]), kind="stable")
+    ts = [("uint64_t", "timestamp", 1)]
+    write_ulog(str(tmp_path / "split.ulg"), {
+        "vehicle_local_position": (ts + [("float", f, 1) for f in ("x", "y", "z", "vx", "vy", "vz")],
+                                   {"timestamp": us, **dict(zip(("x", "y", "z"), odom["position"].T)),
+                                    **dict(zip(("vx", "vy", "vz"), odom["velocity"].T))}),
+        "vehicle_attitude": (ts + [("float", "q", 4)], {"timestamp": us, "q": odom["q"]}),
+        "vehicle_angular_velocity": (ts + [("float", "xyz", 3)],
+                                     {"timestamp": np.concatenate([us, mid])[order], "xyz": rates[order]}),
+        "actuator_motors": topics["actuator_motors"],
+    })
+    mixer = json.dumps(px4_mixer(0.086, 0.013).tolist()).replace(" ", "")
+    root = tmp_path / "ulog"
+    run("ingest", root, "ingest=ulog", f"ingest.files=[{tmp_path}/split.ulg]", "ingest.ulog.odometry=null",
+        f"ingest.input.thrust_max={THRUST_MAX}", f"ingest.input.mixer={mixer}", "cache=false")
+    got = np.load(root / "simulate" / "trajectories.npz")
+    np.testing.assert_allclose(got["x"][0], want["x"][0], rtol=0, atol=5e-7)
+    np.testing.assert_allclose(got["u"][0], want["u"][0], rtol=0, atol=1e-7)
