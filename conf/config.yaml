@@ -10,6 +10,7 @@ defaults:
   - evaluate: default
   - controller: [koopman_lqr, pid, local_lqr]   # what evaluate flies, in this order (README "Koopman MPC": add koopman_mpc)
   - stress: default
+  - rotorpy: null         # our references flown in rotorpy (stages.rotorpy, docs/ingest.md)
   - ingest: null          # flights from a ROS 2 bag, PX4 ULog or CSV (conf/ingest/, docs/ingest.md)
   - divergence: default   # when a closed-loop flight counts as diverged (evaluate, stress)
   - experiment: improved

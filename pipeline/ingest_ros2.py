@@ -201,17 +201,19 @@ def _time(seconds: float) -> dict[str, int]:
     return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
 
 
-def bag_bytes(t: np.ndarray, x: np.ndarray, u: np.ndarray, vehicle: Mapping[str, Any], odometry: str = "/odom",
-              thrusts: str = "/thrusts", gap: float = 1.0) -> bytes:
-    """Flights as one ROS 2 MCAP bag: nav_msgs/Odometry (ENU/FLU, twist in the body frame) and the
-    motor thrusts (N) as std_msgs/Float64MultiArray, one flight after the other in time.
+def bag_bytes(t: np.ndarray, x: np.ndarray, inputs: Mapping[str, np.ndarray], vehicle: Mapping[str, Any],
+              odometry: str = "/odom", gap: float = 1.0) -> bytes:
+    """Flights as one ROS 2 MCAP bag: nav_msgs/Odometry (ENU/FLU, twist in the body frame) and each
+    input as std_msgs/Float64MultiArray, one flight after the other in time.
 
     Parameters
     ----------
     t : (N+1,) array
         Time of each flight's samples, s (from 0).
-    x, u : (K, N+1, 13), (K, N, 4) arrays
-        States and thrusts (:mod:`pipeline.state`).
+    x : (K, N+1, 13) array
+        States (:mod:`pipeline.state`).
+    inputs
+        Topic -> (K, N, 4) inputs of every step (our thrusts in N on ``/thrusts``; rotor speeds).
     vehicle
         Vehicle parameters, stored as the bag's ``koopman_quad_vehicle`` metadata.
     gap
@@ -228,7 +230,8 @@ def bag_bytes(t: np.ndarray, x: np.ndarray, u: np.ndarray, vehicle: Mapping[str,
         writer = Writer(fh, compression=CompressionType.ZSTD)
         writer.start(profile="ros2", library="koopman-quad")
         encoders, channels = {}, {}
-        for topic, kind in ((odometry, "nav_msgs/msg/Odometry"), (thrusts, "std_msgs/msg/Float64MultiArray")):
+        kinds = {odometry: "nav_msgs/msg/Odometry", **{topic: "std_msgs/msg/Float64MultiArray" for topic in inputs}}
+        for topic, kind in kinds.items():
             schema = writer.register_schema(kind, "ros2msg", DEFINITIONS[kind].encode())
             channels[topic] = writer.register_channel(topic, "cdr", schema)
             encoders[topic] = serialize_dynamic(kind, DEFINITIONS[kind])[kind]
@@ -249,10 +252,11 @@ def bag_bytes(t: np.ndarray, x: np.ndarray, u: np.ndarray, vehicle: Mapping[str,
                        "twist": {"twist": {"linear": dict(zip("xyz", map(float, v_body[i]))),
                                            "angular": dict(zip("xyz", map(float, w)))}, "covariance": zero36}}
                 writer.add_message(channels[odometry], ns, encoders[odometry](msg), ns, sequence=i)
-                if i < u.shape[1]:
+                if i < x.shape[1] - 1:
                     layout = {"dim": [{"label": "motor", "size": 4, "stride": 4}], "data_offset": 0}
-                    writer.add_message(channels[thrusts], ns, encoders[thrusts](
-                        {"layout": layout, "data": [float(v) for v in u[k, i]]}), ns, sequence=i)
+                    for topic, u in inputs.items():
+                        writer.add_message(channels[topic], ns, encoders[topic](
+                            {"layout": layout, "data": [float(v) for v in u[k, i]]}), ns, sequence=i)
         writer.add_metadata(VEHICLE_METADATA, {"params": json.dumps(dict(vehicle), sort_keys=True)})
         writer.finish()
         return fh.getvalue()

@@ -74,13 +74,15 @@ STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
     "ingest": (("ingest",), {}),
     # The flights as ROS 2 bags (export/{train,test}.mcap), the way back in being ingest.
     "export": ((), {"simulate/trajectories.npz": "simulate"}),
+    # Our references flown in rotorpy's vehicle, as ROS 2 bags (rotorpy/{train,test}.mcap).
+    "rotorpy": (("seed", "simulate", "rotorpy"), {}),
     # Where the motor limits bind (`make stress`): its own run, not one of the five stages either.
     "stress": (
         ("seed", "vehicle", "stress", "controller", "divergence"),
         {"simulate/trajectories.npz": "simulate", "identify/model.npz": "identify", "design/lqr.npz": "design"},
     ),
 }
-STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s not in ("lofo", "stress", "ingest", "export"))
+STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s not in ("lofo", "stress", "ingest", "export", "rotorpy"))
 #: Stage -> the stage folder it writes (and locks, and keeps its manifest in), where not its own.
 FOLDERS: dict[str, str] = {"ingest": "simulate"}
 #: Stages whose outputs hold data from outside the pipeline: another stage writing the same folder

@@ -247,6 +247,8 @@ class Config:
     divergence: DivergenceConfig = field(default_factory=DivergenceConfig)
     # Flights recorded elsewhere (`python -m stages.ingest ingest=ros2|ulog|csv`); none by default.
     ingest: Optional[IngestConfig] = None
+    # Flights in rotorpy (`python -m stages.rotorpy rotorpy=hummingbird`); none by default.
+    rotorpy: Optional[dict[str, Any]] = None
 
 
 def register() -> None:

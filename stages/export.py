@@ -39,7 +39,7 @@ def body(run: StageRun) -> str:
     for split in ("train", "test"):
         sel = np.flatnonzero(data["split"] == split)
         if sel.size:
-            run.write_bytes(f"{split}.mcap", bag_bytes(data["t"], data["x"][sel], data["u"][sel], vehicle))
+            run.write_bytes(f"{split}.mcap", bag_bytes(data["t"], data["x"][sel], {"/thrusts": data["u"][sel]}, vehicle))
             written.append(f"{sel.size} {split}")
     return f"{' and '.join(written)} flights written as ROS 2 bags"
 
