@@ -51,13 +51,19 @@ $(INGEST_STAMP): requirements-ingest.lock $(STAMP)
 	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-ingest.lock
 	@touch $@
 
+# The `rotorpy` extra (a second simulator), on top of the main lock and the ingest extra.
+ROTORPY_STAMP := $(VENV)/.rotorpy-installed
+$(ROTORPY_STAMP): requirements-rotorpy.lock $(INGEST_STAMP)
+	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-rotorpy.lock
+	@touch $@
+
 # The suite on TEST_JOBS pytest-xdist workers (one per core; 1 runs it in this process). A test
 # file stays on one worker (--dist loadfile), so its module fixtures are built once.
 TEST_JOBS ?= 2
-test: $(STAMP) $(SWEEP_STAMP) $(INGEST_STAMP)
+test: $(STAMP) $(SWEEP_STAMP) $(INGEST_STAMP) $(ROTORPY_STAMP)
 	$(PY) -m pytest -m "not slow" $(if $(filter-out 1,$(TEST_JOBS)),-n $(TEST_JOBS) --dist loadfile)
 
-test-slow: $(STAMP) $(SWEEP_STAMP) $(INGEST_STAMP)
+test-slow: $(STAMP) $(SWEEP_STAMP) $(INGEST_STAMP) $(ROTORPY_STAMP)
 	$(PY) -m pytest -m slow
 
 # The experiments run side by side, one child process each, forked by stages.launch after it has
