@@ -253,8 +253,10 @@ def body(run: StageRun) -> str:
     curve = result.curve
     # Sweeps switch the figures off (evaluate.figures): drawing them is most of this stage's time.
     save_figure = run.save_figure if cfg["figures"] else lambda fig, rel_stem: None
+    with np.errstate(invalid="ignore"):  # a blown-up window's +inf: the std of inf is NaN, not a fault
+        spread = {g: (np.nanmean(c, axis=0), np.nanstd(c, axis=0)) for g, c in curve.items()}
     save_figure(plots.plot_nrmse_horizon(
-        result.curve_steps, {g: (np.nanmean(c, axis=0), np.nanstd(c, axis=0)) for g, c in curve.items()}, dt,
+        result.curve_steps, spread, dt,
         marks=tuple(int(h) for h in cfg["horizons"]), paper_mean=tables.PAPER_NRMSE[MEAN_ROW][0]),
         "figures/nrmse_horizon")
     run.save_npz("nrmse_horizon.npz", {"steps": result.curve_steps,
