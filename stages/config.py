@@ -213,7 +213,7 @@ class IngestConfig:
     max_gap: float = MISSING
     max_jump: float = MISSING
     max_attitude_jump: float = MISSING
-    reference_smoothing: int = MISSING
+    reference_window: int = MISSING
     conventions: dict[str, Any] = MISSING
     input: dict[str, Any] = MISSING
     vehicle: dict[str, Any] = MISSING

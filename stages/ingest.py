@@ -18,7 +18,7 @@ from omegaconf import DictConfig
 
 from pipeline.dynamics import QuadrotorParams
 from pipeline.errors import ConfigError, DataError
-from pipeline.ingest import READERS, Conventions, Cutting, InputMap, estimate_hover, flat_reference, read_source, resample, to_canonical
+from pipeline.ingest import READERS, SMOOTHING_DEGREE, Conventions, Cutting, InputMap, estimate_hover, flat_reference, read_source, resample, to_canonical
 from pipeline.vehicle import VEHICLE_FIELDS, unknown_fields
 from stages._runner import StageRun, config_section, hydra_entry, section
 
@@ -49,10 +49,12 @@ def configure(run_cfg: DictConfig) -> tuple[Conventions, InputMap, Cutting]:
         cut = Cutting(float(cfg["dt"]), float(cfg["flight_duration"]), float(cfg["max_gap"]), float(cfg["max_jump"]),
                       float(cfg["max_attitude_jump"]))
         cut.validate()
-        for key in ("test_every", "reference_smoothing"):
-            low = 0 if key == "test_every" else 1
-            if isinstance(cfg[key], bool) or cfg[key] < low:
-                raise ConfigError(key, f"must be an integer >= {low}, got {cfg[key]!r}")
+        if isinstance(cfg["test_every"], bool) or cfg["test_every"] < 0:
+            raise ConfigError("test_every", f"must be an integer >= 0, got {cfg['test_every']!r}")
+        window = cfg["reference_window"]
+        if isinstance(window, bool) or window < SMOOTHING_DEGREE + 2 or window % 2 == 0 or window > cut.n_steps + 1:
+            raise ConfigError("reference_window", f"must be an odd integer in [{SMOOTHING_DEGREE + 2}, "
+                              f"{cut.n_steps + 1}] (steps of a flight), got {window!r}")
         vehicle = cfg["vehicle"]
         unknown = sorted(set(vehicle) - {*VEHICLE_FIELDS, "hover_input"})
         if unknown:
@@ -127,12 +129,12 @@ def body(run: StageRun) -> str:
     vehicle, estimated = _vehicle(cfg, from_files, inputs, x[train], u[train], cut.dt)
     complete = not unknown_fields(vehicle)
     stand_in = {k: vehicle[k] for k in VEHICLE_FIELDS} if complete else {"gravity": vehicle["gravity"]}
-    reference = flat_reference(x, cut.dt, QuadrotorParams(**stand_in), int(cfg["reference_smoothing"]))
+    reference = flat_reference(x, cut.dt, QuadrotorParams(**stand_in), int(cfg["reference_window"]))
     u_ref = reference.u if complete else np.broadcast_to(np.asarray(vehicle["hover_input"]), reference.u.shape)
     meta = {
         **vehicle, "dt": cut.dt, "duration": cut.flight_duration, "input_unit": "N" if inputs.in_newtons else "command",
         "estimated": estimated, "source": cfg["source"], "conventions": cfg["conventions"], "input": cfg["input"],
-        "reference": "recorded flat outputs (position, heading), differentiated; feedforward "
+        "reference": "recorded flat outputs (position, heading), differentiated by local polynomial fits; feedforward "
                      + ("by flatness" if complete else "the hover input (vehicle not fully known)"),
         "flights": describe,
     }

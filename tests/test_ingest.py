@@ -426,3 +426,20 @@ def test_a_ulog_with_local_position_attitude_and_rates_at_their_own_rates(tmp_pa
     got = np.load(root / "simulate" / "trajectories.npz")
     np.testing.assert_allclose(got["x"][0], want["x"][0], rtol=0, atol=5e-7)
     np.testing.assert_allclose(got["u"][0], want["u"][0], rtol=0, atol=1e-7)
+
+
+def test_references_from_flat_outputs_match_the_analytic_ones(round_trip):
+    """The references of a recording are rebuilt from its flat outputs; rebuilt from the simulator's
+    analytic references' own positions and headings they must give those references back."""
+    from pipeline.ingest import flat_reference
+
+    ours, _ = round_trip
+    a = np.load(ours / "simulate" / "trajectories.npz")
+    record = json.loads(str(a["params"]))
+    params = QuadrotorParams(**{k: record[k] for k in ("mass", "inertia", "arm_length", "c_tau", "gravity")})
+    ref = flat_reference(a["x_ref"], record["dt"], params, 21)
+    err = np.abs(ref.x - a["x_ref"])
+    assert err[..., 0:3].max() < 1e-6 and err[..., 3:6].max() < 1e-4
+    # rad/s: at most 0.07 (a turning heading's rate at the ends), 0.02 RMS.
+    assert err[..., 10:13].max() < 0.1 and np.sqrt(np.mean(err[..., 10:13] ** 2)) < 0.02
+    assert np.abs(ref.u - a["u_ref"]).max() < 5e-3  # N

@@ -7,7 +7,7 @@ flight_duration: 4.0 # s, each gap-free piece is cut into flights of this length
 max_gap: 0.05        # s, longest gap between two samples of any stream inside a flight (longer: the recording is split there)
 max_jump: 0.5        # m, largest position step between two grid points (an estimator reset: split)
 max_attitude_jump: 0.5  # rad, largest attitude change between two grid points (split)
-reference_smoothing: 5  # steps of the moving average on the recorded flat outputs before they are differentiated into references (1 = none)
+reference_window: 21  # steps (odd, >= 7) of the degree-5 local polynomial fit through which the recorded flat outputs are differentiated into references (docs/ingest.md)
 conventions:
   world: enu         # enu (ROS REP 103, ours) | ned (PX4)
   body: flu          # flu (ROS, ours) | frd (PX4): body rates and the mixer are in it
