@@ -128,6 +128,8 @@ def body(run: StageRun) -> str:
         raise DataError("every ingested flight is held out (ingest.test_every, ingest.test_files): none to train on")
     vehicle, estimated = _vehicle(cfg, from_files, inputs, x[train], u[train], cut.dt)
     complete = not unknown_fields(vehicle)
+    # The reference states need only gravity; the feedforward thrusts need the whole vehicle, and
+    # without it they are the hover input (the stand-in's other parameters shape nothing kept).
     stand_in = {k: vehicle[k] for k in VEHICLE_FIELDS} if complete else {"gravity": vehicle["gravity"]}
     reference = flat_reference(x, cut.dt, QuadrotorParams(**stand_in), int(cfg["reference_window"]))
     u_ref = reference.u if complete else np.broadcast_to(np.asarray(vehicle["hover_input"]), reference.u.shape)
