@@ -11,6 +11,8 @@ defaults:
   - controller: [koopman_lqr, pid, local_lqr]   # what evaluate flies, in this order (README "Koopman MPC": add koopman_mpc)
   - estimator: [none, kalman]   # the estimators the controllers may name (controller.<name>.estimator; docs/estimation.md)
   - stress: default
+  - rotorpy: null         # our references flown in rotorpy (stages.rotorpy, docs/ingest.md)
+  - ingest: null          # flights from a ROS 2 bag, PX4 ULog or CSV (conf/ingest/, docs/ingest.md)
   - divergence: default   # when a closed-loop flight counts as diverged (evaluate, stress)
   - world: ideal          # what the vehicle flies in beyond the rigid body (conf/world/, docs/world.md)
   - experiment: improved
