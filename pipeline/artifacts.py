@@ -29,6 +29,7 @@ from typing import IO, Any
 
 import numpy as np
 import zstandard
+from google.protobuf.message import DecodeError
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
@@ -38,7 +39,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from numpy.typing import ArrayLike, NDArray
 from tqdm import tqdm
 
-from pipeline.errors import ArtifactError, DataError
+from pipeline.errors import ArtifactError
 from pipeline.files import open_regular, read_regular
 from pipeline.schemas import Dim, Dims, Spec, check_arrays
 from pipeline.provenance import (
@@ -435,10 +436,8 @@ def read_csv(
 
 #: Metadata record holding the provenance JSON under key ``"json"``.
 PROVENANCE_RECORD = "provenance"
-JSON_SCHEMA_ENCODING = "jsonschema"
 JSON_MESSAGE_ENCODING = "json"
-FRAME_TRANSFORM_SCHEMA_NAME = "foxglove.FrameTransform"
-POSE_IN_FRAME_SCHEMA_NAME = "foxglove.PoseInFrame"
+PROTOBUF_ENCODING = "protobuf"
 
 _NS_PER_S = 1_000_000_000
 _FOOTER_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
@@ -448,12 +447,17 @@ _MAGIC = b"\x89MCAP0\r\n"
 
 @dataclasses.dataclass(frozen=True)
 class McapChannel:
-    """A channel to write: topic, JSON schema (name + schema object) and channel metadata."""
+    """A channel to write: topic, protobuf message class (its full name is the schema name) and
+    channel metadata."""
 
     topic: str
-    schema_name: str
-    schema: Mapping[str, Any]
+    message_type: type
     metadata: Mapping[str, str] = dataclasses.field(default_factory=dict)
+
+    @property
+    def schema_name(self) -> str:
+        """The message type's full protobuf name, e.g. ``foxglove.FrameTransforms``."""
+        return self.message_type.DESCRIPTOR.full_name
 
 
 @dataclasses.dataclass(frozen=True)
@@ -485,8 +489,9 @@ class McapChannelInfo:
 class McapContent:
     """Everything in an MCAP file.
 
-    ``messages`` maps topic -> list of ``(log_time_ns, message)`` in time order, the message a
-    decoded JSON object (or its raw bytes when read with ``decode=False`` or not JSON-encoded).
+    ``messages`` maps topic -> list of ``(log_time_ns, message)`` in time order, the message
+    decoded into a dict (:func:`message_dict` for protobuf, ``json.loads`` for JSON), or its raw
+    bytes when read with ``decode=False`` or in another encoding.
     ``provenance`` is the parsed ``"provenance"`` metadata record, ``None`` if there is none.
     """
 
@@ -531,137 +536,6 @@ def json_record(obj: Any) -> dict[str, str]:
     return {"json": canonical_json(obj)}
 
 
-def _time_schema() -> dict[str, Any]:
-    return {
-        "type": "object",
-        "title": "time",
-        "properties": {
-            "sec": {"type": "integer", "minimum": 0},
-            "nsec": {"type": "integer", "minimum": 0, "maximum": _NS_PER_S - 1},
-        },
-        "required": ["sec", "nsec"],
-    }
-
-
-def _numbers_schema(title: str, names: Sequence[str]) -> dict[str, Any]:
-    return {
-        "title": title,
-        "type": "object",
-        "properties": {name: {"type": "number"} for name in names},
-        "required": list(names),
-    }
-
-
-def frame_transform_schema() -> dict[str, Any]:
-    """JSON schema of ``foxglove.FrameTransform`` (a fresh dict).
-
-    Fields: ``timestamp`` {sec, nsec}, ``parent_frame_id``, ``child_frame_id``,
-    ``translation`` {x, y, z} (m), ``rotation`` {x, y, z, w} (child -> parent).
-    """
-    return {
-        "title": FRAME_TRANSFORM_SCHEMA_NAME,
-        "type": "object",
-        "properties": {
-            "timestamp": _time_schema(),
-            "parent_frame_id": {"type": "string"},
-            "child_frame_id": {"type": "string"},
-            "translation": _numbers_schema("foxglove.Vector3", ("x", "y", "z")),
-            "rotation": _numbers_schema("foxglove.Quaternion", ("x", "y", "z", "w")),
-        },
-        "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
-    }
-
-
-def pose_in_frame_schema() -> dict[str, Any]:
-    """JSON schema of ``foxglove.PoseInFrame`` (a fresh dict).
-
-    Fields: ``timestamp`` {sec, nsec}, ``frame_id``, ``pose`` {``position`` {x, y, z} (m),
-    ``orientation`` {x, y, z, w}}.
-    """
-    pose = {
-        "title": "foxglove.Pose",
-        "type": "object",
-        "properties": {
-            "position": _numbers_schema("foxglove.Vector3", ("x", "y", "z")),
-            "orientation": _numbers_schema("foxglove.Quaternion", ("x", "y", "z", "w")),
-        },
-        "required": ["position", "orientation"],
-    }
-    return {
-        "title": POSE_IN_FRAME_SCHEMA_NAME,
-        "type": "object",
-        "properties": {"timestamp": _time_schema(), "frame_id": {"type": "string"}, "pose": pose},
-        "required": ["timestamp", "frame_id", "pose"],
-    }
-
-
-def number_fields_schema(title: str, names: Sequence[str]) -> dict[str, Any]:
-    """JSON schema of a flat message of named numbers (e.g. ``STATE_NAMES``), for Plot panels."""
-    return _numbers_schema(title, tuple(names))
-
-
-def foxglove_time(t_ns: int) -> dict[str, int]:
-    """Foxglove ``time`` {sec, nsec} of a non-negative log time in ns."""
-    sec, nsec = divmod(int(t_ns), _NS_PER_S)
-    if sec < 0:
-        raise ValueError(f"time must be >= 0 ns, got {t_ns}")
-    return {"sec": sec, "nsec": nsec}
-
-
-def _vector3(position: ArrayLike) -> dict[str, float]:
-    p = np.asarray(position, dtype=np.float64)
-    if p.shape != (3,):
-        raise ValueError(f"position must have shape (3,), got {p.shape}")
-    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
-
-
-def _quaternion_xyzw(quaternion: ArrayLike) -> dict[str, float]:
-    q = np.asarray(quaternion, dtype=np.float64)
-    if q.shape != (4,):
-        raise ValueError(f"quaternion must have shape (4,), got {q.shape}")
-    # Our state is scalar-first (w, x, y, z); Foxglove names the components.
-    return {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}
-
-
-def frame_transform_message(
-    t_ns: int,
-    position: ArrayLike,
-    quaternion: ArrayLike,
-    parent_frame_id: str = "world",
-    child_frame_id: str = "body",
-) -> dict[str, Any]:
-    """A ``foxglove.FrameTransform`` placing the body frame in the world frame.
-
-    Parameters
-    ----------
-    t_ns
-        Log time (ns), also written as ``timestamp``.
-    position
-        (3,) body origin in the world frame (m).
-    quaternion
-        (4,) scalar-first (w, x, y, z) body -> world rotation, written as {x, y, z, w}.
-    """
-    return {
-        "timestamp": foxglove_time(t_ns),
-        "parent_frame_id": parent_frame_id,
-        "child_frame_id": child_frame_id,
-        "translation": _vector3(position),
-        "rotation": _quaternion_xyzw(quaternion),
-    }
-
-
-def pose_in_frame_message(
-    t_ns: int, position: ArrayLike, quaternion: ArrayLike, frame_id: str = "world"
-) -> dict[str, Any]:
-    """A ``foxglove.PoseInFrame``: position (3,) m and scalar-first (w, x, y, z) quaternion (4,)
-    in ``frame_id``."""
-    return {
-        "timestamp": foxglove_time(t_ns),
-        "frame_id": frame_id,
-        "pose": {"position": _vector3(position), "orientation": _quaternion_xyzw(quaternion)},
-    }
-
-
 def _log_time(topic: str, t: object) -> int:
     if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= t < 2**64:
         raise ValueError(f"log time on {topic!r} must be an integer number of ns >= 0, got {t!r}")
@@ -694,10 +568,9 @@ def write_mcap(
         Channels in the order they are registered; topics must be unique.
     messages
         ``(topic, log_time_ns, message)`` with integer ns from simulation time (see
-        :func:`seconds_to_ns`) and a JSON-ready message, or its canonical JSON bytes already
-        encoded (:mod:`pipeline.recording` builds those; no finiteness check is made on bytes).
-        Written sorted by (log time, channel order), ties in the given order; publish time = log
-        time, sequence = per-channel index.
+        :func:`seconds_to_ns`) and a message of the channel's protobuf class, or its serialized
+        bytes (:mod:`pipeline.recording` encodes those). Written sorted by (log time, channel
+        order), ties in the given order; publish time = log time, sequence = per-channel index.
     metadata
         Record name -> {str: str}, e.g. ``{"config": json_record(cfg)}``; written sorted by name.
     attachments
@@ -710,16 +583,18 @@ def write_mcap(
 
     Notes
     -----
-    JSON messages with ``jsonschema`` schemas, zstd-compressed chunks, chunk, data-section and
-    summary CRCs, full indexes and statistics.
+    Protobuf messages with ``protobuf`` schemas (each a ``FileDescriptorSet`` of the message's
+    file and its dependencies, as ``mcap-protobuf-support`` builds them), zstd-compressed chunks,
+    chunk, data-section and summary CRCs, full indexes and statistics.
 
     Raises
     ------
-    DataError
-        A message contains NaN/inf (not valid JSON).
     ArtifactError
         The file cannot be written.
     """
+    # Imported here: protobuf is not needed by the stages' up-to-date checks, which read no MCAP.
+    from mcap_protobuf.schema import build_file_descriptor_set
+
     records = {PROVENANCE_RECORD: json_record(check_provenance(dict(provenance), path))}
     for name, record in (metadata or {}).items():
         if name == PROVENANCE_RECORD:
@@ -735,16 +610,12 @@ def write_mcap(
         if topic not in order:
             raise ValueError(f"message on unregistered topic {topic!r}")
         t = _log_time(topic, log_time)
-        if isinstance(message, bytes):
-            encoded.append((t, order[topic], message))
-            continue
-        try:
-            data = canonical_json(message).encode()
-        except ValueError:
-            raise DataError(
-                f"{path}: message on {topic!r} at {t} ns has a non-finite value"
-            ) from None
-        encoded.append((t, order[topic], data))
+        if not isinstance(message, bytes):
+            if not isinstance(message, channels[order[topic]].message_type):
+                raise TypeError(f"message on {topic!r} is a {type(message).__name__}, "
+                                f"not {channels[order[topic]].schema_name}")
+            message = message.SerializeToString(deterministic=True)
+        encoded.append((t, order[topic], message))
     encoded.sort(key=lambda item: (item[0], item[1]))
 
     with atomic_write(path) as fh:
@@ -766,19 +637,19 @@ def write_mcap(
                 media_type=attachment.media_type,
                 data=bytes(attachment.data),
             )
-        schema_ids: dict[tuple[str, bytes], int] = {}
+        schema_ids: dict[str, int] = {}
         channel_ids = []
         for channel in channels:
-            schema = (channel.schema_name, canonical_json(channel.schema).encode())
-            if schema not in schema_ids:
-                schema_ids[schema] = writer.register_schema(
-                    schema[0], JSON_SCHEMA_ENCODING, schema[1]
+            if channel.schema_name not in schema_ids:
+                schema_ids[channel.schema_name] = writer.register_schema(
+                    channel.schema_name, PROTOBUF_ENCODING,
+                    build_file_descriptor_set(channel.message_type).SerializeToString(deterministic=True),
                 )
             channel_ids.append(
                 writer.register_channel(
                     channel.topic,
-                    JSON_MESSAGE_ENCODING,
-                    schema_ids[schema],
+                    PROTOBUF_ENCODING,
+                    schema_ids[channel.schema_name],
                     _str_map(f"channel {channel.topic!r} metadata", channel.metadata),
                 )
             )
@@ -813,6 +684,8 @@ _MCAP_FAILURES = (
     OverflowError,
     MemoryError,
     RuntimeError,
+    TypeError,  # a protobuf schema that does not build
+    DecodeError,
 )
 
 
@@ -865,6 +738,33 @@ def _remember(table: dict[int, Any], record: Schema | Channel, what: str) -> Non
         raise _Corrupt(f"conflicting {what} records for id {record.id}")
 
 
+def message_dict(message: Any) -> dict[str, Any]:
+    """A decoded protobuf message as a dict of its fields (nested messages as dicts, repeated
+    fields as lists); a proto2 field that is not set is left out."""
+    out: dict[str, Any] = {}
+    for field in message.DESCRIPTOR.fields:
+        value = getattr(message, field.name)
+        if field.is_repeated:
+            out[field.name] = [message_dict(v) for v in value] if field.message_type else list(value)
+        elif field.has_presence and not message.HasField(field.name):
+            continue
+        else:
+            out[field.name] = message_dict(value) if field.message_type else value
+    return out
+
+
+def _protobuf_decoder(decoders: dict[int, Any], channel: Channel, schemas: Mapping[int, Schema]) -> Any:
+    """The decoding function of ``channel``'s protobuf schema (built once per schema)."""
+    if channel.schema_id not in decoders:
+        from mcap_protobuf.decoder import DecoderFactory
+
+        decoder = DecoderFactory().decoder_for(PROTOBUF_ENCODING, schemas.get(channel.schema_id))
+        if decoder is None:
+            raise _Corrupt(f"channel {channel.topic!r}: protobuf messages without a protobuf schema")
+        decoders[channel.schema_id] = decoder
+    return decoders[channel.schema_id]
+
+
 def _parse_mcap(data: bytes, decode: bool) -> McapContent:
     """Every record of an MCAP file, all CRCs checked; ``provenance`` is left ``None``."""
     schemas: dict[int, Schema] = {}
@@ -875,6 +775,7 @@ def _parse_mcap(data: bytes, decode: bool) -> McapContent:
     statistics: Statistics | None = None
     footer: Footer | None = None
     data_end: DataEnd | None = None
+    decoders: dict[int, Any] = {}
     reader = StreamReader(io.BytesIO(data), validate_crcs=True, record_size_limit=len(data))
     for record in reader.records:
         if isinstance(record, Schema):
@@ -888,6 +789,8 @@ def _parse_mcap(data: bytes, decode: bool) -> McapContent:
             payload: Any = bytes(record.data)
             if decode and channel.message_encoding == JSON_MESSAGE_ENCODING:
                 payload = json.loads(payload)
+            elif decode and channel.message_encoding == PROTOBUF_ENCODING:
+                payload = message_dict(_protobuf_decoder(decoders, channel, schemas)(payload))
             per_channel.setdefault(record.channel_id, []).append((record.log_time, payload))
         elif isinstance(record, Metadata):
             if record.name in metadata:
@@ -968,7 +871,8 @@ def read_mcap(
     path
         The file.
     decode
-        Decode JSON messages into objects (``False`` keeps raw bytes; faster for listings).
+        Decode protobuf and JSON messages into dicts (``False`` keeps raw bytes; faster for
+        listings).
     require_provenance
         Raise :class:`UnknownSchemaVersion` if there is no ``"provenance"`` metadata record
         (``False`` to read MCAP files from elsewhere).

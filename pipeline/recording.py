@@ -1,15 +1,16 @@
-"""What the MCAP files carry: flights as Foxglove-ready channels and pre-encoded messages.
+"""What the MCAP files carry: flights as Foxglove-ready protobuf channels.
 
-One message per flight and step holds everything a Plot panel compares (the state, its Euler
-angles, and optionally the reference and the motor thrusts, as flat named numbers), and one
-``/tf`` message per step (``foxglove.FrameTransforms``) places every body frame in ``world`` for
-the 3D panel; each reference path is one ``foxglove.PosesInFrame`` message. That is ``K + 1`` messages per step instead of six per flight
-and step, which made encoding the dominant cost of writing.
+Every message is protobuf. A flight's states go on one channel of ``koopman_quad.State`` (flat
+named numbers a Plot panel reads: position, velocity, ZYX Euler angles, body rates, and optionally
+the reference's and the motor thrusts); ``/tf`` (``foxglove.FrameTransforms``) places every body
+frame in ``world`` at each recorded step; one ``foxglove.SceneUpdate`` on ``/scene`` draws each
+vehicle as a marker locked to its frame and each reference path as a line, so the 3D panel shows
+the flights with nothing to configure.
 
-Messages are encoded here, with per-layout templates, into exactly the bytes
-:func:`pipeline.provenance.canonical_json` gives for the same object (sorted keys, no spaces,
-``repr`` floats), a few times faster than encoding dicts. :func:`pipeline.artifacts.write_mcap`
-takes them as they are.
+The MCAP files are for looking at flights; the ``.npz`` artifacts hold the numbers. So the states
+are ``float`` (32-bit: 7 significant digits, 0.1 um on a 1 m path) and recorded every
+``every``-th step; ``/tf`` keeps Foxglove's doubles. The flights' bytes are then a sixth of
+full-rate double-precision JSON (docs/decisions/2026-12-18-protobuf-mcap.md).
 """
 
 from __future__ import annotations
@@ -18,32 +19,61 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+from foxglove_schemas_protobuf.Point3_pb2 import Point3
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.timestamp_pb2 import Timestamp
 from numpy.typing import NDArray
 
-from pipeline.artifacts import (
-    McapChannel,
-    frame_transform_schema,
-    number_fields_schema,
-    pose_in_frame_schema,
-    seconds_to_ns,
-)
-from pipeline.errors import DataError
-from pipeline.provenance import canonical_json
+from pipeline.artifacts import McapChannel, seconds_to_ns
 from pipeline.rotation import quat_to_euler
 from pipeline.state import INPUT_NAMES, STATE_NAMES
 
-FRAME_TRANSFORMS_SCHEMA_NAME = "foxglove.FrameTransforms"
-POSES_IN_FRAME_SCHEMA_NAME = "foxglove.PosesInFrame"
-STATE_SCHEMA_NAME = "koopman_quad.State"
-#: Fields of a state message besides ``STATE_NAMES``: the ZYX Euler angles (rad).
-EULER_NAMES: tuple[str, ...] = ("roll", "pitch", "yaw")
-#: Prefix of the reference's fields in a state message (``ref_p_x``, ``ref_roll``, ...).
+#: Fields of a state message, in field-number order: the state with Euler angles (rad) in place
+#: of the quaternion (the quaternion is in ``/tf``), the reference's prefixed with ``ref_``, then
+#: the motor thrusts (N).
+PLOT_NAMES: tuple[str, ...] = STATE_NAMES[0:6] + ("roll", "pitch", "yaw") + STATE_NAMES[10:13]
 REFERENCE_PREFIX = "ref_"
-#: At most this many poses in a reference-path message (a line in the 3D panel needs no more).
-MAX_PATH_POSES = 1000
+STATE_FIELDS: tuple[str, ...] = PLOT_NAMES + tuple(REFERENCE_PREFIX + n for n in PLOT_NAMES) + INPUT_NAMES
+STATE_SCHEMA_NAME = "koopman_quad.State"
+SCENE_TOPIC = "/scene"
+TF_TOPIC = "/tf"
+#: At most this many points in a reference path's line (the 3D panel needs no more).
+MAX_PATH_POINTS = 300
+#: Drawn arm length of the vehicle marker (m): the paper's vehicle (l = 0.086 m) would be a dot
+#: beside paths metres long.
+MARKER_ARM = 0.25
+#: Marker colours (r, g, b) by role: the reference red as in the figures, predictions grey.
+COLORS = {"reference": (0.84, 0.15, 0.16), "flown": (0.12, 0.47, 0.71), "predicted": (0.5, 0.5, 0.5)}
 _NS_PER_S = 1_000_000_000
 
 Message = tuple[str, int, bytes]
+
+
+def _state_class() -> type:
+    """``koopman_quad.State``: proto2, so a field that is not set (a flight's last thrust, the
+    reference where there is none) is absent rather than 0."""
+    proto = descriptor_pb2.FileDescriptorProto(name="koopman_quad/State.proto", package="koopman_quad",
+                                               syntax="proto2")
+    message = proto.message_type.add(name="State")
+    for number, name in enumerate(STATE_FIELDS, start=1):
+        message.field.add(name=name, number=number, type=descriptor_pb2.FieldDescriptorProto.TYPE_FLOAT,
+                          label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL)
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(proto)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(STATE_SCHEMA_NAME))
+
+
+State = _state_class()
 
 
 @dataclass(frozen=True)
@@ -57,24 +87,37 @@ class Recording:
         return Recording(self.channels + other.channels, self.messages + other.messages)
 
 
-def _template(fields: Sequence[str]) -> tuple[str, list[int]]:
-    """A ``%r`` template of a flat object with ``fields`` in sorted order, and that order."""
-    order = sorted(range(len(fields)), key=lambda i: fields[i])
-    return "{" + ",".join(f'"{fields[i]}":%r' for i in order) + "}", order
+def plot_values(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(T, 13) states -> (T, 12) values of :data:`PLOT_NAMES` (Euler angles from the quaternion)."""
+    x = np.asarray(x, dtype=np.float64)
+    return np.hstack([x[:, 0:6], quat_to_euler(x[:, 6:10]), x[:, 10:13]])
 
 
-def _check_finite(what: str, values: NDArray[np.float64]) -> None:
-    bad = ~np.isfinite(values)
-    if bad.any():
-        index = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise DataError(f"{what}: non-finite value at index {index}; MCAP (JSON) cannot hold it")
+def _encode_rows(fields: Sequence[str], values: NDArray[np.float64]) -> list[bytes]:
+    """Each row of ``values`` (T, len(fields)) as a serialized ``State`` with those fields set.
 
-
-def state_fields(reference: bool, thrust: bool) -> tuple[str, ...]:
-    """Field names of a state message (the reference's prefixed with ``ref_``)."""
-    names = STATE_NAMES + EULER_NAMES
-    return (names + (tuple(REFERENCE_PREFIX + n for n in names) if reference else ())
-            + (INPUT_NAMES if thrust else ()))
+    Hand-encoded (tag, little-endian float32 per field, in field-number order): the bytes the
+    protobuf library writes for the same message (the test checks), an order of magnitude faster
+    for the tens of thousands of messages of a file.
+    """
+    numbers = [STATE_FIELDS.index(name) + 1 for name in fields]
+    if numbers != sorted(numbers):
+        raise ValueError("fields must be in STATE_FIELDS order")
+    layout = []
+    for i, number in enumerate(numbers):
+        tag = (number << 3) | 5  # wire type 5: 32-bit
+        layout += [(f"t{i}", "u1")] if tag < 128 else [(f"t{i}", "u1"), (f"s{i}", "u1")]
+        layout.append((f"v{i}", "<f4"))
+    rows = np.zeros(len(values), dtype=np.dtype(layout))
+    for i, number in enumerate(numbers):
+        tag = (number << 3) | 5
+        if tag < 128:
+            rows[f"t{i}"] = tag
+        else:
+            rows[f"t{i}"], rows[f"s{i}"] = (tag & 0x7F) | 0x80, tag >> 7
+        rows[f"v{i}"] = values[:, i]
+    raw, size = rows.tobytes(), rows.dtype.itemsize
+    return [raw[k * size:(k + 1) * size] for k in range(len(values))]
 
 
 def states(
@@ -84,141 +127,166 @@ def states(
     reference: NDArray[np.float64] | None = None,
     thrust: NDArray[np.float64] | None = None,
     metadata: Mapping[str, str] | None = None,
+    every: int = 1,
 ) -> Recording:
-    """One state message per step on ``topic``.
+    """One ``koopman_quad.State`` per recorded step on ``topic``.
 
     Parameters
     ----------
     t_ns
         (T,) log times, ns.
     x
-        (T', 13) states, T' <= T (a flight that diverged stops early); Euler angles are added.
+        (T', 13) states, T' <= T (a flight that diverged stops early).
     reference
         Optional (>= T', 13) reference states, written beside as ``ref_*``.
     thrust
         Optional (N, 4) motor thrusts (N); step k carries ``thrust[k]`` while k < N (a flight's
         last state has no thrust after it).
+    every
+        Record steps 0, every, 2 every, ... and the last one (where a flight ends or diverged).
     """
-    x = np.asarray(x, dtype=np.float64)
     steps = len(x)
-    columns = [x, quat_to_euler(x[:, 6:10])]
+    values = plot_values(x)
+    fields = PLOT_NAMES
     if reference is not None:
-        ref = np.asarray(reference, dtype=np.float64)[:steps]
-        columns += [ref, quat_to_euler(ref[:, 6:10])]
-    values = np.hstack(columns)
-    _check_finite(topic, values)
-    full, full_order = _template(state_fields(reference is not None, thrust is not None))
-    bare, bare_order = _template(state_fields(reference is not None, False))
-    n_thrust = 0
-    if thrust is not None:
+        values = np.hstack([values, plot_values(np.asarray(reference)[:steps])])
+        fields = fields + tuple(REFERENCE_PREFIX + n for n in PLOT_NAMES)
+    keep = recorded_steps(steps, every)
+    times = np.asarray(t_ns)[keep].tolist()
+    if thrust is None:
+        data = _encode_rows(fields, values[keep])
+    else:
         thrust = np.asarray(thrust, dtype=np.float64)[:steps]
-        _check_finite(f"{topic} thrust", thrust)
-        n_thrust = len(thrust)
-        values_u = np.hstack([values[:n_thrust], thrust])
-    messages = []
-    times = t_ns[:steps].tolist()
-    if n_thrust:
-        rows = values_u[:, full_order].tolist()
-        messages += [(topic, t, (full % tuple(row)).encode()) for t, row in zip(times, rows)]
-    rows = values[n_thrust:, bare_order].tolist()
-    messages += [(topic, t, (bare % tuple(row)).encode()) for t, row in zip(times[n_thrust:], rows)]
-    schema = number_fields_schema("state", state_fields(reference is not None, thrust is not None))
-    # The thrusts are absent from a flight's last message, so only the rest is required.
-    schema["required"] = list(state_fields(reference is not None, False))
-    return Recording([McapChannel(topic, STATE_SCHEMA_NAME, schema, dict(metadata or {}))], messages)
+        with_u = keep[keep < len(thrust)]
+        data = (_encode_rows(fields + INPUT_NAMES, np.hstack([values[with_u], thrust[with_u]]))
+                + _encode_rows(fields, values[keep[len(with_u):]]))
+    messages = [(topic, t, d) for t, d in zip(times, data)]
+    return Recording([McapChannel(topic, State, dict(metadata or {}))], messages)
 
 
-def _frame_template(child: str, parent: str) -> str:
-    # Keys sorted as canonical JSON sorts them; %r takes w x y z, nsec sec, then x y z.
-    return ('{"child_frame_id":%s,"parent_frame_id":%s,' % (canonical_json(child), canonical_json(parent))
-            + '"rotation":{"w":%r,"x":%r,"y":%r,"z":%r},"timestamp":{"nsec":%d,"sec":%d},'
-            '"translation":{"x":%r,"y":%r,"z":%r}}')
+def recorded_steps(steps: int, every: int) -> NDArray[np.int64]:
+    """Indices 0, every, 2 every, ... of ``steps`` states, and the last one."""
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    if steps == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.unique(np.append(np.arange(0, steps, every), steps - 1))
+
+
+def record_every(period: float, dt: float) -> int:
+    """Steps between recorded states for a recording ``period`` (s) of flights with step ``dt``
+    (s): the nearest whole number of steps, at least one.
+
+    Raises
+    ------
+    ValueError
+        ``period`` is not a finite number > 0.
+    """
+    if isinstance(period, bool) or not isinstance(period, (int, float)) or not 0 < period < float("inf"):
+        raise ValueError(f"must be a number of seconds > 0, got {period!r}")
+    return max(1, round(period / dt))
+
+
+def _timestamp(t_ns: int) -> Timestamp:
+    sec, nsec = divmod(int(t_ns), _NS_PER_S)
+    return Timestamp(seconds=sec, nanos=nsec)
 
 
 def frame_transforms(
     frames: Mapping[str, tuple[NDArray[np.int64], NDArray[np.float64]]], parent: str = "world",
-    topic: str = "/tf",
+    every: int = 1,
 ) -> Recording:
-    """``foxglove.FrameTransforms`` on ``topic``: at each log time, every frame that has a pose then.
+    """``foxglove.FrameTransforms`` on ``/tf``: at each log time, every frame that has a pose then.
 
     Parameters
     ----------
     frames
         Child frame id -> ``(t_ns (T,), x (T', 13))`` with T' <= T: the position and scalar-first
         quaternion of each state place the frame in ``parent`` at that time (a frame whose flight
-        diverged is published for its first T' steps).
+        diverged is published for its first T' steps). Steps as :func:`recorded_steps`.
     """
-    parts: dict[int, list[str]] = {}
+    parts: dict[int, list[FrameTransform]] = {}
     for child, (t_ns, x) in frames.items():
         x = np.asarray(x, dtype=np.float64)
-        _check_finite(f"{topic} {child}", x[:, 0:10])
-        times = np.asarray(t_ns, dtype=np.int64)[: len(x)]
-        sec, nsec = np.divmod(times, _NS_PER_S)
-        quat = x[:, 6:10] / np.linalg.norm(x[:, 6:10], axis=1, keepdims=True)
-        template = _frame_template(child, parent)
-        for t, q, ns, s, pos in zip(times.tolist(), quat.tolist(), nsec.tolist(), sec.tolist(),
-                                    x[:, 0:3].tolist()):
-            parts.setdefault(t, []).append(template % (*q, ns, s, *pos))
-    messages = [(topic, t, ('{"transforms":[' + ",".join(parts[t]) + "]}").encode()) for t in sorted(parts)]
-    schema = {"title": FRAME_TRANSFORMS_SCHEMA_NAME, "type": "object",
-              "properties": {"transforms": {"type": "array", "items": frame_transform_schema()}},
-              "required": ["transforms"]}
-    return Recording([McapChannel(topic, FRAME_TRANSFORMS_SCHEMA_NAME, schema)], messages)
+        keep = recorded_steps(len(x), every)
+        norm = np.linalg.norm(x[keep, 6:10], axis=1, keepdims=True)
+        quat = np.divide(x[keep, 6:10], norm, out=np.full((len(keep), 4), np.nan), where=norm > 0)
+        for t, q, p in zip(np.asarray(t_ns)[keep].tolist(), quat.tolist(), x[keep, 0:3].tolist()):
+            parts.setdefault(t, []).append(FrameTransform(
+                timestamp=_timestamp(t), parent_frame_id=parent, child_frame_id=child,
+                translation=Vector3(x=p[0], y=p[1], z=p[2]), rotation=Quaternion(x=q[1], y=q[2], z=q[3], w=q[0])))
+    messages = [(TF_TOPIC, t, FrameTransforms(transforms=parts[t]).SerializeToString(deterministic=True))
+                for t in sorted(parts)]
+    return Recording([McapChannel(TF_TOPIC, FrameTransforms)], messages)
 
 
-def path(topic: str, t_ns: int, x: NDArray[np.float64], frame_id: str = "world") -> Recording:
-    """A reference path as one ``foxglove.PosesInFrame`` message at ``t_ns``.
+def _color(role: str, alpha: float = 1.0) -> Color:
+    r, g, b = COLORS[role]
+    return Color(r=r, g=g, b=b, a=alpha)
 
-    ``x`` (T, 13) states; at most :data:`MAX_PATH_POSES` of them, evenly spaced, first and last
-    included.
-    """
+
+def vehicle_entity(t_ns: int, entity_id: str, frame_id: str, role: str) -> SceneEntity:
+    """A quadrotor marker (two crossed arms and a hub, :data:`MARKER_ARM`) locked to ``frame_id``:
+    it moves as ``/tf`` moves the frame."""
+    # Arms along the body's x +- y diagonals: the motors of the X layout sit at 45 degrees.
+    arms = [CubePrimitive(pose=Pose(position=Vector3(), orientation=Quaternion(z=np.sin(a / 2), w=np.cos(a / 2))),
+                          size=Vector3(x=2.0 * MARKER_ARM, y=0.03, z=0.02), color=_color(role))
+            for a in (np.pi / 4, -np.pi / 4)]
+    hub = CubePrimitive(pose=Pose(position=Vector3(), orientation=Quaternion(w=1.0)),
+                        size=Vector3(x=0.08, y=0.08, z=0.05), color=_color(role))
+    return SceneEntity(timestamp=_timestamp(t_ns), frame_id=frame_id, id=entity_id, frame_locked=True,
+                       cubes=arms + [hub])
+
+
+def path_entity(t_ns: int, entity_id: str, x: NDArray[np.float64], role: str, frame_id: str = "world") -> SceneEntity:
+    """A path through the positions of ``x`` (T, 13) as a line in ``frame_id``: at most
+    :data:`MAX_PATH_POINTS` of them, evenly spaced, first and last included."""
     x = np.asarray(x, dtype=np.float64)
-    _check_finite(topic, x[:, 0:10])
-    keep = np.unique(np.linspace(0, len(x) - 1, min(len(x), MAX_PATH_POSES)).round().astype(int))
-    sec, nsec = divmod(int(t_ns), _NS_PER_S)
-    poses = [{"position": dict(zip("xyz", row[0:3])),
-              "orientation": {"x": row[7], "y": row[8], "z": row[9], "w": row[6]}}
-             for row in x[keep].tolist()]
-    message = {"timestamp": {"sec": sec, "nsec": nsec}, "frame_id": frame_id, "poses": poses}
-    pose_schema = pose_in_frame_schema()["properties"]["pose"]
-    schema = {"title": POSES_IN_FRAME_SCHEMA_NAME, "type": "object",
-              "properties": {"timestamp": pose_in_frame_schema()["properties"]["timestamp"],
-                             "frame_id": {"type": "string"},
-                             "poses": {"type": "array", "items": pose_schema}},
-              "required": ["timestamp", "frame_id", "poses"]}
-    return Recording([McapChannel(topic, POSES_IN_FRAME_SCHEMA_NAME, schema)],
-                     [(topic, int(t_ns), canonical_json(message).encode())])
+    keep = np.unique(np.linspace(0, len(x) - 1, min(len(x), MAX_PATH_POINTS)).round().astype(int))
+    points = [Point3(x=p[0], y=p[1], z=p[2]) for p in x[keep, 0:3].tolist()]
+    line = LinePrimitive(type=LinePrimitive.LINE_STRIP, pose=Pose(orientation=Quaternion(w=1.0)), thickness=0.02,
+                         points=points, color=_color(role, 0.8))
+    return SceneEntity(timestamp=_timestamp(t_ns), frame_id=frame_id, id=entity_id, lines=[line])
+
+
+def scene(t_ns: int, entities: Sequence[SceneEntity]) -> Recording:
+    """One ``foxglove.SceneUpdate`` on ``/scene`` at ``t_ns`` with ``entities`` (no lifetime:
+    they stay for the whole file)."""
+    message = SceneUpdate(entities=list(entities)).SerializeToString(deterministic=True)
+    return Recording([McapChannel(SCENE_TOPIC, SceneUpdate)], [(SCENE_TOPIC, int(t_ns), message)])
 
 
 def flights(t: NDArray[np.float64], x: NDArray[np.float64], x_ref: NDArray[np.float64],
-            u: NDArray[np.float64], labels: Sequence[str]) -> Recording:
+            u: NDArray[np.float64], labels: Sequence[str], every: int = 1) -> Recording:
     """The simulate stage's recording: per flight ``/flight/<label>/state`` (state, reference,
-    thrusts) and ``/flight/<label>/reference_path``; ``/tf`` with the frames ``<label>/body``
-    (the reference is a path, not a frame: float-to-text conversion is what writing costs).
+    thrusts); ``/tf`` with the frames ``<label>/body``; ``/scene`` with each vehicle on its frame
+    and each reference path.
 
-    ``t`` (N+1,) s; ``x``, ``x_ref`` (K, N+1, 13); ``u`` (K, N, 4) N.
+    ``t`` (N+1,) s; ``x``, ``x_ref`` (K, N+1, 13); ``u`` (K, N, 4) N; ``every`` as in :func:`states`.
     """
     t_ns = np.atleast_1d(seconds_to_ns(t))
-    frames = {}
+    frames, entities = {}, []
     rec = Recording([], [])
     for i, label in enumerate(labels):
         frames[f"{label}/body"] = (t_ns, x[i])
-        rec += states(f"/flight/{label}/state", t_ns, x[i], x_ref[i], u[i])
-        rec += path(f"/flight/{label}/reference_path", int(t_ns[0]), x_ref[i])
-    return frame_transforms(frames) + rec
+        rec += states(f"/flight/{label}/state", t_ns, x[i], x_ref[i], u[i], every=every)
+        entities += [vehicle_entity(int(t_ns[0]), f"{label}/vehicle", f"{label}/body", "flown"),
+                     path_entity(int(t_ns[0]), f"{label}/reference", x_ref[i], "reference")]
+    return frame_transforms(frames, every=every) + scene(int(t_ns[0]), entities) + rec
 
 
 def prediction_windows(t: NDArray[np.float64], x_true: NDArray[np.float64], x_pred: NDArray[np.float64],
                        start: NDArray[np.int64], flight_labels: Sequence[str]) -> Recording:
     """The evaluate stage's open-loop predictions: per window ``w`` ``/window/<w>/true`` and
-    ``/window/<w>/predicted`` (states from step ``start[w] + 1`` on, with the window's flight and
-    start step as channel metadata) and ``/tf`` frames ``window/<w>/true``, ``window/<w>/predicted``.
+    ``/window/<w>/predicted`` (every step from ``start[w] + 1`` on, with the window's flight and
+    start step as channel metadata); ``/tf`` frames ``window/<w>/true``, ``window/<w>/predicted``;
+    ``/scene`` with a marker on each and the true path.
 
     ``t`` (N+1,) s of the flights; ``x_true``, ``x_pred`` (W, H, 13); ``flight_labels`` (W,).
     """
     t_ns = np.atleast_1d(seconds_to_ns(t))
     horizon = x_pred.shape[1]
-    frames = {}
+    frames, entities = {}, []
     rec = Recording([], [])
     for w in range(x_pred.shape[0]):
         times = t_ns[start[w] + 1: start[w] + 1 + horizon]
@@ -226,29 +294,36 @@ def prediction_windows(t: NDArray[np.float64], x_true: NDArray[np.float64], x_pr
         for kind, xs in (("true", x_true[w]), ("predicted", x_pred[w])):
             rec += states(f"/window/{w}/{kind}", times, xs, metadata=meta)
             frames[f"window/{w}/{kind}"] = (times, xs)
-    return frame_transforms(frames) + rec
+            entities.append(vehicle_entity(int(times[0]), f"window/{w}/{kind}", f"window/{w}/{kind}",
+                                           "predicted" if kind == "predicted" else "flown"))
+        entities.append(path_entity(int(times[0]), f"window/{w}/true_path", x_true[w], "reference"))
+    return frame_transforms(frames) + scene(int(t_ns[0]), entities) + rec
 
 
 def closed_loop(t: NDArray[np.float64], x_ref: NDArray[np.float64], labels: Sequence[str],
                 flown: Mapping[str, Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]]],
-                notes: Mapping[str, Sequence[str]]) -> Recording:
+                notes: Mapping[str, Sequence[str]], every: int = 1) -> Recording:
     """The evaluate stage's closed-loop flights: per flight and controller
     ``/closed_loop/<label>/<controller>/state`` (state and motor thrusts; a diverged flight up to
     its divergence, the message in the channel's ``diverged`` metadata), the reference as
-    ``/closed_loop/<label>/reference/state`` and ``.../reference_path``; ``/tf`` frames
-    ``<label>/<controller>``.
+    ``/closed_loop/<label>/reference/state``; ``/tf`` frames ``<label>/<controller>`` and
+    ``<label>/reference``; ``/scene`` with a marker on each frame and each reference path.
 
     ``t`` (N+1,) s; ``x_ref`` (K, N+1, 13); ``flown[controller][k]`` = ``(x (T', 13), u (T'-1, 4))``.
     """
     t_ns = np.atleast_1d(seconds_to_ns(t))
-    frames = {}
+    t0 = int(t_ns[0])
+    frames, entities = {}, []
     rec = Recording([], [])
     for i, label in enumerate(labels):
-        rec += states(f"/closed_loop/{label}/reference/state", t_ns, x_ref[i])
-        rec += path(f"/closed_loop/{label}/reference_path", int(t_ns[0]), x_ref[i])
+        rec += states(f"/closed_loop/{label}/reference/state", t_ns, x_ref[i], every=every)
+        frames[f"{label}/reference"] = (t_ns, x_ref[i])
+        entities += [path_entity(t0, f"{label}/reference_path", x_ref[i], "reference"),
+                     vehicle_entity(t0, f"{label}/reference", f"{label}/reference", "reference")]
         for name, per_flight in flown.items():
             xs, us = per_flight[i]
             meta = {"diverged": notes[name][i]} if notes[name][i] else {}
-            rec += states(f"/closed_loop/{label}/{name}/state", t_ns, xs, thrust=us, metadata=meta)
+            rec += states(f"/closed_loop/{label}/{name}/state", t_ns, xs, thrust=us, metadata=meta, every=every)
             frames[f"{label}/{name}"] = (t_ns, xs)
-    return frame_transforms(frames) + rec
+            entities.append(vehicle_entity(t0, f"{label}/{name}", f"{label}/{name}", "flown"))
+    return frame_transforms(frames, every=every) + scene(t0, entities) + rec

@@ -80,6 +80,7 @@ class SimulateConfig:
     excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
     measurement_noise: MeasurementNoiseConfig = field(default_factory=MeasurementNoiseConfig)
     mcap: bool = MISSING
+    mcap_period: float = MISSING
 
 
 @dataclass
@@ -157,6 +158,7 @@ class EvaluateConfig:
     hover_recovery: HoverRecoveryConfig = field(default_factory=HoverRecoveryConfig)
     figures: bool = MISSING
     mcap: bool = MISSING
+    mcap_period: float = MISSING
 
 
 @dataclass

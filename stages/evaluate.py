@@ -52,7 +52,8 @@ def _prediction_mcap(run: StageRun, t: np.ndarray, x_pred: np.ndarray, x_true: n
 def _closed_loop_mcap(run: StageRun, t: np.ndarray, flown: dict, notes: dict, x_ref: np.ndarray,
                       labels: list[str]) -> None:
     """Reference, and each controller's states and motor commands, per held-out flight."""
-    flights = recording.closed_loop(t, x_ref, labels, flown, notes)
+    every = recording.record_every(run.cfg.evaluate.mcap_period, float(t[1] - t[0]))
+    flights = recording.closed_loop(t, x_ref, labels, flown, notes, every=every)
     run.write_mcap("closed_loop.mcap", flights.channels, flights.messages)
 
 
@@ -155,6 +156,10 @@ def configure(run_cfg: DictConfig) -> None:
                 raise ConfigError(key, f"must be >= {0 if key == 'mcap_flights' else 1}, got {cfg[key]}")
         if not cfg["horizons"] or min(cfg["horizons"]) < 1:
             raise ConfigError("horizons", f"must be a non-empty list of steps >= 1, got {cfg['horizons']}")
+        try:
+            recording.record_every(cfg["mcap_period"], 1.0)
+        except ValueError as exc:
+            raise ConfigError("mcap_period", str(exc)) from None
         if not cfg["closed_loop_duration"] > 0:
             raise ConfigError("closed_loop_duration", f"must be > 0, got {cfg['closed_loop_duration']}")
         hover = cfg["hover_recovery"]

@@ -64,6 +64,10 @@ def configure(run_cfg: DictConfig) -> tuple[QuadrotorParams, GeometricPD, Excita
         per_case = cfg["mcap_flights_per_case"]
         if per_case is not None and (isinstance(per_case, bool) or per_case < 0):
             raise ConfigError("mcap_flights_per_case", f"must be an integer >= 0 or null (all), got {per_case!r}")
+        try:
+            recording.record_every(cfg["mcap_period"], cfg["dt"])
+        except ValueError as exc:
+            raise ConfigError("mcap_period", str(exc)) from None
         n_train = sum(c.n for c in _cases(cfg, "train"))
         if n_train < 1:
             raise ConfigError("train.n_per_case", f"the training mixture has no flights ({n_train})")
@@ -128,7 +132,8 @@ def body(run: StageRun) -> str:
         keep = [j for j, label in enumerate(labels) if per_case is None or int(label.rsplit("/", 1)[1]) < per_case]
 
         def write_mcap() -> None:
-            flights = recording.flights(reference.t, x[keep], reference.x[keep], u[keep], [labels[j] for j in keep])
+            flights = recording.flights(reference.t, x[keep], reference.x[keep], u[keep], [labels[j] for j in keep],
+                                        every=recording.record_every(cfg["mcap_period"], cfg["dt"]))
             run.write_mcap("trajectories.mcap", flights.channels, flights.messages,
                            metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
 

@@ -17,30 +17,31 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from scipy.spatial.transform import Rotation
+
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.timestamp_pb2 import Timestamp
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from pipeline import artifacts
 from pipeline.artifacts import (
-    FRAME_TRANSFORM_SCHEMA_NAME,
-    POSE_IN_FRAME_SCHEMA_NAME,
     McapAttachment,
     McapChannel,
     atomic_write,
     cleanup_stale_temps,
-    frame_transform_message,
-    frame_transform_schema,
     json_record,
     load_npz,
-    number_fields_schema,
-    pose_in_frame_message,
-    pose_in_frame_schema,
+    message_dict,
     read_mcap,
     read_provenance,
     save_npz,
     seconds_to_ns,
     write_mcap,
 )
-from pipeline.errors import ArtifactError, DataError
+from pipeline.errors import ArtifactError
 from pipeline.provenance import (
     SCHEMA_VERSION,
     UnknownSchemaVersion,
@@ -51,7 +52,8 @@ from pipeline.provenance import (
     sha256_file,
     source_hash,
 )
-from pipeline.rotation import axis_angle_to_quat, quat_to_rotmat
+from pipeline.rotation import axis_angle_to_quat
+from pipeline.recording import State
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -381,32 +383,26 @@ def test_unwritable_folder_raises_artifact_error(prov: dict, tmp_path: Path) -> 
 
 def _channels() -> list[McapChannel]:
     return [
-        McapChannel("/quad/tf", FRAME_TRANSFORM_SCHEMA_NAME, frame_transform_schema()),
-        McapChannel(
-            "/quad/pose", POSE_IN_FRAME_SCHEMA_NAME, pose_in_frame_schema(), {"flight": "0"}
-        ),
-        McapChannel(
-            "/quad/state",
-            "koopman_quad.State",
-            number_fields_schema("koopman_quad.State", ["p_z", "v_z"]),
-        ),
-        McapChannel(
-            "/quad/unused",
-            "koopman_quad.State",
-            number_fields_schema("koopman_quad.State", ["p_z", "v_z"]),
-        ),
+        McapChannel("/quad/tf", FrameTransform),
+        McapChannel("/quad/pose", PoseInFrame, {"flight": "0"}),
+        McapChannel("/quad/state", State),
+        McapChannel("/quad/unused", State),
     ]
 
 
-def _messages(n: int = 40) -> list[tuple[str, int, dict]]:
+def _messages(n: int = 40) -> list[tuple[str, int, object]]:
     ts = seconds_to_ns(np.arange(n) * 0.01)
     out = []
     for k, t in enumerate(ts):
         q = axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), 0.05 * k)
-        p = np.array([0.1 * k, 0.0, 1.0])
-        out.append(("/quad/state", int(t), {"p_z": 1.0 + 0.5 * k, "v_z": -0.25 * k}))
-        out.append(("/quad/pose", int(t), pose_in_frame_message(int(t), p, q)))
-        out.append(("/quad/tf", int(t), frame_transform_message(int(t), p, q)))
+        stamp = Timestamp(seconds=int(t) // 1_000_000_000, nanos=int(t) % 1_000_000_000)
+        p = Vector3(x=0.1 * k, y=0.0, z=1.0)
+        rotation = Quaternion(x=q[1], y=q[2], z=q[3], w=q[0])
+        out.append(("/quad/state", int(t), State(p_z=1.0 + 0.5 * k, v_z=-0.25 * k)))
+        out.append(("/quad/pose", int(t), PoseInFrame(timestamp=stamp, frame_id="world",
+                                                      pose=Pose(position=p, orientation=rotation))))
+        out.append(("/quad/tf", int(t), FrameTransform(timestamp=stamp, parent_frame_id="world",
+                                                       child_frame_id="quad", translation=p, rotation=rotation)))
     # Given out of order on purpose: the writer sorts by (time, channel order).
     return out[::-1]
 
@@ -443,10 +439,12 @@ def test_mcap_read_back_equals_what_was_written(tmp_path: Path, prov: dict) -> N
         expected = sorted(
             ((t, m) for topic, t, m in _messages() if topic == channel.topic), key=lambda e: e[0]
         )
-        assert content.messages.get(channel.topic, []) == expected
-        assert info.schema_name == channel.schema_name and info.schema_encoding == "jsonschema"
-        assert json.loads(info.schema_data) == channel.schema
-        assert info.message_encoding == "json" and info.metadata == dict(channel.metadata)
+        assert content.messages.get(channel.topic, []) == [(t, message_dict(m)) for t, m in expected]
+        assert info.schema_name == channel.schema_name and info.schema_encoding == "protobuf"
+        # The schema is the message's FileDescriptorSet, as Foxglove and mcap-protobuf-support read it.
+        assert info.schema_data == build_file_descriptor_set(channel.message_type).SerializeToString(
+            deterministic=True)
+        assert info.message_encoding == "protobuf" and info.metadata == dict(channel.metadata)
         assert info.message_count == len(expected)
         assert (info.start_ns, info.end_ns) == (
             (expected[0][0], expected[-1][0]) if expected else (None, None)
@@ -570,22 +568,18 @@ def test_mcap_without_provenance_or_with_unknown_version(tmp_path: Path, prov: d
             read(tmp_path / "future.mcap")
 
 
-def test_mcap_rejects_non_finite_values_and_float_times(tmp_path: Path, prov: dict) -> None:
+def test_mcap_holds_non_finite_values_and_rejects_float_times_and_wrong_types(tmp_path: Path, prov: dict) -> None:
     channels = _channels()[2:3]
-    with pytest.raises(DataError, match=r"'/quad/state' at 10 ns has a non-finite value"):
-        write_mcap(
-            tmp_path / "n.mcap",
-            channels,
-            [("/quad/state", 10, {"p_z": float("nan"), "v_z": 0.0})],
-            provenance=prov,
-        )
+    # Protobuf floats hold NaN and inf: a prediction that blew up is recorded as it is.
+    write_mcap(tmp_path / "n.mcap", channels, [("/quad/state", 10, State(p_z=float("nan"), v_z=float("-inf")))],
+               provenance=prov)
+    ((t, msg),) = read_mcap(tmp_path / "n.mcap").messages["/quad/state"]
+    assert t == 10 and np.isnan(msg["p_z"]) and msg["v_z"] == -np.inf and "p_x" not in msg
+    (tmp_path / "n.mcap").unlink()
     with pytest.raises(ValueError, match="integer number of ns"):
-        write_mcap(
-            tmp_path / "n.mcap",
-            channels,
-            [("/quad/state", 0.5, {"p_z": 0.0, "v_z": 0.0})],
-            provenance=prov,
-        )
+        write_mcap(tmp_path / "n.mcap", channels, [("/quad/state", 0.5, State(p_z=0.0))], provenance=prov)
+    with pytest.raises(TypeError, match="is a FrameTransform, not koopman_quad.State"):
+        write_mcap(tmp_path / "n.mcap", channels, [("/quad/state", 0, FrameTransform())], provenance=prov)
     assert not list(tmp_path.iterdir())
 
 
@@ -595,82 +589,6 @@ def test_seconds_to_ns_is_exact_on_a_time_grid() -> None:
     assert seconds_to_ns(2.5) == 2_500_000_000 and isinstance(seconds_to_ns(2.5), int)
     with pytest.raises(ValueError):
         seconds_to_ns(-0.1)
-
-
-# A minimal JSON-schema checker (type / properties / required / bounds), enough for Foxglove's.
-_JSON_TYPES = {"object": dict, "string": str, "number": (int, float), "integer": int}
-
-
-def _conforms(value: object, schema: dict) -> bool:
-    kind = _JSON_TYPES[schema["type"]]
-    if isinstance(value, bool) or not isinstance(value, kind):
-        return False
-    if (
-        "minimum" in schema
-        and value < schema["minimum"]
-        or "maximum" in schema
-        and value > schema["maximum"]
-    ):
-        return False
-    if schema["type"] == "object":
-        props = schema.get("properties", {})
-        if not set(schema.get("required", [])) <= set(value) or not set(value) <= set(props):
-            return False
-        return all(_conforms(value[k], props[k]) for k in value)
-    return True
-
-
-def test_foxglove_frame_transform_layout() -> None:
-    q = axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), np.pi / 2)
-    msg = frame_transform_message(1_234_567_890, [1.0, 2.0, 0.5], q, "world", "quad")
-    # Layout of foxglove.FrameTransform as documented by Foxglove.
-    assert msg == {
-        "timestamp": {"sec": 1, "nsec": 234_567_890},
-        "parent_frame_id": "world",
-        "child_frame_id": "quad",
-        "translation": {"x": 1.0, "y": 2.0, "z": 0.5},
-        "rotation": pytest.approx({"x": 0.0, "y": 0.0, "z": np.sqrt(0.5), "w": np.sqrt(0.5)}),
-    }
-    schema = frame_transform_schema()
-    assert schema["title"] == "foxglove.FrameTransform"
-    assert schema["required"] == [
-        "timestamp",
-        "parent_frame_id",
-        "child_frame_id",
-        "translation",
-        "rotation",
-    ]
-    assert _conforms(msg, schema)
-    assert not _conforms({**msg, "rotation": {"x": 0.0, "y": 0.0, "z": 0.0}}, schema)
-
-
-def test_foxglove_pose_in_frame_layout_and_quaternion_order() -> None:
-    rng = np.random.default_rng(11)
-    q = rng.standard_normal(4)
-    q /= np.linalg.norm(q)
-    msg = pose_in_frame_message(7, [0.0, -1.0, 2.0], q, frame_id="world")
-    assert set(msg) == {"timestamp", "frame_id", "pose"} and msg["timestamp"] == {
-        "sec": 0,
-        "nsec": 7,
-    }
-    assert msg["pose"]["position"] == {"x": 0.0, "y": -1.0, "z": 2.0}
-    o = msg["pose"]["orientation"]
-    # scipy reads (x, y, z, w); it must give the same body->world rotation as our (w, x, y, z).
-    np.testing.assert_allclose(
-        Rotation.from_quat([o["x"], o["y"], o["z"], o["w"]]).as_matrix(),
-        quat_to_rotmat(q),
-        atol=1e-14,
-    )
-    schema = pose_in_frame_schema()
-    assert schema["title"] == "foxglove.PoseInFrame" and schema["required"] == [
-        "timestamp",
-        "frame_id",
-        "pose",
-    ]
-    assert schema["properties"]["pose"]["required"] == ["position", "orientation"]
-    assert _conforms(msg, schema)
-    with pytest.raises(ValueError, match=r"shape \(4,\)"):
-        pose_in_frame_message(0, [0, 0, 0], [1, 0, 0])
 
 
 # --------------------------------------------------------------------------------------------

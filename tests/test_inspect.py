@@ -15,16 +15,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from pipeline.artifacts import (
-    POSE_IN_FRAME_SCHEMA_NAME,
-    McapChannel,
-    json_record,
-    load_npz,
-    pose_in_frame_message,
-    pose_in_frame_schema,
-    save_npz,
-    write_mcap,
-)
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+
+from pipeline.artifacts import McapChannel, json_record, load_npz, save_npz, write_mcap
 from pipeline.errors import ArtifactError
 from pipeline.inspect import (
     CORRUPT,
@@ -57,7 +52,7 @@ def _poses(n: int) -> list:
         (
             "/quad/pose",
             k * 10_000_000,
-            pose_in_frame_message(k * 10_000_000, [0.0, 0.0, 0.1 * k], [1, 0, 0, 0]),
+            PoseInFrame(frame_id="world", pose=Pose(position=Vector3(z=0.1 * k))),
         )
         for k in range(n)
     ]
@@ -75,7 +70,7 @@ def _write_manifest(root: Path, stage: str, extra: tuple[str, ...] = ()) -> None
 def _write_simulation(root: Path, scale: float = 1.0) -> None:
     prov = build_provenance("simulate", {"dt": 0.01, "flights": 2}, {}, root, 4, ROOT)
     save_npz(root / SIM_NPZ, {"x": scale * np.ones((2, 5, 13)), "t": np.arange(5) * 0.01}, prov)
-    channels = [McapChannel("/quad/pose", POSE_IN_FRAME_SCHEMA_NAME, pose_in_frame_schema())]
+    channels = [McapChannel("/quad/pose", PoseInFrame)]
     write_mcap(
         root / SIM_MCAP,
         channels,
@@ -98,7 +93,7 @@ def tree(tmp_path: Path) -> Path:
     evaluate = build_provenance(
         "evaluate", {}, {"model": MODEL, "trajectories": SIM_NPZ}, root, None, ROOT
     )
-    channels = [McapChannel("/quad/pose", POSE_IN_FRAME_SCHEMA_NAME, pose_in_frame_schema())]
+    channels = [McapChannel("/quad/pose", PoseInFrame)]
     write_mcap(root / PREDICTION, channels, _poses(3), provenance=evaluate)
     for stage in ("lift", "identify", "evaluate"):
         _write_manifest(root, stage)
@@ -172,7 +167,8 @@ def test_damaged_files_are_corrupt(tree: Path) -> None:
     assert statuses[SIM_NPZ] == OK and statuses[LIFTED] == OK
     assert statuses[PREDICTION] == STALE
     detail = verify_artifact(tree / SIM_MCAP, tree).detail
-    assert detail.startswith("corrupt MCAP: ") and "crc" in detail.lower()
+    # The flipped byte breaks the zstd frame or, where it still decompresses, the chunk's CRC.
+    assert detail.startswith("corrupt MCAP: ") and ("crc" in detail.lower() or "decompression" in detail)
     # The quick listing reads only the indexed metadata, but the manifest's hash still differs.
     assert _statuses(tree, deep=False)[SIM_MCAP] == CORRUPT
     assert "sha256 differs from simulate/manifest.json" in {
@@ -242,7 +238,7 @@ def test_cli_on_npz_mcap_and_folder(tree: Path) -> None:
     mcap = _cli(str(tree / SIM_MCAP))
     assert mcap.returncode == 0, mcap.stderr
     assert (
-        "/quad/pose  foxglove.PoseInFrame [jsonschema/json]  200 msgs  0.000000 s .. 1.990000 s"
+        "/quad/pose  foxglove.PoseInFrame [protobuf/protobuf]  200 msgs  0.000000 s .. 1.990000 s"
         in mcap.stdout
     )
     assert (

@@ -1,17 +1,17 @@
-"""MCAP message building (pipeline.recording): the template encoder against canonical JSON."""
+"""MCAP message building (pipeline.recording): protobuf against the protobuf library itself."""
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from scipy.spatial.transform import Rotation
 
 from pipeline import recording
-from pipeline.errors import DataError
-from pipeline.provenance import canonical_json
-from pipeline.rotation import quat_to_euler
-from pipeline.state import INPUT_NAMES, STATE_NAMES
+from pipeline.artifacts import message_dict
+from pipeline.rotation import quat_to_euler, quat_to_rotmat
+from pipeline.state import INPUT_NAMES
 
 
 def random_states(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -20,23 +20,43 @@ def random_states(rng: np.random.Generator, n: int) -> np.ndarray:
     return x
 
 
-def test_state_messages_are_canonical_json_of_the_values():
+def _plot_values(x: np.ndarray) -> np.ndarray:
+    return np.hstack([x[:, 0:6], quat_to_euler(x[:, 6:10]), x[:, 10:13]])
+
+
+def test_state_messages_are_the_protobuf_librarys_bytes_of_the_values():
     rng = np.random.default_rng(0)
     x, ref, u = random_states(rng, 6), random_states(rng, 6), rng.uniform(0, 1, (5, 4))
     x[2, 3] = -0.0
+    x[3, 0] = np.nan  # a blown-up state is recorded as it is
     t_ns = np.arange(6, dtype=np.int64) * 10_000_000
     rec = recording.states("/s", t_ns, x, ref, u)
     assert [m[1] for m in rec.messages] == t_ns.tolist()
+    names = recording.PLOT_NAMES + tuple("ref_" + n for n in recording.PLOT_NAMES)
+    values = np.hstack([_plot_values(x), _plot_values(ref)])
     for k, (_, _, data) in enumerate(rec.messages):
-        obj = {**dict(zip(STATE_NAMES, x[k].tolist())), **dict(zip(("roll", "pitch", "yaw"), quat_to_euler(x[k, 6:10]).tolist())),
-               **{"ref_" + n: v for n, v in zip(STATE_NAMES, ref[k].tolist())},
-               **{"ref_" + n: v for n, v in zip(("roll", "pitch", "yaw"), quat_to_euler(ref[k, 6:10]).tolist())}}
+        fields = dict(zip(names, values[k].tolist()))
         if k < 5:
-            obj.update(zip(INPUT_NAMES, u[k].tolist()))
-        assert data == canonical_json(obj).encode()
-    schema = rec.channels[0].schema
-    assert set(schema["properties"]) == set(json.loads(rec.messages[0][2]))
-    assert set(schema["required"]) == set(json.loads(rec.messages[-1][2]))
+            fields.update(zip(INPUT_NAMES, u[k].tolist()))
+        assert data == recording.State(**fields).SerializeToString()
+        decoded = message_dict(recording.State.FromString(data))
+        assert set(decoded) == set(fields)  # the last state carries no thrust field at all
+        np.testing.assert_array_equal(np.float32([decoded[n] for n in names]), np.float32(values[k]))
+    assert rec.channels[0].schema_name == recording.STATE_SCHEMA_NAME
+
+
+def test_every_nth_step_is_recorded_and_the_last_one_too():
+    rng = np.random.default_rng(4)
+    x, u = random_states(rng, 10), rng.uniform(0, 1, (9, 4))
+    t_ns = np.arange(10, dtype=np.int64) * 7
+    rec = recording.states("/s", t_ns, x, thrust=u, every=4)
+    assert [t for _, t, _ in rec.messages] == [0, 28, 56, 63]
+    last = message_dict(recording.State.FromString(rec.messages[-1][2]))
+    assert not set(INPUT_NAMES) & set(last)
+    assert recording.record_every(0.03, 0.01) == 3 and recording.record_every(0.001, 0.01) == 1
+    for bad in (0.0, -1.0, float("nan"), True, "0.03"):
+        with pytest.raises(ValueError, match="seconds > 0"):
+            recording.record_every(bad, 0.01)
 
 
 def test_frame_transforms_group_frames_by_time_and_stop_where_a_flight_stopped():
@@ -47,33 +67,31 @@ def test_frame_transforms_group_frames_by_time_and_stop_where_a_flight_stopped()
     rec = recording.frame_transforms({"a/body": (t_a, a), "b/body": (t_b, b)})
     times = [m[1] for m in rec.messages]
     assert times == sorted(set(t_a.tolist()) | set(t_b[:2].tolist()))
-    decoded = {t: json.loads(data) for _, t, data in rec.messages}
+    decoded = {t: message_dict(FrameTransforms.FromString(data)) for _, t, data in rec.messages}
     for k, t in enumerate(t_a.tolist()):
         (frame,) = [f for f in decoded[t]["transforms"] if f["child_frame_id"] == "a/body"]
-        q = a[k, 6:10] / np.linalg.norm(a[k, 6:10])
-        expected = {"child_frame_id": "a/body", "parent_frame_id": "world",
-                    "timestamp": {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000},
-                    "translation": dict(zip("xyz", a[k, 0:3].tolist())),
-                    "rotation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}
-        assert frame == expected
-        assert canonical_json(frame) in rec.messages[times.index(t)][2].decode()
+        assert frame["parent_frame_id"] == "world"
+        assert frame["timestamp"] == {"seconds": t // 1_000_000_000, "nanos": t % 1_000_000_000}
+        assert frame["translation"] == dict(zip("xyz", a[k, 0:3].tolist()))
+        o = frame["rotation"]
+        # scipy reads (x, y, z, w): it must give the same body -> world rotation as our (w, x, y, z).
+        np.testing.assert_allclose(Rotation.from_quat([o["x"], o["y"], o["z"], o["w"]]).as_matrix(),
+                                   quat_to_rotmat(a[k, 6:10] / np.linalg.norm(a[k, 6:10])), atol=1e-14)
     # b stopped after two steps: at its third time only a's frame is published.
     assert [f["child_frame_id"] for f in decoded[int(t_b[2])]["transforms"]] == ["a/body"]
     assert [f["child_frame_id"] for f in decoded[int(t_b[1])]["transforms"]] == ["a/body", "b/body"]
 
 
-def test_path_keeps_first_and_last_pose_and_at_most_the_cap():
+def test_scene_draws_each_vehicle_on_its_frame_and_each_path_within_the_cap():
     rng = np.random.default_rng(2)
-    x = random_states(rng, 3 * recording.MAX_PATH_POSES)
-    (_, t, data), = recording.path("/p", 7, x).messages
-    poses = json.loads(data)["poses"]
-    assert t == 7 and len(poses) == recording.MAX_PATH_POSES
-    assert poses[0]["position"] == dict(zip("xyz", x[0, 0:3].tolist()))
-    assert poses[-1]["orientation"]["w"] == x[-1, 6]
-
-
-def test_non_finite_values_are_a_data_error():
-    x = random_states(np.random.default_rng(3), 3)
-    x[1, 4] = np.nan
-    with pytest.raises(DataError, match=r"^/s: non-finite value at index \(1, 4\)"):
-        recording.states("/s", np.arange(3, dtype=np.int64), x)
+    x = random_states(rng, 3 * recording.MAX_PATH_POINTS)
+    rec = recording.scene(7, [recording.vehicle_entity(7, "f/vehicle", "f/body", "flown"),
+                              recording.path_entity(7, "f/reference", x, "reference")])
+    ((topic, t, data),) = rec.messages
+    vehicle, path = message_dict(SceneUpdate.FromString(data))["entities"]
+    assert topic == "/scene" and t == 7
+    assert vehicle["frame_id"] == "f/body" and vehicle["frame_locked"] and len(vehicle["cubes"]) == 3
+    (line,) = path["lines"]
+    assert path["frame_id"] == "world" and len(line["points"]) == recording.MAX_PATH_POINTS
+    assert line["points"][0] == dict(zip("xyz", x[0, 0:3].tolist()))
+    assert line["points"][-1] == dict(zip("xyz", x[-1, 0:3].tolist()))

@@ -191,15 +191,17 @@ def test_missing_upstream_names_the_stage_to_run(tmp_path: Path):
 
 def test_flight_mcap_reads_back_equal_to_the_npz(tree: Path):
     from pipeline.artifacts import read_mcap
-    from pipeline.recording import REFERENCE_PREFIX
-    from pipeline.rotation import quat_to_euler
-    from pipeline.state import INPUT_NAMES, STATE_NAMES
+    from pipeline.recording import PLOT_NAMES, REFERENCE_PREFIX, plot_values, recorded_steps
+    from pipeline.state import INPUT_NAMES
 
     sim = np.load(tree / "simulate/trajectories.npz")
     content = read_mcap(tree / "simulate/trajectories.mcap")
     assert content.provenance["stage"] == "simulate"
     assert "config" in content.metadata
-    n_steps = sim["x"].shape[1]
+    assert {ch.message_encoding for ch in content.channels} == {"protobuf"}
+    # simulate.mcap_period = 0.03 s at dt = 0.01 s: every third state, and the last one.
+    kept = recorded_steps(sim["x"].shape[1], 3)
+    assert kept[1] == 3 and kept[-1] == sim["x"].shape[1] - 1
     # simulate.mcap_flights_per_case = 1: the first flight of each (split, family, heading).
     shown = [i for i, label in enumerate(sim["labels"]) if label.endswith("/0")]
     assert len(shown) == 6
@@ -209,30 +211,35 @@ def test_flight_mcap_reads_back_equal_to_the_npz(tree: Path):
         label = sim["labels"][i]
         states = content.messages[f"/flight/{label}/state"]
         times = np.array([t for t, _ in states]) / 1e9
-        np.testing.assert_allclose(times, sim["t"], atol=1e-9)
-        x = np.array([[msg[n] for n in STATE_NAMES] for _, msg in states])
-        np.testing.assert_array_equal(x, sim["x"][i])  # JSON round-trips float64 exactly
-        euler = np.array([[msg[n] for n in ("roll", "pitch", "yaw")] for _, msg in states])
-        np.testing.assert_array_equal(euler, quat_to_euler(sim["x"][i, :, 6:10]))
-        ref = np.array([[msg[REFERENCE_PREFIX + n] for n in STATE_NAMES] for _, msg in states])
-        np.testing.assert_array_equal(ref, sim["x_ref"][i])
+        np.testing.assert_allclose(times, sim["t"][kept], atol=1e-9)
+        # float32 in the file: equal to the npz's float64 rounded to float32.
+        got = np.float32([[msg[n] for n in PLOT_NAMES] for _, msg in states])
+        np.testing.assert_array_equal(got, np.float32(plot_values(sim["x"][i])[kept]))
+        ref = np.float32([[msg[REFERENCE_PREFIX + n] for n in PLOT_NAMES] for _, msg in states])
+        np.testing.assert_array_equal(ref, np.float32(plot_values(sim["x_ref"][i])[kept]))
         # Thrust k acts between states k and k+1: the last state has none.
-        u = np.array([[msg[n] for n in INPUT_NAMES] for _, msg in states[:-1]])
-        np.testing.assert_array_equal(u, sim["u"][i])
+        u = np.float32([[msg[n] for n in INPUT_NAMES] for _, msg in states[:-1]])
+        np.testing.assert_array_equal(u, np.float32(sim["u"][i][kept[:-1]]))
         assert not set(INPUT_NAMES) & set(states[-1][1])
-        (_, path), = content.messages[f"/flight/{label}/reference_path"]
-        first, last = path["poses"][0], path["poses"][-1]
-        assert first["position"]["x"] == sim["x_ref"][i, 0, 0] and last["position"]["z"] == sim["x_ref"][i, -1, 2]
-    # One /tf message per step, with every flight's body frame.
+    # One /tf message per recorded step, with every flight's body frame.
     tf = content.messages["/tf"]
-    assert len(tf) == n_steps
+    assert len(tf) == len(kept)
     frames = {f["child_frame_id"]: f for f in tf[5][1]["transforms"]}
     assert set(frames) == {f"{sim['labels'][i]}/body" for i in shown}
-    j = shown[1]
+    j, k = shown[1], kept[5]
     body = frames[f"{sim['labels'][j]}/body"]
-    q = sim["x"][j, 5, 6:10] / np.linalg.norm(sim["x"][j, 5, 6:10])
-    assert body["parent_frame_id"] == "world" and body["translation"]["x"] == sim["x"][j, 5, 0]
-    assert body["rotation"]["w"] == q[0] and body["timestamp"] == {"sec": 0, "nsec": 50_000_000}
+    q = sim["x"][j, k, 6:10] / np.linalg.norm(sim["x"][j, k, 6:10])
+    assert body["parent_frame_id"] == "world" and body["translation"]["x"] == sim["x"][j, k, 0]
+    assert body["rotation"]["w"] == q[0] and body["timestamp"] == {"seconds": 0, "nanos": 150_000_000}
+    # The scene: each vehicle locked to its body frame, each reference path in world.
+    ((t0, update),) = content.messages["/scene"]
+    entities = {e["id"]: e for e in update["entities"]}
+    for i in shown:
+        label = str(sim["labels"][i])
+        assert entities[f"{label}/vehicle"]["frame_id"] == f"{label}/body"
+        assert entities[f"{label}/vehicle"]["frame_locked"]
+        points = entities[f"{label}/reference"]["lines"][0]["points"]
+        assert points[-1] == dict(zip("xyz", sim["x_ref"][i, -1, 0:3].tolist()))
 
 
 def test_cfg_job_prints_the_resolved_config(tmp_path: Path):
@@ -257,25 +264,42 @@ def test_a_stage_refuses_inputs_whose_upstream_changed(tree: Path, tmp_path: Pat
     assert (root / "evaluate/nrmse.csv").read_bytes() == before
 
 
-def test_foxglove_layout_refers_to_topics_and_fields_the_flight_mcap_has(tree: Path):
+#: The Foxglove layouts (foxglove/) and the MCAP kind each is for.
+LAYOUTS = {"flights.json": "simulate/trajectories.mcap", "closed_loop.json": "evaluate/closed_loop.mcap",
+           "prediction.json": "evaluate/prediction.mcap"}
+
+
+@pytest.mark.parametrize("layout_name", sorted(LAYOUTS))
+def test_every_foxglove_panel_binds_on_the_mcap_kind_it_is_for(tree: Path, layout_name: str):
     import json
 
     from pipeline.artifacts import read_mcap
 
-    content = read_mcap(tree / "simulate/trajectories.mcap")
-    layout = json.loads((REPO / "foxglove" / "flights.json").read_text())
+    content = read_mcap(tree / LAYOUTS[layout_name])
+    layout = json.loads((REPO / "foxglove" / layout_name).read_text())
     panels = layout["configById"]
-    plotted = [p["value"] for key, cfg in panels.items() if key.startswith("Plot!") for p in cfg["paths"]]
-    assert plotted
-    for value in plotted:
-        topic, field = value.rsplit(".", 1)
-        assert field in content.messages[topic][0][1], value
-    shown = [t for key, cfg in panels.items() if key.startswith("3D!") for t in cfg["topics"]]
-    # The tiny tree flies two held-out flights; the layout names those of the default three.
-    present = [t for t in shown if t in content.messages]
-    assert len(present) == 2 and all(content.messages[t][0][1]["poses"] for t in present)
-    assert panels["3D!flights"]["followTf"] == "world"
-    assert {f["child_frame_id"] for f in content.messages["/tf"][0][1]["transforms"]} >= {"test/helix/zero/0/body"}
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert sorted(leaves(layout["layout"])) == sorted(panels)
+    for key, cfg in panels.items():
+        if key.startswith("Plot!"):
+            assert cfg["paths"], key
+            for path in cfg["paths"]:
+                topic, field = path["value"].rsplit(".", 1)
+                messages = content.messages.get(topic)
+                assert messages, f"{layout_name} {key}: no topic {topic}"
+                assert field in messages[0][1], f"{layout_name} {key}: {topic} has no field {field}"
+        else:
+            assert key.startswith("3D!"), key
+            assert cfg["followTf"] == "world" and cfg["topics"]
+            for topic in cfg["topics"]:
+                assert content.messages.get(topic), f"{layout_name} {key}: no topic {topic}"
+            entities = content.messages["/scene"][0][1]["entities"]
+            frames = {f["child_frame_id"] for _, m in content.messages["/tf"] for f in m["transforms"]}
+            # Every frame-locked marker rides a frame that /tf publishes.
+            assert {e["frame_id"] for e in entities if e.get("frame_locked")} <= frames
 
 
 def test_leave_one_family_out_stage(tree: Path):

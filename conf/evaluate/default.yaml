@@ -27,3 +27,4 @@ hover_recovery:        # stabilise hover at the origin from random offsets
   success_attitude_deg: 2.0  # deg, final attitude error for a success
 figures: true          # draw evaluate/figures/*; the studies' sweeps switch them off
 mcap: true             # write prediction.mcap and closed_loop.mcap; the studies' sweeps switch them off
+mcap_period: 0.03      # s between states recorded in closed_loop.mcap (nearest whole number of steps); prediction.mcap has every step

@@ -8,7 +8,7 @@ defaults:
   - override /lift: heading_attitude
   - override /identify: ls
   - override /design: improved
-  - override /controller: [koopman_lqr]   # the model-free baselines are flown in experiment=improved
+  - override /controller: [koopman_lqr, pid]   # the PID baseline in every experiment; local_lqr is flown in experiment=improved
 experiment: helix
 identify:
   # As experiment=improved (README, "Bilinear input terms").

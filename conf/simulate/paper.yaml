@@ -30,6 +30,7 @@ excitation:
   hold_steps: 1
   distribution: uniform   # uniform | gaussian
 mcap: true               # write trajectories.mcap (Foxglove); the studies' sweeps switch it off
+mcap_period: 0.03        # s between states recorded in trajectories.mcap (nearest whole number of steps); the npz has every step
 measurement_noise:       # Gaussian noise on the recorded states of the training flights (pipeline.noise)
   level: 0.0              # multiplier of every std below; 0 = off (paper protocol)
   std:                    # per component at level 1; attitude as a body rotation vector
