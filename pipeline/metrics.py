@@ -249,6 +249,24 @@ def rms_error_by_group(x: Any, x_ref: Any) -> dict[str, Array | float]:
     return out
 
 
+def error_by_group(x: Any, x_ref: Any) -> dict[str, Array]:
+    """Per-step error per state group, the quantity :func:`rms_error_by_group` averages.
+
+    Parameters
+    ----------
+    x, x_ref : array_like, shape (..., T, 13)
+        Flown (or predicted) and reference (or true) states.
+
+    Returns
+    -------
+    dict of str to ndarray, shape (..., T)
+        ``sqrt(mean over the 3 components of (x - x_ref)^2)`` at each step, in the group's units
+        (m, m/s, rad, rad/s); Euler differences wrapped to [-pi, pi).
+    """
+    x, x_ref = _as_pair(x, x_ref, "error_by_group", 2)
+    return {name: np.sqrt(np.mean(err**2, axis=-1)) for name, err in _group_errors(x, x_ref).items()}
+
+
 def signal_rms_by_group(x_true: Any) -> dict[str, Array]:
     """RMS of the true signal per window and group (the NRMSE's denominator over ``sqrt(3 H)``).
 

@@ -43,18 +43,22 @@ def _new_figure(width_in: float, height_in: float) -> Figure:
     return fig
 
 
-def plot_spectrum(eig_open: ArrayLike, eig_closed: ArrayLike, n_excluded: int = 0) -> Figure:
+def plot_spectrum(eig_open: ArrayLike, eig_closed: ArrayLike | None = None, n_excluded: int = 0,
+                  title: str = "") -> Figure:
     """Eigenvalues of ``A`` and of ``A - B K`` against the unit circle (the paper's Fig. 2).
 
     Parameters
     ----------
     eig_open : (p,) array_like of complex
         Eigenvalues of the identified lifted ``A`` (left column).
-    eig_closed : (q,) array_like of complex
-        Eigenvalues of the closed loop ``A - B K`` (right column); the last ``n_excluded`` are
-        the modes the design excluded as uncontrollable, which no gain moves.
+    eig_closed : (q,) array_like of complex, optional
+        Eigenvalues of the closed loop ``A - B K`` (right column; ``None`` for a model no gain
+        is designed on, e.g. the predictor, drawn alone); the last ``n_excluded`` are the modes
+        the design excluded as uncontrollable, which no gain moves.
     n_excluded : int
         How many of ``eig_closed`` (at its end) were excluded.
+    title : str
+        Which model this is (figure title).
 
     Returns
     -------
@@ -65,17 +69,18 @@ def plot_spectrum(eig_open: ArrayLike, eig_closed: ArrayLike, n_excluded: int = 
         :data:`~pipeline.control_design.UNIT_CIRCLE_SLACK`) are red, excluded modes are orange
         squares, the spectral radius is in each title.
     """
-    fig = _new_figure(8.0, 8.0)
-    axes = fig.subplots(2, 2)
+    open_ = np.asarray(eig_open, dtype=np.complex128).ravel()
+    panels = [("(a) open loop: eig(A)", open_, np.zeros(open_.size, dtype=bool))]
+    if eig_closed is not None:
+        closed = np.asarray(eig_closed, dtype=np.complex128).ravel()
+        excluded = np.zeros(closed.size, dtype=bool)
+        if n_excluded:
+            excluded[closed.size - n_excluded:] = True
+        panels.append(("(b) closed loop: eig(A - BK)", closed, excluded))
+    fig = _new_figure(4.0 * len(panels) + (1.5 if len(panels) == 1 else 0.0), 8.5)
+    axes = fig.subplots(2, len(panels), squeeze=False)
     circle = np.exp(1j * np.linspace(0.0, 2.0 * np.pi, 7201))
-    closed = np.asarray(eig_closed, dtype=np.complex128).ravel()
-    excluded = np.zeros(closed.size, dtype=bool)
-    if n_excluded:
-        excluded[closed.size - n_excluded:] = True
-    panels = (("(a) open loop: eig(A)", np.asarray(eig_open, dtype=np.complex128).ravel(),
-               np.zeros(np.size(eig_open), dtype=bool)),
-              ("(b) closed loop: eig(A - BK)", closed, excluded))
-    for col, (title, lam, skip) in enumerate(panels):
+    for col, (panel, lam, skip) in enumerate(panels):
         radius = float(np.max(np.abs(lam))) if lam.size else 0.0
         near = lam[np.abs(lam - 1.0) < 0.2]
         half = max(1.3 * float(np.max(np.abs(near - 1.0))) if near.size else 0.0, 1e-3)
@@ -83,19 +88,19 @@ def plot_spectrum(eig_open: ArrayLike, eig_closed: ArrayLike, n_excluded: int = 
             outside = (np.abs(lam) >= 1.0 - UNIT_CIRCLE_SLACK) & ~skip
             inside = ~outside & ~skip
             ax.plot(circle.real, circle.imag, color="0.4", linewidth=0.8, linestyle="--", label="unit circle")
-            ax.scatter(lam.real[inside], lam.imag[inside], marker="x", s=24, color="tab:blue",
-                       linewidths=1.0, label=r"$|\lambda| < 1$")
-            ax.scatter(lam.real[outside], lam.imag[outside], marker="x", s=24, color="tab:red",
-                       linewidths=1.0, label=r"$|\lambda| \geq 1$")
-            ax.scatter(lam.real[skip], lam.imag[skip], marker="s", s=30, facecolors="none",
-                       edgecolors="tab:orange", linewidths=1.0, label="excluded (uncontrollable)")
+            for which, style in ((inside, {"marker": "x", "s": 24, "color": "tab:blue", "label": r"$|\lambda| < 1$"}),
+                                 (outside, {"marker": "x", "s": 24, "color": "tab:red", "label": r"$|\lambda| \geq 1$"}),
+                                 (skip, {"marker": "s", "s": 30, "facecolors": "none", "edgecolors": "tab:orange",
+                                         "label": "excluded (uncontrollable)"})):
+                if which.any():  # an empty class gets no legend entry
+                    ax.scatter(lam.real[which], lam.imag[which], linewidths=1.0, **style)
             ax.axhline(0.0, color="0.8", linewidth=0.5, zorder=0)
             ax.axvline(0.0, color="0.8", linewidth=0.5, zorder=0)
             if row == 0:
                 extent = max(1.15, 1.05 * radius)
                 ax.set_xlim(-extent, extent)
                 ax.set_ylim(-extent, extent)
-                ax.set_title(f"{title}\nspectral radius {radius:.6f}", fontsize=10)
+                ax.set_title(f"{panel}\nspectral radius {radius:.6f}", fontsize=10)
             else:
                 ax.set_xlim(1.0 - half, 1.0 + half)
                 ax.set_ylim(-half, half)
@@ -110,7 +115,9 @@ def plot_spectrum(eig_open: ArrayLike, eig_closed: ArrayLike, n_excluded: int = 
             if lab not in labels:
                 handles.append(h)
                 labels.append(lab)
-    fig.legend(handles, labels, loc="outside lower center", ncols=4, fontsize=8, frameon=False)
+    fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize=8, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=10)
     return fig
 
 
@@ -125,14 +132,15 @@ def diverged_label(name: str, note: str, t: ArrayLike, n_states: int) -> str:
 _STATE_PANELS = (
     [("position", i, f"${c}$", "m") for i, c in enumerate("xyz")]
     + [("velocity", i, rf"$\dot{{{c}}}$", "m/s") for i, c in enumerate("xyz")]
-    + [("euler", i, rf"$\{c}$", "deg") for i, c in enumerate(("phi", "theta", "psi"))]
+    + [("euler", i, rf"$\{c}$", "rad") for i, c in enumerate(("phi", "theta", "psi"))]
     + [("angular_velocity", i, rf"$\omega_{c}$", "rad/s") for i, c in enumerate("xyz")]
 )
 
 
-#: Smallest y span of a state panel per group (m, m/s, deg, rad/s): below it, differences are
-#: negligible for a quadrotor, and autoscaling would blow rounding-level errors up to full height.
-MIN_PANEL_SPAN: dict[str, float] = {"position": 0.2, "velocity": 0.2, "euler": 2.0, "angular_velocity": 0.2}
+#: Smallest y span of a state panel per group (m, m/s, rad, rad/s; the tables' units): below it,
+#: differences are negligible for a quadrotor, and autoscaling would blow rounding-level errors up
+#: to full height (the error figures show those on a log axis).
+MIN_PANEL_SPAN: dict[str, float] = {"position": 0.2, "velocity": 0.2, "euler": 0.035, "angular_velocity": 0.2}
 
 
 def plot_state_grid(t: ArrayLike, series: list[tuple[str, ArrayLike, dict]], title: str = "") -> Figure:
@@ -145,7 +153,8 @@ def plot_state_grid(t: ArrayLike, series: list[tuple[str, ArrayLike, dict]], tit
     series : list of (label, x, style)
         Each ``x`` (T', 13) states, T' <= T: a shorter series (a flight that diverged) is drawn
         over ``t[:T']`` and its last state marked with a cross. Euler angles (ZYX, from the
-        quaternion, yaw unwrapped) are drawn in degrees. ``style`` is passed to ``Axes.plot``.
+        quaternion, yaw unwrapped) are drawn in radians, as in the tables. ``style`` is passed
+        to ``Axes.plot``.
     title : str
         Figure title.
 
@@ -164,7 +173,6 @@ def plot_state_grid(t: ArrayLike, series: list[tuple[str, ArrayLike, dict]], tit
         full = []
         for label, g, style in groups:
             y = g[group][0, :, i]
-            y = np.degrees(y) if group == "euler" else y
             ax.plot(t[: len(y)], y, label=label, linewidth=1.0, **style)
             if len(y) < len(t):
                 ax.axvline(t[len(y) - 1], color=style.get("color"), linewidth=0.8, linestyle=":")
@@ -187,7 +195,7 @@ def plot_state_grid(t: ArrayLike, series: list[tuple[str, ArrayLike, dict]], tit
         ax.set_xlabel("t (s)")
     axes[0, 0].legend(loc="best", fontsize=7)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(title, fontsize=10)
     return fig
 
 
@@ -209,13 +217,13 @@ def plot_flight_3d(series: list[tuple[str, ArrayLike, dict]], title: str = "") -
     ax.set_zlabel("z (m)")
     ax.legend(loc="best", fontsize=7)
     if title:
-        ax.set_title(title)
+        ax.set_title(title, fontsize=10)
     return fig
 
 
 def plot_nrmse_horizon(
     steps: ArrayLike, curves: dict[str, tuple[ArrayLike, ArrayLike]], dt: float,
-    marks: tuple[int, ...] = (), paper_mean: float | None = None,
+    marks: tuple[int, ...] = (), paper_mean: float | None = None, title: str = "",
 ) -> Figure:
     """Mean NRMSE (%) against prediction horizon, one line per state group with a +-1 std band.
 
@@ -232,6 +240,8 @@ def plot_nrmse_horizon(
     paper_mean : float, optional
         The paper's mean NRMSE (%), drawn as a horizontal reference line; where the mean of the
         groups (thick black) first exceeds it is marked.
+    title : str
+        Figure title.
     """
     steps = np.asarray(steps, dtype=np.float64)
     fig = _new_figure(7.0, 4.5)
@@ -262,4 +272,60 @@ def plot_nrmse_horizon(
     top.set_xlabel("horizon (s)")
     ax.grid(True, which="both", linewidth=0.3)
     ax.legend(loc="best", fontsize=7)
+    if title:
+        ax.set_title(title, fontsize=10)
     return fig
+
+
+#: Units of the state groups (the tables' and :func:`pipeline.metrics.error_by_group`'s).
+GROUP_UNITS = {"position": "m", "velocity": "m/s", "euler": "rad", "angular_velocity": "rad/s"}
+
+
+def plot_errors(t: ArrayLike, series: list[tuple[str, dict[str, ArrayLike], dict]], title: str = "",
+                xlabel: str = "t (s)") -> Figure:
+    """Error per state group against time on log axes, one line per series: where the flown or
+    predicted curves of a state grid lie on top of each other, this is where they differ.
+
+    Parameters
+    ----------
+    t : (T,) array_like
+        Time, s.
+    series : list of (label, errors, style)
+        ``errors`` maps each group of :data:`GROUP_UNITS` to an (F, T) array of per-step errors
+        (:func:`pipeline.metrics.error_by_group`) over F flights or windows, NaN where a flight
+        no longer flies (diverged). The line is the median over F, the band spans the 10th to
+        90th percentile; with one flight it is that flight's error.
+    title : str
+        Figure title.
+    xlabel : str
+        Label of the time axis.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    fig = _new_figure(10.0, 6.5)
+    axes = fig.subplots(2, 2, sharex=True).ravel()
+    for ax, (group, unit) in zip(axes, GROUP_UNITS.items()):
+        for label, errors, style in series:
+            err = np.atleast_2d(np.asarray(errors[group], dtype=np.float64))
+            # A log axis has no zero: steps with an exact match (e.g. a zero initial offset) are
+            # left out, as are steps where no flight flies any more (no column is all NaN).
+            err = np.where(err > 0, err, np.nan)
+            alive = np.isfinite(err).any(axis=0)
+            if not alive.any():
+                continue
+            mid = np.nanmedian(err[:, alive], axis=0)
+            low, high = np.nanpercentile(err[:, alive], [10.0, 90.0], axis=0)
+            n = err.shape[0]
+            (line,) = ax.plot(t[alive], mid, linewidth=1.0, label=label if n == 1 else f"{label} (median of {n})",
+                              **style)
+            if n > 1:
+                ax.fill_between(t[alive], low, high, color=line.get_color(), alpha=0.15, linewidth=0)
+        ax.set_yscale("log")
+        ax.set_ylabel(f"{group.replace('_', ' ')} error ({unit})")
+        ax.grid(True, which="both", linewidth=0.3)
+    for ax in axes[2:]:
+        ax.set_xlabel(xlabel)
+    axes[0].legend(loc="best", fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+

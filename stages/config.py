@@ -156,6 +156,7 @@ class EvaluateConfig:
     score_after: float = MISSING
     closed_loop_offset: OffsetConfig = field(default_factory=OffsetConfig)
     hover_recovery: HoverRecoveryConfig = field(default_factory=HoverRecoveryConfig)
+    figure_flight: Optional[str] = None
     figures: bool = MISSING
     mcap: bool = MISSING
     mcap_period: float = MISSING

@@ -1,6 +1,7 @@
 """``design``: LQR in the lifted space, with controllability/observability checks and spectra.
 
-Reads ``identify/model.npz``; writes ``design/lqr.npz``, ``design/figures/spectrum.{png,pdf}`` and
+Reads ``identify/model.npz``; writes ``design/lqr.npz``, ``design/figures/spectrum.{png,pdf}`` (and
+``spectrum_predictor.{png,pdf}`` when the predictor is a separate model) and
 ``design/modes.md`` (the slowest closed-loop modes of the model and of the true vehicle at hover,
 what each acts on and the observables it lives on).
 """
@@ -90,7 +91,18 @@ def body(run: StageRun) -> str:
     })
     run.write_text("modes.md", tables.to_markdown(mode_rows, MODE_COLUMNS))
     n_excluded = len(result.report["excluded_modes"])
-    run.save_figure(plots.plot_spectrum(result.eig_open, result.eig_closed, n_excluded), "figures/spectrum")
+    separate = model["predictor_A"].shape != model["A"].shape or not np.array_equal(model["predictor_A"], model["A"])
+    run.save_figure(plots.plot_spectrum(
+        result.eig_open, result.eig_closed, n_excluded,
+        title=(f"the controllers' model ({model['A'].shape[0]} coordinates; the predictor is separate)" if separate
+               else f"the model ({model['A'].shape[0]} coordinates), for prediction and control")
+        + ": the paper's Fig. 2"), "figures/spectrum")
+    if separate:
+        # The open-loop predictions come from the predictor: its own spectrum, no gain on it.
+        run.save_figure(plots.plot_spectrum(
+            np.linalg.eigvals(model["predictor_A"]),
+            title=f"the predictor ({model['predictor_A'].shape[0]} coordinates, open loop): the paper's Fig. 2a"),
+            "figures/spectrum_predictor")
     slow = next(r for r in mode_rows if r["closed_loop"].startswith("true"))
     return (f"spectral radius open {result.spectral_radius_open:.6f} -> closed "
             f"{result.spectral_radius_closed:.6f}, DARE residual {result.dare_residual:.2e}; "

@@ -18,7 +18,7 @@ from pipeline.bilinear import Predictor
 from pipeline.controller_registry import ControllerContext, check_controllers, controller_builders
 from pipeline.errors import ConfigError
 from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate
-from pipeline.metrics import MEAN_ROW
+from pipeline.metrics import MEAN_ROW, error_by_group
 from pipeline.simulation import DivergenceLimits
 from pipeline.trajectories import Reference
 from stages._runner import RUNTIME_KEYS, StageRun, config_section, hydra_entry, section
@@ -39,6 +39,8 @@ NRMSE_COLUMNS = ["horizon", "group", "mean", "std", "ci_low", "ci_high", "paper_
                  "rms_error", "signal_rms", "unit", "inflated", "n_flights", "n_windows"]
 CLOSED_LOOP_COLUMNS = ["controller", "group", "rms_mean", "ci_low", "ci_high", "rms_max", "unit", "n_flights",
                        "n_diverged"]
+#: The evaluate stage's figures (evaluate/figures/<name>.{png,pdf}), in the report's order.
+FIGURES = ["nrmse_horizon", "prediction", "prediction_error", "closed_loop", "closed_loop_error", "flight_3d"]
 HOVER_COLUMNS = ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
                  "median_final_position_error", "max_final_position_error"]
 
@@ -70,22 +72,36 @@ def _write_mcaps(run: StageRun, result: EvaluationResult, flights: Flights, cfg:
                       reference.x[keep], [flights.labels[i] for i in keep])
 
 
-def _closed_loop_figures(run: StageRun, result: EvaluationResult, label: str) -> None:
-    """The first held-out flight flown by every controller: the state grid and the 3D path (a
-    diverged flight drawn up to its divergence, and said so in the legend)."""
+def _closed_loop_figures(run: StageRun, result: EvaluationResult, k: int, label: str) -> None:
+    """Held-out flight ``k`` flown by every controller (the state grid and the 3D path; a diverged
+    flight drawn up to its divergence, and said so in the legend), and every controller's
+    tracking error against time over all held-out flights, on log axes."""
     reference, partial = result.closed_loop_reference, result.partial
-    shown = [(plots.diverged_label(name, result.notes[name][0], reference.t, len(partial[name][0][0])),
-              partial[name][0][0], STYLES.get(name, {})) for name in partial]
-    run.save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
-                                          title=f"closed loop, held-out flight {label}"), "figures/closed_loop")
-    run.save_figure(plots.plot_flight_3d([("reference", reference.x[0, :, 0:3], STYLES["reference"])]
+    shown = [(plots.diverged_label(name, result.notes[name][k], reference.t, len(partial[name][k][0])),
+              partial[name][k][0], STYLES.get(name, {})) for name in partial]
+    run.save_figure(plots.plot_state_grid(
+        reference.t, [("reference", reference.x[k], STYLES["reference"])] + shown,
+        title=f"closed loop, held-out flight {label} (the paper's Fig. 3: reference red, PID blue, Koopman black)"),
+        "figures/closed_loop")
+    run.save_figure(plots.plot_flight_3d([("reference", reference.x[k, :, 0:3], STYLES["reference"])]
                                          + [(n, xs[:, 0:3], s) for n, xs, s in shown],
-                                         title=f"held-out flight {label}"), "figures/flight_3d")
+                                         title=f"held-out flight {label} (the paper's Fig. 3, in 3D)"), "figures/flight_3d")
+    n_steps = reference.x.shape[1]
+    errors = []
+    for name, per_flight in partial.items():
+        padded = {g: np.full((len(per_flight), n_steps), np.nan) for g in plots.GROUP_UNITS}
+        for i, (xs, _) in enumerate(per_flight):
+            for g, e in error_by_group(xs, reference.x[i, : len(xs)]).items():
+                padded[g][i, : len(xs)] = e
+        errors.append((name, padded, STYLES.get(name, {})))
+    run.save_figure(plots.plot_errors(
+        reference.t, errors, title=f"closed-loop tracking error on the {reference.x.shape[0]} held-out flights "
+        "(the paper's Fig. 3 and Table II as errors; RMS over each group's 3 components)"), "figures/closed_loop_error")
 
 
 def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) -> str:
     prov = run.provenance
-    figures = ["nrmse_horizon", "prediction", "closed_loop", "flight_3d"]
+    figures = FIGURES
     inflated = [f"{scope} {r[scope]}: {r['group']} (H={r['horizon']})" for scope, rows in result.scoped_rows.items()
                 for r in rows if r["inflated"] and r["group"] != MEAN_ROW]
     lines = [
@@ -116,6 +132,8 @@ def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) 
         tables.to_markdown(result.hover_rows, HOVER_COLUMNS),
         "## Figures", "",
         "![spectrum](design/figures/spectrum.png)", "",
+        *(["![spectrum of the predictor](design/figures/spectrum_predictor.png)", ""]
+          if model["predictor_A"].shape != model["A"].shape else []),
         *[f"![{f}](evaluate/figures/{f}.png)\n" for f in figures],
         "## Config", "", "```json", json.dumps(
             {k: v for k, v in section(run.cfg, "").items() if k not in RUNTIME_KEYS},
@@ -192,6 +210,16 @@ def _recording(builders: dict) -> tuple[dict, dict[str, list]]:
     return {name: keep(name, build) for name, build in builders.items()}, built
 
 
+def _figure_flight(label: str | None, labels: list[str]) -> int:
+    """Index of the held-out flight the figures show: ``label``, or the first one if ``None``."""
+    if label is None:
+        return 0
+    if label not in labels:
+        with config_section("evaluate"):
+            raise ConfigError("figure_flight", f"no held-out flight {label!r} (e.g. {labels[0]!r})")
+    return labels.index(label)
+
+
 def _mcap_subset(family: np.ndarray, n: int) -> list[int]:
     """Up to ``n`` flight indices: the first of each family, then the next of each, in order."""
     order = sorted(range(len(family)), key=lambda i: (int(np.sum(family[:i] == family[i])), i))
@@ -230,6 +258,7 @@ def body(run: StageRun) -> str:
                           builders, int(run.cfg.seed), run.progress, pred.bilinear,
                           DivergenceLimits.from_config(section(run.cfg, "divergence")))
 
+    shown = _figure_flight(cfg["figure_flight"], flights.labels) if cfg["figures"] else 0
     if cfg["mcap"]:
         # Encoding the recordings is pure Python: a child process writes them while this one
         # writes the tables and figures.
@@ -237,8 +266,9 @@ def body(run: StageRun) -> str:
     if cfg["figures"]:
         # And another draws the closed-loop figures while this one draws the open-loop ones.
         plots.preload()
-        run.write_aside([f"figures/{name}.{ext}" for name in ("closed_loop", "flight_3d") for ext in ("png", "pdf")],
-                        lambda: _closed_loop_figures(run, result, flights.labels[0]))
+        run.write_aside([f"figures/{name}.{ext}" for name in ("closed_loop", "closed_loop_error", "flight_3d")
+                         for ext in ("png", "pdf")],
+                        lambda: _closed_loop_figures(run, result, shown, flights.labels[shown]))
     run.write_text("nrmse.csv", tables.to_csv(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.md", tables.to_markdown(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.tex", tables.to_latex(
@@ -254,18 +284,28 @@ def body(run: StageRun) -> str:
     save_figure = run.save_figure if cfg["figures"] else lambda fig, rel_stem: None
     save_figure(plots.plot_nrmse_horizon(
         result.curve_steps, {g: (np.nanmean(c, axis=0), np.nanstd(c, axis=0)) for g, c in curve.items()}, dt,
-        marks=tuple(int(h) for h in cfg["horizons"]), paper_mean=tables.PAPER_NRMSE[MEAN_ROW][0]),
+        marks=tuple(int(h) for h in cfg["horizons"]), paper_mean=tables.PAPER_NRMSE[MEAN_ROW][0],
+        title="open-loop NRMSE against horizon on held-out flights (the paper's Table II, at every horizon)"),
         "figures/nrmse_horizon")
     run.save_npz("nrmse_horizon.npz", {"steps": result.curve_steps,
                                        **{f"{g}_mean": np.nanmean(c, axis=0) for g, c in curve.items()}})
 
     h_fig = min(result.predictions)
     x_pred, x_true, p_traj, p_start = result.predictions[h_fig]
+    w = int(np.flatnonzero(p_traj == shown)[0]) if np.any(p_traj == shown) else 0
     t = flights.t
-    t_win = t[p_start[0] + 1: p_start[0] + 1 + h_fig]
+    t_win = t[p_start[w] + 1: p_start[w] + 1 + h_fig]
     save_figure(plots.plot_state_grid(t_win, [
-        ("true", x_true[0], STYLES["reference"]), ("Koopman prediction", x_pred[0], STYLES["koopman_lqr"])],
-        title=f"{h_fig}-step open-loop prediction, flight {flights.labels[p_traj[0]]}"), "figures/prediction")
+        ("true", x_true[w], STYLES["reference"]), ("Koopman prediction", x_pred[w], STYLES["koopman_lqr"])],
+        title=f"{h_fig}-step open-loop prediction, flight {flights.labels[p_traj[w]]} "
+              "(the paper's Fig. 3 layout; Table II scores these windows)"), "figures/prediction")
+    h_long = max(result.predictions)
+    x_pred, x_true, _, _ = result.predictions[h_long]
+    save_figure(plots.plot_errors(
+        np.arange(1, h_long + 1) * dt, [("Koopman prediction", error_by_group(x_pred, x_true), STYLES["koopman_lqr"])],
+        title=f"open-loop prediction error, {x_pred.shape[0]} windows of {h_long} steps on held-out flights "
+              "(the paper's Table II as errors; RMS over each group's 3 components)",
+        xlabel="time since the window's start (s)"), "figures/prediction_error")
 
     notes = {name: dict(zip(flights.labels, n)) for name, n in result.notes.items()}
     run.write_text("closed_loop.csv", tables.to_csv(result.closed_loop_rows, CLOSED_LOOP_COLUMNS))

@@ -25,7 +25,7 @@ TINY = [
     "simulate.test.yaw_modes=[zero,tangent]", "simulate.test.n_per_case=1", "simulate.duration=4.0",
     "evaluate.horizons=[50,100]", "evaluate.windows_per_flight=3", "evaluate.max_horizon=120",
     "evaluate.closed_loop_duration=2.0", "evaluate.score_after=0.5", "evaluate.hover_recovery.n_trials=6",
-    "evaluate.hover_recovery.duration=2.0", "evaluate.n_bootstrap=200",
+    "evaluate.hover_recovery.duration=2.0", "evaluate.n_bootstrap=200", "evaluate.figure_flight=test/lemniscate/tangent/0",
 ]
 
 
@@ -52,11 +52,11 @@ def tree(tmp_path_factory) -> Path:
 EXPECTED = [
     "simulate/trajectories.npz", "simulate/trajectories.mcap", "lift/lifted.npz",
     "identify/model.npz", "design/lqr.npz", "design/figures/spectrum.png",
-    "design/figures/spectrum.pdf", "design/modes.md", "evaluate/nrmse.csv", "evaluate/nrmse.md", "evaluate/nrmse.tex",
+    "design/figures/spectrum.pdf", "design/figures/spectrum_predictor.png", "design/modes.md", "evaluate/nrmse.csv", "evaluate/nrmse.md", "evaluate/nrmse.tex",
     "evaluate/windows.npz", "evaluate/closed_loop.csv", "evaluate/hover_recovery.csv",
     "evaluate/prediction.mcap", "evaluate/closed_loop.mcap", "report.md",
-] + [f"evaluate/figures/{f}.{ext}" for f in ("nrmse_horizon", "prediction", "closed_loop", "flight_3d")
-     for ext in ("png", "pdf")]
+] + [f"evaluate/figures/{f}.{ext}" for f in ("nrmse_horizon", "prediction", "prediction_error", "closed_loop",
+                                             "closed_loop_error", "flight_3d") for ext in ("png", "pdf")]
 
 
 def test_every_artifact_exists_and_loads(tree: Path):

@@ -25,6 +25,7 @@ hover_recovery:        # stabilise hover at the origin from random offsets
   offset: {position: 1.0, velocity: 0.0, attitude_deg: 30.0, angular_velocity: 2.0}
   success_position: 0.05     # m, final position error for a success
   success_attitude_deg: 2.0  # deg, final attitude error for a success
+figure_flight: null    # held-out flight the state-grid figures show (a label, e.g. test/helix/zero/0); null = the first
 figures: true          # draw evaluate/figures/*; the studies' sweeps switch them off
 mcap: true             # write prediction.mcap and closed_loop.mcap; the studies' sweeps switch them off
 mcap_period: 0.03      # s between states recorded in closed_loop.mcap (nearest whole number of steps); prediction.mcap has every step

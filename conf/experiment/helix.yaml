@@ -33,4 +33,5 @@ simulate:
     yaw_modes: [zero, constant, tangent, sweep]
     n_per_case: 5        # 20 held-out helices
 evaluate:
+  figure_flight: test/helix/sweep/0   # the figures show a flight of their own (paper: the first helix)
   relift_steps: 1        # steps: re-lift the predicted state every step

@@ -28,4 +28,5 @@ identify:
   # all (input-free marginal modes, mostly q_w). README, "Bilinear input terms".
   control_observables: [{name: const}, {name: x}]
 evaluate:
+  figure_flight: test/fast_helix/tangent/0   # the figures show a flight of their own (paper: the first helix)
   relift_steps: 1    # steps: open-loop prediction lifts its own predicted state again every step (README, "Bilinear input terms")
