@@ -65,10 +65,15 @@ BACKGROUND_NICE ?= 10
 reproduce: $(STAMP)
 	@echo "== experiments $(EXPERIMENTS) -> artifacts/<experiment>/, side by side"
 	$(PY) -m stages.launch --foreground $(FOREGROUND) --nice $(BACKGROUND_NICE) $(EXPERIMENTS) -- $(ARGS)
-	$(PY) -m stages.report $(addprefix artifacts/,$(EXPERIMENTS)) --out artifacts/report.md
+	$(PY) -m stages.report $(addprefix artifacts/,$(EXPERIMENTS)) --out artifacts/report.md --readme README.md
+	@if [ -f artifacts/improved/evaluate/figures/closed_loop_error.png ]; then \
+	  cp artifacts/improved/evaluate/figures/closed_loop_error.png docs/figures/closed_loop_error.png; fi
 
+# One stage of one experiment, in artifacts/$(EXPERIMENT). The combined report, if there is one, is
+# rewritten after it, so it marks the experiments whose evaluation is now out of date.
 simulate lift identify design evaluate stress: $(STAMP)
 	$(PY) -m stages.$@ experiment=$(EXPERIMENT) artifacts_dir=artifacts/$(EXPERIMENT) $(ARGS)
+	@if [ -f artifacts/report.md ]; then $(PY) -m stages.report $(addprefix artifacts/,$(EXPERIMENTS)) --out artifacts/report.md; fi
 
 bench: $(STAMP)
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements.lock -r requirements-bench.lock
@@ -77,7 +82,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_identify.py --out bench/results/identify.json
 	$(PY) bench/bench_mpc.py --out bench/results/mpc.json
 
-# README "Studies": two sweeps (conf/study/), STUDY_JOBS jobs at a time through joblib, one
+# docs/sweeps.md#studies: two sweeps (conf/study/), STUDY_JOBS jobs at a time through joblib, one
 # thread each; then each sweep's table and figures (artifacts/sweeps/<study>/summary.md).
 STUDY_JOBS ?= 2
 studies: $(SWEEP_STAMP)
@@ -101,10 +106,10 @@ verify: $(STAMP)
 clean-artifacts:
 	find artifacts -mindepth 1 -maxdepth 1 ! -name README.md -exec rm -rf {} +
 
-# The stage cache (config key cache_dir; README "Caching").
+# The stage cache (config key cache_dir; docs/reliability.md#caching).
 clean-cache:
 	rm -rf -- "$${KOOPMAN_QUAD_CACHE:-artifacts/.cache}"
 
-# Leave one family out (README, "Leave one family out"): after `make reproduce` (reads its flights).
+# Leave one family out (docs/stages/evaluate.md#leave-one-family-out): after `make reproduce` (reads its flights).
 lofo: $(STAMP)
 	$(PY) -m stages.lofo experiment=$(EXPERIMENT) artifacts_dir=artifacts/$(EXPERIMENT) $(ARGS)

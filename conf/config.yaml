@@ -1,5 +1,5 @@
 # Primary config. The schema (types, allowed keys) is stages/config.py; values live in the groups.
-# Every stage reads and writes under ${artifacts_dir}; see README "Artifacts".
+# Every stage reads and writes under ${artifacts_dir}; see docs/reliability.md#artifacts.
 defaults:
   - base_config
   - vehicle: paper
@@ -8,22 +8,22 @@ defaults:
   - identify: ls
   - design: paper
   - evaluate: default
-  - controller: [koopman_lqr, pid, local_lqr]   # what evaluate flies, in this order (README "Koopman MPC": add koopman_mpc)
+  - controller: [koopman_lqr, pid, local_lqr]   # what evaluate flies, in this order (docs/stages/evaluate.md#koopman-mpc: add koopman_mpc)
   - stress: default
   - divergence: default   # when a closed-loop flight counts as diverged (evaluate, stress)
   - experiment: improved
-  - study: none            # a sweep preset from conf/study/ (README "Studies"), e.g. study=noise
+  - study: none            # a sweep preset from conf/study/ (docs/sweeps.md#studies), e.g. study=noise
   - override hydra/job_logging: disabled
   - override hydra/hydra_logging: disabled
   - _self_
 
 # Every input and output lives under artifacts_dir: artifacts/<experiment> in a single run; in a
-# multirun (-m) each job's own folder ${hydra.sweep.dir}/${hydra.sweep.subdir} (README "Sweeps").
+# multirun (-m) each job's own folder ${hydra.sweep.dir}/${hydra.sweep.subdir} (docs/sweeps.md).
 artifacts_dir: ${job_artifacts_dir:artifacts/${experiment}}
 seed: 0
 force: false      # rerun a stage even when its manifest says it is up to date
 progress: true    # progress bars (only ever shown on a terminal)
-# How stages run (README "Caching"); none of these changes what a stage computes.
+# How stages run (docs/reliability.md#caching); none of these changes what a stage computes.
 cache: true       # reuse the outputs of a stage computed before with the same fingerprint
 cache_dir: ${oc.env:KOOPMAN_QUAD_CACHE,artifacts/.cache}   # the stage cache, shared by every artifacts_dir
 lock: wait        # a stage folder in use by another run: wait (up to lock_timeout) or fail

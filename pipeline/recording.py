@@ -276,13 +276,14 @@ def flights(t: NDArray[np.float64], x: NDArray[np.float64], x_ref: NDArray[np.fl
 
 
 def prediction_windows(t: NDArray[np.float64], x_true: NDArray[np.float64], x_pred: NDArray[np.float64],
-                       start: NDArray[np.int64], flight_labels: Sequence[str]) -> Recording:
+                       start: NDArray[np.int64], flight_labels: Sequence[str], every: int = 1) -> Recording:
     """The evaluate stage's open-loop predictions: per window ``w`` ``/window/<w>/true`` and
-    ``/window/<w>/predicted`` (every step from ``start[w] + 1`` on, with the window's flight and
-    start step as channel metadata); ``/tf`` frames ``window/<w>/true``, ``window/<w>/predicted``;
+    ``/window/<w>/predicted`` (from step ``start[w] + 1`` on, with the window's flight and start
+    step as channel metadata); ``/tf`` frames ``window/<w>/true``, ``window/<w>/predicted``;
     ``/scene`` with a marker on each and the true path.
 
-    ``t`` (N+1,) s of the flights; ``x_true``, ``x_pred`` (W, H, 13); ``flight_labels`` (W,).
+    ``t`` (N+1,) s of the flights; ``x_true``, ``x_pred`` (W, H, 13); ``flight_labels`` (W,);
+    ``every`` as in :func:`states`.
     """
     t_ns = np.atleast_1d(seconds_to_ns(t))
     horizon = x_pred.shape[1]
@@ -292,12 +293,12 @@ def prediction_windows(t: NDArray[np.float64], x_true: NDArray[np.float64], x_pr
         times = t_ns[start[w] + 1: start[w] + 1 + horizon]
         meta = {"flight": str(flight_labels[w]), "start_step": str(int(start[w]))}
         for kind, xs in (("true", x_true[w]), ("predicted", x_pred[w])):
-            rec += states(f"/window/{w}/{kind}", times, xs, metadata=meta)
+            rec += states(f"/window/{w}/{kind}", times, xs, metadata=meta, every=every)
             frames[f"window/{w}/{kind}"] = (times, xs)
             entities.append(vehicle_entity(int(times[0]), f"window/{w}/{kind}", f"window/{w}/{kind}",
                                            "predicted" if kind == "predicted" else "flown"))
         entities.append(path_entity(int(times[0]), f"window/{w}/true_path", x_true[w], "reference"))
-    return frame_transforms(frames) + scene(int(t_ns[0]), entities) + rec
+    return frame_transforms(frames, every=every) + scene(int(t_ns[0]), entities) + rec
 
 
 def closed_loop(t: NDArray[np.float64], x_ref: NDArray[np.float64], labels: Sequence[str],

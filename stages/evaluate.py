@@ -47,7 +47,8 @@ HOVER_COLUMNS = ["controller", "n_trials", "n_success", "success_rate", "n_diver
 
 def _prediction_mcap(run: StageRun, t: np.ndarray, x_pred: np.ndarray, x_true: np.ndarray,
                      traj: np.ndarray, start: np.ndarray, labels: np.ndarray) -> None:
-    windows = recording.prediction_windows(t, x_true, x_pred, start, [str(labels[i]) for i in traj])
+    every = recording.record_every(run.cfg.evaluate.mcap_period, float(t[1] - t[0]))
+    windows = recording.prediction_windows(t, x_true, x_pred, start, [str(labels[i]) for i in traj], every=every)
     run.write_mcap("prediction.mcap", windows.channels, windows.messages)
 
 
@@ -112,7 +113,7 @@ def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) 
         f"{design['spectral_radius_open']:.6f}, of A - BK {design['spectral_radius_closed']:.6f} "
         f"(DARE residual {design['dare_residual']:.2e}); open-loop prediction by "
         f"p = {model['predictor_A'].shape[0]} with {np.asarray(model['bilinear']).size} bilinear coordinates "
-        f"(README, \"Bilinear input terms\").", "",
+        f"(docs/stages/identify.md).", "",
         "## Open-loop prediction NRMSE (%) on held-out flights (paper Table II beside ours)", "",
         f"Mean ± std over windows, 95 % bootstrap CI of the mean (flights resampled), absolute RMS error "
         f"and RMS of the true signal in the group's unit; `inflated` marks rows whose true signal is "

@@ -1,9 +1,12 @@
-"""The experiments side by side: ``python -m stages.report artifacts/paper artifacts/improved``.
+"""The experiments side by side: ``.venv/bin/python -m stages.report artifacts/paper artifacts/improved``.
 
 Reads each experiment's ``evaluate/*.csv``, ``design/modes.md`` and ``report.md`` and writes
 one Markdown page (default ``artifacts/report.md``) with Table II for every
 experiment beside the paper's numbers, the closed-loop and hover-recovery comparisons, and
-links to each experiment's own report and figures.
+links to each experiment's own report and figures. An experiment whose evaluation ran on inputs
+that have changed since (a stage rerun alone) is marked stale. ``--readme README.md`` also
+rewrites the README's results block from the same tables; ``--check-readme README.md`` only
+checks that it is what they give.
 """
 
 from __future__ import annotations
@@ -16,7 +19,12 @@ from pathlib import Path
 
 from pipeline import artifacts, tables
 from pipeline.errors import PipelineError
+from pipeline.inspect import OK, verify_artifact
 from pipeline.state import STATE_GROUPS
+
+#: The lines around the README's results block (the block between them is generated).
+README_BEGIN = "<!-- results: written by `make reproduce` (stages.report --readme) from artifacts/; do not edit -->"
+README_END = "<!-- end of results -->"
 
 GROUPS = tuple(STATE_GROUPS) + ("mean",)
 #: The columns read from each of evaluate's tables, and their kinds.
@@ -42,6 +50,53 @@ def _rms_cell(row: dict[str, str]) -> float | str:
     return rms
 
 
+def stale(experiment: Path) -> str:
+    """Why ``experiment``'s evaluation is out of date (an input changed after it ran), or ``""``."""
+    result = verify_artifact(experiment / "evaluate" / "windows.npz", experiment, deep=False)
+    return "" if result.status == OK else f"{result.status}: {result.detail}"
+
+
+def _ci(row: dict[str, str]) -> str:
+    return f"{_num(row['mean']):.4g} [{_num(row['ci_low']):.3g}, {_num(row['ci_high']):.3g}]"
+
+
+def readme_block(experiments: list[Path]) -> str:
+    """The README's results block: per experiment, the headline numbers of its evaluate tables."""
+    nrmse_cols = dict(NRMSE_COLUMNS, ci_low="float", ci_high="float", n_flights="int")
+    table = []
+    for e in experiments:
+        nrmse = {(int(r["horizon"]), r["group"]): r for r in _rows(e / "evaluate" / "nrmse.csv", nrmse_cols)}
+        closed = {(r["controller"], r["group"]): r for r in _rows(e / "evaluate" / "closed_loop.csv", CLOSED_LOOP_COLUMNS)}
+        hover = {r["controller"]: r for r in _rows(e / "evaluate" / "hover_recovery.csv", HOVER_COLUMNS)}
+        horizons = sorted({h for h, _ in nrmse})
+        row = {"experiment": f"`{e.name}`" + (" (stale)" if stale(e) else ""),
+               "held-out flights": nrmse[(horizons[0], "mean")]["n_flights"]}
+        for h in horizons:
+            row[f"NRMSE % H={h}"] = _ci(nrmse[(h, "mean")])
+        for name in ("koopman_lqr", "pid"):
+            cell = closed.get((name, "position"))
+            row[f"{name} position RMS (m)"] = "-" if cell is None else _rms_cell(cell)
+            h = hover.get(name)
+            row[f"{name} hover"] = "-" if h is None else f"{round(_num(h['success_rate']) * int(h['n_trials']))}/{h['n_trials']}"
+        table.append(row)
+    columns = list(dict.fromkeys(k for row in table for k in row))
+    return "\n".join([
+        README_BEGIN, "",
+        "NRMSE: open-loop prediction, mean over windows of held-out flights with a 95 % bootstrap CI "
+        "(the paper's Table II: 4.5895 ± 3.8114 at H = 150). Tracking: closed-loop position RMS after "
+        "`evaluate.score_after`, mean over the held-out flights. Hover: recoveries from random offsets.", "",
+        tables.to_markdown([{c: r.get(c, "-") for c in columns} for r in table], columns).rstrip("\n"), "",
+        README_END])
+
+
+def replace_block(text: str, block: str, where: Path) -> str:
+    """``text`` with its results block (between :data:`README_BEGIN` and :data:`README_END`) replaced."""
+    start, end = text.find(README_BEGIN), text.find(README_END)
+    if start < 0 or end < start:
+        raise PipelineError(f"{where}: no results block (the lines {README_BEGIN!r} ... {README_END!r})")
+    return text[:start] + block + text[end + len(README_END):]
+
+
 def build(experiments: list[Path], out: Path) -> str:
     """The combined report's Markdown for experiment folders ``experiments``."""
     names = [e.name for e in experiments]
@@ -52,6 +107,11 @@ def build(experiments: list[Path], out: Path) -> str:
     lines = ["# koopman-quad: experiments side by side", "",
              "Open-loop prediction NRMSE (%), mean ± std over windows of held-out flights, beside the "
              "paper's Table II. Each experiment's own report has its config, code version and figures.", ""]
+    for e in experiments:
+        why = stale(e)
+        if why:
+            lines += [f"**`{e.name}` is stale**: its evaluation ran before an input changed ({why}); "
+                      f"its numbers below are the old ones. Rerun `make reproduce`.", ""]
     for h in horizons:
         table = []
         for group in GROUPS:
@@ -86,11 +146,26 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m stages.report", description=__doc__.splitlines()[0])
     parser.add_argument("experiments", nargs="+", type=Path, help="experiment artifact folders")
     parser.add_argument("--out", type=Path, default=Path("artifacts/report.md"))
+    parser.add_argument("--readme", type=Path, help="also rewrite this file's results block")
+    parser.add_argument("--check-readme", type=Path,
+                        help="write nothing; exit 1 if this file's results block is not what the artifacts give")
     args = parser.parse_args(argv)
     try:
+        if args.check_readme:
+            text = args.check_readme.read_text()
+            if replace_block(text, readme_block(args.experiments), args.check_readme) != text:
+                print(f"error: {args.check_readme}: results block differs from the artifacts; "
+                      f"rerun `make reproduce`", file=sys.stderr)
+                return 1
+            print(f"report: {args.check_readme}: results block is what the artifacts give", flush=True)
+            return 0
         text = build(args.experiments, args.out)
         with artifacts.atomic_write(args.out) as fh:
             fh.write(text.encode())
+        if args.readme:
+            readme = replace_block(args.readme.read_text(), readme_block(args.experiments), args.readme)
+            with artifacts.atomic_write(args.readme) as fh:
+                fh.write(readme.encode())
     except PipelineError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

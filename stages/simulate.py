@@ -1,6 +1,6 @@
 """``simulate``: PD-tracked helical flights of the 6-DOF quadrotor.
 
-Writes ``simulate/trajectories.npz`` and ``simulate/trajectories.mcap`` (see README, Artifacts).
+Writes ``simulate/trajectories.npz`` and ``simulate/trajectories.mcap`` (see docs/reliability.md#artifacts).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The tiny end-to-end run twice from clean gives byte-identical artifacts (README, Artifacts)."""
+"""The tiny end-to-end run twice from clean gives byte-identical artifacts (docs/reliability.md#artifacts)."""
 
 from __future__ import annotations
 

@@ -30,12 +30,12 @@ def rows(path: Path) -> list[dict[str, str]]:
 
 @pytest.mark.slow
 def test_improved_flies_the_whole_envelope(tmp_path: Path):
-    """README "The flight envelope": 80 held-out flights of 4 families x 4 heading modes."""
+    """docs/stages/simulate.md: 80 held-out flights of 4 families x 4 heading modes."""
     out = reproduce(tmp_path, "improved")
     table = rows(out / "evaluate/nrmse.csv")
     overall = {r["group"]: r for r in table if int(r["horizon"]) == 150}
     assert int(overall["mean"]["n_flights"]) == 80
-    # The bilinear predictor (README "Bilinear input terms"): 0.025 % and 0.25 % when measured.
+    # The bilinear predictor (docs/stages/identify.md): 0.025 % and 0.25 % when measured.
     assert float(overall["mean"]["ci_high"]) < 0.1 and float(overall["position"]["mean"]) < 0.05
     assert float(next(r for r in table if int(r["horizon"]) == 500 and r["group"] == "mean")["ci_high"]) < 1.0
     # Issue 9's targets: every family and every heading mode under 5 % at H = 150, 20 % at H = 500.
@@ -56,7 +56,7 @@ def test_improved_flies_the_whole_envelope(tmp_path: Path):
 
 @pytest.mark.slow
 def test_helix_experiment_beats_table_ii_on_20_held_out_helices(tmp_path: Path):
-    """README "Results": every group at most half the paper's row, the mean at most 1.5 % at
+    """docs/experiments.md: every group at most half the paper's row, the mean at most 1.5 % at
     H = 150 and 5 % at H = 500; its Koopman-LQR flies every helix and recovers hover."""
     out = reproduce(tmp_path, "helix")
     table = rows(out / "evaluate/nrmse.csv")

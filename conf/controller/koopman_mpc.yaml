@@ -4,7 +4,7 @@ koopman_mpc:
   type: koopman_mpc
   horizon: 24            # decision moves (the QP has 4 x 24 variables)
   block_from: 12         # moves 0..11 last one step each ...
-  block_steps: 6         # ... the later 12 six steps each: 12 + 72 = 84 steps (0.84 s) of prediction (README "Koopman MPC")
+  block_steps: 6         # ... the later 12 six steps each: 12 + 72 = 84 steps (0.84 s) of prediction (docs/stages/evaluate.md#koopman-mpc)
   terminal: dare         # dare (DARE solution of the design) | stage (Q)
   model_residual: false  # include the model's residual on the reference in the prediction
   shortcut: true         # take the unconstrained minimiser when it respects the limits

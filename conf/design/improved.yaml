@@ -1,4 +1,4 @@
-# Our weights (README "The attitude loop"): for an LQR on a double integrator the slow closed-loop
+# Our weights (docs/experiments.md#the-attitude-loop): for an LQR on a double integrator the slow closed-loop
 # pole sits near sqrt(q_angle / q_rate), so the paper's equal weights on angle and rate (1e3 I)
 # put every loop's slow pole at ~1 rad/s. Here: translational ~sqrt(1e3/5e2) = 1.4 rad/s (the PID's
 # outer loop is at 2 rad/s), roll/pitch ~sqrt(3e3/1e2) = 5.5 rad/s, yaw ~sqrt(7e3/4e2) = 4.2 rad/s.

@@ -28,4 +28,4 @@ hover_recovery:        # stabilise hover at the origin from random offsets
 figure_flight: null    # held-out flight the state-grid figures show (a label, e.g. test/helix/zero/0); null = the first
 figures: true          # draw evaluate/figures/*; the studies' sweeps switch them off
 mcap: true             # write prediction.mcap and closed_loop.mcap; the studies' sweeps switch them off
-mcap_period: 0.03      # s between states recorded in closed_loop.mcap (nearest whole number of steps); prediction.mcap has every step
+mcap_period: 0.03      # s between states recorded in closed_loop.mcap and prediction.mcap (nearest whole number of steps); windows.npz has every step

@@ -1,7 +1,7 @@
 # @package _global_
 # Helices only, predicted as well as we can: the paper's claim (Table II) tested on 20 held-out
 # helices at every heading mode, with improved's prediction model (bilinear, re-lifted every step)
-# and its separate linear control model, both fitted on 10 helices only. README "Results" says what
+# and its separate linear control model, both fitted on 10 helices only. docs/experiments.md says what
 # it gives and what it does not.
 defaults:
   - override /simulate: excited
@@ -11,7 +11,7 @@ defaults:
   - override /controller: [koopman_lqr, pid]   # the PID baseline in every experiment; local_lqr is flown in experiment=improved
 experiment: helix
 identify:
-  # As experiment=improved (README, "Bilinear input terms").
+  # As experiment=improved (docs/stages/identify.md).
   bilinear: ["R[0,0]", "R[1,0]", "R[2,0]", "R[0,1]", "R[1,1]", "R[2,1]", "R[0,2]", "R[1,2]", "R[2,2]",
              omega_x, omega_y, omega_z, "R_omega[0,2]", "R_omega[1,2]", "R_omega[2,2]",
              "R_omega2[0,2]", "R_omega2[1,2]", "R_omega2[2,2]"]
@@ -21,7 +21,7 @@ identify:
   # held-out flights: 0 / 80 diverged with both, hover recovery 100 / 100 against 98 / 100, and
   # lower tracking RMS on every family (fast helices 60-400x); on helix's ten training helices the
   # 29-coordinate model recovers hover 1 / 100. The predictor's coordinates cannot be controlled at
-  # all (input-free marginal modes, mostly q_w). README, "Bilinear input terms".
+  # all (input-free marginal modes, mostly q_w). docs/stages/identify.md.
   control_observables: [{name: const}, {name: x}]
 simulate:
   train:

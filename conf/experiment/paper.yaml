@@ -7,5 +7,5 @@ defaults:
 experiment: paper
 design:
   # PD closed-loop data without excitation leaves several lifted modes at |lambda| ~ 1 with
-  # numerically zero input coupling (README, Results); design on the stabilisable part.
+  # numerically zero input coupling (docs/experiments.md); design on the stabilisable part.
   uncontrollable: exclude

@@ -1,4 +1,4 @@
-# The symmetric lifting (README, "Symmetry"): the dedup set (29 coordinates) evaluated in the frame
+# The symmetric lifting (docs/stages/lift.md): the dedup set (29 coordinates) evaluated in the frame
 # of an anchor state that sits at its position and turns with its heading, so one model serves
 # every heading and place.
 defaults:

@@ -5,9 +5,9 @@
 # monomials carry the quaternion kinematics q_dot = q (x) omega / 2 and the gyroscopic term
 # omega x J omega, both quadratic; the products of the two thrust-axis rates with u carry the
 # velocity update's dt^2 / 2 and dt^3 / 6 terms, the thrust turning with the axis over a step
-# (README, "Leave one family out"). The paper's sin(p), cos(p) and the rest of vec(R hat(omega))
+# (docs/stages/evaluate.md#leave-one-family-out). The paper's sin(p), cos(p) and the rest of vec(R hat(omega))
 # are left out: with them the H = 500 NRMSE of experiment=improved was 1.16 % instead of 0.52 %
-# (README, "Bilinear input terms").
+# (docs/stages/identify.md).
 defaults:
   - heading
   - _self_

@@ -2,7 +2,7 @@
 defaults:
   - excited
   - _self_
-train:                   # yaw-rate modes (tangent, sweep) are left out: they cost accuracy (README, Symmetry)
+train:                   # yaw-rate modes (tangent, sweep) are left out: they cost accuracy (docs/stages/lift.md)
   families: [helix, fast_helix, lemniscate, multisine]
   yaw_modes: [zero, constant]
   n_per_case: 4          # 32 training flights

@@ -1,5 +1,5 @@
 # @package _global_
-# Study: data and excitation (README "Studies"): training flights x motor dither amplitude x
+# Study: data and excitation (docs/sweeps.md#studies): training flights x motor dither amplitude x
 # seeds = 5 x 4 x 2 = 40 jobs on the setup of light.yaml (least squares, 29 observables).
 #   python -m stages.reproduce -m study=data hydra/launcher=local   (what `make studies` runs)
 defaults:

@@ -1,5 +1,5 @@
 # @package _global_
-# What every study's jobs share: the setup the studies were designed on (README "Studies"):
+# What every study's jobs share: the setup the studies were designed on (docs/sweeps.md#studies):
 # PD-tracked helices at heading zero, trained with the `excited` motor dither, the world-frame
 # `dedup` lift (29 coordinates), the paper's LQR weights, 20 held-out helices per seed; a lighter
 # evaluate (NRMSE in full, the Koopman-LQR alone in closed loop, fewer hover trials) and no figures

@@ -1,6 +1,6 @@
 # @package _global_
 # Study: measurement noise on the recorded training states against the choice of regression
-# (README "Studies"): 3 methods x 6 noise levels x 3 seeds = 54 jobs on the setup of light.yaml.
+# (docs/sweeps.md#studies): 3 methods x 6 noise levels x 3 seeds = 54 jobs on the setup of light.yaml.
 #   python -m stages.reproduce -m study=noise hydra/launcher=local   (what `make studies` runs)
 # simulate and lift run once per (noise level, seed); the three methods share them (stage cache).
 defaults:

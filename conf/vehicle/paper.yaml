@@ -1,4 +1,4 @@
-# Table I of the paper. c_tau and the motor limits are not in the paper (see README).
+# Table I of the paper. c_tau and the motor limits are not in the paper (docs/decisions/2026-12-18-paper-ambiguities.md).
 mass: 0.18            # kg
 inertia: [2.5e-4, 2.32e-4, 3.738e-4]   # kg m^2, diagonal J
 arm_length: 0.086     # m, the paper's l

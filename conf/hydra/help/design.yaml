@@ -5,7 +5,7 @@ header: |
   ${hydra.help.app_name}: designs the LQR in the lifted space, with controllability checks and the spectrum.
   It reads identify/model.npz; writes design/lqr.npz, design/modes.md, design/figures/spectrum.{png,pdf}.
   Every path is under artifacts_dir; a stage whose inputs, config and code are unchanged
-  prints "up to date" (force=true reruns it). README.md, "Stages", says more.
+  prints "up to date" (force=true reruns it). docs/stages/, says more.
 
   Example:
     python -m stages.design design.uncontrollable=exclude artifacts_dir=/tmp/kq

@@ -5,7 +5,7 @@ header: |
   ${hydra.help.app_name}: scores the model: open-loop NRMSE (Table II), NRMSE against horizon, closed loop, hover recovery.
   It reads every upstream artifact; writes evaluate/ (tables, figures, MCAPs) and report.md.
   Every path is under artifacts_dir; a stage whose inputs, config and code are unchanged
-  prints "up to date" (force=true reruns it). README.md, "Stages", says more.
+  prints "up to date" (force=true reruns it). docs/stages/, says more.
 
   Example:
     python -m stages.evaluate evaluate.windows_per_flight=8 artifacts_dir=/tmp/kq

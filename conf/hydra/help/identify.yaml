@@ -5,7 +5,7 @@ header: |
   ${hydra.help.app_name}: fits the lifted linear model z+ = A z + B u, x = C z (torch).
   It reads lift/lifted.npz; writes identify/model.npz. The method is a group: identify=ls|tls|l1|dmdc.
   Every path is under artifacts_dir; a stage whose inputs, config and code are unchanged
-  prints "up to date" (force=true reruns it). README.md, "Stages", says more.
+  prints "up to date" (force=true reruns it). docs/stages/, says more.
 
   Example:
     python -m stages.identify identify=l1 identify.l1.alpha=1e-3 artifacts_dir=/tmp/kq

@@ -5,7 +5,7 @@ header: |
   ${hydra.help.app_name}: lifts every snapshot of every flight with the configured observables.
   It reads simulate/trajectories.npz; writes lift/lifted.npz.
   Every path is under artifacts_dir; a stage whose inputs, config and code are unchanged
-  prints "up to date" (force=true reruns it). README.md, "Stages", says more.
+  prints "up to date" (force=true reruns it). docs/stages/, says more.
 
   Example:
     python -m stages.lift lift=dedup artifacts_dir=/tmp/kq

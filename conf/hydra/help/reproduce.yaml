@@ -5,7 +5,7 @@ header: |
   ${hydra.help.app_name}: runs simulate, lift, identify, design and evaluate in order; each is skipped when up to date.
   It reads and writes everything under artifacts_dir (default artifacts/<experiment>).
   Every path is under artifacts_dir; a stage whose inputs, config and code are unchanged
-  prints "up to date" (force=true reruns it). README.md, "Stages", says more.
+  prints "up to date" (force=true reruns it). docs/stages/, says more.
 
   Example:
     python -m stages.reproduce experiment=paper artifacts_dir=/tmp/kq

@@ -5,7 +5,7 @@ header: |
   ${hydra.help.app_name}: PD-tracked flights of the 6-DOF quadrotor (training and held-out).
   It writes simulate/trajectories.npz (states, thrusts, references) and simulate/trajectories.mcap (Foxglove).
   Every path is under artifacts_dir; a stage whose inputs, config and code are unchanged
-  prints "up to date" (force=true reruns it). README.md, "Stages", says more.
+  prints "up to date" (force=true reruns it). docs/stages/, says more.
 
   Example:
     python -m stages.simulate simulate.train.n_per_case=8 seed=3 artifacts_dir=/tmp/kq

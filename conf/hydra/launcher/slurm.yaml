@@ -1,5 +1,5 @@
 # A sweep's jobs as a SLURM job array (hydra-submitit-launcher, the `sweep` extra). Select with
-# hydra/launcher=slurm and set the three keys marked must_set for your cluster (README "Sweeps"):
+# hydra/launcher=slurm and set the three keys marked must_set for your cluster (docs/sweeps.md):
 #   hydra.launcher.partition=<name> hydra.launcher.timeout_min=<minutes> hydra.launcher.mem_gb=<GB>
 # Jobs run in the submitting folder; artifacts/ (and the stage cache) must be on a file system
 # every node sees. Submitit's own logs go to ${hydra.sweep.dir}/.submitit/<job id>/.
