@@ -210,3 +210,21 @@ def test_a_stage_rerun_alone_marks_the_report_stale(two_experiments: Path, tmp_p
 
     assert "`one` (stale)" in readme_block([copy])
     assert "(stale)" not in readme_block([two_experiments / "two"])
+
+
+def test_make_bench_writes_its_block_of_the_performance_page(tmp_path: Path):
+    results = tmp_path / "simulate.json"
+    results.write_text('{"meta": {"dt": 0.01}, "results": [{"K": 1, "rate": 7912.3}, {"K": 100, "rate": 5.5e5}],'
+                       ' "horizons": {"20": {"median": 1.5, "p": {"x": null}}}}')
+    page = tmp_path / "performance.md"
+    text = (REPO / "docs" / "performance.md").read_text()
+    page.write_text(text)
+    proc = subprocess.run([sys.executable, "bench/report.py", str(results), "--out", str(page)], cwd=REPO,
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    written = page.read_text()
+    begin, end = "<!-- bench results:", "<!-- end of bench results -->"
+    assert written.split(begin)[0] == text.split(begin)[0] and written.split(end)[1] == text.split(end)[1]
+    assert "| K | rate |\n|---|---|\n| 1 | 7912 |\n| 100 | 5.5e+05 |" in written
+    assert "| horizons | median | p.x |\n|---|---|---|\n| 20 | 1.5 | - |" in written
+    assert "- `meta.dt`: 0.01" in written
