@@ -106,6 +106,12 @@ def test_the_docs_speak_of_the_project_only():
             assert not BANNED.search(line), f"{page.relative_to(REPO)}:{n}: {line}"
 
 
+def test_the_docs_name_no_python_outside_the_venv():
+    for page in PAGES:
+        for n, line in enumerate(page.read_text().splitlines(), 1):
+            assert not re.search(r"(?<![\w/.])python -m ", line), f"{page.relative_to(REPO)}:{n}: {line}"
+
+
 def test_documented_commands_run_through_the_venv_or_make():
     assert len(ALL) >= 10
     for page, command in ALL:
