@@ -203,3 +203,20 @@ def test_nrmse_by_horizon_matches_windows_cut_to_each_length():
         cut = nrmse_by_group(x_pred[:, :length], x_true[:, :length])
         for name, values in cut.items():
             np.testing.assert_allclose(curve[name][:, length - 1], values, rtol=1e-12)
+
+
+def test_error_by_group_is_what_the_tracking_rms_averages():
+    from pipeline.metrics import error_by_group, rms_error_by_group
+
+    rng = np.random.default_rng(7)
+    x, x_ref = rng.standard_normal((3, 50, 13)), rng.standard_normal((3, 50, 13))
+    per_step = error_by_group(x, x_ref)
+    for group, rms in rms_error_by_group(x, x_ref).items():
+        assert per_step[group].shape == (3, 50)
+        np.testing.assert_allclose(np.sqrt(np.mean(per_step[group] ** 2, axis=-1)), rms, rtol=1e-12)
+    # A pure position offset of (3, 4, 0) m: 5 m / sqrt(3) at every step, no other group moves.
+    y = x_ref.copy()
+    y[..., 0:3] += [3.0, 4.0, 0.0]
+    offset = error_by_group(y, x_ref)
+    np.testing.assert_allclose(offset["position"], 5.0 / np.sqrt(3.0))
+    assert all(np.all(offset[g] == 0) for g in ("velocity", "euler", "angular_velocity"))
