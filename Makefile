@@ -69,11 +69,13 @@ reproduce: $(STAMP)
 	@if [ -f artifacts/improved/evaluate/figures/closed_loop_error.png ]; then \
 	  cp artifacts/improved/evaluate/figures/closed_loop_error.png docs/figures/closed_loop_error.png; fi
 
+# The experiments of EXPERIMENTS that have been evaluated (those the combined report can show).
+REPORTED = $(foreach e,$(EXPERIMENTS),$(if $(wildcard artifacts/$(e)/evaluate/nrmse.csv),artifacts/$(e)))
 # One stage of one experiment, in artifacts/$(EXPERIMENT). The combined report, if there is one, is
 # rewritten after it, so it marks the experiments whose evaluation is now out of date.
 simulate lift identify design evaluate stress: $(STAMP)
 	$(PY) -m stages.$@ experiment=$(EXPERIMENT) artifacts_dir=artifacts/$(EXPERIMENT) $(ARGS)
-	@if [ -f artifacts/report.md ]; then $(PY) -m stages.report $(addprefix artifacts/,$(EXPERIMENTS)) --out artifacts/report.md; fi
+	@if [ -f artifacts/report.md ]; then $(PY) -m stages.report $(REPORTED) --out artifacts/report.md; fi
 
 bench: $(STAMP)
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements.lock -r requirements-bench.lock
