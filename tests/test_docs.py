@@ -63,6 +63,11 @@ def _words(command: str) -> list[str]:
     return shlex.split(command, comments=True)
 
 
+def _key(command: str) -> str:
+    """``command`` without its comment, words re-quoted: what :data:`NOT_RUN` is keyed by."""
+    return shlex.join(_words(command))
+
+
 def _split_env(words: list[str]) -> tuple[list[str], list[str]]:
     """Leading ``NAME=value`` words (an environment for the command) and the command."""
     n = 0
@@ -114,6 +119,8 @@ def test_the_docs_name_no_python_outside_the_venv():
 
 def test_documented_commands_run_through_the_venv_or_make():
     assert len(ALL) >= 10
+    # Each command left out of the full-size run is one the pages document.
+    assert {_key(c) for c in NOT_RUN} <= {_key(c) for _, c in ALL}
     for page, command in ALL:
         first = _split_env(_words(command))[1][0]
         assert first in (".venv/bin/python", "make"), f"{page.relative_to(REPO)}: {command}"
@@ -160,7 +167,7 @@ def test_every_documented_command_runs(page: Path, tmp_path: Path):
     env = dict(os.environ, PYTHONHASHSEED="0")
     env.pop("MAKEFLAGS", None)
     for command in documented_commands(page):
-        if command in NOT_RUN:
+        if _key(command) in {_key(c) for c in NOT_RUN}:
             continue
         proc = subprocess.run(small(command, tmp_path), cwd=root, capture_output=True, text=True, env=env,
                               timeout=900)
