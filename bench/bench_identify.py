@@ -51,7 +51,7 @@ import numpy as np
 CASES = ("ours_ls", "ours_ls_qr", "ours_ls_gram", "ours_tls", "ours_l1", "numpy_lstsq", "pykoop_edmd",
          "pydmd_dmdc", "floor_gram")
 # Not a fit: one torch product D^T D of the assembled (M, 74) data on the same threads, the
-# issue's floor; every fit reads the data at least this once.
+# floor; every fit reads the data at least this once.
 FLOOR_CASE = "floor_gram"
 REFERENCE_CASE = "ours_ls"  # the default (accumulate=refined); time ratios are taken against it
 QR_CASE = "ours_ls_qr"  # accuracy of the default is also measured against the Householder QR path
@@ -60,7 +60,7 @@ DT = 0.01
 WARMUP = 2000
 THREADS = "2"
 REPEAT_BUDGET_S = 2.0
-# Issue 13's targets at 1e6 snapshots (p = 35, 2 threads): the default, and every method.
+# The targets at 1e6 snapshots (p = 35, 2 threads): the default, and every method.
 TARGET_N = 1_000_000
 TARGET_DEFAULT_S = 0.15
 TARGET_METHOD_S = 0.3

@@ -519,7 +519,7 @@ def test_a_waiting_run_goes_on_when_the_lock_is_released(tree: Path, capsys):
 
 
 def test_two_concurrent_runs_into_one_folder_never_interleave(tree: Path):
-    """The race of issue 12: two configs of one stage at once. The folder ends with one of them
+    """The race: two configs of one stage at once. The folder ends with one of them
     complete, its manifest describing exactly its outputs (verify passes for it)."""
     procs = [subprocess.Popen([sys.executable, "-m", "stages.identify", f"artifacts_dir={tree}",
                                *TINY, f"identify={m}", "cache=false"], cwd=REPO,

@@ -38,7 +38,7 @@ def test_improved_flies_the_whole_envelope(tmp_path: Path):
     # The bilinear predictor (docs/stages/identify.md): 0.025 % and 0.25 % when measured.
     assert float(overall["mean"]["ci_high"]) < 0.1 and float(overall["position"]["mean"]) < 0.05
     assert float(next(r for r in table if int(r["horizon"]) == 500 and r["group"] == "mean")["ci_high"]) < 1.0
-    # Issue 9's targets: every family and every heading mode under 5 % at H = 150, 20 % at H = 500.
+    # The targets: every family and every heading mode under 5 % at H = 150, 20 % at H = 500.
     for scope in ("family", "yaw_mode"):
         for r in rows(out / f"evaluate/nrmse_by_{scope}.csv"):
             assert int(r["n_flights"]) == 20

@@ -21,7 +21,7 @@ PARAMS = QuadrotorParams()
 DT = 0.01
 Q_PHYS = 1e3 * np.eye(12)
 R_IN = np.eye(4)
-# The bounds on the initial offset from hover.
+# The bounds on the initial offset from hover.
 BOUNDS = dict(position=1.0, velocity=0.0, attitude=np.radians(30.0), angular_velocity=2.0)
 
 
