@@ -241,3 +241,21 @@ def test_make_bench_writes_its_block_of_the_performance_page(tmp_path: Path):
     assert "| K | rate |\n|---|---|\n| 1 | 7912 |\n| 100 | 5.5e+05 |" in written
     assert "| horizons | median | p.x |\n|---|---|---|\n| 20 | 1.5 | - |" in written
     assert "- `meta.dt`: 0.01" in written
+
+
+@pytest.mark.slow
+def test_the_readme_block_is_what_full_size_experiments_give(tmp_path: Path):
+    """The committed README's results block against the three experiments run at full size."""
+    env = dict(os.environ, PYTHONHASHSEED="0")
+    experiments = []
+    for name in ("paper", "improved", "helix"):
+        out = tmp_path / name
+        proc = subprocess.run([sys.executable, "-m", "stages.reproduce", f"experiment={name}", f"artifacts_dir={out}"],
+                              cwd=REPO, capture_output=True, text=True, env=env, timeout=1800)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        experiments.append(out)
+    # The block names each experiment by its folder: the same names as under artifacts/.
+    proc = subprocess.run([sys.executable, "-m", "stages.report", *map(str, experiments), "--out",
+                           str(tmp_path / "report.md"), "--check-readme", str(REPO / "README.md")],
+                          cwd=REPO, capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stderr
