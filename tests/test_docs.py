@@ -36,6 +36,11 @@ NOT_RUN = {
 HYDRA_STAGES = {"simulate", "lift", "identify", "design", "evaluate", "reproduce", "lofo", "stress"}
 #: make targets that run Hydra stages (their ARGS take the small settings).
 HYDRA_TARGETS = {"reproduce", "simulate", "lift", "identify", "design", "evaluate", "lofo", "stress"}
+#: The stress scenarios' small settings (as in tests/test_stress.py), added for the stress stage.
+STRESS = ["stress.fast.n_flights=2", "stress.fast.duration=1.0", "stress.fast.score_after=0.2",
+          "stress.hover.n_trials=3", "stress.hover.duration=1.0", "stress.mismatch.flights.n_flights=2",
+          "stress.mismatch.flights.duration=1.0", "stress.mismatch.flights.score_after=0.2",
+          "stress.mismatch.hover.n_trials=2", "stress.mismatch.hover.duration=1.0"]
 BANNED = re.compile(r"\bissues? \d+|\bissue's\b|\bbranch(es)?\b|\brounds? of work\b|\bthis round\b|"
                     r"\bprevious round\b|\bbefore merging\b|`[0-9a-f]{7,40}`")
 
@@ -86,7 +91,7 @@ def small(command: str, tmp: Path) -> list[str]:
         target = next(w for w in words[1:] if "=" not in w and not w.startswith("-"))
         if target in HYDRA_TARGETS:
             args = [w for w in words if w.startswith("ARGS=")]
-            extra = " ".join(TINY)
+            extra = " ".join(TINY + (STRESS if target == "stress" else []))
             words = [w for w in words if not w.startswith("ARGS=")] + [
                 f"ARGS={args[0][5:]} {extra}" if args else f"ARGS={extra}"]
         return [words[0], "-o", ".venv/.installed", "-o", ".venv/.sweep-installed", *words[1:]]
@@ -94,7 +99,7 @@ def small(command: str, tmp: Path) -> list[str]:
     if module.startswith("stages.") and module.split(".")[1] in HYDRA_STAGES and "--help" not in words:
         # The small settings go before the page's own overrides, which win where they overlap.
         at = 3 + (words[3:4] == ["-m"])
-        words = words[:at] + TINY + words[at:]
+        words = words[:at] + TINY + (STRESS if module == "stages.stress" else []) + words[at:]
     return words
 
 
