@@ -88,6 +88,7 @@ class SmoothConfig:
     method: str = MISSING
     window: int = MISSING
     order: int = MISSING
+    mcap_period: float = MISSING
 
 
 @dataclass
@@ -179,9 +180,11 @@ class EvaluateConfig:
     score_after: float = MISSING
     closed_loop_offset: OffsetConfig = field(default_factory=OffsetConfig)
     hover_recovery: HoverRecoveryConfig = field(default_factory=HoverRecoveryConfig)
+    figure_flight: Optional[str] = None
     figures: bool = MISSING
     mcap: bool = MISSING
     world_scenarios: WorldScenariosConfig = field(default_factory=WorldScenariosConfig)
+    mcap_period: float = MISSING
 
 
 @dataclass

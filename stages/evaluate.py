@@ -19,7 +19,7 @@ from pipeline.controller_registry import ControllerContext, check_controllers, c
 from pipeline.errors import ConfigError
 from pipeline.estimation import EstimatorContext, check_estimators, with_estimators
 from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate, finite_windows
-from pipeline.metrics import MEAN_ROW
+from pipeline.metrics import MEAN_ROW, error_by_group
 from pipeline.simulation import DivergenceLimits
 from pipeline.trajectories import Reference
 from pipeline.world import World
@@ -43,6 +43,8 @@ NRMSE_COLUMNS = ["horizon", "group", "mean", "std", "ci_low", "ci_high", "median
                  "rms_error", "signal_rms", "unit", "inflated", "n_flights", "n_windows"]
 CLOSED_LOOP_COLUMNS = ["controller", "group", "rms_mean", "ci_low", "ci_high", "rms_max", "unit", "n_flights",
                        "n_diverged"]
+#: The evaluate stage's figures (evaluate/figures/<name>.{png,pdf}), in the report's order.
+FIGURES = ["nrmse_horizon", "prediction", "prediction_error", "closed_loop", "closed_loop_error", "flight_3d"]
 HOVER_COLUMNS = ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
                  "median_final_position_error", "max_final_position_error"]
 WIND_COLUMNS = ["controller", "wind_force", "wind_speed", "n_trials", "n_diverged", "position_rms",
@@ -54,14 +56,16 @@ DISTURBANCE_COLUMNS = ["controller", "event", "n_trials", "n_diverged", "n_recov
 
 def _prediction_mcap(run: StageRun, t: np.ndarray, x_pred: np.ndarray, x_true: np.ndarray,
                      traj: np.ndarray, start: np.ndarray, labels: np.ndarray) -> None:
-    windows = recording.prediction_windows(t, x_true, x_pred, start, [str(labels[i]) for i in traj])
+    every = recording.record_every(run.cfg.evaluate.mcap_period, float(t[1] - t[0]))
+    windows = recording.prediction_windows(t, x_true, x_pred, start, [str(labels[i]) for i in traj], every=every)
     run.write_mcap("prediction.mcap", windows.channels, windows.messages)
 
 
 def _closed_loop_mcap(run: StageRun, t: np.ndarray, flown: dict, notes: dict, x_ref: np.ndarray,
                       labels: list[str]) -> None:
     """Reference, and each controller's states and motor commands, per held-out flight."""
-    flights = recording.closed_loop(t, x_ref, labels, flown, notes)
+    every = recording.record_every(run.cfg.evaluate.mcap_period, float(t[1] - t[0]))
+    flights = recording.closed_loop(t, x_ref, labels, flown, notes, every=every)
     run.write_mcap("closed_loop.mcap", flights.channels, flights.messages)
 
 
@@ -80,17 +84,31 @@ def _write_mcaps(run: StageRun, result: EvaluationResult, flights: Flights, cfg:
                       reference.x[keep], [flights.labels[i] for i in keep])
 
 
-def _closed_loop_figures(run: StageRun, result: EvaluationResult, label: str) -> None:
-    """The first held-out flight flown by every controller: the state grid and the 3D path (a
-    diverged flight drawn up to its divergence, and said so in the legend)."""
+def _closed_loop_figures(run: StageRun, result: EvaluationResult, k: int, label: str) -> None:
+    """Held-out flight ``k`` flown by every controller (the state grid and the 3D path; a diverged
+    flight drawn up to its divergence, and said so in the legend), and every controller's
+    tracking error against time over all held-out flights, on log axes."""
     reference, partial = result.closed_loop_reference, result.partial
-    shown = [(plots.diverged_label(name, result.notes[name][0], reference.t, len(partial[name][0][0])),
-              partial[name][0][0], STYLES.get(name, {})) for name in partial]
-    run.save_figure(plots.plot_state_grid(reference.t, [("reference", reference.x[0], STYLES["reference"])] + shown,
-                                          title=f"closed loop, held-out flight {label}"), "figures/closed_loop")
-    run.save_figure(plots.plot_flight_3d([("reference", reference.x[0, :, 0:3], STYLES["reference"])]
+    shown = [(plots.diverged_label(name, result.notes[name][k], reference.t, len(partial[name][k][0])),
+              partial[name][k][0], STYLES.get(name, {})) for name in partial]
+    run.save_figure(plots.plot_state_grid(
+        reference.t, [("reference", reference.x[k], STYLES["reference"])] + shown,
+        title=f"closed loop, held-out flight {label} (the paper's Fig. 3: reference red, PID blue, Koopman black)"),
+        "figures/closed_loop")
+    run.save_figure(plots.plot_flight_3d([("reference", reference.x[k, :, 0:3], STYLES["reference"])]
                                          + [(n, xs[:, 0:3], s) for n, xs, s in shown],
-                                         title=f"held-out flight {label}"), "figures/flight_3d")
+                                         title=f"held-out flight {label} (the paper's Fig. 3, in 3D)"), "figures/flight_3d")
+    n_steps = reference.x.shape[1]
+    errors = []
+    for name, per_flight in partial.items():
+        padded = {g: np.full((len(per_flight), n_steps), np.nan) for g in plots.GROUP_UNITS}
+        for i, (xs, _) in enumerate(per_flight):
+            for g, e in error_by_group(xs, reference.x[i, : len(xs)]).items():
+                padded[g][i, : len(xs)] = e
+        errors.append((name, padded, STYLES.get(name, {})))
+    run.save_figure(plots.plot_errors(
+        reference.t, errors, title=f"closed-loop tracking error on the {reference.x.shape[0]} held-out flights "
+        "(the paper's Fig. 3 and Table II as errors; RMS over each group's 3 components)"), "figures/closed_loop_error")
 
 
 def _world_lines(world: World) -> list[str]:
@@ -117,7 +135,7 @@ def _scenario_lines(scenarios: dict[str, list[dict]]) -> list[str]:
 def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict, world: World,
             scenarios: dict[str, list[dict]]) -> str:
     prov = run.provenance
-    figures = ["nrmse_horizon", "prediction", "closed_loop", "flight_3d"]
+    figures = FIGURES
     inflated = [f"{scope} {r[scope]}: {r['group']} (H={r['horizon']})" for scope, rows in result.scoped_rows.items()
                 for r in rows if r["inflated"] and r["group"] != MEAN_ROW]
     lines = [
@@ -128,7 +146,7 @@ def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict, 
         f"{design['spectral_radius_open']:.6f}, of A - BK {design['spectral_radius_closed']:.6f} "
         f"(DARE residual {design['dare_residual']:.2e}); open-loop prediction by "
         f"p = {model['predictor_A'].shape[0]} with {np.asarray(model['bilinear']).size} bilinear coordinates "
-        f"(README, \"Bilinear input terms\").", "",
+        f"(docs/stages/identify.md).", "",
         *_world_lines(world),
         "## Open-loop prediction NRMSE (%) on held-out flights (paper Table II beside ours)", "",
         f"Mean ± std over windows, 95 % bootstrap CI of the mean (flights resampled), absolute RMS error "
@@ -150,6 +168,8 @@ def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict, 
         *_scenario_lines(scenarios),
         "## Figures", "",
         "![spectrum](design/figures/spectrum.png)", "",
+        *(["![spectrum of the predictor](design/figures/spectrum_predictor.png)", ""]
+          if model["predictor_A"].shape != model["A"].shape else []),
         *[f"![{f}](evaluate/figures/{f}.png)\n" for f in figures],
         "## Config", "", "```json", json.dumps(
             {k: v for k, v in section(run.cfg, "").items() if k not in RUNTIME_KEYS},
@@ -190,6 +210,10 @@ def configure(run_cfg: DictConfig) -> None:
                 raise ConfigError(key, f"must be >= {0 if key == 'mcap_flights' else 1}, got {cfg[key]}")
         if not cfg["horizons"] or min(cfg["horizons"]) < 1:
             raise ConfigError("horizons", f"must be a non-empty list of steps >= 1, got {cfg['horizons']}")
+        try:
+            recording.record_every(cfg["mcap_period"], 1.0)
+        except ValueError as exc:
+            raise ConfigError("mcap_period", str(exc)) from None
         if not cfg["closed_loop_duration"] > 0:
             raise ConfigError("closed_loop_duration", f"must be > 0, got {cfg['closed_loop_duration']}")
         hover = cfg["hover_recovery"]
@@ -224,6 +248,16 @@ def _recording(builders: dict) -> tuple[dict, dict[str, list]]:
         return make
 
     return {name: keep(name, build) for name, build in builders.items()}, built
+
+
+def _figure_flight(label: str | None, labels: list[str]) -> int:
+    """Index of the held-out flight the figures show: ``label``, or the first one if ``None``."""
+    if label is None:
+        return 0
+    if label not in labels:
+        with config_section("evaluate"):
+            raise ConfigError("figure_flight", f"no held-out flight {label!r} (e.g. {labels[0]!r})")
+    return labels.index(label)
 
 
 def _mcap_subset(family: np.ndarray, n: int) -> list[int]:
@@ -281,6 +315,7 @@ def body(run: StageRun) -> str:
                     int(cfg["n_bootstrap"]), float(cfg["confidence"]))
             scenarios = {"wind": wind_levels(*args), "disturbances": disturbances(*args)}
 
+    shown = _figure_flight(cfg["figure_flight"], flights.labels) if cfg["figures"] else 0
     if cfg["mcap"]:
         # Encoding the recordings is pure Python: a child process writes them while this one
         # writes the tables and figures.
@@ -288,8 +323,9 @@ def body(run: StageRun) -> str:
     if cfg["figures"]:
         # And another draws the closed-loop figures while this one draws the open-loop ones.
         plots.preload()
-        run.write_aside([f"figures/{name}.{ext}" for name in ("closed_loop", "flight_3d") for ext in ("png", "pdf")],
-                        lambda: _closed_loop_figures(run, result, flights.labels[0]))
+        run.write_aside([f"figures/{name}.{ext}" for name in ("closed_loop", "closed_loop_error", "flight_3d")
+                         for ext in ("png", "pdf")],
+                        lambda: _closed_loop_figures(run, result, shown, flights.labels[shown]))
     run.write_text("nrmse.csv", tables.to_csv(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.md", tables.to_markdown(result.nrmse_rows, NRMSE_COLUMNS))
     run.write_text("nrmse.tex", tables.to_latex(
@@ -307,7 +343,8 @@ def body(run: StageRun) -> str:
         spread = {g: (np.nanmean(c, axis=0), np.nanstd(c, axis=0)) for g, c in curve.items()}
     save_figure(plots.plot_nrmse_horizon(
         result.curve_steps, spread, dt,
-        marks=tuple(int(h) for h in cfg["horizons"]), paper_mean=tables.PAPER_NRMSE[MEAN_ROW][0]),
+        marks=tuple(int(h) for h in cfg["horizons"]), paper_mean=tables.PAPER_NRMSE[MEAN_ROW][0],
+        title="open-loop NRMSE against horizon on held-out flights (the paper's Table II, at every horizon)"),
         "figures/nrmse_horizon")
     run.save_npz("nrmse_horizon.npz", {"steps": result.curve_steps,
                                        **{f"{g}_mean": np.nanmean(c, axis=0) for g, c in curve.items()}})
@@ -315,11 +352,23 @@ def body(run: StageRun) -> str:
     h_fig = min(result.predictions)
     x_pred, x_true, p_traj, p_start = result.predictions[h_fig]
     t = flights.t
-    w = int(next(iter(finite_windows(x_pred)), 0))  # the first window that did not blow up
+    finite = finite_windows(x_pred)  # a blown-up window is scored, not drawn
+    of_shown = finite[p_traj[finite] == shown]
+    w = int(of_shown[0]) if of_shown.size else int(next(iter(finite), 0))
     t_win = t[p_start[w] + 1: p_start[w] + 1 + h_fig]
     save_figure(plots.plot_state_grid(t_win, [
         ("true", x_true[w], STYLES["reference"]), ("Koopman prediction", x_pred[w], STYLES["koopman_lqr"])],
-        title=f"{h_fig}-step open-loop prediction, flight {flights.labels[p_traj[w]]}"), "figures/prediction")
+        title=f"{h_fig}-step open-loop prediction, flight {flights.labels[p_traj[w]]} "
+              "(the paper's Fig. 3 layout; Table II scores these windows)"), "figures/prediction")
+    h_long = max(result.predictions)
+    x_pred, x_true, _, _ = result.predictions[h_long]
+    finite = finite_windows(x_pred)
+    save_figure(plots.plot_errors(
+        np.arange(1, h_long + 1) * dt,
+        [("Koopman prediction", error_by_group(x_pred[finite], x_true[finite]), STYLES["koopman_lqr"])],
+        title=f"open-loop prediction error, {finite.size} finite windows of {h_long} steps on held-out flights "
+              "(the paper's Table II as errors; RMS over each group's 3 components)",
+        xlabel="time since the window's start (s)"), "figures/prediction_error")
 
     notes = {name: dict(zip(flights.labels, n)) for name, n in result.notes.items()}
     run.write_text("closed_loop.csv", tables.to_csv(result.closed_loop_rows, CLOSED_LOOP_COLUMNS))

@@ -1,6 +1,6 @@
 """``simulate``: PD-tracked helical flights of the 6-DOF quadrotor.
 
-Writes ``simulate/trajectories.npz`` and ``simulate/trajectories.mcap`` (see README, Artifacts).
+Writes ``simulate/trajectories.npz`` and ``simulate/trajectories.mcap`` (see docs/reliability.md#artifacts).
 """
 
 from __future__ import annotations
@@ -74,6 +74,10 @@ def configure(run_cfg: DictConfig) -> tuple[QuadrotorParams, GeometricPD, Excita
         per_case = cfg["mcap_flights_per_case"]
         if per_case is not None and (isinstance(per_case, bool) or per_case < 0):
             raise ConfigError("mcap_flights_per_case", f"must be an integer >= 0 or null (all), got {per_case!r}")
+        try:
+            recording.record_every(cfg["mcap_period"], cfg["dt"])
+        except ValueError as exc:
+            raise ConfigError("mcap_period", str(exc)) from None
         n_train = sum(c.n for c in _cases(cfg, "train"))
         if n_train < 1:
             raise ConfigError("train.n_per_case", f"the training mixture has no flights ({n_train})")
@@ -160,12 +164,14 @@ def body(run: StageRun) -> str:
         def write_mcap() -> None:
             # /flight/<label>/state is the true state; a non-ideal world's sensors add
             # /flight/<label>/measured.
+            every = recording.record_every(cfg["mcap_period"], cfg["dt"])
             flights = recording.flights(reference.t, x_true[keep], reference.x[keep], u[keep],
-                                        [labels[j] for j in keep])
+                                        [labels[j] for j in keep], every=every)
             if world_record.x_measured is not None:
                 t_ns = artifacts.seconds_to_ns(reference.t)
                 for j in keep:
-                    flights += recording.states(f"/flight/{labels[j]}/measured", t_ns, world_record.x_measured[j])
+                    flights += recording.states(f"/flight/{labels[j]}/measured", t_ns, world_record.x_measured[j],
+                                                every=every)
             run.write_mcap("trajectories.mcap", flights.channels, flights.messages,
                            metadata={"config": artifacts.json_record(section(run.cfg, "simulate"))})
 

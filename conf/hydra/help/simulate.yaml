@@ -6,7 +6,7 @@ header: |
   It writes simulate/trajectories.npz (states, thrusts, references) and simulate/trajectories.mcap (Foxglove).
   world=realistic flies them in wind, drag, motor lag, latency and sensor noise (docs/world.md).
   Every path is under artifacts_dir; a stage whose inputs, config and code are unchanged
-  prints "up to date" (force=true reruns it). README.md, "Stages", says more.
+  prints "up to date" (force=true reruns it). docs/stages/, says more.
 
   Example:
     python -m stages.simulate simulate.train.n_per_case=8 seed=3 artifacts_dir=/tmp/kq
