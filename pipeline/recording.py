@@ -59,21 +59,23 @@ _NS_PER_S = 1_000_000_000
 Message = tuple[str, int, bytes]
 
 
-def _state_class() -> type:
-    """``koopman_quad.State``: proto2, so a field that is not set (a flight's last thrust, the
-    reference where there is none) is absent rather than 0."""
-    proto = descriptor_pb2.FileDescriptorProto(name="koopman_quad/State.proto", package="koopman_quad",
-                                               syntax="proto2")
-    message = proto.message_type.add(name="State")
-    for number, name in enumerate(STATE_FIELDS, start=1):
-        message.field.add(name=name, number=number, type=descriptor_pb2.FieldDescriptorProto.TYPE_FLOAT,
+def numbers_message(full_name: str, fields: Sequence[str]) -> type:
+    """A protobuf message class ``full_name`` (``package.Name``) of optional ``float`` fields
+    ``fields``, numbered from 1 in that order: proto2, so a field that is not set (a flight's last
+    thrust, the reference where there is none) is absent rather than 0."""
+    package, name = full_name.rsplit(".", 1)
+    proto = descriptor_pb2.FileDescriptorProto(name=f"{package}/{name}.proto", package=package, syntax="proto2")
+    message = proto.message_type.add(name=name)
+    for number, field in enumerate(fields, start=1):
+        message.field.add(name=field, number=number, type=descriptor_pb2.FieldDescriptorProto.TYPE_FLOAT,
                           label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL)
     pool = descriptor_pool.DescriptorPool()
     pool.Add(proto)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(STATE_SCHEMA_NAME))
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(full_name))
 
 
-State = _state_class()
+#: ``koopman_quad.State``: a flight's state, reference and thrusts (:data:`STATE_FIELDS`).
+State = numbers_message(STATE_SCHEMA_NAME, STATE_FIELDS)
 
 
 @dataclass(frozen=True)

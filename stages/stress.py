@@ -19,13 +19,12 @@ import numpy as np
 from omegaconf import DictConfig
 
 from pipeline import recording, tables
-from pipeline.artifacts import McapChannel, number_fields_schema, seconds_to_ns
+from pipeline.artifacts import McapChannel, seconds_to_ns
 from pipeline.controller_registry import ControllerContext, check_controllers, controller_builders
 from pipeline.dynamics import QuadrotorParams
 from pipeline.errors import ConfigError
 from pipeline.estimation import EstimatorContext, check_estimators, with_estimators
 from pipeline.lqr_control import sample_offsets
-from pipeline.provenance import canonical_json
 from pipeline.simulation import DivergenceLimits
 from pipeline.stress import StressSettings, fly_online, held_errors, mismatched, online_scenarios, stress_test
 from pipeline.trajectories import sample_references
@@ -47,6 +46,8 @@ _MISMATCH_FLIGHT_STREAM, _MISMATCH_HOVER_STREAM = 13, 14
 _ONLINE_STREAM = 15
 #: Fields of the online model's MCAP channel (pipeline.online.OnlineKoopmanLQR.trace).
 _MODEL_FIELDS = ("change", "error", "error_frozen", "radius")
+#: The online controller's model trace on ``.../model`` (docs/online.md).
+OnlineModel = recording.numbers_message("koopman_quad.OnlineModel", _MODEL_FIELDS)
 
 
 def _offsets(rng: np.random.Generator, n: int, bounds: dict) -> np.ndarray:
@@ -194,7 +195,8 @@ def _online(run: StageRun, cfg: dict, params: QuadrotorParams, dt: float, ctx: C
             stats.setdefault(name, {})[f"online {scenario.name}"] = entry
         for name, (_, flight_notes, _) in flown.items():
             notes.setdefault(name, []).extend(n for n in flight_notes if n)
-        rec += _online_recording(reference, scenario.name, flown, n_mcap, dt)
+        rec += _online_recording(reference, scenario.name, flown, n_mcap,
+                                 recording.record_every(float(run.cfg.evaluate.mcap_period), dt))
     run.write_text("online.csv", tables.to_csv(rows, ONLINE_COLUMNS))
     run.write_text("online.md", tables.to_markdown(rows, ONLINE_COLUMNS))
     run.write_mcap("online.mcap", rec.channels, rec.messages)
@@ -203,7 +205,7 @@ def _online(run: StageRun, cfg: dict, params: QuadrotorParams, dt: float, ctx: C
             f"most diverged {worst['n_diverged']}/{worst['n_flights']} ({worst['controller']}, {worst['scenario']})")
 
 
-def _online_recording(reference, scenario: str, flown: dict, n_flights: int, dt: float) -> recording.Recording:
+def _online_recording(reference, scenario: str, flown: dict, n_flights: int, every: int) -> recording.Recording:
     """The first ``n_flights`` flights of a scenario, every controller: ``/online/<scenario>/<i>/<controller>/state``
     (a diverged flight up to its divergence), the reference, and for the online controller
     ``.../model``: ``change`` (how far its estimate has moved from the identified model, relative),
@@ -213,14 +215,14 @@ def _online_recording(reference, scenario: str, flown: dict, n_flights: int, dt:
     rec = recording.Recording([], [])
     topic_scenario = scenario.replace(" ", "_").replace("%", "pct").replace("+", "plus").replace("-", "minus")
     t_ns = np.atleast_1d(seconds_to_ns(reference.t))
-    schema = number_fields_schema("koopman_quad.OnlineModel", _MODEL_FIELDS)
     for i in range(n_flights):
         base = f"/online/{topic_scenario}/{i}"
-        rec += recording.states(f"{base}/reference/state", t_ns, reference.x[i])
+        rec += recording.states(f"{base}/reference/state", t_ns, reference.x[i], every=every)
         for name, (flights, flight_notes, trace) in flown.items():
             x, u = flights[i]
             meta = {"diverged": flight_notes[i]} if flight_notes[i] else {}
-            rec += recording.states(f"{base}/{name}/state", t_ns[:x.shape[0]], x, thrust=u, metadata=meta)
+            rec += recording.states(f"{base}/{name}/state", t_ns[:x.shape[0]], x, thrust=u, metadata=meta,
+                                    every=every)
             if trace is None:
                 continue
             topic = f"{base}/{name}/model"
@@ -228,9 +230,9 @@ def _online_recording(reference, scenario: str, flown: dict, n_flights: int, dt:
             # The errors are those of the last snapshot folded in (the excitation test skips some).
             values = np.column_stack([held_errors(trace, f)[:steps, i] for f in _MODEL_FIELDS])
             keep = np.isfinite(values).all(axis=1)
-            messages = [(topic, int(t_ns[k]), canonical_json(dict(zip(_MODEL_FIELDS, map(float, values[k])))).encode())
-                        for k in np.flatnonzero(keep)]
-            rec += recording.Recording([McapChannel(topic, "koopman_quad.OnlineModel", schema)], messages)
+            messages = [(topic, int(t_ns[k]), OnlineModel(**dict(zip(_MODEL_FIELDS, map(float, values[k]))))
+                         .SerializeToString()) for k in np.flatnonzero(keep)[::every]]
+            rec += recording.Recording([McapChannel(topic, OnlineModel)], messages)
     return rec
 
 
