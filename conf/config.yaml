@@ -8,7 +8,7 @@ defaults:
   - identify: ls
   - design: paper
   - evaluate: default
-  - controller: [koopman_lqr, pid, local_lqr]   # what evaluate flies, in this order (README "Koopman MPC": add koopman_mpc)
+  - controller: [koopman_lqr, pid, local_lqr, koopman_mpc]   # what evaluate flies, in this order
   - estimator: [none, kalman]   # the estimators the controllers may name (controller.<name>.estimator; docs/estimation.md)
   - stress: default
   - divergence: default   # when a closed-loop flight counts as diverged (evaluate, stress)

@@ -89,10 +89,14 @@ class EstimatorContext:
         The controllers' context (vehicle, control period, identified model and design).
     records
         Training records ``(x (K, N+1, 13) as measured, u (K, N, 4) N)``, or None.
+    records_at_rotors
+        Whether the records' ``u`` are the thrusts the rotors gave (after latency and lag) rather
+        than the commands sent.
     """
 
     controller: ControllerContext
     records: tuple[Array, Array] | None = None
+    records_at_rotors: bool = False
 
 
 Builder = Callable[[Mapping[str, Any], EstimatorContext], Estimator]
@@ -298,14 +302,31 @@ def model_step(lifting: Any, A: Array, B: Array, C: Array, unit_quaternion: bool
     return step
 
 
+def lagged_thrust(u: Array, lag: float) -> Array:
+    """Mean rotor thrust over each step (K, N, 4) of commands ``u`` (K, N, 4) through a first-order
+    lag of per-step gain ``lag = 1 - exp(-dt / tau)`` from rest at the first command (``lag`` 0: ``u``)."""
+    if lag == 0.0:
+        return u
+    out = np.empty_like(u)
+    thrust = u[:, 0].copy()
+    for k in range(u.shape[1]):
+        nxt = thrust + lag * (u[:, k] - thrust)
+        out[:, k] = 0.5 * (thrust + nxt)
+        thrust = nxt
+    return out
+
+
 def residual_covariances(records: tuple[Array, Array], step: Callable[[Array, Array, Array], Array],
-                         F: Array, delay: int = 0) -> tuple[Array, Array]:
+                         F: Array, delay: int = 0, lag: float = 0.0,
+                         fallback: tuple[Array, Array] | None = None) -> tuple[Array, Array]:
     """Diagonal process and measurement noise covariances ``(W, V)`` (12, 12) from one-step residuals.
 
     ``e_k = state_error(y_{k+1}, f(y_k, u_{k-delay}))`` over the training records (each flight's
-    mean removed). With white noise ``e_k = w_k + v_{k+1} - F v_k``: ``E[e_{k+1} e_k^T] = -F V``,
-    ``E[e_k e_k^T] = W + V + F V F^T``. Diagonals only, each floored at :data:`VARIANCE_FLOOR`
-    (the lag-one estimate of a noise-free record scatters about zero).
+    mean removed; commands through the rotors' lag, :func:`lagged_thrust`). With white noise
+    ``e_k = w_k + v_{k+1} - F v_k``: ``E[e_{k+1} e_k^T] = -F V``, ``E[e_k e_k^T] = W + V + F V F^T``.
+    Diagonals only. Where an estimate is not positive (a noise-free record; or a model error
+    correlated from step to step, which hides the measurement noise's negative lag-one
+    signature), the ``fallback`` variances (12,) ``(W, V)`` are taken, else :data:`VARIANCE_FLOOR`.
 
     Parameters
     ----------
@@ -317,6 +338,10 @@ def residual_covariances(records: tuple[Array, Array], step: Callable[[Array, Ar
         The model's hover linearisation in error coordinates.
     delay
         Steps between a command and its effect.
+    lag
+        Per-step gain of the rotors' first-order lag (0: none).
+    fallback
+        Variances (12,) of ``W`` and ``V`` where the data identify none.
     """
     y, u = records
     if y.ndim != 3 or y.shape[-1] != STATE_DIM or u.shape[:2] != (y.shape[0], y.shape[1] - 1):
@@ -325,14 +350,17 @@ def residual_covariances(records: tuple[Array, Array], step: Callable[[Array, Ar
     if n < 3:
         raise ModelError(f"too few steps ({n}) in the training records to identify noise covariances")
     prev, nxt = y[:, delay:-1].reshape(-1, STATE_DIM), y[:, delay + 1:].reshape(-1, STATE_DIM)
-    cmd = u[:, :u.shape[1] - delay].reshape(-1, INPUT_DIM)
+    cmd = lagged_thrust(u, lag)[:, :u.shape[1] - delay].reshape(-1, INPUT_DIM)
     e = state_error(to_frame(nxt, prev), to_frame(step(prev, cmd, prev), prev)).reshape(K, n, PHYSICAL_DIM)
     e = e - e.mean(axis=1, keepdims=True)
     g0 = np.einsum("kni,knj->ij", e, e) / (K * n)
     g1 = np.einsum("kni,knj->ij", e[:, 1:], e[:, :-1]) / (K * (n - 1))
-    V = np.diag(np.maximum(np.diag(-np.linalg.solve(F, g1)), VARIANCE_FLOOR))
-    W = np.diag(np.maximum(np.diag(g0 - V - F @ V @ F.T), VARIANCE_FLOOR))
-    return W, V
+    floor_w, floor_v = (np.full(PHYSICAL_DIM, VARIANCE_FLOOR),) * 2 if fallback is None else fallback
+    v = np.diag(-np.linalg.solve(F, g1))
+    v = np.where(v > VARIANCE_FLOOR, v, floor_v)
+    V = np.diag(v)
+    w = np.diag(g0 - V - F @ V @ F.T)
+    return np.diag(np.where(w > VARIANCE_FLOOR, w, floor_w)), V
 
 
 def kalman_gain(F: Array, H: Array, W: Array, V: Array) -> tuple[Array, Array]:
@@ -364,7 +392,7 @@ def check_detectable(F: Array, H: Array, W: Array, tol: float = 1e-9) -> None:
 
 
 def _group_diag(key: str, stds: Any) -> Array:
-    """Variances (12,) of the four error groups from ``{group: std}``."""
+    """Variances (12,) of the four error groups from ``{group: std}`` (0 counts as :data:`VARIANCE_FLOOR`)."""
     if not isinstance(stds, Mapping):
         raise ConfigError(key, f"must be a mapping of {', '.join(ERROR_GROUPS)} to standard deviations")
     unknown = sorted(set(stds) - set(ERROR_GROUPS))
@@ -375,9 +403,9 @@ def _group_diag(key: str, stds: Any) -> Array:
         if g not in stds:
             raise ConfigError(f"{key}.{g}", "missing")
         v = stds[g]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-            raise ConfigError(f"{key}.{g}", f"must be a finite number > 0, got {v!r}")
-        out += [float(v) ** 2] * 3
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise ConfigError(f"{key}.{g}", f"must be a finite number >= 0, got {v!r}")
+        out += [max(float(v) ** 2, VARIANCE_FLOOR)] * 3
     return np.array(out)
 
 
@@ -392,7 +420,8 @@ class KalmanSettings:
         (:func:`residual_covariances`); ``config``: from ``process_std`` and ``measurement_std``.
     measurement_std, process_std
         Per error group (position m, velocity m/s, attitude rad, angular velocity rad/s): the
-        measurement noise and the model's one-step error (``covariance: config``).
+        measurement noise and the model's one-step error (``covariance: config``; with
+        ``residuals``, what is taken where the records identify no positive variance).
     disturbance_std
         Random-walk std of each disturbance channel per sqrt(s) (``force``: m/s^2/sqrt(s),
         ``torque``: rad/s^2/sqrt(s), ``position``: m/s/sqrt(s), ``attitude``: rad/s/sqrt(s));
@@ -412,7 +441,7 @@ class KalmanSettings:
     process_std: dict[str, float] = field(default_factory=lambda: {
         "position": 1e-5, "velocity": 1e-3, "attitude": 1e-5, "angular_velocity": 1e-2})
     disturbance_std: dict[str, float] = field(default_factory=lambda: {
-        "force": 0.5, "torque": 2.0, "position": 1e-3, "attitude": 1e-3})
+        "force": 1.0, "torque": 1.0, "position": 0.01, "attitude": 0.01})
     input_delay: int = 0
     motor_time_constant: float = 0.0
 
@@ -574,7 +603,11 @@ def _build_kalman(cfg: Mapping[str, Any], ctx: EstimatorContext) -> DisturbanceK
     if settings.covariance == "residuals":
         if ctx.records is None:
             raise ConfigError("covariance", "residuals needs training records (simulate/trajectories.npz)")
-        W, V = residual_covariances(ctx.records, step, F, settings.input_delay)
+        fallback = (_group_diag("process_std", settings.process_std),
+                    _group_diag("measurement_std", settings.measurement_std))
+        tau = 0.0 if ctx.records_at_rotors else float(settings.motor_time_constant)
+        W, V = residual_covariances(ctx.records, step, F, 0 if ctx.records_at_rotors else settings.input_delay,
+                                    0.0 if tau == 0 else 1.0 - math.exp(-c.dt / tau), fallback)
     else:
         W = np.diag(_group_diag("process_std", settings.process_std))
         V = np.diag(_group_diag("measurement_std", settings.measurement_std))

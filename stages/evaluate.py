@@ -260,7 +260,8 @@ def body(run: StageRun) -> str:
         train = traj_data["split"] == "train"
         builders, built = _recording(with_estimators(
             controller_builders(section(run.cfg, "controller"), ctx), section(run.cfg, "controller"),
-            section(run.cfg, "estimator"), EstimatorContext(ctx, (traj_data["x"][train], traj_data["u"][train]))))
+            section(run.cfg, "estimator"), EstimatorContext(ctx, (traj_data["x"][train], traj_data["u"][train]),
+                                                            run.cfg.simulate.record_input == "rotor")))
         pred = Predictor.from_model(model, str(run.inputs["identify/model.npz"]))
         world = world_of(run.cfg)
         limits = DivergenceLimits.from_config(section(run.cfg, "divergence"))

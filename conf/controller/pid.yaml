@@ -1,6 +1,7 @@
 # Cascaded PID baseline (pipeline.controllers.CascadedPID), the paper's "typical PID".
 pid:
   type: pid            # registry name (pipeline.controller_registry)
+  estimator: none      # what it acts on: the raw measurement flies it better than the filter (docs/estimation.md)
   position_kp: 4.0     # 1/s^2
   position_ki: 0.5     # 1/s^3
   position_kd: 4.0     # 1/s
