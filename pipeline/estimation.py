@@ -441,7 +441,7 @@ class KalmanSettings:
     process_std: dict[str, float] = field(default_factory=lambda: {
         "position": 1e-5, "velocity": 1e-3, "attitude": 1e-5, "angular_velocity": 1e-2})
     disturbance_std: dict[str, float] = field(default_factory=lambda: {
-        "force": 1.0, "torque": 1.0, "position": 0.01, "attitude": 0.01})
+        "force": 0.7, "torque": 1.5, "position": 0.01, "attitude": 0.01})
     input_delay: int = 0
     motor_time_constant: float = 0.0
 

@@ -81,7 +81,7 @@ def test_disturbance_filter_gain_is_the_dare_gain_of_its_augmented_model():
     E = disturbance_matrix(DT)
     F_aug = np.block([[F, E], [np.zeros((12, 12)), np.eye(12)]])
     H_aug = np.hstack([np.eye(12), np.zeros((12, 12))])
-    walk = [1.0, 1.0, 0.01, 0.01]  # the default disturbance_std of each channel
+    walk = [0.7, 1.5, 0.01, 0.01]  # the default disturbance_std of each channel
     W_aug = scipy.linalg.block_diag(W, np.diag(np.repeat(np.square(walk) * DT, 3)))
     P = scipy.linalg.solve_discrete_are(F_aug.T, H_aug.T, W_aug, V)
     np.testing.assert_allclose(kf.L, P @ H_aug.T @ np.linalg.inv(H_aug @ P @ H_aug.T + V), rtol=1e-7, atol=1e-9)
