@@ -48,6 +48,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from pipeline.artifacts import load_npz  # noqa: E402
+from pipeline.controller_registry import RESERVED_KEYS  # noqa: E402
 from pipeline.dynamics import QuadrotorParams, hover_state  # noqa: E402
 from pipeline.lqr_control import perturb, sample_offsets  # noqa: E402
 from pipeline.mpc import KoopmanMPC, MpcSettings  # noqa: E402
@@ -208,7 +209,9 @@ def main() -> None:
     # the same QP size as its horizon, a longer prediction).
     configured = yaml.safe_load((REPO / "conf/controller/koopman_mpc.yaml").read_text())["koopman_mpc"]
     cases = {str(h): MpcSettings(horizon=h) for h in HORIZONS}
-    cases["configured"] = MpcSettings(**{k: v for k, v in configured.items() if k != "type"})
+    # The option's registry keys and the offset-free switch are not QP settings.
+    cases["configured"] = MpcSettings(**{k: v for k, v in configured.items()
+                                         if k not in RESERVED_KEYS + ("offset_free",)})
     results = {}
     for name, settings in cases.items():
         every = _fly(factory(settings, False), params, runs)

@@ -1,4 +1,4 @@
-# Koopman-LQR: u = u_ref - K T (Xi(x) - Xi(x_ref)), the gain of design/lqr.npz (no parameters here).
+# Koopman-LQR: u = u_ref - K T (Xi(x) - Xi(x_ref)), the gain of design/lqr.npz; offset-free: regulated to the target of the estimated disturbance.
 koopman_lqr:
   type: koopman_lqr
   estimator: kalman      # what it acts on (conf/estimator/; docs/estimation.md)

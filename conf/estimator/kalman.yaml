@@ -1,5 +1,5 @@
 # Steady-state Kalman filter on the controllers' identified model with a constant disturbance
-# (centre-of-mass and angular acceleration) as augmented state: offset-free estimation
+# (centre-of-mass and angular acceleration, the model's kinematic error) as augmented state: offset-free estimation
 # (pipeline.estimation.DisturbanceKalman, docs/estimation.md).
 kalman:
   type: kalman
