@@ -2,7 +2,7 @@
 # constraints, the flatness reference previewed over the horizon; weights from design/lqr.npz.
 koopman_mpc:
   type: koopman_mpc
-  estimator: kalman      # what it acts on (conf/estimator/; docs/estimation.md)
+  estimator: none        # what it acts on: none (the measurement) | kalman (realistic world; docs/estimation.md)
   offset_free: true      # plan to the steady-state target of the estimated disturbance, limits shifted by it
   horizon: 24            # decision moves (the QP has 4 x 24 variables)
   block_from: 12         # moves 0..11 last one step each ...

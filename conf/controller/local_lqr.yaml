@@ -1,4 +1,4 @@
 # LQR on the true model's hover linearisation, with the design's Q and R.
 local_lqr:
   type: local_lqr
-  estimator: kalman      # what it acts on (conf/estimator/; docs/estimation.md)
+  estimator: none        # what it acts on: none (the measurement) | kalman (realistic world; docs/estimation.md)
