@@ -39,7 +39,8 @@ if TYPE_CHECKING:  # the controller modules import this one to register themselv
 Array = NDArray[np.float64]
 
 #: Modules whose controllers register themselves on import.
-BUILTIN_MODULES: tuple[str, ...] = ("pipeline.controllers", "pipeline.lqr_control", "pipeline.mpc")
+BUILTIN_MODULES: tuple[str, ...] = ("pipeline.controllers", "pipeline.lqr_control", "pipeline.mpc",
+                                    "pipeline.bilinear_mpc")
 #: Keys of a controller option that are not parameters of the controller.
 RESERVED_KEYS: tuple[str, ...] = ("type", "module")
 

@@ -24,6 +24,7 @@ from pipeline.dynamics import QuadrotorParams, hover_state, rk4_step
 from pipeline.observables import Lifting, to_frame
 from pipeline.rotation import axis_angle_to_quat, quat_conjugate, quat_multiply
 from pipeline.state import ANGULAR_VELOCITY, INPUT_DIM, POSITION, QUATERNION, VELOCITY
+from pipeline.targets import feedforward_only, model_fed
 from pipeline.trajectories import ReferenceSample
 
 Array = NDArray[np.float64]
@@ -167,9 +168,9 @@ class LocalLQR:
         return clip_thrusts(ref.u - e @ self.gain.T, self.params)
 
 
-@register("koopman_lqr", check=no_parameters)
+@register("koopman_lqr", check=feedforward_only)
 def _build_koopman_lqr(cfg: Mapping[str, Any], ctx: ControllerContext) -> KoopmanLQR:
-    return KoopmanLQR(ctx.params, ctx.lifting, ctx.design["K_lifted"])
+    return model_fed(KoopmanLQR(ctx.params, ctx.lifting, ctx.design["K_lifted"]), cfg, ctx)
 
 
 @register("local_lqr", check=no_parameters)

@@ -62,6 +62,7 @@ from pipeline.errors import ConfigError
 from pipeline.lqr_control import align_quaternions
 from pipeline.observables import Lifting
 from pipeline.state import INPUT_DIM
+from pipeline.targets import feedforward_only, model_fed
 from pipeline.trajectories import Reference, ReferenceSample
 
 Array = NDArray[np.float64]
@@ -424,11 +425,14 @@ class KoopmanMPC:
 
 
 def _check_mpc(cfg: Mapping[str, Any], params: QuadrotorParams) -> None:
-    MpcSettings(**cfg).validate()
+    feedforward_only({k: v for k, v in cfg.items() if k == "feedforward"}, params)
+    MpcSettings(**{k: v for k, v in cfg.items() if k != "feedforward"}).validate()
 
 
 @register("koopman_mpc", check=_check_mpc)
 def _build_mpc(cfg: Mapping[str, Any], ctx: ControllerContext) -> KoopmanMPC:
     d = ctx.design
-    return KoopmanMPC(ctx.params, ctx.lifting, ctx.model["A"], ctx.model["B"], d["T"], d["A_design"],
-                      d["B_design"], d["Q"], d["R"], d["P"], d["K"], MpcSettings(**cfg))
+    mpc = KoopmanMPC(ctx.params, ctx.lifting, ctx.model["A"], ctx.model["B"], d["T"], d["A_design"],
+                     d["B_design"], d["Q"], d["R"], d["P"], d["K"],
+                     MpcSettings(**{k: v for k, v in cfg.items() if k != "feedforward"}))
+    return model_fed(mpc, cfg, ctx)

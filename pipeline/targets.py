@@ -28,6 +28,7 @@ Units: thrusts N, states as :mod:`pipeline.state`; one model step is one sample 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -35,14 +36,18 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.bilinear import Bilinear
-from pipeline.errors import DataError
-from pipeline.lqr_control import align_quaternions
+from pipeline.errors import ConfigError, DataError
 from pipeline.observables import Lifting
 from pipeline.state import ANGULAR_VELOCITY, POSITION, QUATERNION, VELOCITY
 from pipeline.trajectories import Reference, ReferenceSample
 
 Array = NDArray[np.float64]
 
+#: Where a Koopman controller's reference input comes from: the identified model
+#: (:func:`feedforward`) or differential flatness with the vehicle's parameters (``Reference.u``).
+FEEDFORWARD_SOURCES: tuple[str, ...] = ("model", "flatness")
+#: The default: no Koopman controller reads the vehicle's parameters.
+DEFAULT_FEEDFORWARD = "model"
 #: Relative singular-value cut-off of the target equations' least-squares solve.
 _RCOND = 1e-12
 #: Gauss-Newton iterations of :func:`feedforward` on a model with bilinear or quadratic input terms.
@@ -167,6 +172,11 @@ def hover_output(C: ArrayLike, position: ArrayLike, yaw: ArrayLike,
     return np.vstack([C, row]), np.concatenate([x, np.ones(batch + (1,))], axis=-1)
 
 
+def model_hover_input(A: ArrayLike, B: ArrayLike, C: ArrayLike, constant_column: int | None) -> Array:
+    """The model's hover input (m,), N: :func:`steady_state` of a hover at the origin, heading 0."""
+    return steady_state(A, B, *hover_output(C, np.zeros(3), 0.0, constant_column)).u
+
+
 def _input_jacobian(B: Array, bilinear: Bilinear, z: Array, u: Array) -> tuple[Array, Array]:
     """One-step map's input part at ``(z, u)``: its value ``B u + N(z, u)`` (K, p) and ``d/du`` (K, p, m)."""
     value = u @ B.T
@@ -214,6 +224,8 @@ def feedforward(A: ArrayLike, B: ArrayLike, lifting: Lifting, x_ref: ArrayLike, 
     (K, N+1, m) array
         Reference inputs, N (unclipped).
     """
+    from pipeline.lqr_control import align_quaternions  # lqr_control imports this module
+
     A, B, W = _finite("A", A), _finite("B", B), _finite("weight", weight)
     x_ref = _finite("x_ref", x_ref)
     K, n1 = x_ref.shape[:2]
@@ -230,14 +242,23 @@ def feedforward(A: ArrayLike, B: ArrayLike, lifting: Lifting, x_ref: ArrayLike, 
                                else np.asarray(d, np.float64), (K, n1 - 1, np.shape(B_d)[1])).reshape(-1, np.shape(B_d)[1])
         target = target - dist @ _finite("B_d", B_d).T
     u = np.broadcast_to(_finite("u_start", u_start), (z_now.shape[0], m)).copy()
-    for _ in range(_GAUSS_NEWTON_ITERATIONS if bilinear.n_columns else 1):
+    if not bilinear.n_columns:
+        # Linear in u: one minimum-norm least-squares step, the same normal matrix for every sample.
+        BW = B.T @ W
+        return _hold_last_input((u + (target - u @ B.T) @ (np.linalg.pinv(BW @ B, rcond=_RCOND, hermitian=True) @ BW).T)
+                                .reshape(K, n1 - 1, m))
+    for _ in range(_GAUSS_NEWTON_ITERATIONS):
         value, jac = _input_jacobian(B, bilinear, z_now, u)
         r = target - value
         jw = np.einsum("kpm,pq->kmq", jac, W)
         # Minimum-norm Gauss-Newton step: inputs the weighted residual cannot see stay where they are.
         u = u + np.einsum("kij,kj->ki", np.linalg.pinv(jw @ jac, rcond=_RCOND, hermitian=True),
                           np.einsum("kmq,kq->km", jw, r))
-    u = u.reshape(K, n1 - 1, m)
+    return _hold_last_input(u.reshape(K, n1 - 1, m))
+
+
+def _hold_last_input(u: Array) -> Array:
+    """``u`` (K, N, m) with its last input repeated once more along axis 1 (the step without a successor)."""
     return np.concatenate([u, u[:, -1:]], axis=1)
 
 
@@ -289,3 +310,45 @@ class ModelFeedforward:
         u = self._u[:, min(self._k, self._u.shape[1] - 1)]
         self._k += 1
         return self.controller(x, ref._replace(u=u))
+
+
+def with_feedforward(controller: Any, source: str, A: ArrayLike, B: ArrayLike, C: ArrayLike, lifting: Lifting,
+                     weight: ArrayLike, bilinear: Bilinear | None = None) -> Any:
+    """``controller`` fed by the model (:class:`ModelFeedforward`, Gauss-Newton from the model's
+    hover input) for ``source == "model"``; unchanged for ``"flatness"``.
+
+    Raises
+    ------
+    ConfigError
+        Key ``feedforward`` for an unknown source.
+    """
+    check_source(source)
+    if source == "flatness":
+        return controller
+    u_start = model_hover_input(A, B, C, lifting.constant_column)
+    return ModelFeedforward(controller, A, B, lifting, weight, u_start, bilinear)
+
+
+def check_source(source: Any) -> None:
+    """Raise ConfigError (key ``feedforward``) unless ``source`` is one of :data:`FEEDFORWARD_SOURCES`."""
+    if source not in FEEDFORWARD_SOURCES:
+        raise ConfigError("feedforward", f"unknown value {source!r}; valid: " + ", ".join(FEEDFORWARD_SOURCES))
+
+
+def feedforward_only(cfg: Mapping[str, Any], params: Any = None) -> None:
+    """``check`` of a controller type whose one parameter is ``feedforward`` (a :data:`FEEDFORWARD_SOURCES` value)."""
+    unknown = sorted(set(cfg) - {"feedforward"})
+    if unknown:
+        raise ConfigError(unknown[0], "unknown parameter (this controller type takes only 'feedforward')")
+    check_source(cfg.get("feedforward", DEFAULT_FEEDFORWARD))
+
+
+def model_fed(controller: Any, cfg: Mapping[str, Any], ctx: Any) -> Any:
+    """A Koopman controller of the design in ``ctx`` (a
+    :class:`~pipeline.controller_registry.ControllerContext`) with its ``feedforward`` option
+    applied: fed by the control model (``A``, ``B``, ``C``, lifting), the residual weighted by the
+    design's cost-to-go ``T^T P T``."""
+    design, model = ctx.design, ctx.model
+    weight = design["T"].T @ design["P"] @ design["T"]
+    return with_feedforward(controller, cfg.get("feedforward", DEFAULT_FEEDFORWARD), model["A"], model["B"],
+                            model["C"], ctx.lifting, weight)

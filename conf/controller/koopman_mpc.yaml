@@ -2,6 +2,7 @@
 # constraints, the flatness reference previewed over the horizon; weights from design/lqr.npz.
 koopman_mpc:
   type: koopman_mpc
+  feedforward: model     # u_ref: model (the identified model's input along the reference, pipeline/targets.py) | flatness (the vehicle's parameters)
   horizon: 24            # decision moves (the QP has 4 x 24 variables)
   block_from: 12         # moves 0..11 last one step each ...
   block_steps: 6         # ... the later 12 six steps each: 12 + 72 = 84 steps (0.84 s) of prediction (README "Koopman MPC")
