@@ -61,7 +61,7 @@ from pipeline.mpc import MpcStats
 from pipeline.observables import Lifting, to_frame
 from pipeline.rotation import quat_conjugate, quat_multiply
 from pipeline.state import ANGULAR_VELOCITY, INPUT_DIM, POSITION, QUATERNION, VELOCITY
-from pipeline.targets import check_source, feedforward, model_hover_input
+from pipeline.targets import check_source, feedforward, model_hover_input, physical_weight
 from pipeline.trajectories import Reference, ReferenceSample
 
 Array = NDArray[np.float64]
@@ -170,6 +170,7 @@ class BilinearMPC:
                             uncontrollable="exclude")
         self.P_lifted = design.T.T @ design.P @ design.T
         self.K_lifted = design.lifted_gain
+        self._ff_weight = physical_weight(self.C, Qp)
         self.u_hover = model_hover_input(self.A, self.B, self.C, self.lifting.constant_column)
         self.stats = MpcStats()
         #: Wall-clock seconds of each OSQP solve and of each whole step (in memory only).
@@ -202,7 +203,7 @@ class BilinearMPC:
         N = int(self.settings.horizon)
         u_ref = reference.u
         if self.settings.feedforward == "model":
-            u_ref = feedforward(self.A, self.B, self.lifting, reference.x, self.P_lifted, self.u_hover,
+            u_ref = feedforward(self.A, self.B, self.lifting, reference.x, self._ff_weight, self.u_hover,
                                 bilinear=self.bilinear)
         pad = lambda a: np.concatenate([a, np.repeat(a[:, -1:], N, axis=1)], axis=1)  # noqa: E731
         self._x_ref, self._u_ref = pad(reference.x), pad(u_ref)

@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.bilinear import Bilinear
+from pipeline.control_design import physical_state_map
 from pipeline.errors import ConfigError, DataError
 from pipeline.observables import Lifting
 from pipeline.state import ANGULAR_VELOCITY, POSITION, QUATERNION, VELOCITY
@@ -170,6 +171,18 @@ def hover_output(C: ArrayLike, position: ArrayLike, yaw: ArrayLike,
     row = np.zeros((1, C.shape[1]))
     row[0, int(constant_column)] = 1.0
     return np.vstack([C, row]), np.concatenate([x, np.ones(batch + (1,))], axis=-1)
+
+
+def physical_weight(C: ArrayLike, Q_phys: ArrayLike) -> Array:
+    """``G^T Q_phys G`` (p, p): the one-step residual weighted as the physical error it carries.
+
+    Why not the LQR's cost-to-go ``T^T P T``: that also weights the observables that are not the
+    state (``sin p``, ``R hat(omega)``, ...), where an identified model is wrong at the reference
+    in ways the inputs should not chase: on the paper's observables in the heading frame it
+    moved the hover thrust 4 % off (1.0435 m g / 4), this weight 0.01 %.
+    """
+    G = physical_state_map(C)
+    return G.T @ np.asarray(Q_phys, np.float64) @ G
 
 
 def model_hover_input(A: ArrayLike, B: ArrayLike, C: ArrayLike, constant_column: int | None) -> Array:
@@ -346,9 +359,9 @@ def feedforward_only(cfg: Mapping[str, Any], params: Any = None) -> None:
 def model_fed(controller: Any, cfg: Mapping[str, Any], ctx: Any) -> Any:
     """A Koopman controller of the design in ``ctx`` (a
     :class:`~pipeline.controller_registry.ControllerContext`) with its ``feedforward`` option
-    applied: fed by the control model (``A``, ``B``, ``C``, lifting), the residual weighted by the
-    design's cost-to-go ``T^T P T``."""
+    applied: fed by the control model (``A``, ``B``, ``C``, lifting), the residual weighted by
+    :func:`physical_weight` with the design's ``Q_physical``."""
     design, model = ctx.design, ctx.model
-    weight = design["T"].T @ design["P"] @ design["T"]
+    weight = physical_weight(model["C"], design["Q_physical"])
     return with_feedforward(controller, cfg.get("feedforward", DEFAULT_FEEDFORWARD), model["A"], model["B"],
                             model["C"], ctx.lifting, weight)
