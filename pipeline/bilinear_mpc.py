@@ -169,6 +169,7 @@ class BilinearMPC:
         design = design_lqr(self.A, self.B, self.C, Qp, self.R, self.lifting.constant_column,
                             uncontrollable="exclude")
         self.P_lifted = design.T.T @ design.P @ design.T
+        self._P_sqrt = np.linalg.cholesky(design.P).T @ design.T  # P_lifted = P_sqrt^T P_sqrt
         self.K_lifted = design.lifted_gain
         self._ff_weight = physical_weight(self.C, Qp)
         self.u_hover = model_hover_input(self.A, self.B, self.C, self.lifting.constant_column)
@@ -234,34 +235,30 @@ class BilinearMPC:
         """
         K, N, m = u_bar.shape
         p = z0.shape[1]
+        e = L.shape[2]
         z_bar = np.empty((K, N + 1, p))
         z_bar[:, 0] = z0
-        # Gam[:, i] = d z_{j} / d u_i for the current j (columns i < j), built forward.
-        gam = np.zeros((K, N, p, m))
-        H = np.zeros((K, N, m, N, m))
-        g = np.zeros((K, N, m))
+        # gam = d z_j / d U (K, p, N m) for the current j, built forward (columns of later moves zero);
+        # the weighted rows of every step stacked into M, so that H = M^T M and g = M^T r (least squares).
+        gam = np.zeros((K, p, N * m))
+        rows = (N - 1) * e + self._P_sqrt.shape[0]
+        M = np.empty((K, rows, N * m))
+        r = np.empty((K, rows))
         for j in range(N):
             Aj, Bj = self._jacobians(z_bar[:, j], u_bar[:, j])
             z_bar[:, j + 1] = self._step(z_bar[:, j], u_bar[:, j])
             if j:
-                gam[:, :j] = np.einsum("kpq,kiqm->kipm", Aj, gam[:, :j])
-            gam[:, j] = Bj
-            r = z_bar[:, j + 1] - z_ref[:, j + 1]
-            if j < N - 1:
-                Lg = np.einsum("kep,kipm->kiem", L[:, j + 1], gam[:, :j + 1])
-                Lr = np.einsum("kep,kp->ke", L[:, j + 1], r)
-                H[:, :j + 1, :, :j + 1, :] += np.einsum("kaem,kben->kambn", Lg, Lg)
-                g[:, :j + 1] += np.einsum("kiem,ke->kim", Lg, Lr)
-            else:
-                Pg = np.einsum("pq,kiqm->kipm", self.P_lifted, gam)
-                H += np.einsum("kapm,kbpn->kambn", gam, Pg)
-                g += np.einsum("kipm,kp->kim", Pg, r)
-        du_ref = u_bar - u_ref
-        H = H.reshape(K, N * m, N * m)
-        H += np.kron(np.eye(N), self.R)[None]
-        g = g.reshape(K, N * m) + (du_ref @ self.R).reshape(K, N * m)
-        H = 2.0 * 0.5 * (H + np.swapaxes(H, 1, 2))
-        return H, 2.0 * g, z_bar
+                gam[:, :, :j * m] = Aj @ gam[:, :, :j * m]
+            gam[:, :, j * m:(j + 1) * m] = Bj
+            dz = z_bar[:, j + 1] - z_ref[:, j + 1]
+            Lj = L[:, j + 1] if j < N - 1 else np.broadcast_to(self._P_sqrt, (K,) + self._P_sqrt.shape)
+            at = slice(j * e, j * e + Lj.shape[1])
+            M[:, at] = Lj @ gam
+            r[:, at] = np.einsum("kep,kp->ke", Lj, dz)
+        Mt = np.swapaxes(M, 1, 2)
+        H = Mt @ M + np.kron(np.eye(N), self.R)[None]
+        g = (Mt @ r[..., None])[..., 0] + ((u_bar - u_ref) @ self.R).reshape(K, N * m)
+        return 2.0 * 0.5 * (H + np.swapaxes(H, 1, 2)), 2.0 * g, z_bar
 
     # -- one control step ------------------------------------------------------------------------
 
