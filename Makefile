@@ -31,7 +31,7 @@ EXPERIMENTS ?= paper improved helix
 # The experiment a per-stage target (`make identify ARGS=...`) works on.
 EXPERIMENT ?= improved
 
-.PHONY: lofo reproduce test test-slow bench studies inspect verify clean-artifacts clean-cache simulate lift identify design evaluate report stress
+.PHONY: ladder lofo reproduce test test-slow bench studies inspect verify clean-artifacts clean-cache simulate lift identify design evaluate report stress
 
 $(STAMP): requirements.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -76,6 +76,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_simulate.py --out bench/results/simulate.json
 	$(PY) bench/bench_identify.py --out bench/results/identify.json
 	$(PY) bench/bench_mpc.py --out bench/results/mpc.json
+	$(PY) bench/bench_bilinear_mpc.py --out bench/results/bilinear_mpc.json
 
 # README "Studies": two sweeps (conf/study/), STUDY_JOBS jobs at a time through joblib, one
 # thread each; then each sweep's table and figures (artifacts/sweeps/<study>/summary.md).
@@ -108,3 +109,9 @@ clean-cache:
 # Leave one family out (README, "Leave one family out"): after `make reproduce` (reads its flights).
 lofo: $(STAMP)
 	$(PY) -m stages.lofo experiment=$(EXPERIMENT) artifacts_dir=artifacts/$(EXPERIMENT) $(ARGS)
+
+# The paper's ladder (docs/paper.md): each rung of conf/ladder/paper.yaml (config overrides on
+# experiment=paper) through the five stages into artifacts/ladder/<rung>/, then the table
+# artifacts/ladder/ladder.{csv,md}. Overrides for every rung: `make ladder ARGS=evaluate.hover_recovery.n_trials=20`.
+ladder: $(STAMP)
+	$(PY) -m stages.ladder --out artifacts/ladder -- $(ARGS)
