@@ -27,7 +27,7 @@ export MALLOC_MMAP_THRESHOLD_ ?= 1073741824
 export MALLOC_TRIM_THRESHOLD_ ?= 4294967296
 ARGS ?=
 # Experiments `make reproduce` runs (conf/experiment/*.yaml), each into artifacts/<name>/.
-EXPERIMENTS ?= paper improved helix
+EXPERIMENTS ?= paper paper_flying improved helix
 # The experiment a per-stage target (`make identify ARGS=...`) works on.
 EXPERIMENT ?= improved
 
