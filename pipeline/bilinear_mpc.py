@@ -51,16 +51,16 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.bilinear import Bilinear, Predictor
-from pipeline.control_design import PHYSICAL_DIM, check_weight, design_lqr
+from pipeline.control_design import PHYSICAL_DIM, _psd_sqrt_factor, check_weight, design_lqr
 from pipeline.controller_registry import ControllerContext, register
 from pipeline.controllers import clip_thrusts
-from pipeline.dynamics import QuadrotorParams
+from pipeline.dynamics import QuadrotorParams, hover_state
 from pipeline.errors import ConfigError
 from pipeline.lqr_control import align_quaternions
 from pipeline.mpc import MpcStats
 from pipeline.observables import Lifting, to_frame
 from pipeline.rotation import quat_conjugate, quat_multiply
-from pipeline.state import ANGULAR_VELOCITY, INPUT_DIM, POSITION, QUATERNION, VELOCITY
+from pipeline.state import ANGULAR_VELOCITY, INPUT_DIM, POSITION, QUATERNION, STATE_DIM, VELOCITY
 from pipeline.targets import check_source, feedforward, model_hover_input, physical_weight
 from pipeline.trajectories import Reference, ReferenceSample
 
@@ -68,6 +68,16 @@ Array = NDArray[np.float64]
 
 #: Bound violation (N) up to which the unconstrained minimiser counts as feasible.
 _FEASIBILITY_TOL = 1e-12
+#: Perturbation of each state coordinate in the lifting's central differences.
+_FD_STEP = 1e-6
+
+
+def state_difference(x: Array, x_ref: Array) -> Array:
+    """``x - x_ref`` (..., 13) with the quaternion of ``x`` on ``x_ref``'s hemisphere (``q`` and ``-q`` are one attitude)."""
+    flip = np.einsum("...i,...i->...", x[..., QUATERNION], x_ref[..., QUATERNION]) < 0
+    d = x - x_ref
+    d[..., QUATERNION] = np.where(flip[..., None], -x[..., QUATERNION] - x_ref[..., QUATERNION], d[..., QUATERNION])
+    return d
 
 
 @dataclass(frozen=True)
@@ -80,6 +90,10 @@ class BilinearMpcSettings:
         Prediction steps ``N`` (the QP has ``4 N`` variables).
     iterations
         Gauss-Newton iterations per control step (1: the real-time iteration).
+    unit_quaternion
+        Put each predicted quaternion back on the unit sphere before it is lifted again (as the
+        re-lifted open-loop prediction does; the linearisation leaves the projection out). Off,
+        the rollout of a model linear in the state is linear.
     feedforward
         Where ``u_ref`` comes from: ``model`` (:func:`pipeline.targets.feedforward` on the
         bilinear predictor) or ``flatness`` (the reference's, from the vehicle's parameters).
@@ -90,6 +104,7 @@ class BilinearMpcSettings:
     horizon: int = 20
     iterations: int = 1
     feedforward: str = "model"
+    unit_quaternion: bool = True
     eps_abs: float = 1e-5
     eps_rel: float = 1e-5
     max_iter: int = 4000
@@ -164,15 +179,16 @@ class BilinearMPC:
         Qp = check_weight("Q", Q_phys, (PHYSICAL_DIM, PHYSICAL_DIM), definite=False)
         self.R = check_weight("R", R, (INPUT_DIM, INPUT_DIM), definite=True)
         w, v = np.linalg.eigh(Qp)
-        self._Q_sqrt = np.sqrt(np.maximum(w, 0.0))[:, None] * v.T
-        # The tail: the LQR of the hover linearisation on its stabilisable part, on the lifted deviation.
-        design = design_lqr(self.A, self.B, self.C, Qp, self.R, self.lifting.constant_column,
-                            uncontrollable="exclude")
-        self.P_lifted = design.T.T @ design.P @ design.T
-        self._P_sqrt = np.linalg.cholesky(design.P).T @ design.T  # P_lifted = P_sqrt^T P_sqrt
-        self.K_lifted = design.lifted_gain
-        self._ff_weight = physical_weight(self.C, Qp)
+        self._Q_sqrt = np.sqrt(np.maximum(w, 0.0))[:, None] * v.T  # square, as the attitude rows need
         self.u_hover = model_hover_input(self.A, self.B, self.C, self.lifting.constant_column)
+        # The tail: the LQR of the re-lifted map's linearisation at hover (in the state), on its
+        # stabilisable part, with the same weights.
+        x_h = hover_state()[None]
+        A_h, B_h = self._jacobians(x_h, self.u_hover[None])
+        design = design_lqr(A_h[0], B_h[0], np.eye(STATE_DIM), Qp, self.R, None, uncontrollable="exclude")
+        self._P_sqrt = _psd_sqrt_factor(design.P) @ design.T  # T^T P T = P_sqrt^T P_sqrt (P may be singular)
+        self.K = design.lifted_gain  # (4, 13): the fallback u_ref - K (x - x_ref)
+        self._ff_weight = physical_weight(self.C, Qp)
         self.stats = MpcStats()
         #: Wall-clock seconds of each OSQP solve and of each whole step (in memory only).
         self.solve_times: list[float] = []
@@ -211,56 +227,74 @@ class BilinearMPC:
         self._plan[:] = self._u_ref[:, :N]
         self._ref = reference
 
-    # -- the model along a plan ----------------------------------------------------------------
+    # -- the re-lifted predictor along a plan -----------------------------------------------------
 
-    def _step(self, z: Array, u: Array) -> Array:
-        out = z @ self.A.T + u @ self.B.T
-        return out + self.bilinear.term(z, u) if self.bilinear.n_columns else out
+    def _step(self, x: Array, u: Array) -> Array:
+        """``x+ = C f(Xi(x), u)`` (K, 13) (with ``unit_quaternion`` its quaternion normalised)."""
+        z = self.lifting(x)
+        z_next = z @ self.A.T + u @ self.B.T
+        if self.bilinear.n_columns:
+            z_next = z_next + self.bilinear.term(z, u)
+        out = z_next @ self.C.T
+        if self.settings.unit_quaternion:
+            out[:, QUATERNION] /= np.linalg.norm(out[:, QUATERNION], axis=-1, keepdims=True)
+        return out
 
-    def _jacobians(self, z: Array, u: Array) -> tuple[Array, Array]:
-        A = np.broadcast_to(self.A, z.shape[:1] + self.A.shape)
-        B = np.broadcast_to(self.B, z.shape[:1] + self.B.shape)
-        if not self.bilinear.n_columns:
-            return A, B
-        return A + self.bilinear.state_jacobian(z, u), B + self.bilinear.input_jacobian(z, u)
+    def _jacobians(self, x: Array, u: Array) -> tuple[Array, Array]:
+        """``d x+ / d x`` (K, 13, 13) and ``d x+ / d u`` (K, 13, 4) of ``C f(Xi(x), u)`` (the lifting by
+        central differences, ``f`` analytically)."""
+        K, n = x.shape
+        eye = _FD_STEP * np.eye(n)
+        pert = np.concatenate([x[:, None] + eye, x[:, None] - eye], axis=1).reshape(-1, n)
+        lifted = self.lifting(np.concatenate([x, pert]))
+        z = lifted[:K]
+        dz = lifted[K:].reshape(K, 2, n, -1)
+        J = np.swapaxes(dz[:, 0] - dz[:, 1], 1, 2) / (2 * _FD_STEP)  # (K, p, 13)
+        Az, Bz = self.A, self.B
+        if self.bilinear.n_columns:
+            Az = Az + self.bilinear.state_jacobian(z, u)
+            Bz = Bz + self.bilinear.input_jacobian(z, u)
+        return self.C @ (Az @ J), np.broadcast_to(self.C @ Bz, (K,) + (self.C.shape[0], Bz.shape[-1]))
 
-    def condense(self, z0: Array, z_ref: Array, u_ref: Array, u_bar: Array, L: Array
+    def condense(self, x0: Array, x_ref: Array, u_ref: Array, u_bar: Array, L: Array
                  ) -> tuple[Array, Array, Array]:
         """The QP in the input corrections ``dU`` (K, N m) about the plan ``u_bar`` (K, N, m).
 
-        ``z_ref`` (K, N+1, p) and ``u_ref`` (K, N, m) are the reference, ``L`` (K, N, 12, p) the
-        stage error factors (the last row block is replaced by the terminal weight). Returns the
-        Hessian ``H`` (K, N m, N m) and gradient ``g`` (K, N m) of ``1/2 dU^T H dU + g^T dU``, and
-        the rollout ``z_bar`` (K, N+1, p).
+        ``x_ref`` (K, N+1, 13) and ``u_ref`` (K, N, m) are the reference (in the frame the
+        lifting is evaluated in), ``L`` (K, N+1, 12, 13) the stage error factors at each
+        reference attitude (the last is replaced by the terminal weight). Returns the Hessian
+        ``H`` (K, N m, N m) and gradient ``g`` (K, N m) of ``1/2 dU^T H dU + g^T dU``, and the
+        rollout ``x_bar`` (K, N+1, 13).
         """
         K, N, m = u_bar.shape
-        p = z0.shape[1]
-        e = L.shape[2]
-        z_bar = np.empty((K, N + 1, p))
-        z_bar[:, 0] = z0
-        # gam = d z_j / d U (K, p, N m) for the current j, built forward (columns of later moves zero);
-        # the weighted rows of every step stacked into M, so that H = M^T M and g = M^T r (least squares).
-        gam = np.zeros((K, p, N * m))
+        n, e = x0.shape[1], L.shape[2]
+        x_bar = np.empty((K, N + 1, n))
+        x_bar[:, 0] = x0
+        # gam = d x_j / d U (K, 13, N m), built forward; the weighted rows of every step stacked
+        # into M, so that H = M^T M (+ R) and g = M^T r: a Gauss-Newton model of the cost.
+        gam = np.zeros((K, n, N * m))
         rows = (N - 1) * e + self._P_sqrt.shape[0]
         M = np.empty((K, rows, N * m))
         r = np.empty((K, rows))
         for j in range(N):
-            Aj, Bj = self._jacobians(z_bar[:, j], u_bar[:, j])
-            z_bar[:, j + 1] = self._step(z_bar[:, j], u_bar[:, j])
+            Aj, Bj = self._jacobians(x_bar[:, j], u_bar[:, j])
+            x_bar[:, j + 1] = self._step(x_bar[:, j], u_bar[:, j])
             if j:
                 gam[:, :, :j * m] = Aj @ gam[:, :, :j * m]
             gam[:, :, j * m:(j + 1) * m] = Bj
-            dz = z_bar[:, j + 1] - z_ref[:, j + 1]
             Lj = L[:, j + 1] if j < N - 1 else np.broadcast_to(self._P_sqrt, (K,) + self._P_sqrt.shape)
             at = slice(j * e, j * e + Lj.shape[1])
             M[:, at] = Lj @ gam
-            r[:, at] = np.einsum("kep,kp->ke", Lj, dz)
+            r[:, at] = np.einsum("ken,kn->ke", Lj, state_difference(x_bar[:, j + 1], x_ref[:, j + 1]))
         Mt = np.swapaxes(M, 1, 2)
         H = Mt @ M + np.kron(np.eye(N), self.R)[None]
         g = (Mt @ r[..., None])[..., 0] + ((u_bar - u_ref) @ self.R).reshape(K, N * m)
-        return 2.0 * 0.5 * (H + np.swapaxes(H, 1, 2)), 2.0 * g, z_bar
+        return H + np.swapaxes(H, 1, 2), 2.0 * g, x_bar
 
     # -- one control step ------------------------------------------------------------------------
+
+    def _in_frame(self, x: Array, anchor: Array) -> Array:
+        return x if self.lifting.frame == "world" else to_frame(x, anchor)
 
     def __call__(self, x: Array, ref: ReferenceSample) -> Array:
         """Motor thrusts (K, 4), N, within the limits: the first move of each vehicle's corrected plan."""
@@ -270,14 +304,13 @@ class BilinearMPC:
         N, m, k, p = int(self.settings.horizon), INPUT_DIM, self._k, self.params
         K = x.shape[0]
         anchor = ref.x
-        x_ref = self._x_ref[:, k:k + N + 1]
         u_ref = self._u_ref[:, k:k + N]
-        z0 = self.lifting.lift(align_quaternions(x, anchor), anchor)
-        flat_ref = align_quaternions(x_ref.reshape(K * (N + 1), -1), np.repeat(anchor, N + 1, axis=0))
-        z_ref = self.lifting.lift(flat_ref, np.repeat(anchor, N + 1, axis=0)).reshape(K, N + 1, -1)
-        q_ref = (flat_ref if self.lifting.frame == "world"
-                 else to_frame(flat_ref, np.repeat(anchor, N + 1, axis=0)))[:, QUATERNION].reshape(K, N + 1, 4)
-        L = error_factors(self.C, self._Q_sqrt, q_ref)
+        # Everything in the frame the lifting is evaluated in (the current reference's heading frame).
+        x0 = self._in_frame(align_quaternions(x, anchor), anchor)
+        many = np.repeat(anchor, N + 1, axis=0)
+        x_ref = self._in_frame(align_quaternions(self._x_ref[:, k:k + N + 1].reshape(K * (N + 1), -1), many),
+                               many).reshape(K, N + 1, -1)
+        L = error_factors(np.eye(STATE_DIM), self._Q_sqrt, x_ref[..., QUATERNION])
         # The guess: the previous plan shifted by one step, its last input repeated.
         u_bar = np.concatenate([self._plan[:, 1:], self._plan[:, -1:]], axis=1)
         u_bar = np.where((self._plan_age < N)[:, None, None], u_bar, u_ref)
@@ -285,9 +318,8 @@ class BilinearMPC:
         active = ~self._frozen
         self.stats.steps += int(active.sum())
         fallback = np.zeros(K, dtype=bool)
-        dU = np.zeros((K, N * m))
         for _ in range(int(self.settings.iterations)):
-            H, g, z_bar = self.condense(z0, z_ref, u_ref, u_bar, L)
+            H, g, _ = self.condense(x0, x_ref, u_ref, u_bar, L)
             lo = (lo_all - u_bar).reshape(K, -1)
             hi = (hi_all - u_bar).reshape(K, -1)
             finite = np.all(np.isfinite(H), axis=(1, 2)) & np.all(np.isfinite(g), axis=1)
@@ -314,7 +346,7 @@ class BilinearMPC:
                 u[i] = self._plan[i, age]
                 self.stats.fallback_plan += 1
             else:
-                u[i] = u_ref[i, 0] - self.K_lifted @ (z0[i] - z_ref[i, 0])
+                u[i] = u_ref[i, 0] - self.K @ state_difference(x0[i:i + 1], x_ref[i:i + 1, 0])[0]
                 self.stats.fallback_lqr += 1
         keep = ~fallback
         self._plan[keep] = u_bar[keep]

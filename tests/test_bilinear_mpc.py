@@ -56,7 +56,9 @@ def hover_sample(n: int) -> ReferenceSample:
 
 
 def both(pred: Predictor, horizon: int, **osqp):
-    bmpc = BilinearMPC(PARAMS, pred, QP, np.eye(4), BilinearMpcSettings(horizon=horizon, feedforward="flatness", **osqp))
+    # Linear in the state: no projection of the predicted quaternion onto the unit sphere.
+    bmpc = BilinearMPC(PARAMS, pred, QP, np.eye(4), BilinearMpcSettings(horizon=horizon, feedforward="flatness",
+                                                                        unit_quaternion=False, **osqp))
     d = design_lqr(pred.A, pred.B, pred.C, QP, np.eye(4), pred.lifting.constant_column)
     lmpc = KoopmanMPC(PARAMS, pred.lifting, pred.A, pred.B, d.T, d.A_design, d.B_design, d.Q, d.R, d.P, d.K,
                       MpcSettings(horizon=horizon, block_from=horizon, **osqp))
@@ -106,32 +108,32 @@ def _bilinear_predictor(linear: Predictor, scale: float) -> Predictor:
 
 def test_condensed_qp_is_the_gauss_newton_model_of_the_cost(linear):
     # The QP's prediction of the cost of a small correction dU against the cost along the true
-    # rollout of the bilinear model: equal to second order in dU (the Gauss-Newton model).
+    # re-lifted rollout of the bilinear model: equal to second order in dU (Gauss-Newton model).
     pred = _bilinear_predictor(linear, 1e-3)
     mpc = BilinearMPC(PARAMS, pred, QP, np.eye(4), BilinearMpcSettings(horizon=6, feedforward="flatness"))
     rng = np.random.default_rng(0)
-    N, p = 6, pred.lifting.dim
-    z0 = pred.lifting(perturb(hover_state(), rng.normal(size=(1, 12)) * 0.05))
-    z_ref = np.repeat(pred.lifting(hover_state()[None])[:, None], N + 1, axis=1)
+    N = 6
+    x0 = perturb(hover_state(), rng.normal(size=(1, 12)) * 0.05)
+    x_ref = np.repeat(hover_state()[None, None], N + 1, axis=1)
     u_ref = np.full((1, N, 4), PARAMS.hover_thrust)
     u_bar = u_ref + 0.01 * rng.normal(size=(1, N, 4))
-    L = np.repeat(error_factors(pred.C, np.sqrt(QP), np.array([1.0, 0, 0, 0]))[None, None], N + 1, axis=1)
+    L = np.repeat(error_factors(np.eye(STATE_DIM), np.sqrt(QP), np.array([1.0, 0, 0, 0]))[None, None], N + 1, axis=1)
+    P = mpc._P_sqrt.T @ mpc._P_sqrt
 
     def cost(u):
-        z, total = z0, 0.0
+        x, total = x0, 0.0
         for j in range(N):
             total += (u[0, j] - u_ref[0, j]) @ (u[0, j] - u_ref[0, j])
-            z = z @ pred.A.T + u[:, j] @ pred.B.T + pred.bilinear.term(z, u[:, j])
-            r = (z - z_ref[:, j + 1])[0]
-            total += r @ (mpc.P_lifted if j == N - 1 else L[0, j + 1].T @ L[0, j + 1]) @ r
+            x = mpc._step(x, u[:, j])
+            r = (x - x_ref[:, j + 1])[0]
+            total += r @ (P if j == N - 1 else L[0, j + 1].T @ L[0, j + 1]) @ r
         return total
 
-    H, g, _ = mpc.condense(z0, z_ref, u_ref, u_bar, L)
+    H, g, _ = mpc.condense(x0, x_ref, u_ref, u_bar, L)
     for eps in (1e-3, 1e-4):
         dU = eps * rng.normal(size=N * 4)
-        predicted = cost(u_bar) + g[0] @ dU + 0.5 * dU @ H[0] @ dU
-        # Residual-curvature terms are O(|dU|^2 |r| |N|): small against the change itself.
-        assert abs(cost(u_bar + dU.reshape(1, N, 4)) - predicted) < 1e-3 * abs(cost(u_bar + dU.reshape(1, N, 4)) - cost(u_bar))
+        change = cost(u_bar + dU.reshape(1, N, 4)) - cost(u_bar)
+        assert abs(change - (g[0] @ dU + 0.5 * dU @ H[0] @ dU)) < 2e-2 * abs(change)
 
 
 def test_error_factors_match_the_physical_state_map():

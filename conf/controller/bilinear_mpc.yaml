@@ -7,6 +7,7 @@ bilinear_mpc:
   type: bilinear_mpc
   horizon: 20            # steps (0.2 s); the QP has 4 x 20 variables
   iterations: 1          # Gauss-Newton iterations per step (1: the real-time iteration)
+  unit_quaternion: true  # each predicted quaternion normalised before it is lifted again (as evaluate's re-lifted prediction)
   feedforward: model     # model (the predictor's own input along the reference) | flatness (vehicle parameters)
   eps_abs: 1.0e-5        # OSQP absolute tolerance
   eps_rel: 1.0e-5        # OSQP relative tolerance
