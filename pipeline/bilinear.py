@@ -178,14 +178,18 @@ class Bilinear:
         z, u = np.atleast_2d(np.asarray(z, np.float64)), np.atleast_2d(np.asarray(u, np.float64))
         m, s = self.u_offset.size, self.size
         dz, du = z[:, self.columns] - self.z_offset, u - self.u_offset
-        jac = np.einsum("pim,ki->kpm", self.N[:, :s * m].reshape(-1, s, m), dz)
+        p = self.N.shape[0]
+        jac = (dz @ self.N[:, :s * m].reshape(p, s, m).transpose(1, 0, 2).reshape(s, p * m)).reshape(-1, p, m)
         if self.input_quadratic:
             rows, cols = np.triu_indices(m)
+            # d (du_a du_b) / d du_j = [a = j] du_b + [b = j] du_a: one (m, p m) matrix S with
+            # jac += du @ S, S[b, (., a)] += N_ab and S[a, (., b)] += N_ab.
+            S = np.zeros((m, p, m))
             quad = self.N[:, s * m:]
-            # d (du_a du_b) / d du_j = [a = j] du_b + [b = j] du_a
             for c, (a, b) in enumerate(zip(rows, cols)):
-                jac[:, :, a] += quad[:, c][None] * du[:, b:b + 1]
-                jac[:, :, b] += quad[:, c][None] * du[:, a:a + 1]
+                S[b, :, a] += quad[:, c]
+                S[a, :, b] += quad[:, c]
+            jac += (du @ S.reshape(m, p * m)).reshape(-1, p, m)
         return jac
 
     def state_jacobian(self, z: ArrayLike, u: ArrayLike) -> Array:

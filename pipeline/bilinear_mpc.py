@@ -184,7 +184,7 @@ class BilinearMPC:
         # The tail: the LQR of the re-lifted map's linearisation at hover (in the state), on its
         # stabilisable part, with the same weights.
         x_h = hover_state()[None]
-        A_h, B_h = self._jacobians(x_h, self.u_hover[None])
+        A_h, B_h, _ = self._jacobians(x_h, self.u_hover[None])
         design = design_lqr(A_h[0], B_h[0], np.eye(STATE_DIM), Qp, self.R, None, uncontrollable="exclude")
         self._P_sqrt = _psd_sqrt_factor(design.P) @ design.T  # T^T P T = P_sqrt^T P_sqrt (P may be singular)
         self.K = design.lifted_gain  # (4, 13): the fallback u_ref - K (x - x_ref)
@@ -231,7 +231,9 @@ class BilinearMPC:
 
     def _step(self, x: Array, u: Array) -> Array:
         """``x+ = C f(Xi(x), u)`` (K, 13) (with ``unit_quaternion`` its quaternion normalised)."""
-        z = self.lifting(x)
+        return self._next(self.lifting(x), u)
+
+    def _next(self, z: Array, u: Array) -> Array:
         z_next = z @ self.A.T + u @ self.B.T
         if self.bilinear.n_columns:
             z_next = z_next + self.bilinear.term(z, u)
@@ -240,9 +242,9 @@ class BilinearMPC:
             out[:, QUATERNION] /= np.linalg.norm(out[:, QUATERNION], axis=-1, keepdims=True)
         return out
 
-    def _jacobians(self, x: Array, u: Array) -> tuple[Array, Array]:
-        """``d x+ / d x`` (K, 13, 13) and ``d x+ / d u`` (K, 13, 4) of ``C f(Xi(x), u)`` (the lifting by
-        central differences, ``f`` analytically)."""
+    def _jacobians(self, x: Array, u: Array) -> tuple[Array, Array, Array]:
+        """``d x+ / d x`` (K, 13, 13), ``d x+ / d u`` (K, 13, 4) and ``x+`` (K, 13) of ``C f(Xi(x), u)``
+        (the lifting by central differences, from one batched lifting; ``f`` analytically)."""
         K, n = x.shape
         eye = _FD_STEP * np.eye(n)
         pert = np.concatenate([x[:, None] + eye, x[:, None] - eye], axis=1).reshape(-1, n)
@@ -251,10 +253,11 @@ class BilinearMPC:
         dz = lifted[K:].reshape(K, 2, n, -1)
         J = np.swapaxes(dz[:, 0] - dz[:, 1], 1, 2) / (2 * _FD_STEP)  # (K, p, 13)
         Az, Bz = self.A, self.B
+        x_next = self._next(z, u)
         if self.bilinear.n_columns:
             Az = Az + self.bilinear.state_jacobian(z, u)
             Bz = Bz + self.bilinear.input_jacobian(z, u)
-        return self.C @ (Az @ J), np.broadcast_to(self.C @ Bz, (K,) + (self.C.shape[0], Bz.shape[-1]))
+        return (self.C @ (Az @ J), np.broadcast_to(self.C @ Bz, (K,) + (self.C.shape[0], Bz.shape[-1])), x_next)
 
     def condense(self, x0: Array, x_ref: Array, u_ref: Array, u_bar: Array, L: Array
                  ) -> tuple[Array, Array, Array]:
@@ -277,8 +280,7 @@ class BilinearMPC:
         M = np.empty((K, rows, N * m))
         r = np.empty((K, rows))
         for j in range(N):
-            Aj, Bj = self._jacobians(x_bar[:, j], u_bar[:, j])
-            x_bar[:, j + 1] = self._step(x_bar[:, j], u_bar[:, j])
+            Aj, Bj, x_bar[:, j + 1] = self._jacobians(x_bar[:, j], u_bar[:, j])
             if j:
                 gam[:, :, :j * m] = Aj @ gam[:, :, :j * m]
             gam[:, :, j * m:(j + 1) * m] = Bj

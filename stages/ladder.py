@@ -4,7 +4,8 @@ Each rung of ``conf/ladder/<ladder>.yaml`` is a set of config overrides on an ex
 ``experiment``); every rung runs the five stages (``python -m stages.reproduce``, one child
 process each, so the stage cache shares what rungs have in common) into
 ``<out>/<rung>/`` under the ladder's ``common`` overrides, and the ladder's table is written to
-``<out>/ladder.{csv,md}``: per rung the overrides it adds to the rung before it, the open-loop
+``<out>/ladder.{csv,md}``: per rung its overrides (the csv also has ``adds``, those not in the
+rung before it), the open-loop
 NRMSE at the first horizon per state group beside Table II, the Koopman-LQR's divergences and
 position tracking RMS on the held-out flights, and its hover recovery. ``make ladder`` runs it;
 overrides after ``--`` go to every rung (e.g. ``-- evaluate.hover_recovery.n_trials=20`` while
@@ -34,8 +35,9 @@ NRMSE_COLUMNS = {"horizon": "int", "group": "str", "mean": "float"}
 CLOSED_LOOP_COLUMNS = {"controller": "str", "group": "str", "rms_mean": "float", "n_flights": "int",
                        "n_diverged": "int"}
 HOVER_COLUMNS = {"controller": "str", "n_trials": "int", "n_success": "int", "n_diverged": "int"}
-COLUMNS = (["rung", "adds", "says"] + [f"nrmse_{g}" for g in GROUPS]
+COLUMNS = (["rung", "overrides", "says"] + [f"nrmse_{g}" for g in GROUPS]
            + ["below_table_ii", "helices_diverged", "tracking_position_rms_m", "hover_success", "hover_diverged"])
+CSV_COLUMNS = COLUMNS[:2] + ["adds"] + COLUMNS[2:]
 
 
 def load_ladder(path: Path) -> dict[str, Any]:
@@ -95,7 +97,8 @@ def rung_row(rung: dict[str, Any], folder: Path, previous: list[str]) -> dict[st
     c, h = closed[0], hover[0]
     rms = float(c["rms_mean"])
     overrides = rung.get("overrides", [])
-    return {"rung": rung["name"], "adds": " ".join(o for o in overrides if o not in previous) or "-",
+    return {"rung": rung["name"], "overrides": " ".join(overrides) or "-",
+            "adds": " ".join(o for o in overrides if o not in previous) or "-",
             "says": rung.get("says", ""),
             **{f"nrmse_{g}": means[g] for g in GROUPS},
             "below_table_ii": all(means[g] < tables.PAPER_NRMSE[g][0] for g in GROUPS),
@@ -106,7 +109,7 @@ def rung_row(rung: dict[str, Any], folder: Path, previous: list[str]) -> dict[st
 
 def table(ladder: dict[str, Any], out: Path) -> list[dict[str, Any]]:
     """Table II's row, then one row per rung (artifacts read from ``out``)."""
-    rows: list[dict[str, Any]] = [{"rung": "Table II (paper)", "adds": "-", "says": "the paper's reported NRMSE",
+    rows: list[dict[str, Any]] = [{"rung": "Table II (paper)", "overrides": "-", "adds": "-", "says": "the paper's reported NRMSE",
                                    **{f"nrmse_{g}": tables.PAPER_NRMSE[g][0] for g in GROUPS},
                                    "below_table_ii": "-", "helices_diverged": "-", "tracking_position_rms_m": "-",
                                    "hover_success": "-", "hover_diverged": "-"}]
@@ -135,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
                 run_rung(ladder["experiment"], rung, ladder.get("common", []), extra, out)
         rows = table(ladder, out)
         with artifacts.atomic_write(out / "ladder.csv") as fh:
-            fh.write(tables.to_csv(rows, COLUMNS).encode())
+            fh.write(tables.to_csv(rows, CSV_COLUMNS).encode())
         with artifacts.atomic_write(out / "ladder.md") as fh:
             fh.write(tables.to_markdown(rows, COLUMNS, digits=3).encode())
     except PipelineError as err:
