@@ -1,41 +1,49 @@
 """Real-time-iteration MPC on the bilinear lifted predictor (Koopman NMPC after Folkestad and Burdick, 2021).
 
 The open-loop predictor of ``identify/model.npz`` is bilinear in the lifted state and the input
-(:mod:`pipeline.bilinear`):
+(:mod:`pipeline.bilinear`), and it predicts best re-lifted every step (``evaluate.relift_steps:
+1``): the state map
 
-    z+ = f(z, u) = A z + B u + N [(z_S - z_S*) kron (u - u*), quad(u - u*)].
+    x+ = F(x, u) = C (A Xi(x) + B u + N [(Xi_S(x) - z_S*) kron (u - u*), quad(u - u*)]),
 
-The linear controllers (:mod:`pipeline.lqr_control`, :mod:`pipeline.mpc`) use one ``(A, B)``:
-the model's linearisation at hover. This controller uses ``f`` itself. Each step it takes one
-Gauss-Newton (SQP) iteration of
+its predicted quaternion normalised (``unit_quaternion``). The linear controllers
+(:mod:`pipeline.lqr_control`, :mod:`pipeline.mpc`) use one ``(A, B)`` of a control model; this
+controller uses ``F``. Each step it takes one Gauss-Newton (SQP) iteration of
 
-    min_u  sum_{j=1}^{N-1} |z_j - z_ref,j|_{Q_j}^2 + |z_N - z_ref,N|_P^2 + sum_{j=0}^{N-1} |u_j - u_ref,j|_R^2
-    s.t.   z_{j+1} = f(z_j, u_j),  z_0 = Xi(x),  u_min <= u_j <= u_max  (the motor limits, hard),
+    min_u  sum_{j=1}^{N-1} |G_j (x_j - x_ref,j)|_Q^2 + |x_N - x_ref,N|_P^2 + sum_{j=0}^{N-1} |u_j - u_ref,j|_R^2
+    s.t.   x_{j+1} = F(x_j, u_j),  x_0 = x,  u_min <= u_j <= u_max  (the motor limits, hard),
 
 the real-time iteration (Diehl et al., 2005): the previous plan shifted by one step is rolled out
-through ``f`` from the measured state (``z_bar``, ``u_bar``), ``f`` is linearised along it
-(``A_j = A + dN/dz``, ``B_j = B + dN/du``), and the resulting time-varying QP in the input
-corrections is condensed (states eliminated) and solved; its first move is applied and the
-corrected plan is the next step's guess. The weights: ``Q_j = G_j^T Q_phys G_j`` with ``G_j`` the
-lifted-to-physical error map (:func:`pipeline.control_design.physical_state_map`) at step ``j``'s
-reference attitude, ``P`` the DARE solution of the LQR on the predictor's hover linearisation
-(designed on its stabilisable part, :func:`pipeline.control_design.design_lqr` with
-``uncontrollable="exclude"``), carried back onto the lifted deviation. ``u_ref`` is the model's
-own feedforward (:func:`pipeline.targets.feedforward`, on ``f``) unless ``feedforward:
-flatness``; the reference state comes from the flat outputs by kinematics.
+through ``F`` from the measured state, ``F`` is linearised along it (``dF/dx = C (A + dN/dz)
+dXi/dx``, the lifting's Jacobian by central differences; ``dF/du = C (B + dN/du)``), and the
+resulting time-varying QP in the input corrections is condensed (states eliminated) and solved;
+its first move is applied and the corrected plan is the next step's guess. ``G_j`` maps the state
+difference to the physical error ``[dp, dv, dtheta, domega]`` at step ``j``'s reference attitude
+(:func:`error_factors`); ``Q``, ``R`` are the design's; ``P`` is the DARE solution of the LQR on
+``F``'s linearisation at hover (on its stabilisable part). Everything is expressed in the frame
+the lifting is evaluated in (a heading-frame lifting: the current reference's). ``u_ref`` is the
+model's own feedforward (:func:`pipeline.targets.feedforward` on the bilinear predictor) unless
+``feedforward: flatness``; the reference state comes from the flat outputs by kinematics.
 
-On a linear model (no bilinear terms) the linearisation is exact and the QP is the one of the
-linear MPC (:class:`pipeline.mpc.KoopmanMPC` without move blocking) plus the model's residual on
-the reference, so on a reference the model can follow the two first moves are equal, which the
-tests check.
+Why the state and not the lifted coordinates: the LQR of the predictor's lifted hover
+linearisation, the natural tail of an MPC in ``z``, is unstable on the vehicle (``|lambda|`` 2.6
+in the body rates on experiment=improved's predictor: it leans on lifted directions no state has),
+and an MPC in ``z`` with it recovered none of four large-offset hovers in 3 s; re-lifted, the four
+came within 3 cm.
+
+On a model linear in the state (no bilinear terms, identity observables, ``unit_quaternion``
+off) the linearisation is exact and the QP is the linear MPC's (:class:`pipeline.mpc.KoopmanMPC`
+without move blocking) plus the model's residual on the reference, so on a reference the model
+can follow the first moves are equal, which the tests check.
 
 Solving: the unconstrained minimiser (one batched Cholesky solve) is taken when it respects the
 limits; otherwise OSQP, one solver per vehicle whose Hessian values are updated each step
 (the sparsity pattern, a dense upper triangle, is fixed), warm-started from the previous step's
 shifted duals and the zero correction (the shifted plan). Fallback, when OSQP does not report
 ``solved`` or the rollout leaves the finite numbers: the rest of the previous plan, shifted and
-clipped, while one is left; then the clipped LQR ``u_ref - K (z - z_ref)``. :class:`~pipeline.mpc.MpcStats`
-counts every case. Solve times stay in memory (``solve_times``, ``step_times``), never in an artifact.
+clipped, while one is left; then the clipped LQR ``u_ref - K (x - x_ref)`` of the tail.
+:class:`~pipeline.mpc.MpcStats` counts every case. Solve times stay in memory (``solve_times``,
+``step_times``), never in an artifact.
 """
 
 from __future__ import annotations
