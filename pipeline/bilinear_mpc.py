@@ -100,7 +100,7 @@ class BilinearMpcSettings:
         Gauss-Newton iterations per control step (1: the real-time iteration).
     unit_quaternion
         Put each predicted quaternion back on the unit sphere before it is lifted again (as the
-        re-lifted open-loop prediction does; the linearisation leaves the projection out). Off,
+        re-lifted open-loop prediction does; the linearisation includes the projection). Off,
         the rollout of a model linear in the state is linear.
     feedforward
         Where ``u_ref`` comes from: ``model`` (:func:`pipeline.targets.feedforward` on the
@@ -241,12 +241,12 @@ class BilinearMPC:
         """``x+ = C f(Xi(x), u)`` (K, 13) (with ``unit_quaternion`` its quaternion normalised)."""
         return self._next(self.lifting(x), u)
 
-    def _next(self, z: Array, u: Array) -> Array:
+    def _next(self, z: Array, u: Array, normalise: bool = True) -> Array:
         z_next = z @ self.A.T + u @ self.B.T
         if self.bilinear.n_columns:
             z_next = z_next + self.bilinear.term(z, u)
         out = z_next @ self.C.T
-        if self.settings.unit_quaternion:
+        if normalise and self.settings.unit_quaternion:
             out[:, QUATERNION] /= np.linalg.norm(out[:, QUATERNION], axis=-1, keepdims=True)
         return out
 
@@ -261,11 +261,25 @@ class BilinearMPC:
         dz = lifted[K:].reshape(K, 2, n, -1)
         J = np.swapaxes(dz[:, 0] - dz[:, 1], 1, 2) / (2 * _FD_STEP)  # (K, p, 13)
         Az, Bz = self.A, self.B
-        x_next = self._next(z, u)
         if self.bilinear.n_columns:
             Az = Az + self.bilinear.state_jacobian(z, u)
             Bz = Bz + self.bilinear.input_jacobian(z, u)
-        return (self.C @ (Az @ J), np.broadcast_to(self.C @ Bz, (K,) + (self.C.shape[0], Bz.shape[-1])), x_next)
+        raw = self._next(z, u, normalise=False)
+        Ax = self.C @ (Az @ J)
+        Bx = np.array(np.broadcast_to(self.C @ Bz, (K,) + (self.C.shape[0], Bz.shape[-1])))
+        if not self.settings.unit_quaternion:
+            return Ax, Bx, raw
+        # The normalisation's derivative (I - q q^T) / |q| on the quaternion rows: the linearised
+        # map stays tangent to the unit sphere the rollout stays on.
+        q = raw[:, QUATERNION]
+        norm = np.linalg.norm(q, axis=-1, keepdims=True)
+        unit = q / norm
+        proj = (np.eye(4)[None] - unit[:, :, None] * unit[:, None, :]) / norm[:, :, None]
+        Ax[:, QUATERNION] = proj @ Ax[:, QUATERNION]
+        Bx[:, QUATERNION] = proj @ Bx[:, QUATERNION]
+        x_next = raw.copy()
+        x_next[:, QUATERNION] = unit
+        return Ax, Bx, x_next
 
     def condense(self, x0: Array, x_ref: Array, u_ref: Array, u_bar: Array, L: Array
                  ) -> tuple[Array, Array, Array]:
