@@ -5,7 +5,7 @@
 # predictor's hover linearisation.
 bilinear_mpc:
   type: bilinear_mpc
-  horizon: 20            # steps (0.2 s); the QP has 4 x 20 variables (10: less chatter, 2.5x the position RMS: docs/paper.md)
+  horizon: 20            # steps (0.2 s); the QP has 4 x 20 variables (10: less chatter, 2.4x the position RMS: docs/paper.md)
   iterations: 1          # Gauss-Newton iterations per step (1: the real-time iteration)
   unit_quaternion: true  # each predicted quaternion normalised before it is lifted again (as evaluate's re-lifted prediction)
   feedforward: model     # model (the predictor's own input along the reference) | flatness (vehicle parameters)
