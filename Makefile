@@ -27,11 +27,11 @@ export MALLOC_MMAP_THRESHOLD_ ?= 1073741824
 export MALLOC_TRIM_THRESHOLD_ ?= 4294967296
 ARGS ?=
 # Experiments `make reproduce` runs (conf/experiment/*.yaml), each into artifacts/<name>/.
-EXPERIMENTS ?= paper improved helix realistic
+EXPERIMENTS ?= paper paper_flying improved helix realistic
 # The experiment a per-stage target (`make identify ARGS=...`) works on.
 EXPERIMENT ?= improved
 
-.PHONY: lofo reproduce test test-slow bench studies inspect verify clean-artifacts clean-cache simulate lift identify design evaluate report stress
+.PHONY: ladder lofo reproduce test test-slow bench studies inspect verify clean-artifacts clean-cache simulate lift identify design evaluate report stress
 
 $(STAMP): requirements.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -96,6 +96,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_identify.py --out bench/results/identify.json
 	$(PY) bench/bench_mpc.py --out bench/results/mpc.json
 	$(PY) bench/bench_online.py --out bench/results/online.json
+	$(PY) bench/bench_bilinear_mpc.py --out bench/results/bilinear_mpc.json
 	$(PY) bench/report.py bench/results/simulate.json bench/results/identify.json bench/results/mpc.json --out docs/performance.md
 
 # docs/sweeps.md#studies: two sweeps (conf/study/), STUDY_JOBS jobs at a time through joblib, one
@@ -129,3 +130,9 @@ clean-cache:
 # Leave one family out (docs/stages/evaluate.md#leave-one-family-out): after `make reproduce` (reads its flights).
 lofo: $(STAMP)
 	$(PY) -m stages.lofo experiment=$(EXPERIMENT) artifacts_dir=artifacts/$(EXPERIMENT) $(ARGS)
+
+# The paper's ladder (docs/paper.md): each rung of conf/ladder/paper.yaml (config overrides on
+# experiment=paper) through the five stages into artifacts/ladder/<rung>/, then the table
+# artifacts/ladder/ladder.{csv,md}. Overrides for every rung: `make ladder ARGS=evaluate.hover_recovery.n_trials=20`.
+ladder: $(STAMP)
+	$(PY) -m stages.ladder --out artifacts/ladder -- $(ARGS)

@@ -25,6 +25,7 @@ from pipeline.errors import ConfigError, ModelError
 from pipeline.observables import Lifting, _heading_twist, _yaw_rotation, to_frame
 from pipeline.rotation import axis_angle_to_quat, quat_conjugate, quat_multiply
 from pipeline.state import ANGULAR_VELOCITY, INPUT_DIM, POSITION, QUATERNION, VELOCITY
+from pipeline.targets import feedforward_only, model_fed
 from pipeline.trajectories import ReferenceSample
 
 Array = NDArray[np.float64]
@@ -334,12 +335,12 @@ class LocalLQR:
         return clip_thrusts(ref.u - e @ self.gain.T, self.params)
 
 
-def _check_offset_free(cfg: Mapping[str, Any], params: QuadrotorParams) -> None:
-    unknown = sorted(set(cfg) - {"offset_free"})
-    if unknown:
-        raise ConfigError(unknown[0], "unknown parameter (valid: offset_free)")
-    if not isinstance(cfg.get("offset_free", True), bool):
-        raise ConfigError("offset_free", f"must be true or false, got {cfg['offset_free']!r}")
+def _check_koopman(cfg: Mapping[str, Any], params: QuadrotorParams) -> None:
+    """``check`` of the Koopman controllers' own keys: ``offset_free`` (bool) and ``feedforward``."""
+    cfg = dict(cfg)
+    if not isinstance(cfg.pop("offset_free", True), bool):
+        raise ConfigError("offset_free", f"must be true or false, got {cfg.get('offset_free')!r}")
+    feedforward_only(cfg, params)
 
 
 def disturbance_target(ctx: ControllerContext) -> DisturbanceTarget:
@@ -348,10 +349,10 @@ def disturbance_target(ctx: ControllerContext) -> DisturbanceTarget:
     return DisturbanceTarget(ctx.lifting, d["A_design"], d["B_design"], d["T"], ctx.model["C"], ctx.dt)
 
 
-@register("koopman_lqr", check=_check_offset_free)
+@register("koopman_lqr", check=_check_koopman)
 def _build_koopman_lqr(cfg: Mapping[str, Any], ctx: ControllerContext) -> KoopmanLQR:
     target = (disturbance_target(ctx), ctx.design["K"]) if cfg.get("offset_free", True) else None
-    return KoopmanLQR(ctx.params, ctx.lifting, ctx.design["K_lifted"], target)
+    return model_fed(KoopmanLQR(ctx.params, ctx.lifting, ctx.design["K_lifted"], target), cfg, ctx)
 
 
 @register("local_lqr", check=no_parameters)

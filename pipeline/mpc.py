@@ -62,6 +62,7 @@ from pipeline.errors import ConfigError
 from pipeline.lqr_control import DisturbanceTarget, align_quaternions, disturbance_target
 from pipeline.observables import Lifting
 from pipeline.state import INPUT_DIM
+from pipeline.targets import feedforward_only, model_fed
 from pipeline.trajectories import Reference, ReferenceSample
 
 Array = NDArray[np.float64]
@@ -444,12 +445,15 @@ def _check_mpc(cfg: Mapping[str, Any], params: QuadrotorParams) -> None:
     cfg = dict(cfg)
     if not isinstance(cfg.pop("offset_free", True), bool):
         raise ConfigError("offset_free", "must be true or false")
-    MpcSettings(**cfg).validate()
+    feedforward_only({k: v for k, v in cfg.items() if k == "feedforward"}, params)
+    MpcSettings(**{k: v for k, v in cfg.items() if k != "feedforward"}).validate()
 
 
 @register("koopman_mpc", check=_check_mpc)
 def _build_mpc(cfg: Mapping[str, Any], ctx: ControllerContext) -> KoopmanMPC:
     d, cfg = ctx.design, dict(cfg)
     target = disturbance_target(ctx) if cfg.pop("offset_free", True) else None
-    return KoopmanMPC(ctx.params, ctx.lifting, ctx.model["A"], ctx.model["B"], d["T"], d["A_design"],
-                      d["B_design"], d["Q"], d["R"], d["P"], d["K"], MpcSettings(**cfg), target)
+    mpc = KoopmanMPC(ctx.params, ctx.lifting, ctx.model["A"], ctx.model["B"], d["T"], d["A_design"],
+                     d["B_design"], d["Q"], d["R"], d["P"], d["K"],
+                     MpcSettings(**{k: v for k, v in cfg.items() if k != "feedforward"}), target)
+    return model_fed(mpc, cfg, ctx)

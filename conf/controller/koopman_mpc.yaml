@@ -4,6 +4,7 @@ koopman_mpc:
   type: koopman_mpc
   estimator: none        # what it acts on: none (the measurement) | kalman (realistic world; docs/estimation.md)
   offset_free: true      # plan to the steady-state target of the estimated disturbance, limits shifted by it
+  feedforward: model     # u_ref: model (the identified model's input along the reference, pipeline/targets.py) | flatness (the vehicle's parameters)
   horizon: 24            # decision moves (the QP has 4 x 24 variables)
   block_from: 12         # moves 0..11 last one step each ...
   block_steps: 6         # ... the later 12 six steps each: 12 + 72 = 84 steps (0.84 s) of prediction (docs/stages/evaluate.md#koopman-mpc)
