@@ -81,6 +81,7 @@ class SimulateConfig:
     measurement_noise: MeasurementNoiseConfig = field(default_factory=MeasurementNoiseConfig)
     mcap: bool = MISSING
     record_input: str = MISSING
+    mcap_period: float = MISSING
 
 
 @dataclass
@@ -88,7 +89,6 @@ class SmoothConfig:
     method: str = MISSING
     window: int = MISSING
     order: int = MISSING
-    mcap_period: float = MISSING
 
 
 @dataclass
