@@ -39,7 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from tqdm import tqdm
 
 from pipeline.errors import ArtifactError, DataError
-from pipeline.files import open_regular, read_regular
+from pipeline.files import create_new, open_regular, read_regular
 from pipeline.schemas import Dim, Dims, Spec, check_arrays
 from pipeline.provenance import (
     UnknownSchemaVersion,
@@ -86,7 +86,8 @@ def atomic_write(path: PathLike) -> Iterator[IO[bytes]]:
     tmp = temp_path(path)
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        fh = open(tmp, "wb")
+        # Created anew, never through a link planted at the temporary name.
+        fh = os.fdopen(create_new(tmp), "wb")
     except OSError as exc:
         raise ArtifactError(folder, f"cannot write: {os_error_reason(exc)}") from None
     try:

@@ -1,4 +1,5 @@
-"""Opening files that come from outside: only regular files, with their size known first.
+"""Opening files that come from outside: only regular files, with their size known first; and
+writing only into folders the run owns.
 
 A FIFO, a socket or a device (or a symlink to one) named like an artifact would otherwise block
 the reader forever or feed it without end. :func:`open_regular` opens without blocking, checks
@@ -8,9 +9,10 @@ refuses files over a size bound before anything is read.
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
-
+from pathlib import Path
 from typing import BinaryIO
 
 from pipeline.errors import ArtifactError
@@ -95,3 +97,76 @@ def is_regular(path: str | os.PathLike[str]) -> bool:
 
 
 
+
+
+# --------------------------------------------------------------------------------------------
+# Writing only where the run owns the path (a shared cache, a planted symlink)
+# --------------------------------------------------------------------------------------------
+
+_NOFOLLOW = os.O_NOFOLLOW | os.O_CLOEXEC
+
+
+def owned_folder(folder: str | os.PathLike[str], root: str | os.PathLike[str]) -> Path:
+    """Make ``folder`` (below ``root``) exist as real folders, refusing a symlink or a file at
+    any level between ``root`` (the user's choice, which may be a link) and ``folder``.
+
+    A link planted where the run keeps its staging area, locks or cache entries would make it
+    write, or remove, files elsewhere.
+
+    Raises
+    ------
+    ArtifactError
+        A level is a symlink or not a folder, or cannot be created.
+    """
+    root, folder = Path(root), Path(folder)
+    current = root
+    for part in folder.relative_to(root).parts:
+        current = current / part
+        try:
+            os.mkdir(current, 0o755)
+            continue
+        except FileExistsError:
+            pass
+        except OSError as exc:
+            raise ArtifactError(current, f"cannot create: {_reason(exc)}") from None
+        info = os.lstat(current)
+        if stat.S_ISLNK(info.st_mode):
+            raise ArtifactError(current, "is a symlink; runs write only into folders they own "
+                                         "(remove the link)")
+        if not stat.S_ISDIR(info.st_mode):
+            raise ArtifactError(current, "is not a folder (remove it)")
+    return folder
+
+
+def open_nofollow(path: str | os.PathLike[str], flags: int, mode: int = 0o644) -> int:
+    """``os.open`` that refuses to follow ``path`` itself if it is a symlink.
+
+    Raises
+    ------
+    ArtifactError
+        ``path`` is a symlink, or cannot be opened.
+    """
+    try:
+        return os.open(path, flags | _NOFOLLOW, mode)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise ArtifactError(path, "is a symlink; refusing to write through it") from None
+        raise ArtifactError(path, f"cannot open: {_reason(exc)}") from None
+
+
+def create_new(path: str | os.PathLike[str], mode: int = 0o644) -> int:
+    """A new, empty file at ``path`` opened for writing: whatever was there (a stale file, a
+    planted symlink) is unlinked first, so nothing but the new file is ever written.
+
+    Raises
+    ------
+    ArtifactError
+        The file cannot be created.
+    """
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+    except OSError as exc:
+        raise ArtifactError(path, f"cannot replace: {_reason(exc)}") from None
+    return open_nofollow(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)

@@ -14,6 +14,7 @@ import json
 import math
 import os
 import platform
+import re
 import subprocess
 import time
 from collections.abc import Mapping
@@ -23,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.determinism import determinism_environment
 from pipeline.errors import ArtifactError, ConfigError
 from pipeline.files import open_regular, read_regular
 
@@ -36,16 +38,38 @@ SOURCE_SUFFIXES: tuple[str, ...] = (".py", ".yaml")
 #: The project's packages, whose modules a stage's source hash follows.
 PACKAGES: tuple[str, ...] = ("pipeline", "stages")
 
-#: Distributions whose versions are recorded. zstandard decides the bytes of MCAP chunks.
+#: Distributions whose versions are recorded, every one that can change a stage's bytes: the
+#: numerics (numpy and scipy with their BLAS, torch with MKL, python-control, OSQP), the file
+#: formats (zstandard and lz4 decide the bytes of MCAP chunks), config composition, and the
+#: figures (matplotlib rasterises with its own Agg, writes PNG through pillow and embeds fonts
+#: subset by fonttools). Optional extras that write artifacts are listed too (``None`` when
+#: absent), so installing one changes the fingerprint of what it could touch.
 TRACKED_PACKAGES: tuple[str, ...] = (
     "numpy",
     "scipy",
     "torch",
     "control",
+    "osqp",
     "mcap",
     "zstandard",
+    "lz4",
     "hydra-core",
+    "omegaconf",
+    "PyYAML",
+    "matplotlib",
+    "pillow",
+    "fonttools",
+    "kiwisolver",
+    "contourpy",
+    "protobuf",
+    "mcap-protobuf-support",
+    "foxglove-schemas-protobuf",
+    "rotorpy",
+    "pyulog",
+    "rosbags",
 )
+#: A string constant naming a project module (``"pipeline.mpc"`` in a registry's module list).
+_MODULE_NAME = re.compile(r"\A(?:pipeline|stages)(?:\.[A-Za-z_][A-Za-z0-9_]*)+\Z")
 
 _REQUIRED_KEYS: dict[str, type | tuple[type, ...]] = {
     "stage": str,
@@ -132,7 +156,8 @@ def os_error_reason(exc: OSError) -> str:
     return (exc.strerror or str(exc)).lower()
 
 
-def source_hash(root: str | os.PathLike[str], module: str | None = None) -> str:
+def source_hash(root: str | os.PathLike[str], module: str | None = None,
+                also: tuple[str, ...] = ()) -> str:
     """SHA-256 over the project's sources, in sorted relative-path order.
 
     Parameters
@@ -146,12 +171,15 @@ def source_hash(root: str | os.PathLike[str], module: str | None = None) -> str:
         reruns only the stages that use it. Its config is hashed with the stage's config
         values, not as files. ``None`` (or a module not found under ``root``): every
         ``.py``/``.yaml`` file below ``pipeline/``, ``stages/`` and ``conf/``.
+    also
+        More modules the stage imports by name (a config's ``module:`` key), followed like
+        ``module``.
 
     Each file contributes its relative POSIX path and the hash of its bytes, so renaming a file
     changes the result as much as editing it does.
     """
     root = Path(root)
-    closure = import_closure(root, module) if module else None
+    closure = import_closure(root, module, also) if module else None
     if closure:
         files = sorted(closure)
     else:
@@ -168,7 +196,7 @@ def source_hash(root: str | os.PathLike[str], module: str | None = None) -> str:
     return digest.hexdigest()
 
 
-def _module_file(root: Path, name: str) -> str | None:
+def module_file(root: Path, name: str) -> str | None:
     """Relative path of module ``name``'s source under ``root``, if it is one of ours."""
     if name.split(".")[0] not in PACKAGES:
         return None
@@ -179,19 +207,23 @@ def _module_file(root: Path, name: str) -> str | None:
     return None
 
 
-def import_closure(root: str | os.PathLike[str], module: str) -> set[str]:
+def import_closure(root: str | os.PathLike[str], module: str, also: tuple[str, ...] = ()) -> set[str]:
     """Relative paths of ``module``'s file and of every project module it imports, transitively.
 
     Imports are read from the syntax tree (every ``import`` statement, wherever it is), so a
-    lazy import inside a function counts as much as one at the top. The packages' ``__init__``
-    files are included with their modules. Empty when ``module`` is not a file under ``root``.
+    lazy import inside a function counts as much as one at the top; so is every string constant
+    that names a project module (``"pipeline.mpc"`` in a registry's list of modules it imports
+    by name with ``importlib``). The packages' ``__init__`` files are included with their
+    modules. Empty when ``module`` is not a file under ``root``; ``also`` are followed too.
     """
     root = Path(root)
     seen: set[str] = set()
-    todo = [module]
+    if module_file(root, module) is None:
+        return seen
+    todo = [module, *also]
     while todo:
         name = todo.pop()
-        rel = _module_file(root, name)
+        rel = module_file(root, name)
         if rel is None or rel in seen:
             continue
         seen.add(rel)
@@ -215,7 +247,19 @@ def _imported_names(path: str, mtime_ns: int, size: int) -> tuple[str, ...]:
         elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
             # `from pipeline import plots` imports a module; `from x.y import name` a name.
             names += [node.module] + [f"{node.module}.{alias.name}" for alias in node.names]
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and _MODULE_NAME.match(node.value):
+            names.append(node.value)  # imported by name (importlib.import_module)
     return tuple(names)
+
+
+def named_modules(config: Any) -> tuple[str, ...]:
+    """Every string in ``config`` (nested mappings and lists) that names a project module: the
+    modules a registry imports because a config value says so (a controller's ``module:``)."""
+    if isinstance(config, Mapping):
+        return tuple(name for value in config.values() for name in named_modules(value))
+    if isinstance(config, (list, tuple)):
+        return tuple(name for value in config for name in named_modules(value))
+    return (config,) if isinstance(config, str) and _MODULE_NAME.match(config) else ()
 
 
 def _git(root: Path, *args: str) -> str | None:
@@ -235,7 +279,8 @@ def _git(root: Path, *args: str) -> str | None:
     return done.stdout.strip() if done.returncode == 0 else None
 
 
-def code_version(root: str | os.PathLike[str], module: str | None = None) -> dict[str, Any]:
+def code_version(root: str | os.PathLike[str], module: str | None = None,
+                 also: tuple[str, ...] = ()) -> dict[str, Any]:
     """Which code is running.
 
     Parameters
@@ -244,6 +289,8 @@ def code_version(root: str | os.PathLike[str], module: str | None = None) -> dic
         Project root (the folder holding ``pipeline/``).
     module
         The stage module whose sources ``source_hash`` covers (:func:`source_hash`).
+    also
+        Modules the stage imports by name (:func:`named_modules` of its config).
 
     Returns
     -------
@@ -258,7 +305,7 @@ def code_version(root: str | os.PathLike[str], module: str | None = None) -> dic
         commit = _git(root, "rev-parse", "--verify", "-q", "HEAD")
         status = _git(root, "status", "--porcelain", "--untracked-files=no")
         dirty = None if status is None else bool(status)
-    return {"commit": commit, "dirty": dirty, "source_hash": source_hash(root, module)}
+    return {"commit": commit, "dirty": dirty, "source_hash": source_hash(root, module, also)}
 
 
 def package_versions() -> dict[str, str | None]:
@@ -323,7 +370,8 @@ def build_provenance(
     -------
     dict
         ``schema_version``, ``stage``, ``config``, ``inputs`` ({relative path: sha256}),
-        ``code`` ({commit, dirty, source_hash}), ``versions``, ``seed``; JSON-ready.
+        ``code`` ({commit, dirty, source_hash}), ``versions``, ``environment``
+        (:func:`determinism_environment`), ``seed``; JSON-ready.
 
     Raises
     ------
@@ -351,8 +399,9 @@ def build_provenance(
         # so what is hashed equals what is read back.
         "config": json.loads(canonical_json(dict(config))),
         "inputs": dict(sorted(hashed.items())),
-        "code": code_version(root, f"stages.{stage}"),
+        "code": code_version(root, f"stages.{stage}", named_modules(config)),
         "versions": package_versions(),
+        "environment": determinism_environment(),
         "seed": None if seed is None else int(seed),
     }
 
@@ -427,9 +476,10 @@ def parse_provenance(text: str, path: str | os.PathLike[str]) -> dict[str, Any]:
 
 def fingerprint(provenance: Mapping[str, Any]) -> str:
     """Hex SHA-256 of what decides whether a stage must rerun: schema version, stage, config,
-    input hashes, source hash, seed and package versions (an upgraded numpy or torch may change
-    the numbers). Commit and dirty flag are left out, so committing unchanged sources does not
-    invalidate the cache."""
+    input hashes, source hash, seed, package versions (an upgraded numpy or torch may change
+    the numbers) and the thread settings (another thread count sums in another order). Commit
+    and dirty flag are left out, so committing unchanged sources does not invalidate the
+    cache."""
     key = {
         "schema_version": provenance["schema_version"],
         "stage": provenance["stage"],
@@ -438,6 +488,7 @@ def fingerprint(provenance: Mapping[str, Any]) -> str:
         "source_hash": provenance["code"]["source_hash"],
         "seed": provenance["seed"],
         "versions": provenance["versions"],
+        "environment": provenance.get("environment"),
     }
     return hashlib.sha256(canonical_json(key).encode()).hexdigest()
 
@@ -457,10 +508,15 @@ def safe_relative_path(rel: object) -> bool:
     return all(part not in ("", ".", "..") for part in rel.split("/"))
 
 
-def manifest_record(stage: str, fingerprint_hex: str, outputs: Mapping[str, str]) -> dict[str, Any]:
+def manifest_record(stage: str, fingerprint_hex: str, outputs: Mapping[str, str],
+                    sources: Mapping[str, str] | None = None) -> dict[str, Any]:
     """The manifest of a finished stage: its fingerprint and the sha256 of each output (paths
-    relative to ``artifacts_dir``)."""
-    return {"stage": stage, "fingerprint": fingerprint_hex, "outputs": dict(sorted(outputs.items()))}
+    relative to ``artifacts_dir``), and of each project module its run loaded that its static
+    import closure misses (``sources``, relative to the project root; left out when none)."""
+    record = {"stage": stage, "fingerprint": fingerprint_hex, "outputs": dict(sorted(outputs.items()))}
+    if sources:
+        record["sources"] = dict(sorted(sources.items()))
+    return record
 
 
 def manifest_bytes(record: Mapping[str, Any]) -> bytes:
@@ -495,6 +551,10 @@ def check_manifest(record: object, path: str | os.PathLike[str]) -> dict[str, An
             raise ArtifactError(path, f"corrupt manifest: output path {rel!r} leaves artifacts_dir")
         if not _is_hex_digest(digest):
             raise ArtifactError(path, f"corrupt manifest: output {rel!r} has no sha256 hex digest")
+    sources = record.get("sources", {})
+    if not isinstance(sources, dict) or not all(
+            safe_relative_path(rel) and rel.endswith(".py") and _is_hex_digest(d) for rel, d in sources.items()):
+        raise ArtifactError(path, "corrupt manifest: 'sources' is not an object of module paths and sha256 digests")
     return record
 
 

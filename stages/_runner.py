@@ -38,7 +38,8 @@ from pipeline import artifacts, provenance, resources, schemas
 from pipeline.errors import ArtifactError, ConfigError, PipelineError, ResourceError
 from pipeline.observables import Lifting
 from pipeline.schemas import Dims
-from stages._store import FolderLock, StageCache, Staging, lock_path
+from stages._store import TREE_LOCK, FolderLock, StageCache, Staging, lock_path
+from stages import sweep
 from stages.config import Config, register
 
 register()
@@ -252,22 +253,24 @@ class StageRun:
 
 
 #: Top-level config keys that decide how a stage runs, never what it computes: left out of every
-#: fingerprint and of the report's config dump, so outputs do not depend on them.
-RUNTIME_KEYS: tuple[str, ...] = (
-    "artifacts_dir", "sweep_name", "force", "progress", "cache", "cache_dir", "lock", "lock_timeout",
-    "memory_budget_gib",
-)
+#: fingerprint, of the report's config dump and of a sweep job's folder name, so outputs do not
+#: depend on them.
+RUNTIME_KEYS: tuple[str, ...] = sweep.RUNTIME_KEYS
 #: Stage config entry meaning "every top-level key but the runtime ones" (evaluate's report
 #: shows the whole config, so all of it decides evaluate's outputs).
 ALL_KEYS = "*"
 
 
 def say(line: str) -> None:
-    """Print one line to stdout; a reader that went away (``| head``) is not a failure."""
+    """Print one line to stdout; a reader that went away (``| head``) is not a failure, any
+    other failed write (a full device) is an :class:`ArtifactError` naming stdout."""
     try:
         print(line, flush=True)
     except BrokenPipeError:
         _stdout_to_devnull()
+    except OSError as exc:
+        _stdout_to_devnull()
+        raise ArtifactError("stdout", f"cannot write: {provenance.os_error_reason(exc)}") from None
 
 
 def _stdout_to_devnull() -> None:
@@ -281,7 +284,8 @@ def _stdout_to_devnull() -> None:
 
 
 class _PipeSafeStdout(io.TextIOBase):
-    """stdout that turns a closed pipe into silence instead of an exception (``| head``)."""
+    """stdout that turns a closed pipe into silence instead of an exception (``| head``), and a
+    failed write (``> /dev/full``) into a one-line :class:`ArtifactError`."""
 
     def __init__(self, stream: IO[str]) -> None:
         self.stream = stream
@@ -291,18 +295,23 @@ class _PipeSafeStdout(io.TextIOBase):
         if not self.closed_pipe:
             try:
                 self.stream.write(text)
-            except BrokenPipeError:
-                self.closed_pipe = True
-                _stdout_to_devnull()
+            except OSError as exc:
+                self._failed(exc)
         return len(text)
 
     def flush(self) -> None:
         if not self.closed_pipe:
             try:
                 self.stream.flush()
-            except BrokenPipeError:
-                self.closed_pipe = True
-                _stdout_to_devnull()
+            except OSError as exc:
+                self._failed(exc)
+
+    def _failed(self, exc: OSError) -> None:
+        """A reader that went away is silence; any other failure (a full device) is one line."""
+        self.closed_pipe = True
+        _stdout_to_devnull()
+        if not isinstance(exc, BrokenPipeError):
+            raise ArtifactError("stdout", f"cannot write: {provenance.os_error_reason(exc)}") from None
 
     @property
     def encoding(self) -> str:  # type: ignore[override]
@@ -348,6 +357,11 @@ def _check_writable(root: Path, key: str = "artifacts_dir") -> None:
         raise ConfigError(key, f"cannot write in {existing}: {err.strerror}") from None
 
 
+def rerun_hint(producer: str, root: Path) -> str:
+    """The command that rebuilds ``producer``'s outputs in ``root``."""
+    return f"`python -m stages.{producer} artifacts_dir={root}`"
+
+
 def _manifest_path(root: Path, stage: str) -> Path:
     return root / stage / "manifest.json"
 
@@ -359,6 +373,8 @@ def _is_fresh(root: Path, stage: str, fingerprint: str) -> bool:
         return False
     if manifest["fingerprint"] != fingerprint or manifest["stage"] != stage:
         return False
+    if not sources_unchanged(manifest):
+        return False
     for rel, digest in manifest["outputs"].items():
         try:
             if provenance.sha256_file(root / rel, reuse=True) != digest:
@@ -369,6 +385,29 @@ def _is_fresh(root: Path, stage: str, fingerprint: str) -> bool:
     listed = set(manifest["outputs"]) | {f"{stage}/manifest.json"}
     return all(p.relative_to(root).as_posix() in listed
                for p in (root / stage).rglob("*") if not p.is_dir())
+
+
+def sources_unchanged(manifest: dict[str, Any]) -> bool:
+    """Whether the project modules the stage's body loaded beyond its static import closure
+    (``sources`` of its manifest: imported in a way no source shows) still hash as they did."""
+    for rel, digest in manifest.get("sources", {}).items():
+        try:
+            if provenance.sha256_file(REPO_ROOT / rel, reuse=True) != digest:
+                return False
+        except ArtifactError:
+            return False
+    return True
+
+
+def _loaded_beyond(before: set[str], closure: set[str]) -> dict[str, str]:
+    """Project modules imported since ``before`` whose files are not in ``closure``, with their
+    sha256."""
+    found = {}
+    for name in set(sys.modules) - before:
+        rel = provenance.module_file(REPO_ROOT, name)
+        if rel is not None and rel not in closure:
+            found[rel] = provenance.sha256_file(REPO_ROOT / rel, reuse=True)
+    return dict(sorted(found.items()))
 
 
 def _check_not_stale(root: Path, input_specs: dict[str, str]) -> None:
@@ -389,7 +428,7 @@ def _check_not_stale(root: Path, input_specs: dict[str, str]) -> None:
             if digests[upstream] != digest:
                 change = "changed" if digests[upstream] else "disappeared"
                 raise ArtifactError(root / rel, f"stale: {upstream} {change} since it was written; "
-                                                f"rerun `python -m stages.{producer}` first")
+                                                f"rerun {rerun_hint(producer, root)} first")
 
 
 def stage_config(cfg: DictConfig, keys: tuple[str, ...]) -> dict[str, Any]:
@@ -453,6 +492,20 @@ def _locked(root: Path, stage: str, producers: list[str], settings: RunSettings)
             lock.release()
 
 
+@contextmanager
+def hold_tree(root: Path, settings: RunSettings) -> Iterator[None]:
+    """Hold ``root`` (an ``artifacts_dir``) exclusively for one run, from reading its first
+    input to writing its stamp: a second run into the same folder, whatever its config, waits
+    for it (``lock=wait``, up to ``lock_timeout``) or is refused in one line (``lock=fail``), so
+    no run's outputs, report or stamp can mix with another's."""
+    lock = FolderLock(lock_path(root, TREE_LOCK), str(root))
+    lock.acquire(settings.wait, settings.lock_timeout, say)
+    try:
+        yield
+    finally:
+        lock.release()
+
+
 def _finish_interrupted(root: Path, names: list[str], settings: RunSettings) -> None:
     """Roll forward any committed but unfinished swap of the stages ``names`` (waiting for
     their locks: they are about to be read), and clean up every other stage's leftovers of a
@@ -491,7 +544,7 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
     _check_writable(root)
     for rel, producer in input_specs.items():
         if not os.path.lexists(root / rel) and not Staging.interrupted(root, producer):
-            raise ArtifactError(root / rel, f"missing; run `python -m stages.{producer}` first")
+            raise ArtifactError(root / rel, f"missing; run {rerun_hint(producer, root)} first")
     producers = sorted(set(input_specs.values()), key=list(STAGES).index)
     _finish_interrupted(root, producers, settings)
     cache = StageCache(settings.cache_dir) if settings.cache else None
@@ -506,10 +559,10 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
         for rel, producer in input_specs.items():
             if Staging.interrupted(root, producer):
                 raise ArtifactError(root / producer, f"its last run was killed while swapping in "
-                                                     f"its outputs; rerun `python -m stages.{producer}`")
+                                                     f"its outputs; rerun {rerun_hint(producer, root)}")
             path = root / rel
             if not os.path.lexists(path):
-                raise ArtifactError(path, f"missing; run `python -m stages.{producer}` first")
+                raise ArtifactError(path, f"missing; run {rerun_hint(producer, root)} first")
             inputs[rel] = path  # anything but a regular file is refused when it is hashed
         _check_not_stale(root, input_specs)
         prov = provenance.build_provenance(
@@ -536,7 +589,8 @@ def execute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str]) -> Non
             staging.start()
             try:
                 manifest = cache.lookup(stage, fp) if cache is not None and not cfg.force else None
-                if manifest is not None and cache.restore(stage, manifest, staging.dir):
+                if manifest is not None and sources_unchanged(manifest) \
+                        and cache.restore(stage, manifest, staging.dir):
                     outcome = f"restored from cache (fingerprint {fp[:12]})"
                 else:
                     staging.start()
@@ -565,11 +619,14 @@ def _compute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str], root:
     """Run the body into ``staging``, write the manifest there and publish to the cache."""
     run = StageRun(stage=stage, cfg=cfg, root=root, inputs=inputs, provenance=prov,
                    staging=staging.dir)
+    loaded = set(sys.modules)
     try:
         summary = body(run)
         run.join_aside()
     finally:
         run.close()
+    sources = _loaded_beyond(loaded, provenance.import_closure(
+        REPO_ROOT, f"stages.{stage}", provenance.named_modules(prov["config"])))
     if not run.outputs:
         raise RuntimeError(f"stage {stage} wrote no outputs")
     manifest_rel = f"{stage}/manifest.json"
@@ -579,38 +636,58 @@ def _compute(stage: str, cfg: DictConfig, body: Callable[[StageRun], str], root:
         raise RuntimeError(f"stage {stage} wrote {unlisted[0]} without StageRun's writers")
     outputs = {rel: provenance.sha256_file(staging.dir / rel) for rel in sorted(run.outputs)}
     with artifacts.atomic_write(staging.dir / manifest_rel) as fh:
-        fh.write(provenance.manifest_bytes(provenance.manifest_record(stage, fp, outputs)))
+        fh.write(provenance.manifest_bytes(provenance.manifest_record(stage, fp, outputs, sources)))
     if cache is not None:
         try:
             cache.publish(stage, fp, staging.dir, [*outputs, manifest_rel])
         except OSError as exc:
             say(f"{stage}: warning: not stored in the cache {cache.folder}: "
                 f"{provenance.os_error_reason(exc)}")
+        except ArtifactError as exc:
+            say(f"{stage}: warning: not stored in the cache: {exc}")
     return summary
 
 
-def guard(fn: Callable[[], None]) -> None:
+#: The one line :func:`guard` printed last (a sweep records it for the job that failed).
+_last_error_line = ""
+
+
+def guard(fn: Callable[[], None], label: str = "") -> None:
     """Call ``fn``, turning a :class:`PipelineError` into one line on stderr and exit code 2, and
-    Ctrl-C into one line and exit code 130.
+    Ctrl-C (or SIGTERM, :func:`terminate_as_interrupt`) into one line and exit code 130 (143).
+    ``label`` goes before the error (a sweep's job names itself).
 
     It must run inside the Hydra task function: Hydra prints a traceback for any exception that
     leaves it. ``HYDRA_FULL_ERROR=1`` keeps the traceback, as it does for Hydra's own errors.
     Outputs are staged and swapped in only when a stage has finished, so an interrupted stage
     leaves its previous outputs as they were.
     """
+    global _last_error_line
     try:
         fn()
     except PipelineError as err:
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
-        print(f"error: {err}", file=sys.stderr)
+        _last_error_line = str(err)
+        print(f"error: {label}{err}", file=sys.stderr)
         sys.exit(2)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
-        print("interrupted: the stage that was running left its previous outputs as they were",
+        what = "terminated" if isinstance(stop, Terminated) else "interrupted"
+        print(f"{what}: the stage that was running left its previous outputs as they were",
               file=sys.stderr)
-        sys.exit(130)
+        sys.exit(143 if isinstance(stop, Terminated) else 130)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised wherever the process is, so that it unwinds like Ctrl-C: the running
+    stage's staged outputs are removed and the previous ones stay."""
+
+
+def terminate_as_interrupt(signum: int, frame: object) -> None:
+    """SIGTERM handler: raise :class:`Terminated`."""
+    raise Terminated()
 
 
 def check_schema(cfg: DictConfig) -> None:
@@ -726,44 +803,83 @@ class StageTask:
     """
 
     def __init__(self, stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], str]],
-                 configures: dict[str, Callable[[DictConfig], Any]], entry: str) -> None:
+                 configures: dict[str, Callable[[DictConfig], Any]], entry: str,
+                 finish: Callable[[DictConfig], None] | None = None) -> None:
         self.stages = tuple(stages)
         self.refs = {name: ((_module_name(bodies[name]), bodies[name].__qualname__),
                             (_module_name(configures[name]), configures[name].__qualname__))
                      for name in self.stages}
+        self.finish = None if finish is None else (_module_name(finish), finish.__qualname__)
         # Hydra names the job after the task function's module (`simulate`, `reproduce`).
         self.__module__ = entry
 
     def __call__(self, cfg: DictConfig) -> None:
         if isinstance(sys.stderr, _CapturedStderr):
             sys.stderr = sys.stderr.real
-        guard(lambda: self.run(cfg))
+        if _in_multirun():
+            _run_job(lambda: self.run(cfg), cfg)
+        else:
+            guard(lambda: self.run(cfg))
 
     def run(self, cfg: DictConfig) -> None:
-        """Check the config, every stage's ``configure``, then execute the stages in order."""
+        """Check the config, every stage's ``configure``, then, holding the ``artifacts_dir``,
+        execute the stages in order and call ``finish`` (the stamp of a no-op rerun)."""
         bodies = {name: _resolve(*self.refs[name][0]) for name in self.stages}
         configures = {name: _resolve(*self.refs[name][1]) for name in self.stages}
-        check_config(cfg, self.stages)
+        settings = check_config(cfg, self.stages)
         for name in self.stages:
             configures[name](cfg)
-        for name in self.stages:
-            execute(name, cfg, bodies[name])
+        with hold_tree(Path(cfg.artifacts_dir), settings):
+            for name in self.stages:
+                execute(name, cfg, bodies[name])
+            if self.finish is not None:
+                _resolve(*self.finish)(cfg)
+
+
+def _in_multirun() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+def _run_job(fn: Callable[[], None], cfg: DictConfig) -> None:
+    """Run one job of a sweep: a failure is reported (one line naming the job) and recorded in
+    its folder (``stages.sweep.JOB_ERROR``) instead of ending the sweep, so that every other
+    job still runs; the sweep names the failed jobs at its end and exits non-zero."""
+    root = Path(str(cfg.artifacts_dir))
+    label = f"{sweep.job_label()}: "
+    sweep.clear_job_error(root)
+    try:
+        guard(fn, label)
+    except SystemExit as stop:
+        if stop.code in (0, None):
+            return
+        if stop.code in (130, 143):
+            raise
+        sweep.record_job_error(root, int(stop.code) if isinstance(stop.code, int) else 1,
+                               _last_error_line)
+    except Exception as exc:  # noqa: BLE001 - a bug in one job: the others still run
+        traceback.print_exc()
+        sweep.record_job_error(root, 1, f"{type(exc).__name__}: {' '.join(str(exc).split())}")
 
 
 def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], str]],
-                configures: dict[str, Callable[[DictConfig], Any]]) -> Callable[[], None]:
+                configures: dict[str, Callable[[DictConfig], Any]],
+                finish: Callable[[DictConfig], None] | None = None) -> Callable[[], None]:
     """A Hydra ``main`` that runs ``stages`` in order, each skipped when up to date.
 
     Every stage's ``configure(cfg)`` (its config checks that need no data) runs before the first
     stage does, so a bad value for a late stage fails at once, not after the early ones ran.
-    ``bodies`` and ``configures`` must be module-level functions (the task function that Hydra
-    runs, :class:`StageTask`, refers to them by name so that it pickles).
+    ``bodies``, ``configures`` and ``finish`` (called after the last stage, still holding the
+    ``artifacts_dir``) must be module-level functions (the task function that Hydra runs,
+    :class:`StageTask`, refers to them by name so that it pickles).
 
     Hydra reports a bad override or config file (unknown key, wrong type) over several lines; the
     returned function condenses that report into one line and exits with code 2, like every other
     configuration error. ``HYDRA_FULL_ERROR=1`` shows Hydra's own report.
     """
-    task = StageTask(stages, bodies, configures, _caller_module())
+    task = StageTask(stages, bodies, configures, _caller_module(), finish)
     _main = hydra.main(version_base=None, config_path=str(REPO_ROOT / "conf"),
                        config_name="config")(task)
 
@@ -771,6 +887,7 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
         # From here on Ctrl-C raises KeyboardInterrupt, so staged outputs are cleaned up on the
         # way out (stages/__init__.py ended the process at once while it was importing).
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, terminate_as_interrupt)
         if "--help" in sys.argv[1:] or "-h" in sys.argv[1:]:
             # Each entry point has its own help text (conf/hydra/help/<stage>.yaml).
             sys.argv.insert(1, f"hydra/help={stages[0] if len(stages) == 1 else 'reproduce'}")
@@ -783,11 +900,12 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
         captured = sys.stderr = _CapturedStderr(real_stderr)
         try:
             _main()
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as stop:
             # Ctrl-C while Hydra composed the config: nothing was started.
             sys.stderr = real_stderr
-            print("interrupted: nothing was written", file=sys.stderr)
-            sys.exit(130)
+            terminated = isinstance(stop, Terminated)
+            print(f"{'terminated' if terminated else 'interrupted'}: nothing was written", file=sys.stderr)
+            sys.exit(143 if terminated else 130)
         except SystemExit as stop:
             # Nothing captured: a job of a sweep run elsewhere (joblib) already said what failed.
             if sys.stderr is captured and stop.code not in (0, None) and captured.getvalue().strip():

@@ -21,6 +21,7 @@ kernel). ``make verify`` still re-hashes every output, whatever the stamp says.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import sys
@@ -28,19 +29,23 @@ import sysconfig
 import time
 from pathlib import Path
 
+from pipeline.determinism import DETERMINISM_ENVIRONMENT
+
 #: The stamp's name in ``artifacts_dir`` (dot files are not artifacts: ``verify`` skips them).
 STAMP_NAME = ".reproduce-stamp.json"
 #: Bumped whenever what the stamp records changes.
-VERSION = 1
+VERSION = 2
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SOURCE_FOLDERS = ("pipeline", "stages", "conf")
 #: Environment variables that reach the composed config or the numbers.
-ENVIRONMENT = ("KOOPMAN_QUAD_CACHE", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
-               "PYTHONHASHSEED")
+ENVIRONMENT = ("KOOPMAN_QUAD_CACHE", *DETERMINISM_ENVIRONMENT)
 #: Names in ``artifacts_dir`` that hold no outputs (locks are touched by every run).
 _PROBE_NAME = STAMP_NAME + ".tmp"
 _SKIPPED = frozenset({".locks", STAMP_NAME, _PROBE_NAME})
 _TICK_S = 0.005
+_STAMP_MAX_BYTES = 64 << 20
+#: The lock file of a run holding the folder (``stages._store.TREE_LOCK``).
+TREE_LOCK_FILE = "artifacts_dir.lock"
 
 
 def _overrides_supported(argv: list[str]) -> bool:
@@ -100,6 +105,7 @@ def signature(argv: list[str], root: Path = REPO_ROOT) -> dict | None:
         "argv": list(argv),
         "cwd": os.getcwd(),
         "python": [sys.executable, sys.version],
+        "cpu_count": os.cpu_count(),
         "environment": {k: os.environ.get(k) for k in ENVIRONMENT},
         "packages": {p: _stat(Path(p)) if Path(p).is_dir() else None for p in packages},
         "sources": {folder: _walk(root / folder) for folder in SOURCE_FOLDERS},
@@ -108,15 +114,36 @@ def signature(argv: list[str], root: Path = REPO_ROOT) -> dict | None:
     }
 
 
+def _tree_busy(artifacts: Path) -> bool:
+    """Whether a run holds ``artifacts`` (``stages._runner.hold_tree``): its stamp may be about
+    to stop being true, so the full check (which waits for that run) must answer."""
+    try:
+        fd = os.open(artifacts / ".locks" / TREE_LOCK_FILE, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except FileNotFoundError:
+        return False
+    except OSError:
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        return False
+    except OSError:
+        return True
+    finally:
+        os.close(fd)  # drops the shared lock
+
+
 def up_to_date(argv: list[str], root: Path = REPO_ROOT) -> bool:
     """Print the recorded "up to date" lines and return True if nothing has changed since the
-    stamp was written; otherwise (or without a stamp) return False and print nothing."""
+    stamp was written and no run holds the folder; otherwise (or without a stamp) return False
+    and print nothing."""
     sig = signature(argv, root)
     artifacts = artifacts_dir_of(argv)
-    if sig is None or artifacts is None:
+    if sig is None or artifacts is None or _tree_busy(artifacts):
         return False
     try:
-        stamp = json.loads((artifacts / STAMP_NAME).read_text())
+        fd = os.open(artifacts / STAMP_NAME, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+        with os.fdopen(fd, "rb") as fh:
+            stamp = json.loads(fh.read(_STAMP_MAX_BYTES))
     except (OSError, ValueError):
         return False
     if not isinstance(stamp, dict) or stamp.get("signature") != sig:
@@ -135,8 +162,8 @@ def write(argv: list[str], lines: list[str], root: Path = REPO_ROOT) -> None:
     stamp = artifacts / STAMP_NAME
     probe = artifacts / _PROBE_NAME
     for _ in range(200):
-        probe.write_text("")
-        now = probe.stat().st_mtime_ns
+        _write_new(probe, b"")
+        now = os.lstat(probe).st_mtime_ns
         sig = signature(argv, root)
         if sig is None:
             probe.unlink(missing_ok=True)
@@ -147,8 +174,16 @@ def write(argv: list[str], lines: list[str], root: Path = REPO_ROOT) -> None:
     else:
         probe.unlink(missing_ok=True)
         return
-    probe.write_text(json.dumps({"signature": sig, "lines": lines}, sort_keys=True))
+    _write_new(probe, json.dumps({"signature": sig, "lines": lines}, sort_keys=True).encode())
     os.replace(probe, stamp)
+
+
+def _write_new(path: Path, data: bytes) -> None:
+    """Write ``path`` as a new file: a file or link planted there is unlinked, never followed."""
+    path.unlink(missing_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data)
 
 
 def _file_stats(sig: dict) -> list[list[int]]:

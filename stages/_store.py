@@ -15,21 +15,29 @@ Three mechanisms make a stage run a transaction (README, "Artifacts" and "Cachin
   removes it (the killed run never committed). Either way the folder holds the complete old or
   the complete new result.
 * :class:`StageCache`: finished outputs stored in ``{cache_dir}/{stage}/{fingerprint}/`` and
-  restored by hard link (a copy across file systems). A lock per fingerprint lets concurrent
-  jobs compute a stage once; entries are published by renaming a finished folder into place and
-  re-hashed against their manifest before use.
+  restored by copy (a reflink where the file system has them), never by hard link: a tree's
+  files share no inode with the cache or another tree, so writing one in place changes nothing
+  else. A lock per fingerprint lets concurrent jobs compute a stage once; entries are published
+  by renaming a finished folder into place, re-hashed against their manifest when restored, and
+  dropped only when their own files are damaged (a restore that fails for want of space keeps
+  the entry).
+
+Locks, logs and temporary files are opened without following symlinks, and the folders the
+runner keeps (``.locks``, ``.staging``, the cache's stage folders) must be real folders: a link
+planted there (a cache on a shared path) is refused in one line, never written through.
 
 Nothing here knows what a stage computes; ``stages._runner`` drives it.
 """
 
 from __future__ import annotations
 
-import errno
 import fcntl
+import hashlib
 import json
 import os
 import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -37,6 +45,7 @@ from typing import Any
 
 from pipeline.artifacts import atomic_write, fsync_folder
 from pipeline.errors import ArtifactError
+from pipeline.files import create_new, open_nofollow, open_regular, owned_folder
 from pipeline.provenance import os_error_reason, read_manifest, sha256_file
 
 _POLL_S = 0.05
@@ -64,8 +73,12 @@ class FolderLock:
 
     def _holder(self) -> str:
         try:
-            pid = self.path.read_text().strip()
-        except OSError:
+            fd = open_nofollow(self.path, os.O_RDONLY)
+            try:
+                pid = os.read(fd, 32).decode(errors="replace").strip()
+            finally:
+                os.close(fd)
+        except (OSError, ArtifactError):
             return "another run"
         return f"another run (pid {pid})" if pid.isdigit() else "another run"
 
@@ -78,10 +91,14 @@ class FolderLock:
             The lock is held by another run and ``wait`` is false, or still after ``timeout``.
         """
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            # The lock folder must be the run's own, the lock file not a link to another file.
+            self.path.parent.parent.mkdir(parents=True, exist_ok=True)
+            owned_folder(self.path.parent, self.path.parent.parent)
+            fd = open_nofollow(self.path, os.O_RDWR | os.O_CREAT)
         except OSError as exc:
             raise ArtifactError(self.path, f"cannot create lock: {os_error_reason(exc)}") from None
+        except ArtifactError as exc:
+            raise ArtifactError(exc.path, f"cannot lock: {str(exc)[len(exc.path) + 2:]}") from None
         mode = fcntl.LOCK_SH if self.shared else fcntl.LOCK_EX
         deadline = time.monotonic() + timeout
         told = False
@@ -124,6 +141,11 @@ def lock_path(root: Path, stage: str) -> Path:
     return root / ".locks" / f"{stage}.lock"
 
 
+#: The lock a run holds on its whole ``artifacts_dir`` (``.locks/{TREE_LOCK}.lock``; the stamp's
+#: fast path checks it as ``stages._stamp.TREE_LOCK_FILE``).
+TREE_LOCK = "artifacts_dir"
+
+
 class Staging:
     """The staging area of one stage run in ``root`` (see the module docstring).
 
@@ -139,10 +161,25 @@ class Staging:
     @staticmethod
     def interrupted(root: Path, stage: str) -> bool:
         """Whether a swap of ``stage`` into ``root`` was committed but not finished."""
-        return (root / ".staging" / f"{stage}.commit").is_file()
+        return not (root / ".staging").is_symlink() and (root / ".staging" / f"{stage}.commit").is_file()
+
+    def check(self) -> None:
+        """Refuse a ``.staging`` that is a symlink or a file: the run would remove or write
+        the target's files.
+
+        Raises
+        ------
+        ArtifactError
+            Naming ``.staging``.
+        """
+        parent = self.dir.parent
+        if parent.is_symlink() or (parent.exists() and not parent.is_dir()):
+            raise ArtifactError(parent, "is a symlink or a file, not the run's own staging folder; "
+                                        "remove it")
 
     def recover(self) -> str | None:
         """Finish a committed swap, or drop an uncommitted staging area; what was done, if any."""
+        self.check()
         if self.journal.is_file():
             self._apply(self._read_journal())
             return "finished an interrupted commit"
@@ -160,9 +197,10 @@ class Staging:
 
     def start(self) -> None:
         """An empty staging area (after :meth:`recover`)."""
+        self.check()
         _remove_tree(self.dir)
         try:
-            (self.dir / self.stage).mkdir(parents=True)
+            owned_folder(self.dir / self.stage, self.root)
         except OSError as exc:
             raise ArtifactError(self.dir, f"cannot write: {os_error_reason(exc)}") from None
 
@@ -220,17 +258,49 @@ class Staging:
             self._remove_empty_parent()
 
 
-def _link_or_copy(src: Path, dst: Path) -> None:
-    dst.parent.mkdir(parents=True, exist_ok=True)
+#: ``ioctl`` request of a reflink (``FICLONE``): a copy that shares blocks copy-on-write.
+_FICLONE = 0x40049409
+
+
+def copy_file(src: Path, dst: Path) -> str:
+    """Copy ``src`` to a new file ``dst`` (a reflink where the file system can, else the bytes)
+    and return the sha256 of what ``dst`` holds.
+
+    ``dst`` is created exclusively (never through a link planted there) and fsync-ed; it shares
+    no inode with ``src``.
+
+    Raises
+    ------
+    ArtifactError
+        ``src`` is not a readable regular file (its error), or ``dst`` cannot be written
+        (``"cannot write: no space left on device"``).
+    """
+    owned = dst.parent
     try:
-        os.link(src, dst)
+        owned.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        if exc.errno not in (errno.EXDEV, errno.EPERM, errno.EMLINK, errno.ENOTSUP, errno.EACCES):
-            raise
-        with open(src, "rb") as fin, open(dst, "wb") as fout:
-            shutil.copyfileobj(fin, fout, 1 << 20)
-            fout.flush()
-            os.fsync(fout.fileno())
+        raise ArtifactError(owned, f"cannot write: {os_error_reason(exc)}") from None
+    fin, _ = open_regular(src)
+    with fin:
+        fd = create_new(dst)
+        try:
+            with os.fdopen(fd, "wb") as fout:
+                try:
+                    fcntl.ioctl(fout.fileno(), _FICLONE, fin.fileno())
+                    cloned = True
+                except OSError:
+                    cloned = False
+                digest = hashlib.sha256()
+                if not cloned:
+                    while block := fin.read(1 << 20):
+                        digest.update(block)
+                        fout.write(block)
+                fout.flush()
+                os.fsync(fout.fileno())
+        except OSError as exc:
+            dst.unlink(missing_ok=True)
+            raise ArtifactError(dst, f"cannot write: {os_error_reason(exc)}") from None
+    return sha256_file(dst) if cloned else digest.hexdigest()
 
 
 class StageCache:
@@ -264,42 +334,57 @@ class StageCache:
         return manifest
 
     def restore(self, stage: str, manifest: Mapping[str, Any], staging: Path) -> bool:
-        """Link the entry's files into ``staging``; ``False`` (entry dropped) if one was damaged."""
+        """Copy the entry's files into ``staging``; ``False`` if one of them no longer hashes as
+        its manifest says (edited or deleted: the caller computes the stage, and its publish
+        replaces the entry).
+
+        Raises
+        ------
+        ArtifactError
+            ``staging`` cannot be written (disk full): the entry is kept.
+        """
         entry = self.entry(stage, manifest["fingerprint"])
-        try:
-            for rel, digest in manifest["outputs"].items():
-                _link_or_copy(entry / rel, staging / rel)
-                if sha256_file(staging / rel) != digest:
-                    raise ArtifactError(entry / rel, "changed since it was cached")
-            _link_or_copy(entry / stage / "manifest.json", staging / stage / "manifest.json")
-        except (OSError, ArtifactError):
-            # Someone edited a cached (or hard-linked) file in place, or deleted one.
-            _remove_tree(entry)
-            return False
+        files = {**manifest["outputs"], f"{stage}/manifest.json": None}
+        for rel, digest in files.items():
+            try:
+                got = copy_file(entry / rel, staging / rel)
+            except ArtifactError as exc:
+                if Path(exc.path) == staging / rel or staging in Path(exc.path).parents:
+                    raise ArtifactError(exc.path, f"cannot restore from the cache: "
+                                                  f"{str(exc)[len(exc.path) + 2:]}") from None
+                return False  # the entry's file is missing or unreadable
+            if digest is not None and got != digest:
+                return False
         return True
 
     def publish(self, stage: str, fingerprint: str, staging: Path, files: list[str]) -> None:
         """Store ``files`` (relative to ``staging``) as the entry for ``fingerprint``.
 
+        The copy is made in a folder created exclusively for it; only once complete does it
+        take the place of an older entry.
+
         Raises
         ------
-        OSError
+        OSError, ArtifactError
             The cache folder cannot be written (the caller decides whether that matters).
         """
         entry = self.entry(stage, fingerprint)
-        tmp = entry.with_name(f".tmp-{fingerprint}-{os.getpid()}")
-        _remove_tree(tmp)
+        owned_folder(entry.parent, self.folder)
+        tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{fingerprint}-", dir=entry.parent))
+        aside = None
         try:
             for rel in files:
-                _link_or_copy(staging / rel, tmp / rel)
-            aside = entry.with_name(f".old-{fingerprint}-{os.getpid()}")
-            if entry.exists():
-                os.rename(entry, aside)  # force=true recomputed it: the new one replaces it
+                copy_file(staging / rel, tmp / rel)
+            if entry.exists() or entry.is_symlink():
+                # force=true recomputed it, or the old one was damaged: the new one replaces it.
+                aside = Path(tempfile.mkdtemp(prefix=f".old-{fingerprint}-", dir=entry.parent))
+                os.rename(entry, aside / "entry")
             os.rename(tmp, entry)
-            _remove_tree(aside)
             fsync_folder(entry.parent)
         finally:
             _remove_tree(tmp)
+            if aside is not None:
+                _remove_tree(aside)
 
     def log(self, event: Mapping[str, Any]) -> None:
         """Append ``event`` as one JSON line to ``{folder}/events.jsonl`` (best effort).
@@ -310,10 +395,12 @@ class StageCache:
         line = (json.dumps(dict(event), sort_keys=True) + "\n").encode()
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.folder / "events.jsonl", os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            fd = open_nofollow(self.folder / "events.jsonl", os.O_WRONLY | os.O_APPEND | os.O_CREAT)
             try:
                 os.write(fd, line)
             finally:
                 os.close(fd)
         except OSError as exc:
             print(f"warning: {self.folder}/events.jsonl: {os_error_reason(exc)}", file=sys.stderr)
+        except ArtifactError as exc:
+            print(f"warning: {exc}", file=sys.stderr)

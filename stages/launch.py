@@ -14,8 +14,15 @@
   none has anything to do nothing heavy is imported at all.
 
 The foreground experiment keeps the terminal (its progress bars) and the normal priority; the
-others run at ``nice`` ``--nice`` with their stdout and stderr lines prefixed ``[<name>] ``. The
-exit status is the first non-zero status of a child (a stage's user error: 2), or 0.
+others run at ``nice`` ``--nice`` with their stdout and stderr lines prefixed ``[<name>] ``.
+
+Each child runs in its own process group, so a Ctrl-C at the terminal reaches the launcher
+alone, which passes it on (SIGINT or SIGTERM, once) to every experiment still running; each
+stops its running stage, whose previous outputs stay, and the launcher waits for all of them.
+A child also gets SIGTERM if the launcher itself dies. Every experiment that failed, was
+stopped or was killed is named in one line on stderr. The exit status is 130 (143) after
+SIGINT (SIGTERM), else the first non-zero status of a child (a stage's user error: 2; killed by
+a signal: 128 + its number), or 0.
 """
 
 from __future__ import annotations
@@ -101,6 +108,17 @@ def _child(argv: list[str], nice: int, out_fd: int | None) -> int:
     return status
 
 
+def _die_with_parent() -> None:
+    """Ask the kernel to send this process SIGTERM when its parent dies (Linux; elsewhere a
+    no-op): a launcher killed outright must not leave experiments running."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def _spawn(argv: list[str], nice: int, prefixed: bool) -> tuple[int, int | None]:
     """Fork a child running ``argv``; returns its pid and the read end of its output pipe."""
     read_fd, write_fd = os.pipe() if prefixed else (None, None)
@@ -110,6 +128,11 @@ def _spawn(argv: list[str], nice: int, prefixed: bool) -> tuple[int, int | None]
     if pid == 0:
         status = 1
         try:
+            # Signals come from the launcher only (once), never twice from the terminal too.
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            os.setpgid(0, 0)
+            _die_with_parent()
             if read_fd is not None:
                 os.close(read_fd)
             status = _child(argv, nice, write_fd)
@@ -167,32 +190,62 @@ def main(argv: list[str] | None = None) -> int:
     if not runs:
         return 0
     _import_heavy()
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    children, pipes = {}, {}
+    children: dict[int, str] = {}
+    pipes: dict[int, str] = {}
+    received: list[int] = []
+    signalled: set[int] = set()
+
+    def forward(signum: int, frame: object) -> None:
+        """Pass the first signal on to each child, once."""
+        received.append(signum)
+        for pid in set(children) - signalled:
+            signalled.add(pid)
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, received[0])
+
+    signal.signal(signal.SIGINT, forward)
+    signal.signal(signal.SIGTERM, forward)
     # The others first, so that they start working while the foreground one sets up.
     for name in sorted(runs, key=lambda n: n == args.foreground):
+        if received:
+            break
         background = name != args.foreground
         pid, fd = _spawn(runs[name], args.nice if background else 0, background)
         children[pid] = name
         if fd is not None:
             pipes[fd] = name
+    if received:
+        forward(received[0], None)  # a child forked while the signal was handled
+    _relay(pipes)
+    codes = {}
+    for pid, name in children.items():
+        _, code = os.waitpid(pid, 0)
+        codes[name] = os.waitstatus_to_exitcode(code)
+    return _report(codes, [n for n in runs if n not in codes], received[0] if received else None)
+
+
+def _report(codes: dict[str, int], not_started: list[str], signum: int | None) -> int:
+    """Name, on stderr, each experiment that failed, was stopped or killed; the exit status."""
     status = 0
-    try:
-        _relay(pipes)
-        for pid in children:
-            _, code = os.waitpid(pid, 0)
-            code = os.waitstatus_to_exitcode(code)
-            code = 128 - code if code < 0 else code  # killed by a signal: 128 + its number
-            if code and not status:
-                status = code
-    except KeyboardInterrupt:
-        # The children got the same Ctrl-C (one process group) and clean up their staged outputs.
-        for pid in children:
-            with contextlib.suppress(ChildProcessError):
-                os.waitpid(pid, 0)
-        print("interrupted: the stages that were running left their previous outputs as they were",
-              file=sys.stderr)
-        return 130
+    for name, code in codes.items():
+        if code in (130, 143) and signum is not None:
+            line = f"{name}: stopped; its running stage left its previous outputs as they were"
+        elif code < 0:
+            line = f"error: experiment {name} was killed by {signal.Signals(-code).name}"
+        elif code:
+            line = f"error: experiment {name} failed (exit status {code})"
+        else:
+            continue
+        print(line, file=sys.stderr)
+        if not status:
+            status = 128 - code if code < 0 else code
+    if signum is not None:
+        done = [n for n, c in codes.items() if c == 0]
+        print(f"{'interrupted' if signum == signal.SIGINT else 'terminated'}: "
+              f"{len(codes) - len(done)} experiment(s) stopped"
+              + (f", {', '.join(done)} had finished" if done else "")
+              + (f", {', '.join(not_started)} never started" if not_started else ""), file=sys.stderr)
+        return 128 + signum
     return status
 
 

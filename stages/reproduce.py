@@ -22,18 +22,24 @@ from stages._runner import STAGE_ORDER, hydra_entry  # noqa: E402
 MODULES = {"simulate": simulate, "lift": lift, "identify": identify, "design": design,
            "evaluate": evaluate}
 
+
+
+def write_stamp(cfg: object) -> None:
+    """After a run that left every stage up to date, while it still holds the folder: the stamp
+    that lets the next identical command skip even the imports (for this command line only)."""
+    argv = sys.argv[1:]
+    root = _stamp.artifacts_dir_of(argv)
+    if root is not None and root == Path(str(cfg.artifacts_dir)):  # type: ignore[attr-defined]
+        _stamp.write(argv, [f"{stage}: up to date ({Path(root) / stage})" for stage in STAGE_ORDER])
+
+
 _main = hydra_entry(STAGE_ORDER, {n: m.body for n, m in MODULES.items()},
-                    {n: m.configure for n, m in MODULES.items()})
+                    {n: m.configure for n, m in MODULES.items()}, write_stamp)
 
 
 def main() -> None:
-    """Run the stages; after a run that leaves every stage up to date, write the stamp that lets
-    the next identical command skip even the imports."""
+    """Run the stages, then write the stamp (:func:`write_stamp`)."""
     _main()
-    argv = sys.argv[1:]
-    root = _stamp.artifacts_dir_of(argv)
-    if root is not None:
-        _stamp.write(argv, [f"{stage}: up to date ({Path(root) / stage})" for stage in STAGE_ORDER])
 
 
 main.task = _main.task  # type: ignore[attr-defined]

@@ -10,8 +10,18 @@ In a multirun (``python -m stages.reproduce -m identify.method=ls,tls seed=0,1,2
   the folder names (they are the same for all jobs; ``sweep.json`` records them),
 - resolves every job's ``artifacts_dir`` and refuses, in one line, two jobs that would write to
   one folder (or one inside the other's),
+- refuses a ``sweep_name`` that leaves ``artifacts/sweeps``, and a job folder name with a ``/`` in
+  it (a value such as ``cache_dir=/x`` would nest folders); the runtime keys (``cache_dir``,
+  ``lock``, ...) never name a folder,
 - writes ``sweep.json`` into the sweep folder: the sweep's overrides and, per job, its overrides
-  and folder (what ``python -m stages.summary`` reads).
+  and folder (what ``python -m stages.summary`` reads). A second sweep into the same folder adds
+  its jobs to the index when it sweeps the same keys over the same fixed overrides (more seeds,
+  say); a different sweep is refused, naming ``sweep_name``, so no sweep's index or job folders
+  are orphaned.
+
+A job that fails prints its one line, naming the job, and records it in its folder
+(:data:`JOB_ERROR`); the other jobs still run. When the sweep ends, ``runs.json`` lists the
+stage runs and the failed jobs, each is named, and the exit status is 2 if any failed.
 
 Nothing goes to Hydra's timestamped ``multirun/`` folders: the sweep folder is the artifacts
 tree's (``hydra.sweep.dir``) and Hydra writes no ``.hydra`` folder (``hydra.output_subdir: null``).
@@ -20,6 +30,7 @@ tree's (``hydra.sweep.dir``) and Hydra writes no ``.hydra`` folder (``hydra.outp
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 import traceback
@@ -32,6 +43,8 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from pipeline.errors import ArtifactError, ConfigError, PipelineError
+from pipeline.files import read_regular
+from pipeline.provenance import safe_relative_path
 
 #: File in the sweep folder that lists the jobs.
 INDEX = "sweep.json"
@@ -41,6 +54,16 @@ RUNS = "runs.json"
 EVENTS = "events.jsonl"
 #: Name of a one-job sweep's folder when it has no overrides to be named after.
 DEFAULT_JOB_DIR = "defaults"
+#: File in a job's folder recording why the job failed (removed when it next succeeds).
+JOB_ERROR = ".job-error.json"
+#: Largest sweep.json / runs.json / job error read.
+INDEX_MAX_BYTES = 16 << 20
+#: Config keys that decide how a job runs, never what it computes (``stages._runner.RUNTIME_KEYS``,
+#: which imports the heavy stages): never part of a job folder's name.
+RUNTIME_KEYS: tuple[str, ...] = (
+    "artifacts_dir", "sweep_name", "force", "progress", "cache", "cache_dir", "lock", "lock_timeout",
+    "memory_budget_gib",
+)
 _EXCLUDE_KEY = "hydra.job.config.override_dirname.exclude_keys"
 
 
@@ -63,6 +86,57 @@ def must_set(key: str) -> Any:
     OmegaConf's ``???`` would not do: merged over the launcher plugin's defaults it leaves them.
     """
     raise ConfigError(f"hydra.launcher.{key}", "must be set for this launcher (README \"Sweeps\")")
+
+
+def read_json(path: Path, what: str = "unreadable or corrupt") -> Any:
+    """A JSON file of the sweep folder, read with a size bound.
+
+    Raises
+    ------
+    ArtifactError
+        Missing (``"missing"``), too large, not a regular file, or not JSON.
+    """
+    data = read_regular(path, INDEX_MAX_BYTES)
+    try:
+        return json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as err:
+        raise ArtifactError(path, f"{what}: {' '.join(str(err).split())}") from None
+
+
+def job_label() -> str:
+    """``job #N (its overrides)`` of the running multirun job."""
+    job = HydraConfig.get()
+    overrides = " ".join(job.overrides.task) or "no overrides"
+    return f"job #{job.job.num} ({overrides})"
+
+
+def clear_job_error(root: Path) -> None:
+    """Forget an earlier failure of the job whose folder is ``root``."""
+    (root / JOB_ERROR).unlink(missing_ok=True)
+
+
+def record_job_error(root: Path, code: int, error: str) -> None:
+    """Record in ``root`` that its job failed with exit status ``code`` and the line ``error``
+    (best effort: a folder that cannot be written is reported by the job's own error)."""
+    from pipeline import artifacts
+
+    record = {"job": job_label(), "code": code, "error": error}
+    try:
+        with artifacts.atomic_write(root / JOB_ERROR) as fh:
+            fh.write((json.dumps(record) + "\n").encode())
+    except PipelineError:
+        pass
+
+
+def job_error(root: Path) -> dict[str, Any] | None:
+    """The failure recorded in ``root`` (:func:`record_job_error`), if any."""
+    if not (root / JOB_ERROR).exists():
+        return None
+    try:
+        record = read_json(root / JOB_ERROR)
+    except ArtifactError as err:
+        return {"code": 1, "error": str(err)}
+    return record if isinstance(record, dict) else {"code": 1, "error": "unreadable job error record"}
 
 
 def register_resolvers() -> None:
@@ -138,7 +212,7 @@ def count_runs(log: Path, offset: int, dirs: list[Path]) -> dict[str, Any]:
         ``stages``: {stage: {executed, restored, up_to_date, executed_s, saved_s}};
         ``executed_s``, ``saved_s`` (s of stage time) and ``saved_share`` = saved / (executed + saved).
     """
-    folders = {str(d) for d in dirs}
+    folders = {os.path.abspath(d) for d in dirs}
     took: dict[str, float] = {}
     mine = []
     with log.open("rb") as fh:
@@ -149,7 +223,7 @@ def count_runs(log: Path, offset: int, dirs: list[Path]) -> dict[str, Any]:
                 continue  # a line torn by a killed writer
             if event.get("outcome") == "executed":
                 took[event["fingerprint"]] = float(event["seconds"])
-            if fh.tell() > offset and event.get("artifacts_dir") in folders:
+            if fh.tell() > offset and os.path.abspath(str(event.get("artifacts_dir"))) in folders:
                 mine.append(event)
     stages: dict[str, dict[str, Any]] = {}
     for event in mine:
@@ -169,15 +243,17 @@ def count_runs(log: Path, offset: int, dirs: list[Path]) -> dict[str, Any]:
 
 
 def describe_runs(runs: dict[str, Any]) -> list[str]:
-    """``runs.json`` as lines: per stage its counts, then the stage time the cache saved."""
+    """``runs.json`` as lines: per stage its counts, the stage time the cache saved, then each
+    failed job."""
+    failed = [f"{f['job']} failed: {f['error']}" for f in runs.get("failed", [])]
     if not runs.get("cache"):
-        return ["stage cache off (cache=false): every job ran every stage"]
+        return ["stage cache off (cache=false): every job ran every stage", *failed]
     lines = [f"{stage}: executed {r['executed']}, restored from cache {r['restored']}, up to date {r['up_to_date']}"
              for stage, r in runs["stages"].items()]
     total = runs["executed_s"] + runs["saved_s"]
     lines.append(f"the cache saved {runs['saved_s']:.1f} s of {total:.1f} s of stage time "
                  f"({100 * runs['saved_share']:.0f} %)")
-    return lines
+    return lines + failed
 
 
 def check_launcher(config: DictConfig) -> None:
@@ -234,14 +310,15 @@ def check_inputs(task: str, dirs: list[Path]) -> None:
                 "(its unchanged upstream stages are shared through the stage cache)")
 
 
-def _exclude_shared(config: DictConfig, shared: list[str]) -> None:
-    """Leave the keys every job shares out of ``hydra.job.override_dirname`` in each job.
+def _exclude(config: DictConfig, shared: list[str]) -> None:
+    """Leave the runtime keys and the keys every job shares (``shared``) out of
+    ``hydra.job.override_dirname`` in each job.
 
     Jobs are composed from the master config's Hydra overrides plus their own, so one more
     Hydra override reaches every job, whatever launcher runs it.
     """
     keys = list(config.hydra.job.config.override_dirname.exclude_keys)
-    keys += [k for k in shared if k not in keys]
+    keys += [k for k in [*RUNTIME_KEYS, *shared] if k not in keys]
     with open_dict(config):
         config.hydra.job.config.override_dirname.exclude_keys = keys
         hydra_overrides = [o for o in config.hydra.overrides.hydra if not o.startswith(_EXCLUDE_KEY + "=")]
@@ -249,32 +326,87 @@ def _exclude_shared(config: DictConfig, shared: list[str]) -> None:
             f"{_EXCLUDE_KEY}=[{','.join(repr(k) for k in keys)}]"]
 
 
-def _index(sweep_dir: Path, jobs: list[list[str]], dirs: list[Path], swept: list[str],
-           config: DictConfig) -> dict[str, Any]:
-    def rel(d: Path) -> str:
-        full = d.resolve()
-        return full.relative_to(sweep_dir.resolve()).as_posix() if full.is_relative_to(sweep_dir.resolve()) \
-            else str(full)
+def check_sweep_dir(config: DictConfig) -> Path:
+    """The sweep folder, refusing a ``sweep_name`` that would leave ``artifacts/sweeps``.
 
-    return {
-        "task": str(config.hydra.job.name),
-        "overrides": list(OmegaConf.to_container(config.hydra.overrides.task, resolve=False)),
-        "swept": swept,
-        "jobs": [{"num": num, "overrides": list(ov), "artifacts_dir": rel(d),
-                  "swept": [o for o in ov if o.split("=", 1)[0].lstrip("+~") in swept]}
-                 for num, (ov, d) in enumerate(zip(jobs, dirs))],
-    }
+    Raises
+    ------
+    ConfigError
+        On ``sweep_name``: absolute, empty, or with ``..`` / ``.`` parts.
+    """
+    name = str(config.sweep_name)
+    if not safe_relative_path(name):
+        raise ConfigError("sweep_name", f"must be a folder name inside artifacts/sweeps/ (no '..', not "
+                                        f"absolute), got {name!r}; hydra.sweep.dir moves the whole sweep")
+    return Path(str(config.hydra.sweep.dir))
+
+
+def check_names(jobs: list[list[str]], dirs: list[Path], sweep_dir: Path) -> None:
+    """Refuse a job folder that is not one folder right below the sweep folder when it is named
+    after its overrides (a value with ``/`` in it would nest folders, or reach past the name
+    length limit).
+
+    Raises
+    ------
+    ConfigError
+        On the first offending override.
+    """
+    for num, (overrides, folder) in enumerate(zip(jobs, dirs)):
+        try:
+            rel = folder.absolute().relative_to(sweep_dir.absolute())
+        except ValueError:
+            continue  # artifacts_dir set per job by the user
+        if len(rel.parts) != 1 or len(os.fsencode(rel.as_posix())) > 255:
+            bad = next((o for o in overrides if "/" in o), rel.as_posix()[:40])
+            raise ConfigError(bad.split("=", 1)[0], f"job #{num}'s folder would be {rel.as_posix()[:60]!r}: "
+                              f"a swept value with '/' (or a name over 255 bytes) cannot name one folder; "
+                              f"set artifacts_dir per job or sweep other values")
+
+
+def _fixed(index: dict[str, Any]) -> list[str]:
+    """The overrides every job of a recorded sweep shares (its swept keys and runtime keys aside)."""
+    swept = {k.lstrip("+~") for k in index.get("swept", [])}
+    return sorted(o for o in index.get("overrides", [])
+                  if o.split("=", 1)[0].lstrip("+~") not in swept | set(RUNTIME_KEYS))
+
+
+def merge_index(sweep_dir: Path, index: dict[str, Any], sweep_name: str) -> dict[str, Any]:
+    """``index`` merged with the sweep already recorded in ``sweep_dir``, if there is one.
+
+    Raises
+    ------
+    ConfigError
+        On ``sweep_name``: the folder holds a sweep over other keys or other fixed overrides.
+    """
+    path = sweep_dir / INDEX
+    if not path.exists():
+        return index
+    try:
+        old = read_json(path)
+        old_jobs = {j["artifacts_dir"]: j for j in old["jobs"]}
+        same = sorted(old["swept"]) == sorted(index["swept"]) and _fixed(old) == _fixed(index)
+    except (ArtifactError, KeyError, TypeError):
+        return index  # an unreadable index is replaced, as before a first sweep
+    if not same:
+        raise ConfigError("sweep_name", f"{sweep_dir} already holds another sweep (of "
+                                        f"{', '.join(old['swept']) or 'nothing'} with {' '.join(_fixed(old)) or 'no fixed overrides'}; "
+                                        f"{INDEX}); name this one sweep_name=<another> or remove that folder")
+    jobs = {**old_jobs, **{j["artifacts_dir"]: j for j in index["jobs"]}}
+    merged = dict(index, jobs=[dict(job, num=num) for num, job in enumerate(jobs.values())])
+    return merged
 
 
 class SweepCallback(Callback):
     """Checks a sweep before it runs and records its jobs (see the module docstring); when it has
-    run, counts its stages' executions and cache restores (``runs.json``, :func:`count_runs`)."""
+    run, counts its stages' executions and cache restores and names the failed jobs
+    (``runs.json``, :func:`count_runs`)."""
 
     sweep_dir: Path | None = None
 
-    def _watch(self, config: DictConfig, sweep_dir: Path, dirs: list[Path]) -> None:
+    def _watch(self, config: DictConfig, sweep_dir: Path, jobs: list[list[str]], dirs: list[Path]) -> None:
         """Remember what on_multirun_end needs: the jobs' folders, where the cache log ends now."""
         self.sweep_dir, self.dirs, self.start = sweep_dir, [d.absolute() for d in dirs], time.time()
+        self.jobs = jobs
         self.log = Path(str(config.cache_dir)) / EVENTS if config.cache else None
         self.offset = self.log.stat().st_size if self.log is not None and self.log.is_file() else 0
 
@@ -284,13 +416,28 @@ class SweepCallback(Callback):
         if self.sweep_dir is None:
             return
         wall = time.time() - self.start
+        failed = []
+        for num, (overrides, folder) in enumerate(zip(self.jobs, self.dirs)):
+            record = job_error(folder)
+            if record is not None:
+                failed.append({"job": f"job #{num} ({' '.join(overrides) or 'no overrides'})",
+                               "artifacts_dir": str(folder), "code": record.get("code", 1),
+                               "error": str(record.get("error", ""))})
         runs = {"wall_s": round(wall, 1), "jobs": len(self.dirs), "cache": self.log is not None,
-                **(count_runs(self.log, self.offset, self.dirs) if self.log is not None else {})}
+                **(count_runs(self.log, self.offset, self.dirs) if self.log is not None else {}),
+                "failed": failed}
         with artifacts.atomic_write(self.sweep_dir / RUNS) as fh:
             fh.write((json.dumps(runs, indent=2) + "\n").encode())
-        print(f"sweep: {len(self.dirs)} jobs in {wall:.1f} s wall -> {self.sweep_dir}/")
+        done = len(self.dirs) - len(failed)
+        print(f"sweep: {done} of {len(self.dirs)} jobs finished in {wall:.1f} s wall -> {self.sweep_dir}/")
         for line in describe_runs(runs):
             print(f"sweep: {line}")
+        if failed:
+            stderr = getattr(sys.stderr, "real", sys.stderr)
+            print(f"error: {len(failed)} of {len(self.dirs)} jobs failed: "
+                  f"{'; '.join(f['job'] for f in failed)} (each job's error above; {self.sweep_dir / RUNS})",
+                  file=stderr)
+            sys.exit(2)
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         from pipeline import artifacts
@@ -302,17 +449,17 @@ class SweepCallback(Callback):
             check_launcher(config)
             if not str(config.hydra.sweeper._target_).endswith(".BasicSweeper"):
                 return  # other sweepers choose their jobs as they go: nothing to check up front
+            sweep_dir = check_sweep_dir(config)
             jobs, swept, shared = expand(config)
-            if len(jobs) > 1:
-                _exclude_shared(config, shared)
+            _exclude(config, shared if len(jobs) > 1 else [])
             dirs = _resolve_dirs(config, jobs)
+            check_names(jobs, dirs, sweep_dir)
             check_distinct(jobs, dirs)
             check_inputs(str(config.hydra.job.name), dirs)
-            sweep_dir = Path(str(config.hydra.sweep.dir))
-            index = _index(sweep_dir, jobs, dirs, swept, config)
+            index = merge_index(sweep_dir, _index(sweep_dir, jobs, dirs, swept, config), str(config.sweep_name))
             with artifacts.atomic_write(sweep_dir / INDEX) as fh:
                 fh.write((json.dumps(index, indent=2) + "\n").encode())
-            self._watch(config, sweep_dir, dirs)
+            self._watch(config, sweep_dir, jobs, dirs)
         except PipelineError as err:
             print(f"error: {err}", file=stderr)
             sys.exit(2)

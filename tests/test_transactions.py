@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import pickle
 import subprocess
 import sys
@@ -66,9 +67,18 @@ def test_another_folder_restores_the_same_bytes_a_fresh_run_computes(tmp_path: P
     assert "lift: restored from cache (fingerprint " in out
     assert events(cache) == [("simulate", "executed"), ("lift", "executed"),
                              ("simulate", "restored"), ("lift", "restored")]
-    # Restored by hard link: the cache holds the very files.
+    # Restored by copy: no tree shares an inode with the cache, so writing a restored file in
+    # place changes neither the cache entry nor the other tree.
     inode = (second / "lift" / "lifted.npz").stat().st_ino
-    assert any(p.stat().st_ino == inode for p in (cache / "lift").rglob("lifted.npz"))
+    assert all(p.stat().st_ino != inode for p in (cache / "lift").rglob("lifted.npz"))
+    before, entry = tree_bytes(first), tree_bytes(cache / "lift")
+    with (second / "lift" / "lifted.npz").open("r+b") as fh:
+        fh.seek(200)
+        fh.write(b"\xff")
+    assert tree_bytes(first) == before and tree_bytes(cache / "lift") == entry
+    with (second / "lift" / "lifted.npz").open("r+b") as fh:  # put the byte back
+        fh.seek(200)
+        fh.write((first / "lift" / "lifted.npz").read_bytes()[200:201])
     fresh = tmp_path / "fresh"
     for name in ("simulate", "lift"):
         assert in_process(capsys, name, fresh, "cache=false", f"cache_dir={cache}")[0] == 0
@@ -92,8 +102,9 @@ def test_a_sweep_over_identify_runs_simulate_and_lift_once(tmp_path: Path, capsy
 def test_a_damaged_cache_entry_is_recomputed_not_restored(tmp_path: Path, capsys):
     cache = tmp_path / "cache"
     assert in_process(capsys, "simulate", tmp_path / "a", f"cache_dir={cache}")[0] == 0
-    # An in-place edit of a hard-linked artifact damages the cached copy too.
-    with (tmp_path / "a" / "simulate" / "trajectories.mcap").open("r+b") as fh:
+    # Someone edits the cached copy in place.
+    [cached] = (cache / "simulate").rglob("trajectories.mcap")
+    with cached.open("r+b") as fh:
         fh.seek(100)
         fh.write(b"\xff")
     code, out, _ = in_process(capsys, "simulate", tmp_path / "b", f"cache_dir={cache}")
@@ -127,3 +138,27 @@ def test_concurrent_jobs_needing_one_stage_compute_it_once(tmp_path: Path):
         outs.append(out)
     assert sorted(outcome for _, outcome in events(cache)) == ["executed", "restored"]
     assert tree_bytes(tmp_path / "job0") == tree_bytes(tmp_path / "job1")
+
+
+def test_a_restore_that_runs_out_of_space_keeps_the_entry(tmp_path: Path, capsys, monkeypatch):
+    """The destination fills up while an entry is copied: one line, the entry stays whole."""
+    import errno
+
+    from stages import _store
+
+    cache = tmp_path / "cache"
+    assert in_process(capsys, "simulate", tmp_path / "a", f"cache_dir={cache}")[0] == 0
+    entry = tree_bytes(cache / "simulate")
+    real = _store.copy_file
+
+    def full(src: Path, dst: Path) -> str:
+        if ".staging" in dst.parts:
+            raise _store.ArtifactError(dst, f"cannot write: {os.strerror(errno.ENOSPC).lower()}")
+        return real(src, dst)
+
+    monkeypatch.setattr(_store, "copy_file", full)
+    code, _, err = in_process(capsys, "simulate", tmp_path / "b", f"cache_dir={cache}")
+    assert code == 2 and "cannot restore from the cache: cannot write: no space left on device" in err
+    assert len(err.strip().splitlines()) == 1
+    assert tree_bytes(cache / "simulate") == entry
+    assert not (tmp_path / "b" / "simulate").exists() and not (tmp_path / "b" / ".staging").exists()
