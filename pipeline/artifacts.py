@@ -238,6 +238,21 @@ def save_npz(
                 np.lib.format.write_array(member, members[key], allow_pickle=False)
 
 
+#: Most bytes the compressed members of one npz may inflate to. The artifacts store members
+#: uncompressed (as large as the file); a compressed member comes from elsewhere, and a few kB
+#: of deflated zeros must not make a reader allocate gigabytes.
+NPZ_MAX_INFLATED_BYTES = 64 << 20
+
+
+def _check_inflated(path: Path, infos: list[zipfile.ZipInfo]) -> None:
+    """Refuse an npz whose compressed members declare more than :data:`NPZ_MAX_INFLATED_BYTES`
+    together, before any is read (zipfile reads no more than a member declares)."""
+    inflated = sum(i.file_size for i in infos if i.compress_type != zipfile.ZIP_STORED)
+    if inflated > NPZ_MAX_INFLATED_BYTES:
+        raise ArtifactError(path, f"corrupt npz: compressed members would inflate to {inflated:,} bytes, "
+                                  f"over the limit of {NPZ_MAX_INFLATED_BYTES:,} (a decompression bomb?)")
+
+
 def _member_fits(info: zipfile.ZipInfo, fh: IO[bytes], file_size: int) -> None:
     """Refuse a member whose declared sizes could not come from a file of ``file_size`` bytes,
     before its array is allocated (a forged header must not exhaust memory)."""
@@ -272,6 +287,7 @@ def _read_npz_members(path: Path, producer: str | None, only: str | None = None)
     # tokenize/syntax errors from a damaged npy header) means the bytes are bad.
     try:
         with raw, zipfile.ZipFile(raw) as zf:
+            _check_inflated(path, zf.infolist())
             for info in zf.infolist():
                 where = f"member {info.filename!r}: "
                 if not info.filename.endswith(".npy"):
@@ -866,8 +882,32 @@ def _remember(table: dict[int, Any], record: Schema | Channel, what: str) -> Non
         raise _Corrupt(f"conflicting {what} records for id {record.id}")
 
 
+#: Most bytes an MCAP file's chunks may decompress to, as a multiple of the file's size (with
+#: :data:`MCAP_MIN_INFLATED_BYTES` for small files). The recordings compress about 3-fold.
+MCAP_MAX_INFLATION = 32
+MCAP_MIN_INFLATED_BYTES = 16 << 20
+
+
+def _check_chunk_sizes(data: bytes) -> None:
+    """Walk the top-level records and refuse chunks that declare more decompressed bytes than
+    the file could honestly hold (the decompressor allocates what a chunk declares)."""
+    limit = max(MCAP_MIN_INFLATED_BYTES, MCAP_MAX_INFLATION * len(data))
+    at, total = len(_MAGIC), 0
+    while at + 9 <= len(data):
+        opcode, length = struct.unpack_from("<BQ", data, at)
+        if opcode == Opcode.CHUNK and length >= 24:
+            total += struct.unpack_from("<Q", data, at + 9 + 16)[0]  # after start and end times
+            if total > limit:
+                raise _Corrupt(f"chunks declare {total:,} decompressed bytes in a file of "
+                               f"{len(data):,}, over the limit of {limit:,} (a decompression bomb?)")
+        if opcode == Opcode.FOOTER:
+            break
+        at += 9 + length
+
+
 def _parse_mcap(data: bytes, decode: bool) -> McapContent:
     """Every record of an MCAP file, all CRCs checked; ``provenance`` is left ``None``."""
+    _check_chunk_sizes(data)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     per_channel: dict[int, list[tuple[int, Any]]] = {}

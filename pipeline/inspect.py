@@ -11,7 +11,8 @@
 manifest lists, of any file type (tables, figures, ``report.md`` at the root of the tree), must
 exist and hash as recorded; a stage folder without a (sound) manifest, a listed output that is
 missing, a file the manifest does not list, or a stage whose last run was killed mid-swap is
-``incomplete``. Every npz / MCAP artifact is also read in full (npz member CRCs, MCAP chunk /
+``incomplete``; so is any other file below the folder that no stage wrote (a loose or truncated
+file), and a folder with nothing to check fails too. Every npz / MCAP artifact is also read in full (npz member CRCs, MCAP chunk /
 data / summary CRCs), checked against its schema (:mod:`pipeline.schemas`), and its recorded
 input hashes are checked against the files on disk. Each file is then exactly one of ``ok``,
 ``stale`` (an input, or an upstream artifact, changed since), ``missing input``,
@@ -81,7 +82,9 @@ class _Hashes:
         self._known: dict[Path, str] = {}
 
     def __call__(self, path: Path) -> str:
-        key = path.resolve()
+        # realpath, unlike Path.resolve, does not raise on a symlink loop: hashing it then
+        # reports the loop as the file's damage.
+        key = Path(os.path.realpath(path))
         if key not in self._known:
             self._known[key] = sha256_file(key)
         return self._known[key]
@@ -90,7 +93,7 @@ class _Hashes:
 def _relative(path: Path, artifacts_dir: Path) -> str:
     # Symlinks are not followed: a link in the tree is named where it is.
     for a, b in ((path.absolute(), artifacts_dir.absolute()),
-                 (path.parent.resolve() / path.name, artifacts_dir.resolve())):
+                 (Path(os.path.realpath(path.parent)) / path.name, Path(os.path.realpath(artifacts_dir)))):
         try:
             return a.relative_to(b).as_posix()
         except ValueError:
@@ -249,14 +252,24 @@ def _visible(path: Path, root: Path) -> bool:
     return not any(part.startswith(".") for part in path.relative_to(root).parts)
 
 
+def _walk(root: Path) -> list[Path]:
+    """Every entry below ``root`` that is not a folder (files, links, FIFOs), hidden names
+    skipped, sorted; links to folders are not followed (a link loop ends nowhere)."""
+    found = []
+    for folder, dirs, files in os.walk(root):
+        dirs[:] = [d for d in dirs if not d.startswith(".") and not os.path.islink(os.path.join(folder, d))]
+        found += [Path(folder) / f for f in files if not f.startswith(".")]
+        found += [Path(folder) / d for d in os.listdir(folder)
+                  if not d.startswith(".") and os.path.islink(os.path.join(folder, d))
+                  and os.path.isdir(os.path.join(folder, d))]
+    return sorted(found)
+
+
 def find_artifacts(artifacts_dir: str | Path) -> list[Path]:
     """Every ``.npz`` / ``.mcap`` file below ``artifacts_dir``, sorted, skipping hidden names
     (temporary files, staging areas, the stage cache)."""
     root = Path(artifacts_dir)
-    return sorted(
-        path for path in root.rglob("*")
-        if path.suffix in ARTIFACT_SUFFIXES and is_regular(path) and _visible(path, root)
-    )
+    return [path for path in _walk(root) if path.suffix in ARTIFACT_SUFFIXES and is_regular(path)]
 
 
 def dag_order(results: Iterable[VerifyResult]) -> list[VerifyResult]:
@@ -278,8 +291,8 @@ def _stage_folders(root: Path) -> dict[Path, Path]:
     folder above the artifact with the stage's name); its tree is the folder above it.
     """
     folders: dict[Path, Path] = {}
-    for manifest in root.rglob(MANIFEST):
-        if _visible(manifest, root) and manifest.parent != root:
+    for manifest in (p for p in _walk(root) if p.name == MANIFEST):
+        if manifest.parent != root:
             folders[manifest.parent] = manifest.parent.parent
     for path in find_artifacts(root):
         if any(folder in path.parents for folder in folders):
@@ -297,7 +310,7 @@ def _stage_folders(root: Path) -> dict[Path, Path]:
 
 
 def _files_below(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.rglob("*") if not p.is_dir() and _visible(p, folder))
+    return _walk(folder)
 
 
 def verify_tree(artifacts_dir: str | Path, *, deep: bool = True) -> list[VerifyResult]:
@@ -387,6 +400,19 @@ def verify_tree(artifacts_dir: str | Path, *, deep: bool = True) -> list[VerifyR
             if shown not in results and not path.name.upper().startswith("README"):
                 add(VerifyResult(shown, INCOMPLETE, "listed in no stage manifest (its stage's "
                                  "folder or manifest is gone)", None, (), ""), tree)
+    # Anything else (a loose or truncated file outside every stage folder) is no stage's output.
+    for path in _walk(root):
+        shown = _relative(path, root)
+        if shown in results or path.name.upper().startswith("README") or (
+                path.name == MANIFEST and path.parent in stage_folders):
+            continue
+        if path.suffix in ARTIFACT_SUFFIXES and is_regular(path):
+            result = _check(path, path.parent, root, deep, hashes)
+            if not result.ok:
+                add(result, path.parent)
+                continue
+        add(VerifyResult(shown, INCOMPLETE, "not the output of any stage (no stage manifest lists "
+                         "it)", None, (), ""), path.parent)
     ordered = dag_order(results.values())
     for result in ordered:
         if results[result.path].ok:
@@ -505,7 +531,8 @@ def describe_tree(artifacts_dir: Path, deep: bool) -> dict[str, Any]:
         "kind": "tree",
         "path": str(artifacts_dir),
         "verified": deep,
-        "ok": all(r.ok for r in results),
+        # Nothing to check is no success: `make verify` of a tree never built must fail.
+        "ok": bool(results) and all(r.ok for r in results),
         "stages": stage_statuses(results),
         "artifacts": [asdict(r) | {"inputs": list(r.inputs)} for r in results],
     }
@@ -592,7 +619,7 @@ def _format_tree(info: dict[str, Any]) -> list[str]:
         lines.append(
             "verify: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
             if artifacts
-            else "verify: no artifacts"
+            else "verify: no artifacts (nothing to verify)"
         )
     return lines
 
@@ -703,6 +730,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         # A reader such as `head` closed the pipe; point stdout at devnull so that the flush
         # at interpreter exit does not fail again.
         sys.stdout = open(os.devnull, "w")
+    except OSError as exc:  # a full device
+        sys.stdout = open(os.devnull, "w")
+        print(f"error: stdout: cannot write: {(exc.strerror or str(exc)).lower()}", file=sys.stderr)
+        return 2
     return 0 if ok else 1
 
 
