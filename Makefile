@@ -95,8 +95,10 @@ studies: $(SWEEP_STAMP)
 inspect: $(STAMP)
 	$(PY) -m pipeline.inspect $(or $(FILE),artifacts/$(EXPERIMENT))
 
+# Every experiment's tree (or FILE), each checked in full; fails if any one does.
 verify: $(STAMP)
-	$(PY) -m pipeline.inspect --verify $(or $(FILE),artifacts/$(EXPERIMENT))
+	@status=0; for path in $(or $(FILE),$(addprefix artifacts/,$(EXPERIMENTS))); do \
+	  $(PY) -m pipeline.inspect --verify $$path || status=$$?; done; exit $$status
 
 clean-artifacts:
 	find artifacts -mindepth 1 -maxdepth 1 ! -name README.md -exec rm -rf {} +

@@ -323,6 +323,19 @@ def _npz_provenance(path: Path, members: Mapping[str, Any]) -> dict[str, Any]:
     return parse_provenance(members[PROVENANCE_KEY], path)
 
 
+def check_producer(path: PathLike, provenance: Mapping[str, Any], producer: str | None) -> None:
+    """Refuse an artifact whose provenance names another stage than ``producer`` (if given).
+
+    Raises
+    ------
+    ArtifactError
+        The recorded stage differs: the file was copied or renamed from another stage's outputs.
+    """
+    if producer is not None and provenance["stage"] != producer:
+        raise ArtifactError(path, f"its provenance says stage {provenance['stage']!r} wrote it, not "
+                                  f"{producer!r}: not this stage's output")
+
+
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return text or type(exc).__name__
@@ -359,7 +372,8 @@ def load_npz(
         Optional key -> :class:`~pipeline.schemas.Spec` (or bare shape), see :func:`check_schema`.
     producer
         Stage that writes the file; a missing file then says
-        ``run `python -m stages.<producer>` first``.
+        ``run `python -m stages.<producer>` first``, and one whose provenance names another
+        stage is refused.
     dims
         Dimension sizes bound by other files read by the same stage (cross-file shapes).
 
@@ -380,6 +394,7 @@ def load_npz(
     path = Path(path)
     arrays = _read_npz_members(path, producer)
     provenance = _npz_provenance(path, arrays)
+    check_producer(path, provenance, producer)
     del arrays[PROVENANCE_KEY]
     if schema:
         check_schema(path, arrays, schema, dims)
@@ -1031,6 +1046,7 @@ def read_mcap(
         raise ArtifactError(path, f"corrupt MCAP: {_describe_mcap_failure(exc)}") from None
     if require_provenance or PROVENANCE_RECORD in content.metadata:
         content = dataclasses.replace(content, provenance=_mcap_provenance(path, content.metadata))
+        check_producer(path, content.provenance, producer)
     return content
 
 

@@ -133,6 +133,12 @@ class EvaluationSettings:
             raise ConfigError("hover_recovery.n_trials", f"must be >= 1, got {self.hover_trials}")
         if round(self.hover_duration / dt) < 1:
             raise ConfigError("hover_recovery.duration", f"must be >= dt = {dt:g} s, got {self.hover_duration}")
+        if not (math.isfinite(self.success_position) and self.success_position > 0):
+            raise ConfigError("hover_recovery.success_position",
+                              f"must be a distance > 0 (m), got {self.success_position}")
+        if not (math.isfinite(self.success_attitude) and self.success_attitude > 0):
+            raise ConfigError("hover_recovery.success_attitude_deg",
+                              f"must be an angle > 0 (deg), got {math.degrees(self.success_attitude):g}")
         if self.n_bootstrap < 1:
             raise ConfigError("n_bootstrap", f"must be >= 1, got {self.n_bootstrap}")
         if not 0.0 < self.confidence < 1.0:

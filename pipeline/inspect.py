@@ -134,6 +134,10 @@ def _check(
     except ArtifactError as exc:
         return VerifyResult(rel, CORRUPT, _reason(exc), None, (), digest)
     stage, recorded = provenance["stage"], provenance["inputs"]
+    in_tree = _relative(path, inputs_root)
+    if "/" in in_tree and in_tree.split("/")[0] != stage:
+        return VerifyResult(rel, CORRUPT, f"its provenance names stage {stage!r}, but it lies in "
+                                          f"{in_tree.split('/')[0]}/", stage, (), digest)
     files, wanted = {}, {}
     unsafe = [name for name in recorded if not safe_relative_path(name)]
     if unsafe:

@@ -27,6 +27,7 @@ Dim = int | str | None
 
 _DIM = re.compile(r"\A([A-Za-z_][A-Za-z0-9_]*)(?:([+-])(\d+))?\Z")
 _KINDS = {"real": "f", "complex": "fc", "int": "iu", "str": "U"}
+_DOUBLE = (np.dtype(np.float64), np.dtype(np.complex128))
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,7 @@ class Spec:
     Attributes
     ----------
     kind
-        ``"real"`` (floating, not complex), ``"complex"`` (real or complex floating), ``"int"``,
+        ``"real"`` (float64), ``"complex"`` (float64 or complex128), ``"int"``,
         ``"str"``, ``"json"`` (a string holding JSON; ``required`` top-level keys), or ``None``
         (any dtype: shape-only schemas).
     shape
@@ -194,6 +195,10 @@ def _check_values(path: object, key: str, spec: Spec, value: Any) -> None:
             raise ArtifactError(path, f"key {key!r} has dtype {_dtype_text(value)}, expected str")
     elif is_text or not isinstance(value, np.ndarray) or value.dtype.kind not in kinds:
         raise ArtifactError(path, f"key {key!r} has dtype {_dtype_text(value)}, expected {spec.kind}")
+    elif spec.kind in ("real", "complex") and value.dtype not in _DOUBLE:
+        # The numerics are float64 throughout: a float32 input would lose digits silently.
+        raise ArtifactError(path, f"key {key!r} has dtype {value.dtype}, expected "
+                                  f"{'float64' if spec.kind == 'real' else 'float64 or complex128'}")
     if spec.kind == "json":
         if not isinstance(value, str):
             raise ArtifactError(path, f"key {key!r} must be one string, got shape {np.shape(value)}")

@@ -755,14 +755,43 @@ def check_memory(cfg: DictConfig, stages: tuple[str, ...], budget_gib: float) ->
                 f"{', '.join(estimate.keys)} or raise memory_budget_gib")
 
 
-def _one_line(hydra_message: str) -> str:
-    """Hydra's multi-line composition error as one line (the key, what is wrong)."""
-    keep = [
-        line.strip() for line in hydra_message.splitlines()
-        if line.strip() and not line.startswith((" ", "\t"))
-        and "HYDRA_FULL_ERROR" not in line and not line.startswith("To append")
-    ]
-    return "; ".join(keep) or "invalid configuration"
+#: What to do when a launcher of the ``sweep`` extra is missing.
+SWEEP_EXTRA_HINT = ("the parallel launchers (hydra/launcher=local, local_submitit, slurm) are the optional "
+                    "`sweep` extra: .venv/bin/pip install -c requirements.lock -r requirements-sweep.lock "
+                    "(`make studies` installs it); without it, leave hydra/launcher out (one job at a time)")
+
+
+def _one_line(hydra_message: str, argv: list[str] | None = None) -> str:
+    """Hydra's multi-line composition error (or the traceback it prints for ``--cfg job
+    --resolve``) as one line: the key, what is wrong."""
+    keep = []
+    for line in hydra_message.splitlines():
+        if not line.strip() or line.startswith((" ", "\t", "Traceback")) or "HYDRA_FULL_ERROR" in line \
+                or line.startswith("To append"):
+            continue
+        # `omegaconf.errors.InterpolationKeyError: Interpolation key 'x' not found` -> its message.
+        head, sep, rest = line.partition(": ")
+        keep.append(rest if sep and "." in head and " " not in head and head.endswith("Error") else line.strip())
+    keep = [line for line in keep if not line.startswith(("Available options", "Config search path"))]
+    text = "; ".join(keep) or "invalid configuration"
+    if "hydra/launcher" in text or "hydra_plugins.hydra_" in text:
+        text += f"; {SWEEP_EXTRA_HINT}"
+    # An interpolation that failed: name the override that holds it.
+    for arg in argv or ():
+        key, _, value = arg.partition("=")
+        if "${" in value and any(f"'{ref}'" in text for ref in _references(value)):
+            return f"{key.lstrip('+~')}: {text}"
+    return text
+
+
+def _references(value: str) -> list[str]:
+    """The keys ``${key}`` / ``${resolver:...}`` that ``value`` refers to."""
+    refs, at = [], value.find("${")
+    while at >= 0:
+        end = value.find("}", at)
+        refs.append(value[at + 2:end if end >= 0 else None].split(":")[0].strip())
+        at = value.find("${", at + 2)
+    return refs
 
 
 def _module_name(fn: Callable[..., Any]) -> str:
@@ -889,8 +918,12 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
         signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, terminate_as_interrupt)
         if "--help" in sys.argv[1:] or "-h" in sys.argv[1:]:
-            # Each entry point has its own help text (conf/hydra/help/<stage>.yaml).
-            sys.argv.insert(1, f"hydra/help={stages[0] if len(stages) == 1 else 'reproduce'}")
+            # Each entry point has its own help text (conf/hydra/help/<stage>.yaml), else the
+            # pipeline's.
+            name = stages[0] if len(stages) == 1 else "reproduce"
+            if not (REPO_ROOT / "conf" / "hydra" / "help" / f"{name}.yaml").is_file():
+                name = "reproduce"
+            sys.argv.insert(1, f"hydra/help={name}")
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             _main()
             return
@@ -910,7 +943,7 @@ def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], 
             # Nothing captured: a job of a sweep run elsewhere (joblib) already said what failed.
             if sys.stderr is captured and stop.code not in (0, None) and captured.getvalue().strip():
                 sys.stderr = real_stderr
-                print(f"error: {_one_line(captured.getvalue())}", file=sys.stderr)
+                print(f"error: {_one_line(captured.getvalue(), sys.argv[1:])}", file=sys.stderr)
                 sys.exit(2)
             raise
         finally:

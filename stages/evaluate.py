@@ -20,7 +20,7 @@ from pipeline.errors import ConfigError
 from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate
 from pipeline.metrics import MEAN_ROW
 from pipeline.simulation import DivergenceLimits
-from pipeline.trajectories import Reference
+from pipeline.trajectories import Reference, flight_cases
 from stages._runner import RUNTIME_KEYS, StageRun, config_section, hydra_entry, section
 from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
 from stages.identify import LIFTED_SCHEMA
@@ -172,6 +172,15 @@ def configure(run_cfg: DictConfig) -> None:
     check_controllers(section(run_cfg, "controller"), vehicle_params(run_cfg))
     with config_section("divergence"):
         DivergenceLimits.from_config(section(run_cfg, "divergence"))
+    # The flights evaluate flies must exist (else every stage before it would run for nothing).
+    sim, split = section(run_cfg, "simulate"), str(run_cfg.evaluate.split)
+    spec = sim[split]
+    with config_section(f"simulate.{split}"):
+        cases = flight_cases(sim["families"], spec["families"], spec["yaw_modes"], spec["n_per_case"],
+                             spec["counts"])
+    if sum(c.n for c in cases) < 1:
+        raise ConfigError(f"simulate.{split}.n_per_case", f"no {split} flights to evaluate on "
+                                                          f"(evaluate.split={split}); must give at least one")
 
 
 def _recording(builders: dict) -> tuple[dict, dict[str, list]]:

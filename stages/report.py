@@ -42,12 +42,23 @@ def _rms_cell(row: dict[str, str]) -> float | str:
     return rms
 
 
+def column_labels(folders: list[Path]) -> list[str]:
+    """One distinct label per experiment folder: its name, or as many of its last path parts as
+    tell it apart (``a/improved``, ``b/improved``); a folder given twice is numbered."""
+    parts = [Path(os.path.abspath(f)).parts for f in folders]
+    for depth in range(1, max(map(len, parts), default=1) + 1):
+        labels = ["/".join(p[-depth:]) for p in parts]
+        if len(set(labels)) == len(labels):
+            return labels
+    return [f"{label} ({n})" for n, label in enumerate(labels, start=1)]
+
+
 def build(experiments: list[Path], out: Path) -> str:
     """The combined report's Markdown for experiment folders ``experiments``."""
-    names = [e.name for e in experiments]
-    nrmse = {e.name: _rows(e / "evaluate" / "nrmse.csv", NRMSE_COLUMNS) for e in experiments}
-    closed = {e.name: _rows(e / "evaluate" / "closed_loop.csv", CLOSED_LOOP_COLUMNS) for e in experiments}
-    hover = {e.name: _rows(e / "evaluate" / "hover_recovery.csv", HOVER_COLUMNS) for e in experiments}
+    names = column_labels(experiments)
+    nrmse = {n: _rows(e / "evaluate" / "nrmse.csv", NRMSE_COLUMNS) for n, e in zip(names, experiments)}
+    closed = {n: _rows(e / "evaluate" / "closed_loop.csv", CLOSED_LOOP_COLUMNS) for n, e in zip(names, experiments)}
+    hover = {n: _rows(e / "evaluate" / "hover_recovery.csv", HOVER_COLUMNS) for n, e in zip(names, experiments)}
     horizons = sorted({int(r["horizon"]) for rows in nrmse.values() for r in rows})
     lines = ["# koopman-quad: experiments side by side", "",
              "Open-loop prediction NRMSE (%), mean ± std over windows of held-out flights, beside the "

@@ -30,18 +30,15 @@ from typing import Any
 from pipeline import artifacts, figure_files, schemas, sweeps, tables
 from pipeline.errors import ArtifactError, ConfigError, PipelineError
 from stages.report import CLOSED_LOOP_COLUMNS, HOVER_COLUMNS, NRMSE_COLUMNS
-from stages.sweep import INDEX, RUNS, describe_runs
+from stages.sweep import INDEX, RUNS, describe_runs, job_error, read_json
 
 
 def load_index(sweep_dir: Path) -> dict[str, Any]:
     """The sweep's ``sweep.json``, checked: ``swept`` and ``jobs`` with overrides and folders."""
     path = sweep_dir / INDEX
-    try:
-        index = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ArtifactError(path, "missing; is this a sweep folder (python -m stages.reproduce -m ...)?") from None
-    except (OSError, ValueError) as err:
-        raise ArtifactError(path, f"unreadable: {err}") from None
+    if not path.exists():
+        raise ArtifactError(path, "missing; is this a sweep folder (python -m stages.reproduce -m ...)?")
+    index = read_json(path, "unreadable")
     ok = (isinstance(index, dict) and isinstance(index.get("swept"), list) and isinstance(index.get("jobs"), list)
           and all(isinstance(j, dict) and isinstance(j.get("overrides"), list)
                   and isinstance(j.get("artifacts_dir"), str) for j in index["jobs"]))
@@ -76,16 +73,30 @@ def job_results(root: Path) -> dict[str, Any]:
     return out
 
 
-def collect(sweep_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
-    """One row per job (its swept override values, ``job`` (its folder) and its results), and the swept keys."""
+def collect(sweep_dir: Path) -> tuple[list[dict[str, Any]], list[str], list[str]]:
+    """One row per job that finished (its swept override values, ``job`` (its folder) and its
+    results), the swept keys, and a line per job that did not (why: its recorded error, or
+    the result it lacks)."""
     index = load_index(sweep_dir)
     swept = [k.lstrip("+~") for k in index["swept"]]
-    rows = []
+    rows, failed = [], []
     for job in index["jobs"]:
         values = sweeps.override_values(job["overrides"])
         root = sweep_dir / job["artifacts_dir"]  # absolute when outside the sweep folder
-        rows.append({**{k: values.get(k) for k in swept}, "job": job["artifacts_dir"], **job_results(root)})
-    return rows, swept
+        label = f"{job['artifacts_dir']} ({' '.join(job['overrides']) or 'no overrides'})"
+        recorded = job_error(root)
+        if recorded is not None:
+            failed.append(f"{label}: {recorded.get('error', 'failed')}")
+            continue
+        try:
+            results = job_results(root)
+        except ArtifactError as err:
+            failed.append(f"{label}: {err}")
+            continue
+        rows.append({**{k: values.get(k) for k in swept}, "job": job["artifacts_dir"], **results})
+    if not rows:
+        raise ArtifactError(sweep_dir, f"no job of the sweep finished ({len(failed)} failed; first: {failed[0]})")
+    return rows, swept, failed
 
 
 def _columns(rows: list[dict[str, Any]]) -> list[str]:
@@ -100,8 +111,8 @@ def _runs(sweep_dir: Path) -> dict[str, Any] | None:
     path = sweep_dir / RUNS
     if not path.is_file():
         return None
+    runs = read_json(path)
     try:
-        runs = json.loads(path.read_text())
         describe_runs(runs)
         float(runs["wall_s"]), int(runs["jobs"])
     except (OSError, ValueError, KeyError, TypeError) as err:
@@ -119,9 +130,10 @@ def _figure_name(metric: str, against: str) -> str:
 
 
 def build(sweep_dir: Path, metrics: list[str], against: str | None, by: list[str] | None,
-          log: list[str]) -> tuple[str, int]:
-    """Write ``summary.csv``, figures, and return the Markdown and the number of jobs."""
-    rows, swept = collect(sweep_dir)
+          log: list[str]) -> tuple[str, int, int]:
+    """Write ``summary.csv``, figures, and return the Markdown and the numbers of jobs that
+    finished and failed."""
+    rows, swept, failed = collect(sweep_dir)
     columns = _columns(rows)
     for row in rows:
         for c in columns:
@@ -139,8 +151,11 @@ def build(sweep_dir: Path, metrics: list[str], against: str | None, by: list[str
         by = [k for k in swept if k not in ("seed", against)]
     with artifacts.atomic_write(sweep_dir / "summary.csv") as fh:
         fh.write(tables.to_csv(rows, columns).encode())
-    lines = [f"# Sweep {sweep_dir.name}: {len(rows)} jobs", "",
+    lines = [f"# Sweep {sweep_dir.name}: {len(rows)} jobs" + (f" ({len(failed)} more failed)" if failed else ""), "",
              f"Swept: {', '.join(f'`{k}`' for k in swept) or 'nothing'}. Per-job results: `summary.csv`.", ""]
+    if failed:
+        lines += ["## Failed jobs", "", "Left out of every statistic below:", "",
+                  *[f"- {line}" for line in failed], ""]
     for metric in metrics:
         if against is None:
             raise ConfigError("--against", f"no numeric swept key to plot against; swept: {', '.join(swept)}")
@@ -162,7 +177,7 @@ def build(sweep_dir: Path, metrics: list[str], against: str | None, by: list[str
     text = "\n".join(lines)
     with artifacts.atomic_write(sweep_dir / "summary.md") as fh:
         fh.write(text.encode())
-    return text, len(rows)
+    return text, len(rows), len(failed)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -174,11 +189,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--log", action="append", default=[], help="metric or key drawn on a log axis (repeatable)")
     args = parser.parse_args(argv)
     try:
-        _, n = build(args.sweep, args.metric, args.against, args.by, args.log)
+        _, n, failed = build(args.sweep, args.metric, args.against, args.by, args.log)
     except PipelineError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(f"summary: {n} jobs -> {args.sweep / 'summary.md'}, {args.sweep / 'summary.csv'}")
+    also = f" ({failed} failed: listed in summary.md)" if failed else ""
+    print(f"summary: {n} jobs{also} -> {args.sweep / 'summary.md'}, {args.sweep / 'summary.csv'}")
     return 0
 
 

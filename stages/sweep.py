@@ -326,6 +326,23 @@ def _exclude(config: DictConfig, shared: list[str]) -> None:
             f"{_EXCLUDE_KEY}=[{','.join(repr(k) for k in keys)}]"]
 
 
+def _index(sweep_dir: Path, jobs: list[list[str]], dirs: list[Path], swept: list[str],
+           config: DictConfig) -> dict[str, Any]:
+    def rel(d: Path) -> str:
+        full = d.resolve()
+        return full.relative_to(sweep_dir.resolve()).as_posix() if full.is_relative_to(sweep_dir.resolve()) \
+            else str(full)
+
+    return {
+        "task": str(config.hydra.job.name),
+        "overrides": list(OmegaConf.to_container(config.hydra.overrides.task, resolve=False)),
+        "swept": swept,
+        "jobs": [{"num": num, "overrides": list(ov), "artifacts_dir": rel(d),
+                  "swept": [o for o in ov if o.split("=", 1)[0].lstrip("+~") in swept]}
+                 for num, (ov, d) in enumerate(zip(jobs, dirs))],
+    }
+
+
 def check_sweep_dir(config: DictConfig) -> Path:
     """The sweep folder, refusing a ``sweep_name`` that would leave ``artifacts/sweeps``.
 
