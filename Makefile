@@ -76,6 +76,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_simulate.py --out bench/results/simulate.json
 	$(PY) bench/bench_identify.py --out bench/results/identify.json
 	$(PY) bench/bench_mpc.py --out bench/results/mpc.json
+	$(PY) bench/bench_runner.py --out bench/results/runner.json
 
 # README "Studies": two sweeps (conf/study/), STUDY_JOBS jobs at a time through joblib, one
 # thread each; then each sweep's table and figures (artifacts/sweeps/<study>/summary.md).

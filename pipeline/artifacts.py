@@ -903,26 +903,32 @@ MCAP_MAX_INFLATION = 32
 MCAP_MIN_INFLATED_BYTES = 16 << 20
 
 
-def _check_chunk_sizes(data: bytes) -> None:
-    """Walk the top-level records and refuse chunks that declare more decompressed bytes than
-    the file could honestly hold (the decompressor allocates what a chunk declares)."""
-    limit = max(MCAP_MIN_INFLATED_BYTES, MCAP_MAX_INFLATION * len(data))
+def _check_chunk_sizes(fh: IO[bytes], size: int) -> None:
+    """Walk the top-level records of an MCAP file of ``size`` bytes (seeking past each) and
+    refuse chunks that declare more decompressed bytes than the file could honestly hold: the
+    decompressor allocates what a chunk declares."""
+    limit = max(MCAP_MIN_INFLATED_BYTES, MCAP_MAX_INFLATION * size)
     at, total = len(_MAGIC), 0
-    while at + 9 <= len(data):
-        opcode, length = struct.unpack_from("<BQ", data, at)
-        if opcode == Opcode.CHUNK and length >= 24:
-            total += struct.unpack_from("<Q", data, at + 9 + 16)[0]  # after start and end times
+    while at + 9 <= size:
+        fh.seek(at)
+        head = fh.read(9 + 24)
+        if len(head) < 9:
+            break
+        opcode, length = struct.unpack_from("<BQ", head)
+        if opcode == Opcode.CHUNK and len(head) == 33:
+            total += struct.unpack_from("<Q", head, 9 + 16)[0]  # after start and end times
             if total > limit:
                 raise _Corrupt(f"chunks declare {total:,} decompressed bytes in a file of "
-                               f"{len(data):,}, over the limit of {limit:,} (a decompression bomb?)")
+                               f"{size:,}, over the limit of {limit:,} (a decompression bomb?)")
         if opcode == Opcode.FOOTER:
             break
         at += 9 + length
+    fh.seek(0)
 
 
 def _parse_mcap(data: bytes, decode: bool) -> McapContent:
     """Every record of an MCAP file, all CRCs checked; ``provenance`` is left ``None``."""
-    _check_chunk_sizes(data)
+    _check_chunk_sizes(io.BytesIO(data), len(data))
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     per_channel: dict[int, list[tuple[int, Any]]] = {}
@@ -1067,10 +1073,12 @@ def read_provenance(path: PathLike) -> dict[str, Any]:
         return _npz_provenance(path, _read_npz_members(path, None, only=PROVENANCE_KEY))
     if path.suffix != ".mcap":
         raise ArtifactError(path, "not an artifact (expected .npz or .mcap)")
-    fh, _ = open_regular(path)
+    fh, size = open_regular(path)
     try:
         with fh:
-            # The seeking reader finds metadata via the summary index, decompressing no chunk.
+            # The seeking reader finds metadata via the summary index, decompressing no chunk;
+            # without one it reads every record, so the chunks' declared sizes are checked first.
+            _check_chunk_sizes(fh, size)
             metadata = {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
     except _MCAP_FAILURES as exc:
         raise ArtifactError(path, f"corrupt MCAP: {_describe_mcap_failure(exc)}") from None

@@ -362,6 +362,22 @@ def rerun_hint(producer: str, root: Path) -> str:
     return f"`python -m stages.{producer} artifacts_dir={root}`"
 
 
+def _check_apart(root: Path, cache_dir: Path) -> None:
+    """Refuse a cache inside a folder a run replaces (a stage folder, the staging area, the
+    tree itself), and a tree inside one of the cache's: one would remove or overwrite the other."""
+    tree, cache = Path(os.path.abspath(root)), Path(os.path.abspath(cache_dir))
+
+    def within(inner: Path, outer: Path) -> bool:
+        return inner == outer or (inner.is_relative_to(outer)
+                                  and inner.relative_to(outer).parts[0] in (*STAGES, ".staging", ".locks"))
+
+    if within(cache, tree):
+        raise ConfigError("cache_dir", f"{cache} lies inside artifacts_dir {tree}, in a folder a run replaces; "
+                                       f"put it beside (the default is artifacts/.cache)")
+    if within(tree, cache):
+        raise ConfigError("artifacts_dir", f"{tree} lies inside a folder of cache_dir {cache}; put it beside")
+
+
 def _manifest_path(root: Path, stage: str) -> Path:
     return root / stage / "manifest.json"
 
@@ -739,6 +755,7 @@ def check_config(cfg: DictConfig, stages: tuple[str, ...]) -> RunSettings:
     _check_writable(Path(cfg.artifacts_dir))
     if settings.cache:
         _check_writable(settings.cache_dir, "cache_dir")
+        _check_apart(Path(cfg.artifacts_dir), settings.cache_dir)
     check_memory(cfg, stages, settings.memory_budget_gib)
     return settings
 

@@ -375,6 +375,7 @@ class StageCache:
         try:
             for rel in files:
                 copy_file(staging / rel, tmp / rel)
+            os.chmod(tmp, 0o755)  # mkdtemp's 0700 would hide the entry from the cache's other users
             if entry.exists() or entry.is_symlink():
                 # force=true recomputed it, or the old one was damaged: the new one replaces it.
                 aside = Path(tempfile.mkdtemp(prefix=f".old-{fingerprint}-", dir=entry.parent))

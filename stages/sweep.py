@@ -470,6 +470,13 @@ class SweepCallback(Callback):
             jobs, swept, shared = expand(config)
             _exclude(config, shared if len(jobs) > 1 else [])
             dirs = _resolve_dirs(config, jobs)
+            if len(jobs) == 1:
+                try:
+                    check_names(jobs, dirs, sweep_dir)
+                except ConfigError:
+                    # One job is named after its overrides only where they make one folder name.
+                    _exclude(config, shared)
+                    dirs = _resolve_dirs(config, jobs)
             check_names(jobs, dirs, sweep_dir)
             check_distinct(jobs, dirs)
             check_inputs(str(config.hydra.job.name), dirs)

@@ -36,7 +36,7 @@ from stages import lift as lift_stage
 from stages import report as report_stage
 from stages import reproduce as reproduce_stage
 from stages import simulate as simulate_stage
-from stages._store import FolderLock, Staging, lock_path
+from stages._store import TREE_LOCK, FolderLock, Staging, lock_path
 
 from test_stages import REPO, TINY
 
@@ -836,3 +836,251 @@ def test_sigint_during_a_stage(tree: Path):
     assert proc.returncode == 130, (out, err)
     assert len(err.splitlines()) == 1 and err.startswith("interrupted"), err
     assert snapshot(tree) == before and not (tree / ".staging").exists()
+
+
+# One writer per tree ------------------------------------------------------------------------------
+
+
+def test_a_second_run_into_a_held_folder_waits_or_is_refused(tree: Path, capsys):
+    """A run holds its whole artifacts_dir from its first input to its stamp: another config into
+    the same folder (another seed) waits for it or is refused, never mixed in."""
+    held = FolderLock(lock_path(tree, TREE_LOCK), str(tree))
+    held.acquire(True, 0, print)
+    try:
+        assert_refused(capsys, "design", tree, "lock=fail", "seed=1",
+                       needles=(f"{tree}: in use by another run (pid {os.getpid()})", "lock=fail"))
+        assert_refused(capsys, "reproduce", tree, "lock_timeout=0.3", "seed=1",
+                       needles=(f"{tree}: still in use by another run", "lock_timeout=0.3 s"))
+    finally:
+        held.release()
+
+
+# Writes through symlinks ---------------------------------------------------------------------------
+
+
+def test_a_staging_folder_that_is_a_symlink_is_refused_and_its_target_kept(tree: Path, tmp_path: Path, capsys):
+    victim = tmp_path / "victim"
+    (victim / "simulate").mkdir(parents=True)
+    (victim / "simulate" / "keep.txt").write_text("keep")
+    (tree / ".staging").symlink_to(victim, target_is_directory=True)
+    status, _, err = in_process(capsys, "simulate", tree, "force=true")
+    line = one_line(status, err)
+    assert f"{tree / '.staging'}: is a symlink" in line, line
+    assert (victim / "simulate" / "keep.txt").read_text() == "keep"
+    assert sorted(p.name for p in victim.rglob("*")) == ["keep.txt", "simulate"]
+
+
+@pytest.mark.parametrize("where", [".locks/identify.lock", ".locks/artifacts_dir.lock", ".locks"])
+def test_a_lock_that_is_a_symlink_is_refused_and_its_target_kept(tree: Path, tmp_path: Path, capsys, where: str):
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "identify.lock").write_text("precious\n")
+    link = tree / where
+    if link.is_dir():
+        shutil.rmtree(link)
+    link.unlink(missing_ok=True)
+    link.symlink_to(victim if where == ".locks" else victim / "identify.lock")
+    status, _, err = in_process(capsys, "identify", tree, "force=true")
+    line = one_line(status, err)
+    assert str(link) in line and "symlink" in line, line
+    assert sorted(os.listdir(victim)) == ["identify.lock"]
+    assert (victim / "identify.lock").read_text() == "precious\n"
+
+
+def test_a_shared_cache_with_planted_links_is_never_written_through(tree: Path, tmp_path: Path, capsys):
+    """Another user of a shared cache links its event log, lock folder and stage folder to their
+    files: the run still works (without those), and writes nothing there."""
+    cache, victim = tmp_path / "cache", tmp_path / "victim"
+    victim.mkdir()
+    (victim / "log").write_text("theirs\n")
+    cache.mkdir()
+    (cache / "events.jsonl").symlink_to(victim / "log")
+    (cache / ".locks").symlink_to(victim, target_is_directory=True)
+    (cache / "design").symlink_to(victim, target_is_directory=True)
+    status, out, err = in_process(capsys, "design", tree, "force=true", f"cache_dir={cache}")
+    assert status == 0, err
+    assert "Traceback" not in err and "events.jsonl" in err
+    assert "not stored in the cache" in out
+    assert sorted(os.listdir(victim)) == ["log"] and (victim / "log").read_text() == "theirs\n"
+    assert verify_statuses(tree)[1][LQR] == "ok"
+
+
+# Bounded reads -------------------------------------------------------------------------------------
+
+PEAK_RSS = """
+import resource, sys
+from pipeline import inspect
+code = inspect.main(sys.argv[1:])
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)
+sys.exit(code)
+"""
+
+
+def peak_inspect(*args: str) -> tuple[subprocess.CompletedProcess, int]:
+    """``pipeline.inspect args`` in its own process, and its peak resident memory (MiB)."""
+    proc = subprocess.run([sys.executable, "-c", PEAK_RSS, *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=300)
+    return proc, int(proc.stdout.strip().splitlines()[-1])
+
+
+def npz_bomb(path: Path, inflated: int) -> None:
+    """An npz whose one deflated member inflates to ``inflated`` bytes of zeros."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf, zf.open("x.npy", "w", force_zip64=True) as fh:
+        np.lib.format.write_array_header_1_0(fh, {"descr": "<f8", "fortran_order": False, "shape": (inflated // 8,)})
+        block = bytes(1 << 20)
+        for _ in range(inflated >> 20):
+            fh.write(block)
+
+
+def mcap_bomb(path: Path, inflated: int) -> None:
+    """An MCAP whose one zstd chunk declares and decompresses to ``inflated`` bytes."""
+    import zstandard
+
+    compressor = zstandard.ZstdCompressor().compressobj()
+    block = bytes(1 << 20)
+    data = b"".join(compressor.compress(block) for _ in range(inflated >> 20)) + compressor.flush()
+    content = (struct.pack("<QQQI", 0, 0, inflated, 0) + struct.pack("<I", 4) + b"zstd"
+               + struct.pack("<Q", len(data)) + data)
+    header = struct.pack("<I", 0) + struct.pack("<I", 0)  # profile, library: empty strings
+    magic = b"\x89MCAP0\r\n"
+    path.write_bytes(magic + struct.pack("<BQ", 0x01, len(header)) + header
+                     + struct.pack("<BQ", 0x06, len(content)) + content + magic)
+
+
+@pytest.mark.parametrize(("name", "build"), [("bomb.npz", npz_bomb), ("bomb.mcap", mcap_bomb)])
+@pytest.mark.parametrize("verify", [False, True])
+def test_a_decompression_bomb_is_refused_before_it_is_inflated(tmp_path: Path, name: str, build, verify: bool):
+    path = tmp_path / "tree" / "simulate" / name
+    path.parent.mkdir(parents=True)
+    build(path, 256 << 20)
+    assert path.stat().st_size < 300_000
+    proc, peak = peak_inspect(str(path), *(["--verify"] if verify else []))
+    err = proc.stderr.strip()
+    assert "Traceback" not in err
+    assert "decompression bomb" in (err if not verify else proc.stdout), (proc.stdout, err)
+    assert peak < 200, f"peak {peak} MiB"
+    proc, peak = peak_inspect(str(path.parent.parent), *(["--verify"] if verify else []))
+    assert proc.returncode == (1 if verify else 0) or "decompression bomb" in proc.stdout + proc.stderr
+    assert peak < 200, f"peak {peak} MiB"
+
+
+# Checked up front, one line each -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("override", "needle"), [
+    ("simulate.test.n_per_case=0", "simulate.test.n_per_case: no test flights to evaluate on"),
+    ("evaluate.hover_recovery.success_position=-1",
+     "evaluate.hover_recovery.success_position: must be a distance > 0 (m), got -1"),
+    ("evaluate.hover_recovery.success_attitude_deg=0",
+     "evaluate.hover_recovery.success_attitude_deg: must be an angle > 0 (deg), got 0"),
+])
+def test_values_that_would_fail_late_or_score_nonsense_are_refused_up_front(tmp_path: Path, capsys,
+                                                                           override: str, needle: str):
+    root = tmp_path / "tree"
+    status, _, err = in_process(capsys, "reproduce", root, override)
+    assert needle in one_line(status, err)
+    assert not root.exists()
+
+
+def test_resolve_with_a_bad_interpolation_is_one_line(tmp_path: Path):
+    proc = run("stages.simulate", "--cfg", "job", "--resolve", "seed=${nope}")
+    assert error_line(proc) == "error: seed: Interpolation key 'nope' not found"
+
+
+def test_a_full_stdout_is_one_line(tree: Path):
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([sys.executable, "-m", "stages.design", f"artifacts_dir={tree}", *TINY, "force=true",
+                               "cache=false"], cwd=REPO, stdout=full, stderr=subprocess.PIPE, text=True,
+                              env=dict(os.environ, PYTHONHASHSEED="0"), timeout=300)
+    line = error_line(proc)
+    assert line == "error: stdout: cannot write: no space left on device", line
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run([sys.executable, "-m", "pipeline.inspect", str(tree)], cwd=REPO, stdout=full,
+                              stderr=subprocess.PIPE, text=True, timeout=300)
+    assert error_line(proc) == "error: stdout: cannot write: no space left on device"
+
+
+def test_a_symlink_loop_in_a_verified_tree_is_reported(tree: Path):
+    (tree / "design" / "loop.csv").symlink_to("loop.csv")
+    (tree / "lift" / "loopdir").symlink_to(tree / "lift", target_is_directory=True)
+    code, statuses = verify_statuses(tree)
+    assert code == 1 and statuses["design/loop.csv"] == "corrupt", statuses
+
+
+def test_float32_where_float64_is_promised(tree: Path, capsys):
+    rewrite_npz(tree / MODEL, lambda arrays: arrays.update(A=arrays["A"].astype(np.float32)))
+    assert_refused(capsys, "design", tree, "force=true",
+                   needles=(MODEL, "key 'A' has dtype float32, expected float64"))
+
+
+def test_a_provenance_naming_another_stage_is_refused(tree: Path, capsys):
+    arrays, prov = load_npz(tree / MODEL)
+    save_npz(tree / MODEL, arrays, dict(prov, stage="lift"))
+    assert_refused(capsys, "design", tree, "force=true",
+                   needles=(MODEL, "its provenance says stage 'lift' wrote it, not 'identify'"))
+    code, statuses = verify_statuses(tree)
+    assert code == 1 and statuses[MODEL] == "corrupt"
+
+
+def test_report_labels_two_folders_of_one_name_apart(evaluated: Path, tmp_path: Path, capsys):
+    a, b = tmp_path / "a" / "exp", tmp_path / "b" / "exp"
+    shutil.copytree(evaluated, a)
+    shutil.copytree(evaluated, b)
+    nrmse = b / "evaluate" / "nrmse.csv"
+    lines = nrmse.read_text().splitlines()
+    column = lines[0].split(",").index("mean")
+    marked = [",".join("77.77" if i == column else v for i, v in enumerate(line.split(","))) for line in lines[1:]]
+    nrmse.write_text("\n".join([lines[0], *marked]) + "\n")
+    out = tmp_path / "report.md"
+    assert report_stage.main([str(a), str(b), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "a/exp" in text and "b/exp" in text
+    header = next(line for line in text.splitlines() if "a/exp" in line)
+    row = next(line for line in text.splitlines() if "77.77" in line)
+    cells, names = [c.strip() for c in row.split("|")], [c.strip() for c in header.split("|")]
+    assert "77.77" in cells[names.index("b/exp")] and "77.77" not in cells[names.index("a/exp")], (header, row)
+    assert report_stage.column_labels([a, b]) == ["a/exp", "b/exp"]
+    assert len(set(report_stage.column_labels([a, a]))) == 2
+
+
+@pytest.mark.parametrize("damage", ["loose", "truncated"])
+def test_verify_of_a_folder_of_loose_or_truncated_files_fails(built: Path, tmp_path: Path, damage: str):
+    folder = tmp_path / "loose"
+    folder.mkdir()
+    data = (built / LQR).read_bytes()
+    (folder / "lqr.npz").write_bytes(data if damage == "loose" else data[: len(data) // 2])
+    (folder / "notes.txt").write_text("x")
+    code, statuses = verify_statuses(folder)
+    assert code == 1
+    assert statuses["notes.txt"] == "incomplete"
+    assert statuses["lqr.npz"] == ("incomplete" if damage == "loose" else "corrupt"), statuses
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert run("pipeline.inspect", str(empty), "--verify").returncode == 1
+
+
+def test_the_stale_input_hint_names_the_folder(tree: Path, capsys):
+    (tree / MODEL).unlink()
+    line = assert_refused(capsys, "design", tree, "force=true", needles=(MODEL,))
+    assert f"`python -m stages.identify artifacts_dir={tree}`" in line, line
+
+
+@pytest.mark.parametrize("module", ["stages.stress", "stages.lofo"])
+def test_help_of_every_entry_point(module: str):
+    proc = run(module, "--help")
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stdout.startswith(f"python -m {module}: ")
+
+
+def test_a_missing_launcher_says_how_to_install_it():
+    proc = run("stages.reproduce", "-m", "hydra/launcher=no_such_launcher", "seed=0,1")
+    line = error_line(proc)
+    assert "hydra/launcher/no_such_launcher" in line and "requirements-sweep.lock" in line, line
+
+
+@pytest.mark.parametrize(("where", "needle"), [("tree/simulate/cache", "cache_dir: "), ("tree", "cache_dir: ")])
+def test_a_cache_inside_a_folder_a_run_replaces_is_refused(tmp_path: Path, capsys, where: str, needle: str):
+    root = tmp_path / "tree"
+    status, _, err = in_process(capsys, "simulate", root, f"cache_dir={tmp_path / where}")
+    assert one_line(status, err).startswith(f"error: {needle}")
+    assert not root.exists()

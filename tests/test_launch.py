@@ -5,9 +5,14 @@ skip an up-to-date experiment without starting it, and pass a stage's failure on
 from __future__ import annotations
 
 import os
+import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
+
+import pytest
 
 from test_determinism import _sha256_tree
 from test_stages import REPO, TINY
@@ -72,3 +77,96 @@ def test_a_failing_experiment_fails_the_launch(tmp_path: Path):
     assert any(line.startswith("[helix] error: evaluate.n_bootstrap") for line in out.splitlines()), out
     assert any(line.startswith("error: evaluate.n_bootstrap") for line in err.splitlines()), err
     assert "Traceback" not in out + err
+    # The launcher names each experiment that failed.
+    assert "error: experiment helix failed (exit status 2)" in err
+    assert "error: experiment improved failed (exit status 2)" in err
+
+
+#: The lightest experiments that still run every stage (the launcher is under test).
+LIGHT = ["evaluate.figures=false", "evaluate.mcap=false", "simulate.mcap=false", "controller=[koopman_lqr]",
+         "simulate.duration=2.0"]
+#: A simulate long enough to be caught by a signal.
+SLOW = ["simulate.duration=60", "simulate.train.n_per_case=3", "seed=1"]
+
+
+def _ours(marker: str) -> list[int]:
+    """Pids of live processes whose command line holds ``marker`` (the launcher and its forks)."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/cmdline", "rb") as fh:
+                    if marker.encode() not in fh.read():
+                        continue
+                with open(f"/proc/{entry}/stat") as fh:
+                    if fh.read().rsplit(")", 1)[1].split()[0] != "Z":
+                        pids.append(int(entry))
+            except OSError:
+                continue
+    return pids
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    if int(fh.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        found.append(int(entry))
+            except OSError:
+                continue
+    return sorted(found)
+
+
+def _wait_for(condition, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def launched_once(tmp_path_factory) -> Path:
+    """Both experiments built once (light), the previous outputs of the signal tests."""
+    parent = tmp_path_factory.mktemp("launched") / "launched"
+    proc = _launch(parent, *LIGHT)
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    return parent
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_to_the_launcher_stops_every_experiment_and_keeps_previous_outputs(
+        launched_once: Path, tmp_path: Path, signum):
+    parent = Path(shutil.copytree(launched_once, tmp_path / "launched"))
+    before = {name: _sha256_tree(parent / name) for name in ("helix", "improved")}
+    # Another seed: every stage reruns; the signal comes while both experiments simulate.
+    proc = _launch(parent, *LIGHT, *SLOW)
+    _wait_for(lambda: all((parent / n / ".staging" / "simulate").exists() for n in ("helix", "improved")))
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signum, f"{out}\n{err}"
+    assert "Traceback" not in out + err
+    word = "terminated" if signum == signal.SIGTERM else "interrupted"
+    assert err.splitlines()[-1].startswith(f"{word}: 2 experiment(s) stopped"), err
+    assert "helix: stopped" in err and "improved: stopped" in err
+    assert not _ours(str(parent))  # no experiment left running
+    for name in ("helix", "improved"):
+        assert _sha256_tree(parent / name) == before[name]
+        assert not (parent / name / ".staging").exists()
+
+
+def test_a_killed_experiment_is_named(tmp_path: Path):
+    parent = tmp_path / "launched"
+    proc = _launch(parent, *LIGHT, *SLOW)
+    _wait_for(lambda: (parent / "helix" / ".staging" / "simulate").exists())
+    children = _children(proc.pid)
+    assert len(children) == 2, children
+    os.kill(children[0], signal.SIGKILL)  # helix: the background experiment, forked first
+    _wait_for(lambda: children[0] not in _ours(str(parent)))  # dead (a zombie until waited for)
+    proc.send_signal(signal.SIGTERM)  # (not to wait for improved's slow simulate)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, f"{out}\n{err}"
+    assert "error: experiment helix was killed by SIGKILL" in err, err
+    assert "improved: stopped" in err

@@ -55,3 +55,51 @@ def test_imports_inside_functions_and_parent_packages_count(tmp_path: Path):
     assert source_hash(tmp_path, "stages.one") != h
     # A module that is not there falls back to the whole tree.
     assert source_hash(tmp_path, "stages.missing") == source_hash(tmp_path)
+
+
+def test_modules_imported_by_name_count(tmp_path: Path):
+    """A registry importing modules by name (``importlib.import_module("pipeline.x")``), and a
+    config naming a module (a controller's ``module:``), bring those modules into the hash."""
+    from pipeline.provenance import named_modules
+
+    for package in ("stages", "pipeline"):
+        (tmp_path / package).mkdir()
+        (tmp_path / package / "__init__.py").write_text("")
+    (tmp_path / "stages" / "one.py").write_text("from pipeline import registry\n")
+    (tmp_path / "pipeline" / "registry.py").write_text(
+        "import importlib\nBUILTIN = ('pipeline.builtin',)\n"
+        "def load(name):\n    for m in BUILTIN:\n        importlib.import_module(m)\n")
+    (tmp_path / "pipeline" / "builtin.py").write_text("x = 1\n")
+    (tmp_path / "pipeline" / "plugin.py").write_text("y = 1\n")
+    assert "pipeline/builtin.py" in import_closure(tmp_path, "stages.one")
+    config = {"controller": {"mine": {"type": "mine", "module": "pipeline.plugin"}}, "note": "pipeline"}
+    assert named_modules(config) == ("pipeline.plugin",)
+    h = source_hash(tmp_path, "stages.one", named_modules(config))
+    (tmp_path / "pipeline" / "plugin.py").write_text("y = 2\n")
+    assert source_hash(tmp_path, "stages.one", named_modules(config)) != h
+    h = source_hash(tmp_path, "stages.one")
+    (tmp_path / "pipeline" / "builtin.py").write_text("x = 2\n")
+    assert source_hash(tmp_path, "stages.one") != h
+
+
+def test_every_stage_that_flies_a_controller_hashes_the_mpc():
+    """The controller registry imports pipeline.mpc by name: editing it reruns those stages."""
+    for stage in ("simulate", "design", "evaluate", "stress"):
+        assert "pipeline/mpc.py" in import_closure(REPO, f"stages.{stage}"), stage
+    assert "pipeline/mpc.py" not in import_closure(REPO, "stages.lift")
+
+
+def test_thread_settings_and_figure_packages_are_in_the_fingerprint(monkeypatch):
+    from pipeline import provenance
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")
+    prov = provenance.build_provenance("lift", {"lift": {}}, {}, REPO, 0, REPO)
+    assert prov["versions"]["matplotlib"] and prov["versions"]["pillow"] and prov["versions"]["osqp"]
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    one = provenance.build_provenance("lift", {"lift": {}}, {}, REPO, 0, REPO)
+    assert one["environment"]["OMP_NUM_THREADS"] == "1"
+    assert provenance.fingerprint(one) != provenance.fingerprint(prov)
+    for name in ("MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        monkeypatch.setenv(name, "7")
+        assert provenance.fingerprint(provenance.build_provenance("lift", {"lift": {}}, {}, REPO, 0, REPO)) \
+            != provenance.fingerprint(one)

@@ -144,3 +144,29 @@ def test_no_op_skips_the_imports_and_changes_rerun_exactly_the_stages_affected(t
 @pytest.mark.parametrize("argv", [["force=true"], ["--help"]])
 def test_the_fast_path_never_answers_force_or_flags(tmp_path: Path, argv: list[str]):
     assert not _stamp.up_to_date([f"artifacts_dir={tmp_path}", *argv])
+
+
+def test_a_stamp_is_not_believed_while_a_run_holds_the_folder_nor_written_through_a_link(tmp_path: Path, capsys):
+    from stages._store import TREE_LOCK, FolderLock, lock_path
+
+    root = copy_sources(tmp_path / "repo")
+    artifacts = tmp_path / "artifacts"
+    (artifacts / "evaluate").mkdir(parents=True)
+    (artifacts / "evaluate" / "nrmse.csv").write_text("a,b\n")
+    argv = [f"artifacts_dir={artifacts}"]
+    # A planted link at the stamp's temporary name is replaced, its target left alone.
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep")
+    (artifacts / (_stamp.STAMP_NAME + ".tmp")).symlink_to(victim)
+    _stamp.write(argv, ["evaluate: up to date (x)"], root)
+    assert victim.read_text() == "keep"
+    assert _stamp.up_to_date(argv, root)
+    held = FolderLock(lock_path(artifacts, TREE_LOCK), str(artifacts))
+    held.acquire(True, 0, print)
+    try:
+        capsys.readouterr()
+        assert not _stamp.up_to_date(argv, root)  # the run holding it may change everything
+        assert capsys.readouterr().out == ""
+    finally:
+        held.release()
+    assert _stamp.up_to_date(argv, root)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -105,7 +106,7 @@ def test_a_sweep_over_identify_runs_simulate_and_lift_once_through_joblib(method
     assert _count(runs, "identify") == (3, 0) and _count(runs, "evaluate") == (3, 0)
     assert "sweep: simulate: executed 1, restored from cache 2" in proc.stdout
     assert proc.stdout.count("simulate: restored from cache") == 2
-    # Restored, not recomputed: the same bytes in every job (hard links into the cache).
+    # Restored, not recomputed: the same bytes in every job (copies of the cache entry).
     digests = {(sweep_dir / f"identify={m}" / "lift/lifted.npz").read_bytes() for m in ("ls", "tls", "l1")}
     assert len(digests) == 1
 
@@ -196,3 +197,62 @@ def test_group_stats_run_over_the_keys_left_out_and_count_what_is_not_finite():
 
     with pytest.raises(ConfigError, match="--by: no column 'method'"):
         group_stats(rows, "nrmse", "level", ["method"])
+
+
+def test_a_sweep_name_that_leaves_the_sweeps_folder_is_refused(tmp_path: Path):
+    proc = sweep(tmp_path, "simulate", *LIGHT, "sweep_name=../../../x", "seed=0,1", check=False)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1].startswith("error: sweep_name: must be a folder name inside")
+    assert not any(tmp_path.parent.glob("x")) and not (tmp_path / "artifacts").exists()
+
+
+def test_a_one_job_sweep_with_an_absolute_cache_dir_makes_one_folder(tmp_path: Path):
+    cache = tmp_path / "somewhere" / "cache"
+    sweep(tmp_path, "simulate", *LIGHT, f"cache_dir={cache}")
+    sweep_dir = tmp_path / "artifacts" / "sweeps" / "improved"
+    jobs = [p for p in sweep_dir.iterdir() if p.is_dir()]
+    assert [p.name for p in jobs] == ["defaults"], jobs
+    assert (jobs[0] / "simulate" / "trajectories.npz").is_file()
+
+
+@pytest.mark.parametrize("launcher", [[], ["hydra/launcher=local", "hydra.launcher.n_jobs=2"]])
+def test_a_failing_job_is_named_and_the_others_still_run(tmp_path: Path, launcher: list[str]):
+    proc = sweep(tmp_path, "simulate", *LIGHT, "simulate.pd.position_zeta=-1,0.9,-2", *launcher, check=False)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr
+    sweep_dir = tmp_path / "artifacts" / "sweeps" / "improved"
+    assert (sweep_dir / "simulate.pd.position_zeta=0.9" / "simulate" / "trajectories.npz").is_file()
+    runs = json.loads((sweep_dir / "runs.json").read_text())
+    assert [f["job"] for f in runs["failed"]] == ["job #0 (simulate.pd.position_zeta=-1)",
+                                                  "job #2 (simulate.pd.position_zeta=-2)"]
+    assert all("simulate.pd.position_zeta" in f["error"] for f in runs["failed"])
+    assert "error: job #0 (simulate.pd.position_zeta=-1): simulate.pd.position_zeta" in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: 2 of 3 jobs failed: job #0") and "job #2" in last, last
+    assert "sweep: 1 of 3 jobs finished" in proc.stdout
+
+
+def test_a_second_sweep_adds_its_jobs_or_is_refused(tmp_path: Path):
+    sweep(tmp_path, "simulate", *LIGHT, "seed=0,1")
+    sweep(tmp_path, "simulate", *LIGHT, "seed=1,2")
+    sweep_dir = tmp_path / "artifacts" / "sweeps" / "improved"
+    index = json.loads((sweep_dir / "sweep.json").read_text())
+    assert [j["artifacts_dir"] for j in index["jobs"]] == ["seed=0", "seed=1", "seed=2"]
+    proc = sweep(tmp_path, "simulate", *LIGHT, "simulate.duration=2.0,3.0", check=False)
+    assert proc.returncode == 2 and "error: sweep_name: " in proc.stderr and "another sweep" in proc.stderr
+    assert json.loads((sweep_dir / "sweep.json").read_text()) == index
+    assert not (sweep_dir / "simulate.duration=2.0").exists()
+
+
+def test_the_summary_of_a_sweep_with_a_failed_job_names_it(methods_sweep, tmp_path: Path):
+    sweep_dir = Path(shutil.copytree(methods_sweep[0], tmp_path / "sweep"))
+    (sweep_dir / "identify=tls" / "evaluate" / "nrmse.csv").unlink()
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.run([sys.executable, "-m", "stages.summary", str(sweep_dir), "--against", "identify"],
+                          capture_output=True, text=True, env=env, cwd=REPO, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "summary: 2 jobs (1 failed" in proc.stdout
+    with (sweep_dir / "summary.csv").open() as fh:
+        assert [r["identify"] for r in csv.DictReader(fh)] == ["ls", "l1"]
+    text = (sweep_dir / "summary.md").read_text()
+    assert "## Failed jobs" in text and "identify=tls" in text.split("## Failed jobs")[1].split("##")[0]
