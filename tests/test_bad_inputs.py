@@ -907,11 +907,13 @@ def test_a_shared_cache_with_planted_links_is_never_written_through(tree: Path, 
 
 # Bounded reads -------------------------------------------------------------------------------------
 
+# VmHWM, not ru_maxrss: the latter keeps the peak of the forked copy of pytest across exec.
 PEAK_RSS = """
-import resource, sys
+import sys
 from pipeline import inspect
 code = inspect.main(sys.argv[1:])
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)
+with open("/proc/self/status") as fh:
+    print(next(int(line.split()[1]) for line in fh if line.startswith("VmHWM:")) // 1024)
 sys.exit(code)
 """
 
@@ -1053,7 +1055,8 @@ def test_verify_of_a_folder_of_loose_or_truncated_files_fails(built: Path, tmp_p
     code, statuses = verify_statuses(folder)
     assert code == 1
     assert statuses["notes.txt"] == "incomplete"
-    assert statuses["lqr.npz"] == ("incomplete" if damage == "loose" else "corrupt"), statuses
+    # A loose artifact lacks its inputs (or its stage's manifest); a truncated one is corrupt.
+    assert statuses["lqr.npz"] == ("missing input" if damage == "loose" else "corrupt"), statuses
     empty = tmp_path / "empty"
     empty.mkdir()
     assert run("pipeline.inspect", str(empty), "--verify").returncode == 1
