@@ -104,10 +104,9 @@ def read_json(path: Path, what: str = "unreadable or corrupt") -> Any:
 
 
 def job_label() -> str:
-    """``job #N (its overrides)`` of the running multirun job."""
-    job = HydraConfig.get()
-    overrides = " ".join(job.overrides.task) or "no overrides"
-    return f"job #{job.job.num} ({overrides})"
+    """``job #N (what it sweeps)`` of the running multirun job (its folder's name)."""
+    job = HydraConfig.get().job
+    return f"job #{job.num} ({job.override_dirname or DEFAULT_JOB_DIR})"
 
 
 def clear_job_error(root: Path) -> None:
@@ -420,10 +419,12 @@ class SweepCallback(Callback):
 
     sweep_dir: Path | None = None
 
-    def _watch(self, config: DictConfig, sweep_dir: Path, jobs: list[list[str]], dirs: list[Path]) -> None:
-        """Remember what on_multirun_end needs: the jobs' folders, where the cache log ends now."""
+    def _watch(self, config: DictConfig, sweep_dir: Path, jobs: list[list[str]], dirs: list[Path],
+               swept: list[str]) -> None:
+        """Remember what on_multirun_end needs: the jobs and their folders, where the cache log
+        ends now."""
         self.sweep_dir, self.dirs, self.start = sweep_dir, [d.absolute() for d in dirs], time.time()
-        self.jobs = jobs
+        self.jobs, self.swept = jobs, {k.lstrip("+~") for k in swept}
         self.log = Path(str(config.cache_dir)) / EVENTS if config.cache else None
         self.offset = self.log.stat().st_size if self.log is not None and self.log.is_file() else 0
 
@@ -437,7 +438,8 @@ class SweepCallback(Callback):
         for num, (overrides, folder) in enumerate(zip(self.jobs, self.dirs)):
             record = job_error(folder)
             if record is not None:
-                failed.append({"job": f"job #{num} ({' '.join(overrides) or 'no overrides'})",
+                own = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") in self.swept]
+                failed.append({"job": f"job #{num} ({','.join(own) or DEFAULT_JOB_DIR})",
                                "artifacts_dir": str(folder), "code": record.get("code", 1),
                                "error": str(record.get("error", ""))})
         runs = {"wall_s": round(wall, 1), "jobs": len(self.dirs), "cache": self.log is not None,
@@ -483,7 +485,7 @@ class SweepCallback(Callback):
             index = merge_index(sweep_dir, _index(sweep_dir, jobs, dirs, swept, config), str(config.sweep_name))
             with artifacts.atomic_write(sweep_dir / INDEX) as fh:
                 fh.write((json.dumps(index, indent=2) + "\n").encode())
-            self._watch(config, sweep_dir, jobs, dirs)
+            self._watch(config, sweep_dir, jobs, dirs, swept)
         except PipelineError as err:
             print(f"error: {err}", file=stderr)
             sys.exit(2)
