@@ -24,10 +24,10 @@ def _env() -> dict[str, str]:
     return env
 
 
-def _launch(parent: Path, *extra: str) -> subprocess.Popen:
+def _launch(parent: Path, *extra: str, nice: int = 10) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "stages.launch", "--artifacts", str(parent), "--foreground", "improved",
-         "helix", "improved", "--", *TINY, "cache=false", *extra],
+         "--nice", str(nice), "helix", "improved", "--", *TINY, "cache=false", *extra],
         cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -85,8 +85,8 @@ def test_a_failing_experiment_fails_the_launch(tmp_path: Path):
 #: The lightest experiments that still run every stage (the launcher is under test).
 LIGHT = ["evaluate.figures=false", "evaluate.mcap=false", "simulate.mcap=false", "controller=[koopman_lqr]",
          "simulate.duration=2.0"]
-#: A simulate long enough to be caught by a signal.
-SLOW = ["simulate.duration=60", "simulate.train.n_per_case=3", "seed=1"]
+#: A simulate long enough to be caught by a signal (both experiments at normal priority).
+SLOW = ["simulate.duration=200", "simulate.train.n_per_case=3", "seed=1"]
 
 
 def _ours(marker: str) -> list[int]:
@@ -142,8 +142,8 @@ def test_a_signal_to_the_launcher_stops_every_experiment_and_keeps_previous_outp
     parent = Path(shutil.copytree(launched_once, tmp_path / "launched"))
     before = {name: _sha256_tree(parent / name) for name in ("helix", "improved")}
     # Another seed: every stage reruns; the signal comes while both experiments simulate.
-    proc = _launch(parent, *LIGHT, *SLOW)
-    _wait_for(lambda: all((parent / n / ".staging" / "simulate").exists() for n in ("helix", "improved")))
+    proc = _launch(parent, *LIGHT, *SLOW, nice=0)
+    _wait_for(lambda: all((parent / n / ".staging" / "simulate").exists() for n in ("helix", "improved")), 300)
     proc.send_signal(signum)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signum, f"{out}\n{err}"
@@ -159,8 +159,8 @@ def test_a_signal_to_the_launcher_stops_every_experiment_and_keeps_previous_outp
 
 def test_a_killed_experiment_is_named(tmp_path: Path):
     parent = tmp_path / "launched"
-    proc = _launch(parent, *LIGHT, *SLOW)
-    _wait_for(lambda: (parent / "helix" / ".staging" / "simulate").exists())
+    proc = _launch(parent, *LIGHT, *SLOW, nice=0)
+    _wait_for(lambda: (parent / "helix" / ".staging" / "simulate").exists(), 300)
     children = _children(proc.pid)
     assert len(children) == 2, children
     os.kill(children[0], signal.SIGKILL)  # helix: the background experiment, forked first
