@@ -155,18 +155,17 @@ def open_nofollow(path: str | os.PathLike[str], flags: int, mode: int = 0o644) -
 
 
 def create_new(path: str | os.PathLike[str], mode: int = 0o644) -> int:
-    """A new, empty file at ``path`` opened for writing: whatever was there (a stale file, a
-    planted symlink) is unlinked first, so nothing but the new file is ever written.
+    """A new, empty file at ``path`` opened for writing (its descriptor): whatever was there (a
+    stale file, a planted symlink) is unlinked first, and the file is created exclusively
+    without following links, so nothing but the new file is ever written.
 
     Raises
     ------
-    ArtifactError
-        The file cannot be created.
+    OSError
+        The file cannot be created (the caller words the error).
     """
     try:
         os.unlink(path)
     except FileNotFoundError:
         pass
-    except OSError as exc:
-        raise ArtifactError(path, f"cannot replace: {_reason(exc)}") from None
-    return open_nofollow(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
+    return os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW, mode)

@@ -282,7 +282,10 @@ def copy_file(src: Path, dst: Path) -> str:
         raise ArtifactError(owned, f"cannot write: {os_error_reason(exc)}") from None
     fin, _ = open_regular(src)
     with fin:
-        fd = create_new(dst)
+        try:
+            fd = create_new(dst)
+        except OSError as exc:
+            raise ArtifactError(dst, f"cannot write: {os_error_reason(exc)}") from None
         try:
             with os.fdopen(fd, "wb") as fout:
                 try:
