@@ -891,23 +891,24 @@ def _in_multirun() -> bool:
 
 def _run_job(fn: Callable[[], None], cfg: DictConfig) -> None:
     """Run one job of a sweep: a failure is reported (one line naming the job) and recorded in
-    its folder (``stages.sweep.JOB_ERROR``) instead of ending the sweep, so that every other
-    job still runs; the sweep names the failed jobs at its end and exits non-zero."""
-    root = Path(str(cfg.artifacts_dir))
-    label = f"{sweep.job_label()}: "
-    sweep.clear_job_error(root)
+    the sweep folder (``stages.sweep.record_job_error``) instead of ending the sweep, so that
+    every other job still runs; the sweep names the failed jobs at its end and exits non-zero."""
+    from hydra.core.hydra_config import HydraConfig
+
+    root, sweep_dir = Path(str(cfg.artifacts_dir)), Path(str(HydraConfig.get().sweep.dir))
+    sweep.clear_job_error(sweep_dir, root)
     try:
-        guard(fn, label)
+        guard(fn, f"{sweep.job_label()}: ")
     except SystemExit as stop:
         if stop.code in (0, None):
             return
         if stop.code in (130, 143):
             raise
-        sweep.record_job_error(root, int(stop.code) if isinstance(stop.code, int) else 1,
+        sweep.record_job_error(sweep_dir, root, int(stop.code) if isinstance(stop.code, int) else 1,
                                _last_error_line)
     except Exception as exc:  # noqa: BLE001 - a bug in one job: the others still run
         traceback.print_exc()
-        sweep.record_job_error(root, 1, f"{type(exc).__name__}: {' '.join(str(exc).split())}")
+        sweep.record_job_error(sweep_dir, root, 1, f"{type(exc).__name__}: {' '.join(str(exc).split())}")
 
 
 def hydra_entry(stages: tuple[str, ...], bodies: dict[str, Callable[[StageRun], str]],

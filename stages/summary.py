@@ -84,7 +84,7 @@ def collect(sweep_dir: Path) -> tuple[list[dict[str, Any]], list[str], list[str]
         values = sweeps.override_values(job["overrides"])
         root = sweep_dir / job["artifacts_dir"]  # absolute when outside the sweep folder
         label = f"{job['artifacts_dir']} ({' '.join(job['overrides']) or 'no overrides'})"
-        recorded = job_error(root)
+        recorded = job_error(sweep_dir, root)
         if recorded is not None:
             failed.append(f"{label}: {recorded.get('error', 'failed')}")
             continue

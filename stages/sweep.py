@@ -19,8 +19,8 @@ In a multirun (``python -m stages.reproduce -m identify.method=ls,tls seed=0,1,2
   say); a different sweep is refused, naming ``sweep_name``, so no sweep's index or job folders
   are orphaned.
 
-A job that fails prints its one line, naming the job, and records it in its folder
-(:data:`JOB_ERROR`); the other jobs still run. When the sweep ends, ``runs.json`` lists the
+A job that fails prints its one line, naming the job, and records it in the sweep folder
+(:data:`FAILED_DIR`); the other jobs still run. When the sweep ends, ``runs.json`` lists the
 stage runs and the failed jobs, each is named, and the exit status is 2 if any failed.
 
 Nothing goes to Hydra's timestamped ``multirun/`` folders: the sweep folder is the artifacts
@@ -29,6 +29,7 @@ tree's (``hydra.sweep.dir``) and Hydra writes no ``.hydra`` folder (``hydra.outp
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import sys
@@ -54,8 +55,9 @@ RUNS = "runs.json"
 EVENTS = "events.jsonl"
 #: Name of a one-job sweep's folder when it has no overrides to be named after.
 DEFAULT_JOB_DIR = "defaults"
-#: File in a job's folder recording why the job failed (removed when it next succeeds).
-JOB_ERROR = ".job-error.json"
+#: Folder in the sweep folder recording why each failed job failed (a job's record is removed
+#: when it next succeeds).
+FAILED_DIR = ".failed"
 #: Largest sweep.json / runs.json / job error read.
 INDEX_MAX_BYTES = 16 << 20
 #: Config keys that decide how a job runs, never what it computes (``stages._runner.RUNTIME_KEYS``,
@@ -109,30 +111,39 @@ def job_label() -> str:
     return f"job #{job.num} ({job.override_dirname or DEFAULT_JOB_DIR})"
 
 
-def clear_job_error(root: Path) -> None:
+def _error_file(sweep_dir: Path, root: Path) -> Path:
+    """Where the failure of the job whose folder is ``root`` is recorded: in the sweep folder
+    (which the sweep wrote, while a job's own folder may be what failed), by a digest of the
+    job folder's absolute path."""
+    key = hashlib.sha256(os.path.abspath(root).encode()).hexdigest()[:32]
+    return sweep_dir / FAILED_DIR / f"{key}.json"
+
+
+def clear_job_error(sweep_dir: Path, root: Path) -> None:
     """Forget an earlier failure of the job whose folder is ``root``."""
-    (root / JOB_ERROR).unlink(missing_ok=True)
+    _error_file(sweep_dir, root).unlink(missing_ok=True)
 
 
-def record_job_error(root: Path, code: int, error: str) -> None:
-    """Record in ``root`` that its job failed with exit status ``code`` and the line ``error``
-    (best effort: a folder that cannot be written is reported by the job's own error)."""
+def record_job_error(sweep_dir: Path, root: Path, code: int, error: str) -> None:
+    """Record that the job whose folder is ``root`` failed with exit status ``code`` and the
+    line ``error`` (best effort: the job's own line on stderr says it anyway)."""
     from pipeline import artifacts
 
-    record = {"job": job_label(), "code": code, "error": error}
+    record = {"job": job_label(), "artifacts_dir": os.path.abspath(root), "code": code, "error": error}
     try:
-        with artifacts.atomic_write(root / JOB_ERROR) as fh:
+        with artifacts.atomic_write(_error_file(sweep_dir, root)) as fh:
             fh.write((json.dumps(record) + "\n").encode())
     except PipelineError:
         pass
 
 
-def job_error(root: Path) -> dict[str, Any] | None:
-    """The failure recorded in ``root`` (:func:`record_job_error`), if any."""
-    if not (root / JOB_ERROR).exists():
+def job_error(sweep_dir: Path, root: Path) -> dict[str, Any] | None:
+    """The failure recorded for the job whose folder is ``root`` (:func:`record_job_error`)."""
+    path = _error_file(sweep_dir, root)
+    if not path.exists():
         return None
     try:
-        record = read_json(root / JOB_ERROR)
+        record = read_json(path)
     except ArtifactError as err:
         return {"code": 1, "error": str(err)}
     return record if isinstance(record, dict) else {"code": 1, "error": "unreadable job error record"}
@@ -436,7 +447,7 @@ class SweepCallback(Callback):
         wall = time.time() - self.start
         failed = []
         for num, (overrides, folder) in enumerate(zip(self.jobs, self.dirs)):
-            record = job_error(folder)
+            record = job_error(self.sweep_dir, folder)
             if record is not None:
                 own = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") in self.swept]
                 failed.append({"job": f"job #{num} ({','.join(own) or DEFAULT_JOB_DIR})",
