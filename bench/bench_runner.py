@@ -5,7 +5,7 @@ Run ``python bench/bench_runner.py [--out bench/results/runner.json] [--repeats 
 private stage cache), then measures
 
 - ``overhead_s`` per stage: the wall time of ``stages._runner.execute`` minus the time its
-  stage's body took, for a stage that runs (``force=true``: folder lock, input hashes, provenance
+  stage's body took (with the children writing its outputs beside it), for a stage that runs (``force=true``: folder lock, input hashes, provenance
   and fingerprint, staging, manifest, publishing to the cache, the swap), one restored from the
   cache (a fresh folder) and one found up to date; medians over ``--repeats`` runs, in this
   process, bodies timed by wrapping them;
@@ -79,6 +79,17 @@ def _stage_overheads(root: Path, cache: Path, repeats: int) -> dict[str, dict[st
             return compose("config", overrides=["experiment=improved", f"artifacts_dir={folder}",
                                                 f"cache_dir={cache}", *SMALL, *extra])
 
+    join = _runner.StageRun.join_aside
+
+    def timed_join(run) -> None:
+        # Children writing outputs beside the body (simulate's MCAP) are the stage's own work.
+        start = time.perf_counter()
+        try:
+            join(run)
+        finally:
+            body_time[run.stage] += time.perf_counter() - start
+
+    _runner.StageRun.join_aside = timed_join
     found: dict[str, dict[str, list[float]]] = {s: {"run": [], "restore": [], "up_to_date": []}
                                                 for s in _runner.STAGE_ORDER}
     for repeat in range(repeats):
