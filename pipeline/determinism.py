@@ -10,8 +10,9 @@ import os
 import platform
 
 #: Environment variables that fix how many threads reduce floats (and so the last bits of a
-#: sum) or how hashes of strings are seeded: the Makefile sets each of them; an unset one means
-#: the library's default, one thread per core, so the core count is recorded with it.
+#: sum) or which kernels do: the Makefile sets the thread counts; an unset one means the
+#: library's default, one thread per core, so the core count is recorded with it. The hash seed
+#: of strings (PYTHONHASHSEED) is not among them: no output depends on it (tests/test_determinism.py).
 DETERMINISM_ENVIRONMENT: tuple[str, ...] = (
     "OMP_NUM_THREADS",
     "MKL_NUM_THREADS",
@@ -22,12 +23,11 @@ DETERMINISM_ENVIRONMENT: tuple[str, ...] = (
     "MKL_ENABLE_INSTRUCTIONS",
     "OPENBLAS_CORETYPE",
     "KMP_DETERMINISTIC_REDUCTION",
-    "PYTHONHASHSEED",
 )
 
 
 def determinism_environment() -> dict[str, str | None]:
-    """The settings that fix thread counts and hashing (:data:`DETERMINISM_ENVIRONMENT`), as
+    """The settings that fix thread counts and kernels (:data:`DETERMINISM_ENVIRONMENT`), as
     set in the environment (``None`` where unset), the machine's architecture and, where a
     thread count is unset, the number of cores (that library's thread count then)."""
     found: dict[str, str | None] = {name: os.environ.get(name) for name in DETERMINISM_ENVIRONMENT}

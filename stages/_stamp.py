@@ -38,7 +38,7 @@ VERSION = 2
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SOURCE_FOLDERS = ("pipeline", "stages", "conf")
 #: Environment variables that reach the composed config or the numbers.
-ENVIRONMENT = ("KOOPMAN_QUAD_CACHE", *DETERMINISM_ENVIRONMENT)
+ENVIRONMENT = ("KOOPMAN_QUAD_CACHE", "PYTHONHASHSEED", *DETERMINISM_ENVIRONMENT)
 #: Names in ``artifacts_dir`` that hold no outputs (locks are touched by every run).
 _PROBE_NAME = STAMP_NAME + ".tmp"
 _SKIPPED = frozenset({".locks", STAMP_NAME, _PROBE_NAME})
