@@ -98,6 +98,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_online.py --out bench/results/online.json
 	$(PY) bench/bench_bilinear_mpc.py --out bench/results/bilinear_mpc.json
 	$(PY) bench/report.py bench/results/simulate.json bench/results/identify.json bench/results/mpc.json --out docs/performance.md
+	$(PY) bench/bench_runner.py --out bench/results/runner.json
 
 # docs/sweeps.md#studies: two sweeps (conf/study/), STUDY_JOBS jobs at a time through joblib, one
 # thread each; then each sweep's table and figures (artifacts/sweeps/<study>/summary.md).
@@ -117,8 +118,10 @@ studies: $(SWEEP_STAMP)
 inspect: $(STAMP)
 	$(PY) -m pipeline.inspect $(or $(FILE),artifacts/$(EXPERIMENT))
 
+# Every experiment's tree (or FILE), each checked in full; fails if any one does.
 verify: $(STAMP)
-	$(PY) -m pipeline.inspect --verify $(or $(FILE),artifacts/$(EXPERIMENT))
+	@status=0; for path in $(or $(FILE),$(addprefix artifacts/,$(EXPERIMENTS))); do \
+	  $(PY) -m pipeline.inspect --verify $$path || status=$$?; done; exit $$status
 
 clean-artifacts:
 	find artifacts -mindepth 1 -maxdepth 1 ! -name README.md -exec rm -rf {} +

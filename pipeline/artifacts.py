@@ -39,8 +39,8 @@ from mcap.writer import CompressionType, IndexType, Writer
 from numpy.typing import ArrayLike, NDArray
 from tqdm import tqdm
 
-from pipeline.errors import ArtifactError
-from pipeline.files import open_regular, read_regular
+from pipeline.errors import ArtifactError, DataError
+from pipeline.files import create_new, open_regular, read_regular
 from pipeline.schemas import Dim, Dims, Spec, check_arrays
 from pipeline.provenance import (
     UnknownSchemaVersion,
@@ -87,7 +87,8 @@ def atomic_write(path: PathLike) -> Iterator[IO[bytes]]:
     tmp = temp_path(path)
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        fh = open(tmp, "wb")
+        # Created anew, never through a link planted at the temporary name.
+        fh = os.fdopen(create_new(tmp), "wb")
     except OSError as exc:
         raise ArtifactError(folder, f"cannot write: {os_error_reason(exc)}") from None
     try:
@@ -238,6 +239,21 @@ def save_npz(
                 np.lib.format.write_array(member, members[key], allow_pickle=False)
 
 
+#: Most bytes the compressed members of one npz may inflate to. The artifacts store members
+#: uncompressed (as large as the file); a compressed member comes from elsewhere, and a few kB
+#: of deflated zeros must not make a reader allocate gigabytes.
+NPZ_MAX_INFLATED_BYTES = 64 << 20
+
+
+def _check_inflated(path: Path, infos: list[zipfile.ZipInfo]) -> None:
+    """Refuse an npz whose compressed members declare more than :data:`NPZ_MAX_INFLATED_BYTES`
+    together, before any is read (zipfile reads no more than a member declares)."""
+    inflated = sum(i.file_size for i in infos if i.compress_type != zipfile.ZIP_STORED)
+    if inflated > NPZ_MAX_INFLATED_BYTES:
+        raise ArtifactError(path, f"corrupt npz: compressed members would inflate to {inflated:,} bytes, "
+                                  f"over the limit of {NPZ_MAX_INFLATED_BYTES:,} (a decompression bomb?)")
+
+
 def _member_fits(info: zipfile.ZipInfo, fh: IO[bytes], file_size: int) -> None:
     """Refuse a member whose declared sizes could not come from a file of ``file_size`` bytes,
     before its array is allocated (a forged header must not exhaust memory)."""
@@ -272,6 +288,7 @@ def _read_npz_members(path: Path, producer: str | None, only: str | None = None)
     # tokenize/syntax errors from a damaged npy header) means the bytes are bad.
     try:
         with raw, zipfile.ZipFile(raw) as zf:
+            _check_inflated(path, zf.infolist())
             for info in zf.infolist():
                 where = f"member {info.filename!r}: "
                 if not info.filename.endswith(".npy"):
@@ -305,6 +322,19 @@ def _npz_provenance(path: Path, members: Mapping[str, Any]) -> dict[str, Any]:
     if not isinstance(members[PROVENANCE_KEY], str):
         raise ArtifactError(path, f"corrupt npz: {PROVENANCE_KEY} is not a string")
     return parse_provenance(members[PROVENANCE_KEY], path)
+
+
+def check_producer(path: PathLike, provenance: Mapping[str, Any], producer: str | None) -> None:
+    """Refuse an artifact whose provenance names another stage than ``producer`` (if given).
+
+    Raises
+    ------
+    ArtifactError
+        The recorded stage differs: the file was copied or renamed from another stage's outputs.
+    """
+    if producer is not None and provenance["stage"] != producer:
+        raise ArtifactError(path, f"its provenance says stage {provenance['stage']!r} wrote it, not "
+                                  f"{producer!r}: not this stage's output")
 
 
 def _one_line(exc: BaseException) -> str:
@@ -343,7 +373,8 @@ def load_npz(
         Optional key -> :class:`~pipeline.schemas.Spec` (or bare shape), see :func:`check_schema`.
     producer
         Stage that writes the file; a missing file then says
-        ``run `python -m stages.<producer>` first``.
+        ``run `python -m stages.<producer>` first``, and one whose provenance names another
+        stage is refused.
     dims
         Dimension sizes bound by other files read by the same stage (cross-file shapes).
 
@@ -364,6 +395,7 @@ def load_npz(
     path = Path(path)
     arrays = _read_npz_members(path, producer)
     provenance = _npz_provenance(path, arrays)
+    check_producer(path, provenance, producer)
     del arrays[PROVENANCE_KEY]
     if schema:
         check_schema(path, arrays, schema, dims)
@@ -779,10 +811,38 @@ def _protobuf_decoder(decoders: dict[int, Any], channel: Channel, schemas: Mappi
             raise _Corrupt(f"channel {channel.topic!r}: protobuf messages without a protobuf schema")
         decoders[channel.schema_id] = decoder
     return decoders[channel.schema_id]
+#: Most bytes an MCAP file's chunks may decompress to, as a multiple of the file's size (with
+#: :data:`MCAP_MIN_INFLATED_BYTES` for small files). The recordings compress about 3-fold.
+MCAP_MAX_INFLATION = 32
+MCAP_MIN_INFLATED_BYTES = 16 << 20
+
+
+def _check_chunk_sizes(fh: IO[bytes], size: int) -> None:
+    """Walk the top-level records of an MCAP file of ``size`` bytes (seeking past each) and
+    refuse chunks that declare more decompressed bytes than the file could honestly hold: the
+    decompressor allocates what a chunk declares."""
+    limit = max(MCAP_MIN_INFLATED_BYTES, MCAP_MAX_INFLATION * size)
+    at, total = len(_MAGIC), 0
+    while at + 9 <= size:
+        fh.seek(at)
+        head = fh.read(9 + 24)
+        if len(head) < 9:
+            break
+        opcode, length = struct.unpack_from("<BQ", head)
+        if opcode == Opcode.CHUNK and len(head) == 33:
+            total += struct.unpack_from("<Q", head, 9 + 16)[0]  # after start and end times
+            if total > limit:
+                raise _Corrupt(f"chunks declare {total:,} decompressed bytes in a file of "
+                               f"{size:,}, over the limit of {limit:,} (a decompression bomb?)")
+        if opcode == Opcode.FOOTER:
+            break
+        at += 9 + length
+    fh.seek(0)
 
 
 def _parse_mcap(data: bytes, decode: bool) -> McapContent:
     """Every record of an MCAP file, all CRCs checked; ``provenance`` is left ``None``."""
+    _check_chunk_sizes(io.BytesIO(data), len(data))
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     per_channel: dict[int, list[tuple[int, Any]]] = {}
@@ -910,6 +970,7 @@ def read_mcap(
         raise ArtifactError(path, f"corrupt MCAP: {_describe_mcap_failure(exc)}") from None
     if require_provenance or PROVENANCE_RECORD in content.metadata:
         content = dataclasses.replace(content, provenance=_mcap_provenance(path, content.metadata))
+        check_producer(path, content.provenance, producer)
     return content
 
 
@@ -930,10 +991,12 @@ def read_provenance(path: PathLike) -> dict[str, Any]:
         return _npz_provenance(path, _read_npz_members(path, None, only=PROVENANCE_KEY))
     if path.suffix != ".mcap":
         raise ArtifactError(path, "not an artifact (expected .npz or .mcap)")
-    fh, _ = open_regular(path)
+    fh, size = open_regular(path)
     try:
         with fh:
-            # The seeking reader finds metadata via the summary index, decompressing no chunk.
+            # The seeking reader finds metadata via the summary index, decompressing no chunk;
+            # without one it reads every record, so the chunks' declared sizes are checked first.
+            _check_chunk_sizes(fh, size)
             metadata = {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
     except _MCAP_FAILURES as exc:
         raise ArtifactError(path, f"corrupt MCAP: {_describe_mcap_failure(exc)}") from None

@@ -21,9 +21,9 @@ from pipeline.estimation import EstimatorContext, check_estimators, with_estimat
 from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate, finite_windows
 from pipeline.metrics import MEAN_ROW, error_by_group
 from pipeline.simulation import DivergenceLimits
-from pipeline.trajectories import Reference
 from pipeline.world import World
 from pipeline.world_scenarios import ScenarioSettings, disturbances, wind_levels
+from pipeline.trajectories import Reference, flight_cases
 from pipeline.vehicle import vehicle_from_record
 from stages._runner import RUNTIME_KEYS, StageRun, config_section, hydra_entry, section
 from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
@@ -235,6 +235,15 @@ def configure(run_cfg: DictConfig) -> None:
     world_of(run_cfg)
     with config_section("evaluate.world_scenarios"):
         ScenarioSettings.from_config(cfg["world_scenarios"])
+    # The flights evaluate flies must exist (else every stage before it would run for nothing).
+    sim, split = section(run_cfg, "simulate"), str(run_cfg.evaluate.split)
+    spec = sim[split]
+    with config_section(f"simulate.{split}"):
+        cases = flight_cases(sim["families"], spec["families"], spec["yaw_modes"], spec["n_per_case"],
+                             spec["counts"])
+    if sum(c.n for c in cases) < 1:
+        raise ConfigError(f"simulate.{split}.n_per_case", f"no {split} flights to evaluate on "
+                                                          f"(evaluate.split={split}); must give at least one")
 
 
 def _recording(builders: dict) -> tuple[dict, dict[str, list]]:

@@ -74,6 +74,8 @@ def _world_tables(experiments: list[Path]) -> list[str]:
         if table:
             lines += [f"## {title}", "", tables.to_markdown(table, ["experiment", *columns])]
     return lines
+
+
 def stale(experiment: Path) -> str:
     """Why ``experiment``'s evaluation is out of date (an input changed after it ran), or ``""``."""
     result = verify_artifact(experiment / "evaluate" / "windows.npz", experiment, deep=False)
@@ -121,13 +123,24 @@ def replace_block(text: str, block: str, where: Path) -> str:
     return text[:start] + block + text[end + len(README_END):]
 
 
+def column_labels(folders: list[Path]) -> list[str]:
+    """One distinct label per experiment folder: its name, or as many of its last path parts as
+    tell it apart (``a/improved``, ``b/improved``); a folder given twice is numbered."""
+    parts = [Path(os.path.abspath(f)).parts for f in folders]
+    for depth in range(1, max(map(len, parts), default=1) + 1):
+        labels = ["/".join(p[-depth:]) for p in parts]
+        if len(set(labels)) == len(labels):
+            return labels
+    return [f"{label} ({n})" for n, label in enumerate(labels, start=1)]
+
+
 def build(experiments: list[Path], out: Path) -> str:
     """The combined report's Markdown for experiment folders ``experiments``."""
-    names = [e.name for e in experiments]
-    worlds = {e.name: world_of(e) for e in experiments}
-    nrmse = {e.name: _rows(e / "evaluate" / "nrmse.csv", NRMSE_COLUMNS) for e in experiments}
-    closed = {e.name: _rows(e / "evaluate" / "closed_loop.csv", CLOSED_LOOP_COLUMNS) for e in experiments}
-    hover = {e.name: _rows(e / "evaluate" / "hover_recovery.csv", HOVER_COLUMNS) for e in experiments}
+    names = column_labels(experiments)
+    worlds = {n: world_of(e) for n, e in zip(names, experiments)}
+    nrmse = {n: _rows(e / "evaluate" / "nrmse.csv", NRMSE_COLUMNS) for n, e in zip(names, experiments)}
+    closed = {n: _rows(e / "evaluate" / "closed_loop.csv", CLOSED_LOOP_COLUMNS) for n, e in zip(names, experiments)}
+    hover = {n: _rows(e / "evaluate" / "hover_recovery.csv", HOVER_COLUMNS) for n, e in zip(names, experiments)}
     horizons = sorted({int(r["horizon"]) for rows in nrmse.values() for r in rows})
     lines = ["# koopman-quad: experiments side by side", "",
              "Open-loop prediction NRMSE (%), mean ± std over windows of held-out flights, beside the "
