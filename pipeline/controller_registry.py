@@ -14,17 +14,17 @@ An entry is registered with :func:`register` next to the controller it builds::
 ``check(cfg, params)`` validates the parameters before any data is read (it raises
 :class:`~pipeline.errors.ConfigError` with the parameter's key); the builder gets the
 parameters and a :class:`ControllerContext` (vehicle, control period, the identified model and
-its design). The built-in controllers live in :data:`BUILTIN_MODULES`; a controller defined
+its design). The built-in controllers live in :data:`BUILTIN_MODULES` (imported on the first
+lookup: they import this module, which therefore never imports them); a controller defined
 elsewhere names its module in its option (``module: my_package.my_controller``), which is
 imported before the lookup, so adding one takes that module and one YAML file.
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,11 +32,25 @@ from numpy.typing import NDArray
 from pipeline.dynamics import QuadrotorParams
 from pipeline.errors import ConfigError
 from pipeline.observables import Lifting
-
-if TYPE_CHECKING:  # the controller modules import this one to register themselves
-    from pipeline.controllers import Controller
+from pipeline.registry import Registry
+from pipeline.trajectories import ReferenceSample
 
 Array = NDArray[np.float64]
+
+
+class Controller(Protocol):
+    """What :func:`pipeline.simulation.simulate` drives: every registered controller type builds one.
+
+    ``reset(n_vehicles)`` before a flight, then one call per time step ``u = controller(x, ref)``
+    with ``x`` (K, 13) states and ``ref`` a :class:`~pipeline.trajectories.ReferenceSample`,
+    returning (K, 4) motor thrusts in N already clipped to the motor limits.
+    """
+
+    def reset(self, n_vehicles: int) -> None:
+        """Clear internal state (integrators) for a new batch of ``n_vehicles`` flights."""
+
+    def __call__(self, x: Array, ref: ReferenceSample) -> Array:
+        """Motor thrusts (K, 4) in N, within the motor limits, for states ``x`` (K, 13)."""
 
 #: Modules whose controllers register themselves on import.
 BUILTIN_MODULES: tuple[str, ...] = ("pipeline.controllers", "pipeline.lqr_control", "pipeline.mpc")
@@ -70,7 +84,7 @@ class ControllerContext:
     design: Mapping[str, Array] = field(default_factory=dict)
 
 
-Builder = Callable[[Mapping[str, Any], ControllerContext], "Controller"]
+Builder = Callable[[Mapping[str, Any], ControllerContext], Controller]
 Check = Callable[[Mapping[str, Any], QuadrotorParams], None]
 
 
@@ -80,16 +94,15 @@ class _Entry:
     check: Check
 
 
-_REGISTRY: dict[str, _Entry] = {}
+#: Controller type -> its builder and check.
+CONTROLLER_TYPES: Registry[_Entry] = Registry("controller type", BUILTIN_MODULES)
 
 
 def register(type_name: str, check: Check) -> Callable[[Builder], Builder]:
     """Decorator: register ``builder`` as controller type ``type_name`` with its ``check``."""
 
     def decorate(builder: Builder) -> Builder:
-        if type_name in _REGISTRY:
-            raise ValueError(f"controller type {type_name!r} is registered twice")
-        _REGISTRY[type_name] = _Entry(builder, check)
+        CONTROLLER_TYPES.register(type_name, _Entry(builder, check))
         return builder
 
     return decorate
@@ -101,15 +114,9 @@ def no_parameters(cfg: Mapping[str, Any], params: QuadrotorParams) -> None:
         raise ConfigError(sorted(cfg)[0], "unknown parameter (this controller type takes none)")
 
 
-def _load_builtins() -> None:
-    for module in BUILTIN_MODULES:
-        importlib.import_module(module)
-
-
 def controller_types() -> tuple[str, ...]:
     """Names of every registered controller type (after importing the built-in modules)."""
-    _load_builtins()
-    return tuple(sorted(_REGISTRY))
+    return CONTROLLER_TYPES.names()
 
 
 def _split(name: str, option: Mapping[str, Any]) -> tuple[_Entry, dict[str, Any]]:
@@ -117,16 +124,8 @@ def _split(name: str, option: Mapping[str, Any]) -> tuple[_Entry, dict[str, Any]
     key = f"controller.{name}"
     if not isinstance(option, Mapping) or "type" not in option:
         raise ConfigError(key, "must be a mapping with a 'type' key naming a controller type")
-    if option.get("module") is not None:
-        try:
-            importlib.import_module(str(option["module"]))
-        except ImportError as exc:
-            raise ConfigError(f"{key}.module", f"cannot import {option['module']!r} ({exc})") from exc
-    types = controller_types()
-    if option["type"] not in _REGISTRY:
-        raise ConfigError(f"{key}.type", f"unknown controller type {option['type']!r}; valid: "
-                          + ", ".join(types))
-    return _REGISTRY[option["type"]], {k: v for k, v in option.items() if k not in RESERVED_KEYS}
+    entry = CONTROLLER_TYPES.get_entry(option["type"], f"{key}.type", option.get("module"))
+    return entry, {k: v for k, v in option.items() if k not in RESERVED_KEYS}
 
 
 def check_controllers(options: Mapping[str, Mapping[str, Any]], params: QuadrotorParams) -> None:
@@ -151,13 +150,13 @@ def check_controllers(options: Mapping[str, Mapping[str, Any]], params: Quadroto
 
 
 def controller_builders(options: Mapping[str, Mapping[str, Any]],
-                        ctx: ControllerContext) -> dict[str, Callable[[], "Controller"]]:
+                        ctx: ControllerContext) -> dict[str, Callable[[], Controller]]:
     """Name -> zero-argument builder of a fresh controller, in the options' order.
 
     Each call of a builder returns a new controller (its own integrators, plans and counters).
     """
     check_controllers(options, ctx.params)
-    out: dict[str, Callable[[], "Controller"]] = {}
+    out: dict[str, Callable[[], Controller]] = {}
     for name, option in options.items():
         entry, cfg = _split(name, option)
         out[name] = (lambda e=entry, c=cfg: e.build(c, ctx))

@@ -11,12 +11,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from collections.abc import Mapping
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.controller_registry import ControllerContext, register
+from pipeline.controller_registry import Controller, ControllerContext, register
 from pipeline.dynamics import QuadrotorParams, cross, mixer_matrix, vehicle_blocks, wrench_to_thrusts
 from pipeline.errors import ConfigError
 from pipeline.metrics import wrap_angle
@@ -27,16 +27,6 @@ from pipeline.trajectories import Reference, ReferenceSample
 Array = NDArray[np.float64]
 
 EXCITATION_DISTRIBUTIONS: tuple[str, ...] = ("uniform", "gaussian")
-
-
-class Controller(Protocol):
-    """What :func:`pipeline.simulation.simulate` drives."""
-
-    def reset(self, n_vehicles: int) -> None:
-        """Clear internal state (integrators) for a new batch of ``n_vehicles`` flights."""
-
-    def __call__(self, x: Array, ref: ReferenceSample) -> Array:
-        """Motor thrusts (K, 4) in N, within the motor limits, for states ``x`` (K, 13)."""
 
 
 def start_flight(controller: Controller, reference: Reference) -> None:

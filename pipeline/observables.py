@@ -38,6 +38,12 @@ Conventions
 * RBF centres are drawn, with a seeded generator, from the training states given to
   :meth:`Lifting.fit`; everything else needs no data. The lifting, fitted centres included,
   serialises with :meth:`Lifting.to_json` so later stages lift new states identically.
+
+Adding a family takes one module and one YAML option: the module subclasses
+:class:`ObservableFamily` and registers a builder in :data:`OBSERVABLE_FAMILIES` (called with the
+entry's parameters as keywords); a lifting's entry names it, with the module to import under
+``module`` (``{"name": "speed2", "module": "my_package.speed2"}``), and the module is stored with
+the lifting, so :meth:`Lifting.from_json` imports it again.
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import inspect
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -52,6 +59,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.errors import ArtifactError, ConfigError, DataError
+from pipeline.registry import Registry
 from pipeline.rotation import hat, quat_conjugate, quat_multiply, quat_to_rotmat
 from pipeline.state import ANGULAR_VELOCITY, POSITION, QUATERNION, STATE_DIM, STATE_NAMES, VELOCITY
 
@@ -143,26 +151,39 @@ def _matrix_names(label: str) -> list[str]:
     return [f"{label}[{i},{j}]" for j in range(3) for i in range(3)]
 
 
-class _Family:
-    """A block of lifted coordinates, the building block of :class:`Lifting`.
+class ObservableFamily:
+    """A block of ``k`` lifted coordinates, the building block of :class:`Lifting`.
 
-    Subclasses implement ``names`` and ``evaluate`` (..., 13) -> (..., k); ``params`` is the
-    config entry that rebuilds the family.
+    Subclasses implement :meth:`names` and :meth:`evaluate`; a family whose coordinates depend
+    on training data also implements :meth:`fit` and :attr:`is_fitted`. :class:`Lifting` sets
+    ``family`` (the registered name) and ``config`` (the entry it was built from) after building.
     """
 
     family: str = ""
+    config: Mapping[str, Any] = {}
 
     def names(self) -> list[str]:
+        """``k`` names, one per coordinate; a name identifies the function (see the module docstring)."""
         raise NotImplementedError
 
     def evaluate(self, x: Array) -> Array:
+        """The coordinates (..., k) of states ``x`` (..., 13), float64."""
         raise NotImplementedError
 
     def params(self) -> dict[str, Any]:
-        return {"name": self.family}
+        """The config entry that rebuilds this family (``name``, ``module``, parameters)."""
+        return dict(self.config) or {"name": self.family}
+
+    def fit(self, x_train: Array, rng: np.random.Generator) -> None:
+        """Fit data-dependent coordinates on training states (M, 13) with a seeded ``rng``; a no-op here."""
+
+    @property
+    def is_fitted(self) -> bool:
+        """Whether the family can be evaluated (always, unless it depends on data)."""
+        return True
 
 
-class _Const(_Family):
+class _Const(ObservableFamily):
     family = "const"
 
     def names(self) -> list[str]:
@@ -172,7 +193,7 @@ class _Const(_Family):
         return np.ones(x.shape[:-1] + (1,))
 
 
-class _StateSlice(_Family):
+class _StateSlice(ObservableFamily):
     """State coordinates taken as they are (``x``, ``p``, ``pdot``)."""
 
     def __init__(self, family: str, part: slice) -> None:
@@ -186,7 +207,7 @@ class _StateSlice(_Family):
         return x[..., self.part].copy()
 
 
-class _PositionTrig(_Family):
+class _PositionTrig(ObservableFamily):
     """``sin`` or ``cos`` of each position coordinate."""
 
     def __init__(self, family: str, label: str, fn: Callable[[Array], Array]) -> None:
@@ -201,7 +222,7 @@ class _PositionTrig(_Family):
         return self.fn(x[..., POSITION])
 
 
-class _Rotation(_Family):
+class _Rotation(ObservableFamily):
     family = "R"
 
     def names(self) -> list[str]:
@@ -211,7 +232,7 @@ class _Rotation(_Family):
         return _vec(quat_to_rotmat(x[..., QUATERNION]))
 
 
-class _RotationRate(_Family):
+class _RotationRate(ObservableFamily):
     """vec(R hat(omega)): the paper's ``vec(R x omega)``.
 
     ``R hat(omega)`` is exactly dR/dt for the body-frame angular velocity ``omega``, so these
@@ -231,7 +252,7 @@ class _RotationRate(_Family):
         return _vec(r @ hat(x[..., ANGULAR_VELOCITY]))
 
 
-class _ThrustAxisRate(_Family):
+class _ThrustAxisRate(ObservableFamily):
     """Rates of the thrust axis ``R e3``: ``R hat(omega) e3`` (order 1, 1/s; column 2 of
     ``R hat(omega)``) or ``R hat(omega)^2 e3`` (order 2, 1/s^2).
 
@@ -262,7 +283,7 @@ class _ThrustAxisRate(_Family):
         return r[..., :, 0] * (wx * wz) + r[..., :, 1] * (wy * wz) - r[..., :, 2] * (wx * wx + wy * wy)
 
 
-class _Poly(_Family):
+class _Poly(ObservableFamily):
     """All monomials of ``coords`` with total degree 2..``degree``."""
 
     family = "poly"
@@ -301,7 +322,7 @@ class _Poly(_Family):
         return out
 
 
-class _Rbf(_Family):
+class _Rbf(ObservableFamily):
     """Radial basis functions of ``coords`` around centres drawn from training states.
 
     With ``r`` the Euclidean distance to a centre (in the coordinates' own units) and ``s`` the
@@ -328,6 +349,10 @@ class _Rbf(_Family):
         return {"name": self.family, "coords": [STATE_NAMES[c] for c in self.coords],
                 "n_centres": self.n_centres, "kernel": self.kernel, "shape": self.shape}
 
+    @property
+    def is_fitted(self) -> bool:
+        return self.centres is not None
+
     def fit(self, x_train: Array, rng: np.random.Generator) -> None:
         if x_train.shape[0] < self.n_centres:
             raise DataError(f"rbf{self.first_index}: n_centres={self.n_centres} exceeds the "
@@ -350,7 +375,12 @@ class _Rbf(_Family):
         return 0.5 * rho2 * np.log(np.where(rho2 > 0, rho2, 1.0))
 
 
-_FIXED_FAMILIES: dict[str, Callable[[], _Family]] = {
+#: Observable family name -> builder, called with the entry's parameters as keywords (a parameter
+#: without a default is required); it returns the :class:`ObservableFamily`.
+OBSERVABLE_FAMILIES: Registry[Callable[..., ObservableFamily]] = Registry("observable")
+#: Keys of an observable entry that are not parameters of its family.
+RESERVED_KEYS: tuple[str, ...] = ("name", "module")
+for _name, _build in {
     "const": _Const,
     "x": lambda: _StateSlice("x", slice(0, STATE_DIM)),
     "p": lambda: _StateSlice("p", POSITION),
@@ -361,13 +391,8 @@ _FIXED_FAMILIES: dict[str, Callable[[], _Family]] = {
     "R_omega": _RotationRate,
     "thrust_axis_rate": lambda: _ThrustAxisRate(1),
     "thrust_axis_rate2": lambda: _ThrustAxisRate(2),
-}
-_PARAMETRIC_FAMILIES: dict[str, dict[str, Any]] = {
-    # family -> {param: default}; a default of None marks a required parameter.
-    "poly": {"coords": None, "degree": 2},
-    "rbf": {"coords": None, "n_centres": None, "kernel": "gaussian", "shape": 1.0},
-}
-OBSERVABLE_FAMILIES: tuple[str, ...] = tuple(sorted({**_FIXED_FAMILIES, **_PARAMETRIC_FAMILIES}))
+}.items():
+    OBSERVABLE_FAMILIES.register(_name, _build)
 
 
 def _parse_coords(key: str, value: Any) -> tuple[int, ...]:
@@ -401,34 +426,51 @@ def _parse_shape(key: str, value: Any) -> float:
     return float(value)
 
 
-def _build_family(index: int, entry: Any, next_rbf: int) -> _Family:
-    """The family of config entry number ``index``; ``next_rbf`` numbers its RBFs."""
+@OBSERVABLE_FAMILIES.register("poly")
+def _build_poly(coords: Sequence[str] | None = None, degree: int = 2) -> ObservableFamily:
+    return _Poly(_parse_coords("coords", coords), _parse_int("degree", degree, 2))
+
+
+@OBSERVABLE_FAMILIES.register("rbf")
+def _build_rbf(coords: Sequence[str] | None = None, n_centres: int | None = None, kernel: str = "gaussian",
+               shape: float = 1.0) -> ObservableFamily:
+    coords_idx = _parse_coords("coords", coords)
+    if kernel not in RBF_KERNELS:
+        raise ConfigError("kernel", f"must be one of {', '.join(RBF_KERNELS)}, got {kernel!r}")
+    # Numbered across the lifting by Lifting.from_config.
+    return _Rbf(coords_idx, _parse_int("n_centres", n_centres, 1), str(kernel), _parse_shape("shape", shape), 0)
+
+
+#: Parameters of poly and rbf that are required although their builders default them to None
+#: (so that a missing one is reported by name rather than as a Python TypeError).
+_REQUIRED = {"poly": ("coords",), "rbf": ("coords", "n_centres")}
+
+
+def _build_family(index: int, entry: Any) -> ObservableFamily:
+    """The family of config entry number ``index``."""
     key = f"{_CONFIG_KEY}.{index}"
     if not isinstance(entry, Mapping) or "name" not in entry:
         raise ConfigError(key, f"must be a mapping with a 'name', got {entry!r}")
-    family = entry["name"]
-    if family not in OBSERVABLE_FAMILIES:
-        raise ConfigError(_CONFIG_KEY, f"unknown observable {family!r}; valid: "
-                          + ", ".join(OBSERVABLE_FAMILIES))
-    allowed = _PARAMETRIC_FAMILIES.get(family, {})
-    unknown = sorted(str(k) for k in entry if k != "name" and k not in allowed)
+    name = entry["name"]
+    build = OBSERVABLE_FAMILIES.get_entry(name, _CONFIG_KEY, entry.get("module"))
+    signature = inspect.signature(build).parameters
+    allowed = [k for k, p in signature.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    unknown = sorted(str(k) for k in entry if k not in RESERVED_KEYS and k not in allowed)
     if unknown:
-        raise ConfigError(f"{key}.{unknown[0]}", f"unknown parameter of {family!r}; valid: "
+        raise ConfigError(f"{key}.{unknown[0]}", f"unknown parameter of {name!r}; valid: "
                           + (", ".join(allowed) if allowed else "none"))
-    if family in _FIXED_FAMILIES:
-        return _FIXED_FAMILIES[family]()
-    params = {k: entry.get(k, default) for k, default in allowed.items()}
-    for k, v in params.items():
-        if v is None:
-            raise ConfigError(f"{key}.{k}", f"is required by {family!r}")
-    coords = _parse_coords(f"{key}.coords", params["coords"])
-    if family == "poly":
-        return _Poly(coords, _parse_int(f"{key}.degree", params["degree"], 2))
-    if params["kernel"] not in RBF_KERNELS:
-        raise ConfigError(f"{key}.kernel", f"must be one of {', '.join(RBF_KERNELS)}, "
-                          f"got {params['kernel']!r}")
-    return _Rbf(coords, _parse_int(f"{key}.n_centres", params["n_centres"], 1),
-                str(params["kernel"]), _parse_shape(f"{key}.shape", params["shape"]), next_rbf)
+    required = [k for k in allowed if signature[k].default is inspect.Parameter.empty
+                or (k in _REQUIRED.get(name, ()) and entry.get(k) is None)]
+    for k in required:
+        if entry.get(k) is None:
+            raise ConfigError(f"{key}.{k}", f"is required by {name!r}")
+    try:
+        family = build(**{k: entry[k] for k in allowed if k in entry})
+    except ConfigError as err:
+        raise err.prefixed(key) from None
+    family.family = str(name)
+    family.config = dict(entry)
+    return family
 
 
 def _as_states(x: Any, what: str) -> Array:
@@ -457,7 +499,7 @@ class Lifting:
         Column of the constant ``1``, if the lifting has one.
     """
 
-    def __init__(self, families: list[_Family], dedup: bool, seed: int, frame: str = "world") -> None:
+    def __init__(self, families: list[ObservableFamily], dedup: bool, seed: int, frame: str = "world") -> None:
         self._families = families
         self.dedup = dedup
         self.seed = seed
@@ -513,11 +555,12 @@ class Lifting:
         if isinstance(entries, (str, Mapping)) or not isinstance(entries, Sequence) or not entries:
             raise ConfigError(_CONFIG_KEY, f"must be a non-empty list of entries, got {entries!r}")
         seed = _parse_int("seed", seed, 0)
-        families: list[_Family] = []
+        families: list[ObservableFamily] = []
         next_rbf = 0
         for i, entry in enumerate(entries):
-            family = _build_family(i, entry, next_rbf)
+            family = _build_family(i, entry)
             if isinstance(family, _Rbf):
+                family.first_index = next_rbf
                 next_rbf += family.n_centres
             families.append(family)
         if frame not in FRAMES:
@@ -555,7 +598,7 @@ class Lifting:
     @property
     def is_fitted(self) -> bool:
         """Whether every data-dependent family (RBF) has its centres."""
-        return all(not isinstance(f, _Rbf) or f.centres is not None for f in self._families)
+        return all(f.is_fitted for f in self._families)
 
     def fit(self, x_train: Any) -> "Lifting":
         """Draw RBF centres from training states (a no-op without RBF families).
@@ -583,8 +626,7 @@ class Lifting:
         if not np.all(np.isfinite(x_train)):
             raise DataError("Lifting.fit: training states contain NaN or inf")
         for i, family in enumerate(self._families):
-            if isinstance(family, _Rbf):
-                family.fit(x_train, np.random.default_rng([self.seed, i]))
+            family.fit(x_train, np.random.default_rng([self.seed, i]))
         return self
 
     def __call__(self, x: Any) -> Array:

@@ -280,7 +280,7 @@ def test_dedup_drops_exactly_the_repeated_p_and_pdot():
 
 @pytest.mark.parametrize(("entries", "key", "pattern"), [
     ([{"name": "x"}, {"name": "foo"}], "observables",
-     "unknown observable 'foo'; valid: " + ", ".join(OBSERVABLE_FAMILIES)),
+     "unknown observable 'foo'; valid: " + ", ".join(OBSERVABLE_FAMILIES.names())),
     ([{"name": "x"}, {"name": "poly", "coords": ["p_x", "p_w"]}], "observables.1.coords",
      "unknown state coordinate 'p_w'; valid: " + ", ".join(STATE_NAMES)),
     ([{"name": "x"}, {"name": "rbf", "coords": ["yaw"], "n_centres": 2}], "observables.1.coords",
@@ -313,7 +313,7 @@ def test_config_errors_name_key_and_valid_values(entries, key, pattern):
 
 
 def test_valid_family_list_is_complete():
-    assert OBSERVABLE_FAMILIES == ("R", "R_omega", "const", "cos_p", "p", "pdot", "poly", "rbf",
+    assert OBSERVABLE_FAMILIES.names() == ("R", "R_omega", "const", "cos_p", "p", "pdot", "poly", "rbf",
                                    "sin_p", "thrust_axis_rate", "thrust_axis_rate2", "x")
 
 
