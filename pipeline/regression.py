@@ -23,11 +23,16 @@ unresolvable and are truncated.
 Columns are scaled to unit 2-norm after accumulation (``R S`` is exactly the factor of ``D S``),
 which makes ``rtol``, ``alpha`` and the TLS step independent of the observables' units. All
 reported singular values are those of this column-scaled ``Omega^T``.
+
+The methods are the entries of :data:`IDENTIFICATION_METHODS`, each a :data:`Solver` on that
+factor. Adding one takes a module that registers its solver and one YAML option
+(``conf/identify/<method>.yaml``: ``method``, ``module``, and the method's own parameters under
+``options``, which the solver reads from ``params.options``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -40,10 +45,10 @@ import numpy as np
 
 from pipeline.errors import ConfigError, DataError
 from pipeline.lazy import lazy_import
+from pipeline.registry import Registry
 
 torch = lazy_import("torch")
 
-METHODS: tuple[str, ...] = ("l1", "ls", "tls")
 ACCUMULATORS: tuple[str, ...] = ("gram", "qr", "refined")
 
 _EPS = float(np.finfo(np.float64).eps)
@@ -100,6 +105,9 @@ class FitParams:
     accumulate
         ``"refined"`` (default: Gram plus a refinement pass, as accurate as QR), ``"qr"``
         (streaming Householder QR) or ``"gram"`` (fastest, squares the condition number).
+    options
+        Parameters of a method registered outside this module (``identify.options``); the
+        built-in methods take none.
     """
 
     method: str = "ls"
@@ -111,11 +119,11 @@ class FitParams:
     chunk_size: int = 100_000
     device: str = "cpu"
     accumulate: str = "refined"
+    options: Mapping[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` keyed by the first invalid field's name."""
-        if self.method not in METHODS:
-            raise ConfigError("method", f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
+        IDENTIFICATION_METHODS.get_entry(self.method, "method")
         if self.accumulate not in ACCUMULATORS:
             raise ConfigError(
                 "accumulate", f"unknown accumulator {self.accumulate!r}; valid: {', '.join(ACCUMULATORS)}"
@@ -182,6 +190,7 @@ def fit(
     chunk_size: int = 100_000,
     device: str = "cpu",
     accumulate: str = "refined",
+    options: Mapping[str, Any] | None = None,
     traj: np.ndarray | None = None,
     step: np.ndarray | None = None,
 ) -> FitResult:
@@ -195,7 +204,7 @@ def fit(
         (M, p) lifted successor states, ``z_next[k]`` one step after ``z[k]``.
     u
         (M, m) inputs applied between ``z[k]`` and ``z_next[k]`` (N for motor thrusts).
-    method, rtol, rank, alpha, max_iter, tol, chunk_size, device, accumulate
+    method, rtol, rank, alpha, max_iter, tol, chunk_size, device, accumulate, options
         See :class:`FitParams`.
     traj, step
         Optional (M,) flight index and step index of every snapshot, used only to name the
@@ -215,7 +224,7 @@ def fit(
         Mismatched shapes, a non-finite value (naming the first offending snapshot), fewer
         snapshots than regressors (M < q, Assumption 2), or a singular TLS problem.
     """
-    params = FitParams(method, rtol, rank, alpha, max_iter, tol, chunk_size, device, accumulate)
+    params = FitParams(method, rtol, rank, alpha, max_iter, tol, chunk_size, device, accumulate, dict(options or {}))
     params.validate()
     z, z_next, u = _check_data(z, z_next, u, traj, step)
     n_snap, p = z.shape
@@ -239,7 +248,8 @@ def fit(
         left, sv, right_h = torch.linalg.svd(x_f, full_matrices=False)
         numerical, r, rtol_eff = _numerical_rank(sv, params, warnings)
         dependent = _dependent_columns(x_f, right_h[numerical:].T, p, numerical, q, rtol_eff, warnings)
-        theta, r, extra = _SOLVERS[params.method](x_f, y_f, left, sv, right_h, r, params, warnings)
+        solve = IDENTIFICATION_METHODS[params.method]
+        theta, r, extra = solve(x_f, y_f, left, sv, right_h, r, params, warnings)
         resid = torch.linalg.norm(y_f - x_f @ theta, dim=0)
     k_mat = (theta * scale[q:] / scale[:q, None]).T.cpu().numpy()
 
@@ -815,10 +825,21 @@ def _dependent_columns(
 
 
 # A string, so that defining the alias does not import torch.
-_Solver = Callable[
+Solver = Callable[
     ["torch.Tensor", "torch.Tensor", "torch.Tensor", "torch.Tensor", "torch.Tensor", int, FitParams, list[str]],
     "tuple[torch.Tensor, int, dict[str, Any]]",
 ]
+"""An identification method: ``solve(x_f, y_f, left, sv, right_h, r, params, warnings)``.
+
+``x_f`` (n, q) and ``y_f`` (n, p) are the column-scaled factor of ``[z, u]`` and ``z_next``
+(``x_f^T x_f = S Omega Omega^T S``, unit 2-norm columns); ``left, sv, right_h`` the thin SVD of
+``x_f``; ``r`` the numerical rank by ``rtol``; ``params`` the :class:`FitParams` (a registered
+method reads its own parameters from ``params.options``); ``warnings`` a list to append to.
+Returns ``theta`` (q, p) with ``y_f ~ x_f theta`` in the scaled coordinates, the rank used and a
+JSON-ready dict merged into ``FitResult.info`` (by convention ``{method: details}``, or ``{}``).
+"""
+#: Identification method name -> :data:`Solver`.
+IDENTIFICATION_METHODS: Registry[Solver] = Registry("method")
 
 
 def _solve_ls(
@@ -1036,4 +1057,6 @@ def _lasso_duality_gaps(x_f: np.ndarray, y_f: np.ndarray, theta: np.ndarray, alp
     return primal - dual
 
 
-_SOLVERS: dict[str, _Solver] = {"ls": _solve_ls, "tls": _solve_tls, "l1": _solve_l1}
+IDENTIFICATION_METHODS.register("ls", _solve_ls)
+IDENTIFICATION_METHODS.register("tls", _solve_tls)
+IDENTIFICATION_METHODS.register("l1", _solve_l1)

@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pipeline.dynamics import QuadrotorParams, cross, hover_state, wrench_to_thrusts
 from pipeline.errors import ConfigError, DataError
+from pipeline.registry import Registry
 from pipeline.rotation import rotmat_to_quat, vee
 
 Array = NDArray[np.float64]
@@ -362,25 +363,23 @@ class MultisineFamily:
         return FlatOutputs(*outs)
 
 
-#: Registered families: frozen dataclasses whose fields are their parameter ranges.
-TRAJECTORY_FAMILIES: dict[str, type[TrajectoryFamily]] = {
-    "helix": HelixFamily, "lemniscate": LemniscateFamily, "multisine": MultisineFamily,
-}
+#: Registered families: frozen dataclasses whose fields are their parameter ranges. A family
+#: defined elsewhere registers itself here and names its module in its option
+#: (``conf/simulate/family/<name>.yaml``: ``family``, ``module``, ``params``).
+TRAJECTORY_FAMILIES: Registry[type[TrajectoryFamily]] = Registry("trajectory family")
+for _family_cls in (HelixFamily, LemniscateFamily, MultisineFamily):
+    TRAJECTORY_FAMILIES.register(_family_cls.name, _family_cls)
 
 
-def get_family(name: str) -> type[TrajectoryFamily]:
-    """The trajectory family class registered as ``name``.
+def get_family(name: str, module: str | None = None) -> type[TrajectoryFamily]:
+    """The trajectory family class registered as ``name`` (after importing ``module``, if given).
 
     Raises
     ------
     ConfigError
-        Key ``family`` when ``name`` is not registered.
+        Key ``family`` when ``name`` is not registered, ``module`` when it cannot be imported.
     """
-    try:
-        return TRAJECTORY_FAMILIES[name]
-    except KeyError:
-        valid = ", ".join(sorted(TRAJECTORY_FAMILIES))
-        raise ConfigError("family", f"unknown trajectory family {name!r}; valid: {valid}") from None
+    return TRAJECTORY_FAMILIES.get_entry(name, "family", module)
 
 
 def _dot(a: Array, b: Array) -> Array:
@@ -699,7 +698,8 @@ def flight_cases(families: Mapping[str, Mapping[str, Any]], names: Sequence[str]
     Parameters
     ----------
     families
-        Name -> ``{"family": registered family, "params": {range: [lo, hi], ...}}``.
+        Name -> ``{"family": registered family, "params": {range: [lo, hi], ...}}``, with
+        ``"module"`` naming the module that registers a family defined outside the pipeline.
     names
         Family configuration names to use, keys of ``families``.
     yaw_modes
@@ -737,9 +737,9 @@ def flight_cases(families: Mapping[str, Mapping[str, Any]], names: Sequence[str]
         spec = families[name]
         family, params = spec.get("family"), dict(spec.get("params") or {})
         try:
-            get_family(str(family))
+            get_family(str(family), spec.get("module"))
         except ConfigError as err:
-            raise ConfigError(f"families.{name}.family", err.message) from None
+            raise err.prefixed(f"families.{name}") from None
         for mode in yaw_modes:
             cases.append(FlightCase(name, str(family), params, str(mode), int(counts.get(name, n_per_case))))
     return cases

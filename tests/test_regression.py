@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from pipeline.errors import ConfigError, DataError
-from pipeline.regression import METHODS, FitParams, fit
+from pipeline.regression import IDENTIFICATION_METHODS, FitParams, fit
 
 
 def random_stable_system(rng: np.random.Generator, p: int, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -90,7 +90,7 @@ def test_exact_recovery_of_random_linear_system(method: str, accumulate: str) ->
     assert np.all(res.residual_rms < (1e-6 if accumulate == "gram" else 1e-11))
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", IDENTIFICATION_METHODS.names())
 def test_exact_recovery_of_nonlinear_system_with_invariant_lifting(method: str) -> None:
     x, xn, u, _, _ = nonlinear_flights(np.random.default_rng(2))
     res = fit(lift_invariant(x), lift_invariant(xn), u, method, alpha=1e-12)
@@ -118,7 +118,7 @@ def test_ls_matches_numpy_lstsq(accumulate: str) -> None:
     np.testing.assert_allclose(res.singular_values, np.linalg.svd(scaled, compute_uv=False), rtol=1e-8)
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", IDENTIFICATION_METHODS.names())
 def test_gram_and_qr_agree_and_chunking_does_not_change_the_fit(method: str) -> None:
     rng = np.random.default_rng(4)
     a, b = random_stable_system(rng, 5, 2)
@@ -286,7 +286,7 @@ def test_fit_is_bitwise_deterministic_on_cpu() -> None:
     a, b = random_stable_system(rng, 5, 2)
     z, zn, u = simulate_linear(a, b, rng, flights=4, steps=60)
     zn = zn + 1e-2 * rng.standard_normal(zn.shape)
-    for method in METHODS:
+    for method in IDENTIFICATION_METHODS.names():
         first, second = fit(z, zn, u, method, chunk_size=50), fit(z, zn, u, method, chunk_size=50)
         assert first.A.tobytes() == second.A.tobytes() and first.B.tobytes() == second.B.tobytes()
         assert first.A.dtype == np.float64
@@ -413,7 +413,7 @@ def test_l1_on_a_redundant_lifting_converges_with_per_output_momentum() -> None:
     assert_lasso_kkt(res, z, zn, u, 1e-3)
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", IDENTIFICATION_METHODS.names())
 @pytest.mark.parametrize("accumulate", ["qr", "refined", "gram"])
 def test_redundant_observables_give_finite_consistent_models(method: str, accumulate: str) -> None:
     x, xn, u, _, _ = nonlinear_flights(np.random.default_rng(8))
