@@ -36,7 +36,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipeline.errors import ArtifactError, ConfigError, DataError
+from pipeline.errors import ConfigError, DataError
 from pipeline.observables import Lifting
 from pipeline.state import INPUT_DIM, QUATERNION, STATE_DIM
 
@@ -192,33 +192,3 @@ def hover_thrusts(params: dict, source: str = "params") -> Array:
     if not (mass > 0 and gravity > 0):
         raise DataError(f"{source}: params 'mass' and 'gravity' must be > 0, got {mass}, {gravity}")
     return np.full(INPUT_DIM, mass * gravity / INPUT_DIM)
-
-
-@dataclass(frozen=True)
-class Predictor:
-    """The open-loop prediction model of an ``identify/model.npz``: ``A``, ``B``, ``C``, its lifting and terms."""
-
-    A: Array
-    B: Array
-    C: Array
-    lifting: Lifting
-    bilinear: Bilinear
-
-    @classmethod
-    def from_model(cls, model: dict, source: str = "model") -> "Predictor":
-        """Read the ``predictor_*`` arrays and the bilinear terms.
-
-        Raises
-        ------
-        ArtifactError
-            The stored lifting is unreadable or was never fitted.
-        DataError
-            Bilinear terms whose shapes do not fit the model.
-        """
-        lifting = Lifting.from_json(str(model["predictor_lifting"]), source=source)
-        if not lifting.is_fitted:
-            raise ArtifactError(source, "predictor_lifting: RBF centres missing (the lifting was never fitted)")
-        terms = Bilinear.from_arrays(model["bilinear"], model["bilinear_columns"], model["bilinear_z_offset"],
-                                     model["u_hover"], model["N"], lifting.dim, source,
-                                     bool(model["bilinear_input_quadratic"]))
-        return cls(model["predictor_A"], model["predictor_B"], model["predictor_C"], lifting, terms)

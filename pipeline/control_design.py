@@ -739,6 +739,17 @@ def _schur_split(A: Array, modes: Sequence[ModeMargin]) -> tuple[Array, Array, N
     return S, Z, drop
 
 
+def design_arrays(result: DesignResult, Q_physical: ArrayLike) -> dict[str, NDArray[np.float64]]:
+    """What the controllers read of a design (the ``design/lqr.npz`` keys of the controller registry).
+
+    ``K`` (4, n), ``K_lifted`` (4, p), ``T`` (n, p), ``A_design``, ``B_design``, ``Q``, ``P`` (n, n),
+    ``R`` (4, 4) and ``Q_physical`` (12, 12), the weight on the physical error state.
+    """
+    return {"K": result.K, "K_lifted": result.lifted_gain, "Q_physical": np.asarray(Q_physical, dtype=np.float64),
+            "P": result.P, "T": result.T, "A_design": result.A_design, "B_design": result.B_design,
+            "Q": result.Q, "R": result.R}
+
+
 def design_lqr(
     A: ArrayLike,
     B: ArrayLike,

@@ -9,24 +9,28 @@ starts fresh.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
+from pipeline.artifacts import load_npz
 from pipeline.bilinear import Bilinear
 from pipeline.controllers import Controller
 from pipeline.dynamics import QuadrotorParams
-from pipeline.errors import ConfigError
+from pipeline.errors import ConfigError, DataError
 from pipeline.lqr_control import perturb, sample_offsets, state_error
 from pipeline.metrics import (
     MEAN_ROW, bootstrap_mean_ci, nrmse_by_group, nrmse_by_horizon, rms_error_by_group, signal_rms_by_group,
 )
 from pipeline.observables import Lifting
 from pipeline.prediction import predict_windows, sample_windows_per_flight
+from pipeline.schemas import TRAJECTORIES
 from pipeline.simulation import DivergenceLimits, simulate_each
 from pipeline.state import STATE_GROUPS
 from pipeline.tables import PAPER_NRMSE
@@ -163,10 +167,68 @@ class Flights:
     t: Array
     x: Array
     u: Array
-    reference: Reference
+    reference: Reference | None
     labels: Sequence[str]
     family: Sequence[str]
     yaw_mode: Sequence[str]
+    vehicle: QuadrotorParams | None = None
+
+    @classmethod
+    def from_arrays(cls, x: ArrayLike, u: ArrayLike, dt: float, labels: Sequence[str] | None = None,
+                    family: Sequence[str] | None = None, yaw_mode: Sequence[str] | None = None,
+                    reference: Reference | None = None, vehicle: QuadrotorParams | None = None) -> "Flights":
+        """Flights from arrays: ``x`` (F, N+1, 13) states, ``u`` (F, N, 4) thrusts (N), step ``dt`` s.
+
+        Names default to ``flight/<i>``, family ``data`` and heading mode ``unknown``; without a
+        ``reference`` the flights can be fitted and predicted, not flown in closed loop.
+
+        Raises
+        ------
+        DataError
+            Shapes that do not fit together, or ``dt`` not > 0.
+        """
+        x, u = np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64)
+        if x.ndim != 3 or u.ndim != 3 or x.shape[:2] != (u.shape[0], u.shape[1] + 1) or x.shape[2] != 13:
+            raise DataError(f"Flights: expected x (F, N+1, 13) and u (F, N, 4), got {x.shape} and {u.shape}")
+        if not (math.isfinite(dt) and dt > 0):
+            raise DataError(f"Flights: dt must be > 0 s, got {dt}")
+        n = x.shape[0]
+        return cls(np.arange(x.shape[1]) * float(dt), x, u, reference,
+                   [f"flight/{i}" for i in range(n)] if labels is None else list(labels),
+                   ["data"] * n if family is None else list(family),
+                   ["unknown"] * n if yaw_mode is None else list(yaw_mode), vehicle)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], split: str | None = None) -> "Flights":
+        """The flights of a ``simulate/trajectories.npz`` (``split``: only ``"train"`` or ``"test"``).
+
+        Raises
+        ------
+        ArtifactError
+            The file is missing, corrupt, or does not fit :data:`pipeline.schemas.TRAJECTORIES`.
+        DataError
+            No flight of that split.
+        """
+        data, _ = load_npz(path, schema=TRAJECTORIES)
+        sel = np.flatnonzero(data["split"] == split) if split is not None else np.arange(data["x"].shape[0])
+        if sel.size == 0:
+            raise DataError(f"{path}: no {split} flights")
+        n = data["labels"].shape[0]
+        # Files written before the envelope's families carry no family / heading columns.
+        family, yaw_mode = data.get("family", np.full(n, "helix")), data.get("yaw_mode", np.full(n, "zero"))
+        vehicle = vehicle_from_params(json.loads(str(data["params"])))
+        reference = Reference(data["t"], *(data[k][sel] for k in ("x_ref", "acc_ref", "jerk_ref", "u_ref")))
+        return cls(data["t"], data["x"][sel], data["u"][sel], reference, [str(s) for s in data["labels"][sel]],
+                   [str(s) for s in family[sel]], [str(s) for s in yaw_mode[sel]], vehicle)
+
+
+def vehicle_from_params(params: Mapping[str, Any]) -> QuadrotorParams:
+    """The vehicle of a ``params`` JSON (``simulate/trajectories.npz``, a model file): its
+    :class:`~pipeline.dynamics.QuadrotorParams` fields, the others ignored."""
+    values = {f.name: params[f.name] for f in fields(QuadrotorParams) if f.name in params}
+    if "inertia" in values:
+        values["inertia"] = tuple(float(v) for v in values["inertia"])
+    return QuadrotorParams(**values)
 
 
 @dataclass

@@ -57,6 +57,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from tqdm import tqdm
 
 from pipeline.errors import ArtifactError, ConfigError, DataError
 from pipeline.registry import Registry
@@ -732,3 +733,35 @@ class Lifting:
                                     f"{expected} array")
             family.centres = arr
         return lifting
+
+
+def anchor_steps(n_steps: int, window: int) -> np.ndarray:
+    """Step (n_steps,) whose state anchors each snapshot's frame: the last multiple of ``window``.
+
+    A heading-frame model is used from an anchor on for up to a prediction horizon, so its
+    training pairs ``(x_k, x_k+1)`` are expressed in the frame of a state up to ``window`` steps
+    earlier, covering the frame coordinates such a rollout visits.
+    """
+    return (np.arange(n_steps) // window) * window
+
+
+def lift_snapshots(lifting: Lifting, x: np.ndarray, window: int,
+                   progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fit ``lifting`` on the flights ``x`` (K, N+1, 13) and lift each of their snapshot pairs.
+
+    Returns ``z``, ``z_next`` (K, N, p) and the anchor step (N,) of each pair's frame (0 for a
+    ``world`` lifting). The flights are lifted one by one (``progress``: a bar over them); every
+    observable is a function of one state, so that gives the same numbers as lifting them all
+    at once.
+    """
+    n_flights, n_steps = x.shape[0], x.shape[1] - 1
+    heading = lifting.frame == "heading"
+    anchor = anchor_steps(n_steps, window) if heading else np.zeros(n_steps, dtype=np.int64)
+    frame_x = to_frame(x[:, :-1], x[:, anchor]) if heading else x[:, :-1]
+    lifting.fit(frame_x.reshape(-1, x.shape[-1]))
+    z = np.empty((n_flights, n_steps, lifting.dim))
+    z_next = np.empty_like(z)
+    for i in tqdm(range(n_flights), desc="lift", unit=" flights", leave=False, disable=not progress):
+        z[i] = lifting(frame_x[i])
+        z_next[i] = lifting.lift(x[i, 1:], x[i, anchor])
+    return z, z_next, anchor

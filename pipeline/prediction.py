@@ -91,18 +91,41 @@ def predict_windows(
     traj, start = np.asarray(traj), np.asarray(start)
     steps = start[:, None] + np.arange(horizon + 1)[None]
     x_win, u_win = x[traj[:, None], steps], u[traj[:, None], steps[:, :-1]]
+    return rollout(A, B, C, lifting, x_win[:, 0], u_win, relift_steps, bilinear), x_win[:, 1:]
+
+
+def rollout(A: ArrayLike, B: ArrayLike, C: ArrayLike, lifting: Lifting, x0: Array, u: Array,
+            relift_steps: int | None = None, bilinear: Bilinear | None = None) -> Array:
+    """Open-loop prediction from states: lift ``x0``, roll the model under ``u``, map back.
+
+    Parameters
+    ----------
+    A, B, C, lifting, bilinear
+        The model, as in :func:`predict_windows`.
+    x0 : (W, 13) array
+        Initial states, world frame.
+    u : (W, H, 4) array
+        Motor thrusts over the horizon, N.
+    relift_steps : int or None
+        As in :func:`predict_windows` (not checked here).
+
+    Returns
+    -------
+    (W, H, 13) array
+        Predicted states at steps 1..H, world frame.
+    """
+    horizon = u.shape[1]
     segment = horizon if relift_steps is None else int(relift_steps)
-    x_pred = np.empty(x_win[:, 1:].shape)
-    x0 = x_win[:, 0]
+    x_pred = np.empty(u.shape[:2] + (x0.shape[-1],))
     for k in range(0, horizon, segment):
-        part = predict(A, B, C, lifting.lift(x0, x0), u_win[:, k:k + segment], bilinear)
+        part = predict(A, B, C, lifting.lift(x0, x0), u[:, k:k + segment], bilinear)
         x_pred[:, k:k + segment] = lifting.to_world(part, x0[:, None])
         # A predicted quaternion is only nearly unit; lifting it again as it is compounds the
         # error through the quadratic R terms (the rollout blows up), so it goes back onto the
         # unit sphere, where every state the model was fitted on lies.
         x0 = x_pred[:, k + part.shape[1] - 1].copy()
         x0[:, QUATERNION] /= np.linalg.norm(x0[:, QUATERNION], axis=-1, keepdims=True)
-    return x_pred, x_win[:, 1:]
+    return x_pred
 
 
 def sample_windows_per_flight(

@@ -109,6 +109,11 @@ MODEL = {
     "bilinear_z_offset": real(None), "u_hover": real(4),
     # 1: N's last m (m + 1) / 2 columns are the thrusts' own products (identify.input_quadratic).
     "bilinear_input_quadratic": integer(minimum=0),
+    # How to predict with it (pipeline.model): format version, re-lift period (0: lift once),
+    # sample time (s), vehicle, and the names and units of the state and input coordinates.
+    "model_format": text(), "model_version": integer(minimum=1), "relift_steps": integer(minimum=0),
+    "dt": real(), "vehicle": json_text(required=("mass", "gravity")),
+    "state_names": text(13), "state_units": text(13), "input_names": text(4), "input_units": text(4),
 }
 LQR = {
     "K": real(4, "q"), "T": real("q", "p"), "K_lifted": real(4, "p"), "P": real("q", "q"),

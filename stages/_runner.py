@@ -52,7 +52,8 @@ PATH_MAX = 4096
 STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
     "simulate": (("seed", "vehicle", "simulate"), {}),
     "lift": (("seed", "lift"), {"simulate/trajectories.npz": "simulate"}),
-    "identify": (("identify",), {"lift/lifted.npz": "lift"}),
+    # vehicle and simulate.dt: stored with the model (pipeline.model).
+    "identify": (("identify", "vehicle", "simulate"), {"lift/lifted.npz": "lift"}),
     # vehicle and simulate.dt: the true vehicle's hover closed loop in design/modes.md.
     "design": (("design", "vehicle", "simulate"), {"identify/model.npz": "identify"}),
     "evaluate": (

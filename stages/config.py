@@ -31,6 +31,8 @@ class VehicleConfig:
 class FamilyConfig:
     family: str = MISSING
     params: dict[str, Any] = MISSING
+    # The module that registers a family defined outside the pipeline (pipeline.trajectories).
+    module: Optional[str] = None
 
 
 @dataclass
@@ -109,6 +111,11 @@ class IdentifyConfig:
     input_quadratic: bool = MISSING
     control_observables: Optional[list[Any]] = MISSING
     predictor_observables: Optional[list[Any]] = MISSING
+    relift_steps: Optional[int] = MISSING
+    # A method registered outside the pipeline: the module that registers it and its parameters
+    # (pipeline.regression.IDENTIFICATION_METHODS).
+    module: Optional[str] = None
+    options: Optional[dict[str, Any]] = None
     # Only conf/identify/l1.yaml carries this section: its hyperparameters belong to that method.
     l1: Optional[L1Config] = None
 
@@ -148,7 +155,6 @@ class EvaluateConfig:
     confidence: float = MISSING
     small_signal: dict[str, float] = MISSING
     mcap_flights: int = MISSING
-    relift_steps: Optional[int] = MISSING
     split: str = MISSING
     max_horizon: int = MISSING
     closed_loop_duration: float = MISSING

@@ -12,20 +12,15 @@ import json
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline import plots, schemas, tables
-from pipeline.control_design import (UNCONTROLLABLE_POLICIES, DesignResult, check_weight, design_lqr,
-                                     deviation_model, physical_state_map)
+from pipeline import plots, tables
+from pipeline.control_design import (UNCONTROLLABLE_POLICIES, DesignResult, check_weight, design_arrays,
+                                     design_lqr, deviation_model, physical_state_map)
 from pipeline.errors import ConfigError
 from pipeline.lqr_control import describe_modes, hover_closed_loop_modes
 from pipeline.observables import Lifting
 from stages._runner import StageRun, config_section, hydra_entry, section
-from stages.simulate import vehicle_params
+from stages._settings import vehicle_params
 
-MODEL_SCHEMA = schemas.MODEL
-#: What the controllers read from design/lqr.npz (n = design dimension).
-DESIGN_SCHEMA = {"K": (4, "n"), "K_lifted": (4, "p"), "T": ("n", "p"), "A_design": ("n", "n"),
-                 "B_design": ("n", 4), "Q": ("n", "n"), "R": (4, 4), "P": ("n", "n"),
-                 "Q_physical": (12, 12)}
 MODE_COLUMNS = ["closed_loop", "magnitude", "time_constant_s", "frequency_rad_s", "excluded", "acts_on", "observables"]
 
 
@@ -72,15 +67,14 @@ def slowest_modes(result: DesignResult, A: np.ndarray, B: np.ndarray, C: np.ndar
 def body(run: StageRun) -> str:
     cfg = section(run.cfg, "design")
     Q, R = configure(run.cfg)
-    model, _ = run.load_npz("identify/model.npz", MODEL_SCHEMA)
+    model, _ = run.load_npz("identify/model.npz")
     lifting = run.load_lifting("identify/model.npz", model)
     names = [str(n) for n in model["names"]]
     result = design_lqr(model["A"], model["B"], model["C"], Q, R, lifting.constant_column,
                         cfg["pbh_tol"], names=names, uncontrollable=cfg["uncontrollable"])
     mode_rows = slowest_modes(result, model["A"], model["B"], model["C"], lifting, names, run, int(cfg["n_modes"]))
     run.save_npz("lqr.npz", {
-        "K": result.K, "K_lifted": result.lifted_gain, "Q_physical": Q, "P": result.P, "T": result.T,
-        "A_design": result.A_design, "B_design": result.B_design, "Q": result.Q, "R": result.R,
+        **design_arrays(result, Q),
         "eig_open": result.eig_open, "eig_closed": result.eig_closed,
         "spectral_radius_open": np.float64(result.spectral_radius_open),
         "spectral_radius_closed": np.float64(result.spectral_radius_closed),

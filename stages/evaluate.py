@@ -14,18 +14,15 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline import plots, recording, tables
-from pipeline.bilinear import Predictor
 from pipeline.controller_registry import ControllerContext, check_controllers, controller_builders
 from pipeline.errors import ConfigError
-from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, Offsets, evaluate
+from pipeline.evaluation import EvaluationResult, Flights, evaluate
 from pipeline.metrics import MEAN_ROW
+from pipeline.model import KoopmanModel
 from pipeline.simulation import DivergenceLimits
 from pipeline.trajectories import Reference
 from stages._runner import RUNTIME_KEYS, StageRun, config_section, hydra_entry, section
-from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
-from stages.identify import LIFTED_SCHEMA
-from stages.lift import TRAJECTORIES_SCHEMA
-from stages.simulate import vehicle_params
+from stages._settings import evaluation_settings, vehicle_params
 
 #: Plot styles of the paper's comparison figure (reference red, PID blue, Koopman black).
 STYLES = {
@@ -123,27 +120,6 @@ def _report(run: StageRun, result: EvaluationResult, design: dict, model: dict) 
     return "\n".join(lines)
 
 
-def _offsets(bounds: dict) -> Offsets:
-    return Offsets(bounds["position"], bounds["velocity"], np.radians(bounds["attitude_deg"]),
-                   bounds["angular_velocity"])
-
-
-def settings(cfg: dict) -> EvaluationSettings:
-    """The evaluation settings of the ``evaluate`` config section."""
-    hover = cfg["hover_recovery"]
-    return EvaluationSettings(
-        horizons=tuple(int(h) for h in cfg["horizons"]), windows_per_flight=int(cfg["windows_per_flight"]),
-        max_horizon=int(cfg["max_horizon"]), closed_loop_duration=float(cfg["closed_loop_duration"]),
-        closed_loop_offset=_offsets(cfg["closed_loop_offset"]), hover_trials=int(hover["n_trials"]),
-        hover_duration=float(hover["duration"]), hover_offset=_offsets(hover["offset"]),
-        hover_random_heading=bool(hover["random_heading"]), success_position=float(hover["success_position"]),
-        success_attitude=float(np.radians(hover["success_attitude_deg"])), n_bootstrap=int(cfg["n_bootstrap"]),
-        confidence=float(cfg["confidence"]), small_signal=dict(cfg["small_signal"]),
-        relift_steps=cfg["relift_steps"],
-        score_after=float(cfg["score_after"]),
-    )
-
-
 def configure(run_cfg: DictConfig) -> None:
     """Check the evaluate values that need no data (the rest is checked against the flights)."""
     cfg = section(run_cfg, "evaluate")
@@ -168,7 +144,7 @@ def configure(run_cfg: DictConfig) -> None:
                 if not value >= 0:
                     raise ConfigError(f"{name}.{key}", f"must be >= 0, got {value}")
         # Bootstrap level and group names; the flights' length is checked once they are read.
-        settings(cfg).validate(10**12, 1e-6)
+        evaluation_settings(cfg).validate(10**12, 1e-6)
     check_controllers(section(run_cfg, "controller"), vehicle_params(run_cfg))
     with config_section("divergence"):
         DivergenceLimits.from_config(section(run_cfg, "divergence"))
@@ -197,11 +173,12 @@ def body(run: StageRun) -> str:
     configure(run.cfg)
     cfg = section(run.cfg, "evaluate")
     params = vehicle_params(run.cfg)
-    traj_data, _ = run.load_npz("simulate/trajectories.npz", TRAJECTORIES_SCHEMA)
-    run.load_npz("lift/lifted.npz", LIFTED_SCHEMA)  # validated: windows.npz refers to it
-    model, _ = run.load_npz("identify/model.npz", MODEL_SCHEMA)
-    design, _ = run.load_npz("design/lqr.npz", DESIGN_SCHEMA)
-    lifting = run.load_lifting("identify/model.npz", model)
+    traj_data, _ = run.load_npz("simulate/trajectories.npz")
+    run.load_npz("lift/lifted.npz")  # validated: windows.npz refers to it
+    model, _ = run.load_npz("identify/model.npz")
+    design, _ = run.load_npz("design/lqr.npz")
+    koopman = KoopmanModel.from_arrays(model, str(run.inputs["identify/model.npz"]))
+    lifting = koopman.control.lifting
     dt = float(json.loads(str(traj_data["params"]))["dt"])
     labels = traj_data["labels"]
     n_flights = labels.shape[0]
@@ -220,10 +197,10 @@ def body(run: StageRun) -> str:
         )
         builders, built = _recording(controller_builders(section(run.cfg, "controller"),
                                                          ControllerContext(params, dt, lifting, model, design)))
-        pred = Predictor.from_model(model, str(run.inputs["identify/model.npz"]))
-        result = evaluate(pred.A, pred.B, pred.C, pred.lifting, flights, params, dt, settings(cfg),
-                          builders, int(run.cfg.seed), run.progress, pred.bilinear,
-                          DivergenceLimits.from_config(section(run.cfg, "divergence")))
+        pred = koopman.predictor
+        result = evaluate(pred.A, pred.B, pred.C, pred.lifting, flights, params, dt,
+                          evaluation_settings(cfg, koopman.relift_steps), builders, int(run.cfg.seed), run.progress,
+                          koopman.bilinear, DivergenceLimits.from_config(section(run.cfg, "divergence")))
 
     if cfg["mcap"]:
         # Encoding the recordings is pure Python: a child process writes them while this one
@@ -242,7 +219,7 @@ def body(run: StageRun) -> str:
         run.write_text(f"nrmse_by_{scope}.csv", tables.to_csv(rows, [scope] + NRMSE_COLUMNS))
         run.write_text(f"nrmse_by_{scope}.md", tables.to_markdown(rows, [scope] + NRMSE_COLUMNS))
     run.save_npz("windows.npz", {**result.windows, "split": cfg["split"], "flights": sel,
-                                 "relift_steps": np.int64(cfg["relift_steps"] or 0)})
+                                 "relift_steps": np.int64(koopman.relift_steps or 0)})
 
     curve = result.curve
     # Sweeps switch the figures off (evaluate.figures): drawing them is most of this stage's time.

@@ -5,7 +5,7 @@ the held-out flights are not lifted here (they made up 70 % of the default's lif
 
 Reads ``simulate/trajectories.npz``; writes ``lift/lifted.npz`` (see README, Artifacts). With
 ``lift.frame=heading`` every snapshot pair is lifted in the frame of its anchor state
-(``anchor_step``), see :func:`anchor_steps`.
+(``anchor_step``), see :func:`pipeline.observables.anchor_steps`.
 """
 
 from __future__ import annotations
@@ -14,19 +14,12 @@ import json
 
 import numpy as np
 from omegaconf import DictConfig
-from tqdm import tqdm
 
 from pipeline.bilinear import hover_thrusts
 from pipeline.errors import ConfigError, DataError
-from pipeline.observables import Lifting, to_frame
+from pipeline.observables import Lifting, lift_snapshots
 from stages._runner import StageRun, config_section, hydra_entry, section
-
-#: What the lift stage needs of ``simulate/trajectories.npz``.
-TRAJECTORIES_SCHEMA = {
-    "t": ("N1",), "x": ("K", "N1", 13), "u": ("K", "N", 4), "x_ref": ("K", "N1", 13),
-    "split": ("K",), "labels": ("K",),
-}
-
+from stages._settings import lifting as lifting_of
 
 def check_finite(x: np.ndarray, labels: np.ndarray, what: str) -> None:
     """Raise DataError naming the first flight and step where ``x`` (K, N, d) is NaN or inf."""
@@ -38,51 +31,13 @@ def check_finite(x: np.ndarray, labels: np.ndarray, what: str) -> None:
 
 def configure(run_cfg: DictConfig) -> Lifting:
     """The (unfitted) lifting of the config, every entry checked."""
-    cfg = section(run_cfg, "lift")
-    with config_section("lift"):
-        window = cfg["frame_window"]
-        if isinstance(window, bool) or not isinstance(window, int) or window < 1:
-            raise ConfigError("frame_window", f"must be an integer >= 1 (steps), got {window!r}")
-        return Lifting.from_config(cfg["observables"], dedup=cfg["dedup"], seed=int(run_cfg.seed),
-                                   frame=cfg["frame"])
-
-
-def anchor_steps(n_steps: int, window: int) -> np.ndarray:
-    """Step (n_steps,) whose state anchors each snapshot's frame: the last multiple of ``window``.
-
-    A heading-frame model is used from an anchor on for up to a prediction horizon, so its
-    training pairs ``(x_k, x_k+1)`` are expressed in the frame of a state up to ``window`` steps
-    earlier, covering the frame coordinates such a rollout visits.
-    """
-    return (np.arange(n_steps) // window) * window
-
-
-def lift_snapshots(lifting: Lifting, x: np.ndarray, window: int,
-                   progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Fit ``lifting`` on the flights ``x`` (K, N+1, 13) and lift each of their snapshot pairs.
-
-    Returns ``z``, ``z_next`` (K, N, p) and the anchor step (N,) of each pair's frame (0 for a
-    ``world`` lifting). The flights are lifted one by one (``progress``: a bar over them); every
-    observable is a function of one state, so that gives the same numbers as lifting them all
-    at once.
-    """
-    n_flights, n_steps = x.shape[0], x.shape[1] - 1
-    heading = lifting.frame == "heading"
-    anchor = anchor_steps(n_steps, window) if heading else np.zeros(n_steps, dtype=np.int64)
-    frame_x = to_frame(x[:, :-1], x[:, anchor]) if heading else x[:, :-1]
-    lifting.fit(frame_x.reshape(-1, x.shape[-1]))
-    z = np.empty((n_flights, n_steps, lifting.dim))
-    z_next = np.empty_like(z)
-    for i in tqdm(range(n_flights), desc="lift", unit=" flights", leave=False, disable=not progress):
-        z[i] = lifting(frame_x[i])
-        z_next[i] = lifting.lift(x[i, 1:], x[i, anchor])
-    return z, z_next, anchor
+    return lifting_of(run_cfg)
 
 
 def body(run: StageRun) -> str:
     lifting = configure(run.cfg)
     window = int(section(run.cfg, "lift")["frame_window"])
-    data, _ = run.load_npz("simulate/trajectories.npz", TRAJECTORIES_SCHEMA)
+    data, _ = run.load_npz("simulate/trajectories.npz")
     x, u, split, labels = data["x"], data["u"], data["split"], data["labels"]
     source = run.inputs["simulate/trajectories.npz"]
     check_finite(x, labels, f"{source} x")

@@ -20,20 +20,13 @@ from pipeline.noise import MeasurementNoise
 from pipeline.simulation import simulate
 from pipeline.trajectories import FlightCase, Reference, flight_cases, sample_flight_set, time_grid
 from stages._runner import StageRun, config_section, hydra_entry, section
+from stages._settings import vehicle_params
 
 
 # Seed streams of the training and held-out flights (sample_flight_set) and of the dither.
 _STREAMS = {"train": 1, "test": 2}
 _DITHER_STREAM = 3
 _NOISE_STREAM = 4
-
-
-def vehicle_params(cfg: DictConfig) -> QuadrotorParams:
-    """The validated vehicle parameters of the config."""
-    with config_section("vehicle"):
-        params = QuadrotorParams(**section(cfg, "vehicle"))
-        params.validate()
-    return params
 
 
 def _cases(cfg: dict, split: str) -> list[FlightCase]:
@@ -114,8 +107,11 @@ def body(run: StageRun) -> str:
     # held-out flights are scored noise-free).
     x[:n_train] = MeasurementNoise(**cfg["measurement_noise"]).apply(
         x[:n_train], np.random.default_rng(np.random.SeedSequence([seed, _NOISE_STREAM])))
+    # A family's ``module`` is recorded only where one was named (a family defined outside the pipeline).
+    families = {name: {k: v for k, v in spec.items() if not (k == "module" and v is None)}
+                for name, spec in cfg["families"].items()}
     meta = {
-        **params.to_dict(), "dt": cfg["dt"], "duration": cfg["duration"], "families": cfg["families"],
+        **params.to_dict(), "dt": cfg["dt"], "duration": cfg["duration"], "families": families,
         "train": cfg["train"], "test": cfg["test"], "yaw": cfg["yaw"],
         "controller": {"name": "geometric_pd", **controller.gains()},
         "excitation": cfg["excitation"], "flights": reference.describe,

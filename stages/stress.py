@@ -24,9 +24,7 @@ from pipeline.simulation import DivergenceLimits
 from pipeline.stress import StressSettings, mismatched, stress_test
 from pipeline.trajectories import sample_references
 from stages._runner import StageRun, config_section, hydra_entry, section
-from stages.design import DESIGN_SCHEMA, MODEL_SCHEMA
-from stages.lift import TRAJECTORIES_SCHEMA
-from stages.simulate import vehicle_params
+from stages._settings import vehicle_params
 
 FAST_COLUMNS = ["controller", "group", "rms_mean", "rms_max", "n_flights", "n_diverged", "saturated_share"]
 HOVER_COLUMNS = ["controller", "n_trials", "n_success", "success_rate", "n_diverged",
@@ -95,9 +93,9 @@ def body(run: StageRun) -> str:
     configure(run.cfg)
     cfg = section(run.cfg, "stress")
     params = vehicle_params(run.cfg)
-    traj, _ = run.load_npz("simulate/trajectories.npz", TRAJECTORIES_SCHEMA)
-    model, _ = run.load_npz("identify/model.npz", MODEL_SCHEMA)
-    design, _ = run.load_npz("design/lqr.npz", DESIGN_SCHEMA)
+    traj, _ = run.load_npz("simulate/trajectories.npz")
+    model, _ = run.load_npz("identify/model.npz")
+    design, _ = run.load_npz("design/lqr.npz")
     lifting = run.load_lifting("identify/model.npz", model)
     dt = float(json.loads(str(traj["params"]))["dt"])
     builders = controller_builders(section(run.cfg, "controller"),

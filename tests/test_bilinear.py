@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pipeline import regression
-from pipeline.bilinear import Bilinear, Predictor, hover_state, hover_thrusts
+from pipeline.bilinear import Bilinear, hover_state, hover_thrusts
 from pipeline.errors import ConfigError, DataError
 from pipeline.observables import Lifting, paper_observables
 from pipeline.prediction import predict, predict_windows
@@ -214,25 +214,6 @@ def test_default_predictor_is_symmetric_under_rotation_and_translation(flights, 
     np.testing.assert_allclose(np.abs(np.sum(pred_y[..., 6:10] * expected[..., 6:10], axis=-1)),
                                np.sum(expected[..., 6:10] ** 2, axis=-1), atol=1e-10)
     np.testing.assert_allclose(pred_y[..., 10:13], expected[..., 10:13], atol=1e-10)
-
-
-def test_predictor_reads_back_from_model_arrays():
-    lifting = attitude_lifting()
-    terms = Bilinear.from_names(lifting, R9[6:], np.full(4, 0.44))
-    p = lifting.dim
-    model = {"predictor_A": np.eye(p), "predictor_B": np.zeros((p, 4)), "predictor_C": lifting.C,
-             "predictor_lifting": lifting.to_json(), "N": np.ones((p, 12)), "bilinear": np.array(terms.names),
-             "bilinear_columns": terms.columns, "bilinear_z_offset": terms.z_offset, "u_hover": terms.u_offset,
-             "bilinear_input_quadratic": np.int64(0)}
-    pred = Predictor.from_model(model, "model.npz")
-    assert pred.lifting.names == lifting.names and pred.bilinear.names == terms.names
-    np.testing.assert_array_equal(pred.bilinear.N, np.ones((p, 12)))
-    assert not pred.bilinear.input_quadratic
-    # With the thrusts' own products N has 10 more columns, and the flag says so.
-    model.update(N=np.ones((p, 22)), bilinear_input_quadratic=np.int64(1))
-    assert Predictor.from_model(model, "model.npz").bilinear.n_columns == 22
-    with pytest.raises(DataError, match="do not fit together"):
-        Predictor.from_model({**model, "N": np.ones((p, 12))}, "model.npz")
 
 
 def test_poly_products_equal_the_powers_they_name():

@@ -10,8 +10,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from pipeline.observables import Lifting, to_frame
-from stages.lift import anchor_steps, lift_snapshots
+from pipeline.observables import Lifting, anchor_steps, lift_snapshots, to_frame
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 

@@ -1,6 +1,5 @@
 horizons: [150, 500]   # open-loop prediction windows: 1.5 s (paper's Table II) and 5 s
 windows_per_flight: 4  # prediction windows per held-out flight and horizon, seeded random starts
-relift_steps: null     # steps between re-liftings of the predicted state in open-loop prediction (null = lift once, as the paper)
 split: test            # which flights are scored: test (held out) | train
 max_horizon: 500       # NRMSE-vs-horizon curve, 1..max_horizon steps (one window per flight)
 n_bootstrap: 2000      # bootstrap resamples (flights resampled, not windows) for the 95 % CIs

@@ -23,6 +23,7 @@ identify:
   # 29-coordinate model recovers hover 1 / 100. The predictor's coordinates cannot be controlled at
   # all (input-free marginal modes, mostly q_w). README, "Bilinear input terms".
   control_observables: [{name: const}, {name: x}]
+  relift_steps: 1        # steps: re-lift the predicted state every step
 simulate:
   train:
     families: [helix]
@@ -32,5 +33,3 @@ simulate:
     families: [helix]
     yaw_modes: [zero, constant, tangent, sweep]
     n_per_case: 5        # 20 held-out helices
-evaluate:
-  relift_steps: 1        # steps: re-lift the predicted state every step

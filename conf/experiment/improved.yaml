@@ -27,5 +27,4 @@ identify:
   # 29-coordinate model recovers hover 1 / 100. The predictor's coordinates cannot be controlled at
   # all (input-free marginal modes, mostly q_w). README, "Bilinear input terms".
   control_observables: [{name: const}, {name: x}]
-evaluate:
   relift_steps: 1    # steps: open-loop prediction lifts its own predicted state again every step (README, "Bilinear input terms")

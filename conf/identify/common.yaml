@@ -7,4 +7,5 @@ device: cpu          # cpu | cuda (needs a CUDA build of torch; the pinned one i
 input_quadratic: false  # true: the products (u_i - u*_i)(u_j - u*_j), i <= j, of the motor thrusts about hover enter the prediction model as 10 more input columns (pipeline/bilinear.py; README "Leave one family out"); false = none, as the paper
 bilinear: []        # names of lifted coordinates whose products with the inputs (about hover) enter the model as extra input columns (pipeline/bilinear.py; README "Bilinear input terms"); [] = the paper's linear z+ = A z + B u
 control_observables: null  # observable entries (as in lift.observables, a subset of its coordinates) of a separate linear model for design and the controllers; null = one model for both, as the paper
+relift_steps: null   # steps between re-liftings of the predicted state in open-loop prediction, stored with the model (null = lift once, as the paper)
 predictor_observables: null  # observable entries (a subset of lift.observables' coordinates) of the open-loop prediction model; null = every lifted coordinate

@@ -18,12 +18,12 @@ identify:                  # one linear model, as the paper (not improved's bili
   input_quadratic: false
   predictor_observables: null
   control_observables: null
+  relift_steps: null       # lift once, as the paper
 design:
   uncontrollable: exclude  # score every fit, also one whose marginal modes the inputs do not reach
 evaluate:
   horizons: [150, 200]     # 1.5 s (paper's Table II) and 200 steps (its figure)
   windows_per_flight: 3    # per horizon: 60 windows over the 20 held-out flights
-  relift_steps: null       # lift once, as the paper
   max_horizon: 200
   closed_loop_duration: 10.0
   score_after: 0.0         # tracking RMS over the whole 10 s
