@@ -144,7 +144,7 @@ def test_table_recomputed_from_windows_and_flights(tree: Path):
         # z+ = A z + B u + N ((z_S - z_S*) kron (u - u*)), map back; every relift_steps steps start
         # again from the predicted state, quaternion normalised.
         k = int(windows["relift_steps"]) or int(h)
-        assert k == 1  # improved's evaluate.relift_steps
+        assert k == 1  # improved's identify.relift_steps
         x0, parts = x_win[:, 0], []
         n_coords = cols.size
         for s in range(0, int(h), k):
@@ -163,6 +163,30 @@ def test_table_recomputed_from_windows_and_flights(tree: Path):
         x_pred = np.concatenate(parts, axis=1)
         for row in summarise(nrmse_by_group(x_pred, x_win[:, 1:])):
             assert row["mean"] == pytest.approx(table[(int(h), row["group"])], rel=1e-9)
+
+
+def test_the_model_file_predicts_exactly_as_evaluate(tree: Path):
+    """From a notebook, the saved model and flights alone (no config) give evaluate's predictions:
+    its NRMSE table to 1e-12, and bit for bit what its prediction function returns."""
+    from pipeline import Flights, KoopmanModel
+    from pipeline.prediction import predict_windows
+
+    model = KoopmanModel.load(tree / "identify/model.npz")
+    flights = Flights.load(tree / "simulate/trajectories.npz", split="test")
+    windows = np.load(tree / "evaluate/windows.npz")
+    assert model.relift_steps == int(windows["relift_steps"]) == 1 and model.dt == 0.01
+    with (tree / "evaluate/nrmse.csv").open() as fh:
+        table = {(int(r["horizon"]), r["group"]): float(r["mean"]) for r in csv.DictReader(fh)}
+    for h in np.unique(windows["horizon"]):
+        sel = windows["horizon"] == h
+        traj, start = windows["traj"][sel], windows["start"][sel]
+        steps = start[:, None] + np.arange(int(h))
+        x_pred = model.predict(flights.x[traj, start], flights.u[traj[:, None], steps])
+        p = model.predictor
+        np.testing.assert_array_equal(x_pred, predict_windows(p.A, p.B, p.C, p.lifting, flights.x, flights.u, traj,
+                                                              start, int(h), model.relift_steps, model.bilinear)[0])
+        for row in summarise(nrmse_by_group(x_pred, flights.x[traj[:, None], steps + 1])):
+            assert row["mean"] == pytest.approx(table[(int(h), row["group"])], rel=1e-12, abs=0)
 
 
 def _statuses(stdout: str) -> dict[str, str]:
