@@ -128,6 +128,13 @@ WINDOWS = {
 }
 NRMSE_HORIZON = {"steps": integer("H", minimum=1)}
 
+#: The columns the reports read from each of evaluate's CSV tables (``nrmse.csv``,
+#: ``closed_loop.csv``, ``hover_recovery.csv``), and their kinds.
+NRMSE_COLUMNS = {"horizon": "int", "group": "str", "mean": "float", "std": "float"}
+CLOSED_LOOP_COLUMNS = {"controller": "str", "group": "str", "rms_mean": "float", "n_flights": "int",
+                       "n_diverged": "int"}
+HOVER_COLUMNS = {"controller": "str", "n_trials": "int", "success_rate": "float", "n_diverged": "int"}
+
 #: Schema of each npz artifact, by its path relative to ``artifacts_dir``.
 ARTIFACTS: dict[str, dict[str, Spec]] = {
     "simulate/trajectories.npz": TRAJECTORIES,

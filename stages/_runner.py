@@ -39,42 +39,17 @@ from pipeline.errors import ArtifactError, ConfigError, PipelineError, ResourceE
 from pipeline.observables import Lifting
 from pipeline.schemas import Dims
 from stages._store import FolderLock, StageCache, Staging, lock_path
-from stages.config import Config, register
+from stages.config import STAGES, Config, register
+from stages.sweep import register_resolvers
 
 register()
+register_resolvers()  # the multirun default of artifacts_dir
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 #: Longest file name and path the runner writes (Linux limits; checked before anything is made).
 NAME_MAX = 255
 PATH_MAX = 4096
 
-#: Stage -> (config sections it depends on, inputs as relative path -> producing stage).
-STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
-    "simulate": (("seed", "vehicle", "simulate"), {}),
-    "lift": (("seed", "lift"), {"simulate/trajectories.npz": "simulate"}),
-    # vehicle and simulate.dt: stored with the model (pipeline.model).
-    "identify": (("identify", "vehicle", "simulate"), {"lift/lifted.npz": "lift"}),
-    # vehicle and simulate.dt: the true vehicle's hover closed loop in design/modes.md.
-    "design": (("design", "vehicle", "simulate"), {"identify/model.npz": "identify"}),
-    "evaluate": (
-        # Its report shows the whole config (but the runtime keys), so all of it decides it.
-        ("*",),
-        {
-            "simulate/trajectories.npz": "simulate",
-            "lift/lifted.npz": "lift",
-            "identify/model.npz": "identify",
-            "design/lqr.npz": "design",
-        },
-    ),
-    # Leave one family out (`make lofo`): its own experiment, not one of the five stages.
-    "lofo": (("seed", "lift", "identify", "evaluate"), {"simulate/trajectories.npz": "simulate"}),
-    # Where the motor limits bind (`make stress`): its own run, not one of the five stages either.
-    "stress": (
-        ("seed", "vehicle", "stress", "controller", "divergence"),
-        {"simulate/trajectories.npz": "simulate", "identify/model.npz": "identify", "design/lqr.npz": "design"},
-    ),
-}
-STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s not in ("lofo", "stress"))
 
 
 @contextmanager

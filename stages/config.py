@@ -1,4 +1,4 @@
-"""Structured config schema (Hydra ConfigStore) for every stage.
+"""Structured config schema (Hydra ConfigStore) for every stage, and what each stage reads.
 
 The dataclasses here are the schema: a mistyped key or a wrong-typed value fails when Hydra
 composes the config, before any stage runs. Every value lives in ``conf/*.yaml`` and nowhere
@@ -14,6 +14,35 @@ from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
+
+
+#: Stage -> (config sections it depends on, inputs as relative path -> producing stage).
+STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
+    "simulate": (("seed", "vehicle", "simulate"), {}),
+    "lift": (("seed", "lift"), {"simulate/trajectories.npz": "simulate"}),
+    # vehicle and simulate.dt: stored with the model (pipeline.model).
+    "identify": (("identify", "vehicle", "simulate"), {"lift/lifted.npz": "lift"}),
+    # vehicle and simulate.dt: the true vehicle's hover closed loop in design/modes.md.
+    "design": (("design", "vehicle", "simulate"), {"identify/model.npz": "identify"}),
+    "evaluate": (
+        # Its report shows the whole config (but the runtime keys), so all of it decides it.
+        ("*",),
+        {
+            "simulate/trajectories.npz": "simulate",
+            "lift/lifted.npz": "lift",
+            "identify/model.npz": "identify",
+            "design/lqr.npz": "design",
+        },
+    ),
+    # Leave one family out (`make lofo`): its own experiment, not one of the five stages.
+    "lofo": (("seed", "lift", "identify", "evaluate"), {"simulate/trajectories.npz": "simulate"}),
+    # Where the motor limits bind (`make stress`): its own run, not one of the five stages either.
+    "stress": (
+        ("seed", "vehicle", "stress", "controller", "divergence"),
+        {"simulate/trajectories.npz": "simulate", "identify/model.npz": "identify", "design/lqr.npz": "design"},
+    ),
+}
+STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s not in ("lofo", "stress"))
 
 
 @dataclass
@@ -236,6 +265,3 @@ class Config:
 def register() -> None:
     """Register the schema as ``base_config`` (the first entry of ``conf/config.yaml``'s defaults)."""
     ConfigStore.instance().store(name="base_config", node=Config)
-    from stages.sweep import register_resolvers  # the multirun default of artifacts_dir
-
-    register_resolvers()

@@ -16,14 +16,10 @@ from pathlib import Path
 
 from pipeline import artifacts, tables
 from pipeline.errors import PipelineError
+from pipeline.schemas import CLOSED_LOOP_COLUMNS, HOVER_COLUMNS, NRMSE_COLUMNS
 from pipeline.state import STATE_GROUPS
 
 GROUPS = tuple(STATE_GROUPS) + ("mean",)
-#: The columns read from each of evaluate's tables, and their kinds.
-NRMSE_COLUMNS = {"horizon": "int", "group": "str", "mean": "float", "std": "float"}
-CLOSED_LOOP_COLUMNS = {"controller": "str", "group": "str", "rms_mean": "float", "n_flights": "int",
-                       "n_diverged": "int"}
-HOVER_COLUMNS = {"controller": "str", "n_trials": "int", "success_rate": "float", "n_diverged": "int"}
 
 
 def _rows(path: Path, columns: dict[str, str]) -> list[dict[str, str]]:

@@ -17,7 +17,8 @@ if __name__ == "__main__" and _stamp.up_to_date(sys.argv[1:]):
 from pathlib import Path  # noqa: E402
 
 from stages import design, evaluate, identify, lift, simulate  # noqa: E402
-from stages._runner import STAGE_ORDER, hydra_entry  # noqa: E402
+from stages._runner import hydra_entry  # noqa: E402
+from stages.config import STAGE_ORDER  # noqa: E402
 
 MODULES = {"simulate": simulate, "lift": lift, "identify": identify, "design": design,
            "evaluate": evaluate}

@@ -29,7 +29,7 @@ from typing import Any
 
 from pipeline import artifacts, figure_files, schemas, sweeps, tables
 from pipeline.errors import ArtifactError, ConfigError, PipelineError
-from stages.report import CLOSED_LOOP_COLUMNS, HOVER_COLUMNS, NRMSE_COLUMNS
+from pipeline.schemas import CLOSED_LOOP_COLUMNS, HOVER_COLUMNS, NRMSE_COLUMNS
 from stages.sweep import INDEX, RUNS, describe_runs
 
 

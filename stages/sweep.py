@@ -32,6 +32,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from pipeline.errors import ArtifactError, ConfigError, PipelineError
+from stages.config import STAGES
 
 #: File in the sweep folder that lists the jobs.
 INDEX = "sweep.json"
@@ -221,8 +222,6 @@ def check_inputs(task: str, dirs: list[Path]) -> None:
     ArtifactError
         Naming the first missing input and how many jobs lack it.
     """
-    from stages._runner import STAGES
-
     if task not in STAGES:
         return  # reproduce: every stage runs in every job
     for rel in STAGES[task][1]:
