@@ -31,7 +31,7 @@ EXPERIMENTS ?= paper improved helix
 # The experiment a per-stage target (`make identify ARGS=...`) works on.
 EXPERIMENT ?= improved
 
-.PHONY: lofo reproduce test test-slow bench studies inspect verify clean-artifacts clean-cache simulate lift identify design evaluate report stress
+.PHONY: docs lofo reproduce test test-slow bench studies inspect verify clean-artifacts clean-cache simulate lift identify design evaluate report stress
 
 $(STAMP): requirements.lock pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -45,13 +45,27 @@ $(SWEEP_STAMP): requirements-sweep.lock $(STAMP)
 	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-sweep.lock
 	@touch $@
 
+# The `docs` extra (pdoc), on top of the main lock.
+DOCS_STAMP := $(VENV)/.docs-installed
+$(DOCS_STAMP): requirements-docs.lock $(STAMP)
+	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -r requirements-docs.lock
+	@touch $@
+
+# The API reference (docs/api.md): every module of pipeline/, from its docstrings, offline, into
+# DOCS_DIR (ignored by git); open $(DOCS_DIR)/index.html.
+DOCS_DIR ?= build/docs
+DOCS_MODULES = pipeline $(patsubst pipeline/%.py,pipeline.%,$(filter-out pipeline/__init__.py,$(sort $(wildcard pipeline/*.py))))
+docs: $(DOCS_STAMP)
+	$(PY) -m pdoc --docformat numpy -o $(DOCS_DIR) $(DOCS_MODULES)
+	@echo "API reference -> $(DOCS_DIR)/index.html"
+
 # The suite on TEST_JOBS pytest-xdist workers (one per core; 1 runs it in this process). A test
 # file stays on one worker (--dist loadfile), so its module fixtures are built once.
 TEST_JOBS ?= 2
 test: $(STAMP) $(SWEEP_STAMP)
 	$(PY) -m pytest -m "not slow" $(if $(filter-out 1,$(TEST_JOBS)),-n $(TEST_JOBS) --dist loadfile)
 
-test-slow: $(STAMP) $(SWEEP_STAMP)
+test-slow: $(STAMP) $(SWEEP_STAMP) $(DOCS_STAMP)
 	$(PY) -m pytest -m slow
 
 # The experiments run side by side, one child process each, forked by stages.launch after it has

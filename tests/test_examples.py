@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 REPO = EXAMPLES.parent
 
@@ -50,3 +52,14 @@ def test_plot_a_sweep_summary(tmp_path: Path):
               "--metric", "nrmse_mean_h150", "--out", "noise.png", cwd=tmp_path)
     assert "simulate.measurement_noise.level = 0.5: nrmse_mean_h150 mean 1.55 (n = 2)" in out
     assert (tmp_path / "noise.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_the_api_reference_builds_offline(tmp_path: Path):
+    """``make docs``: pdoc renders the public API and the model module's NumPy docstrings."""
+    proc = subprocess.run(["make", "-s", "docs", f"DOCS_DIR={tmp_path}", f"PY={sys.executable}"], cwd=REPO,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    page = (tmp_path / "pipeline" / "model.html").read_text()
+    assert "KoopmanModel" in page and "Parameters" in page and "linearise" in page
+    assert "KoopmanModel" in (tmp_path / "pipeline.html").read_text()
