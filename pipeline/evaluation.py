@@ -150,7 +150,8 @@ class EvaluationSettings:
 
 @dataclass(frozen=True)
 class Flights:
-    """Recorded held-out flights and their references (a selection of ``simulate/trajectories.npz``).
+    """Recorded flights and their references: :meth:`load` a ``simulate/trajectories.npz`` (or a
+    split of it), or build them :meth:`from_arrays`.
 
     Attributes
     ----------
@@ -159,9 +160,12 @@ class Flights:
     x, u
         (F, N+1, 13) states and (F, N, 4) motor thrusts, N.
     reference
-        The references flown (:class:`~pipeline.trajectories.Reference`, F flights).
+        The references flown (:class:`~pipeline.trajectories.Reference`, F flights); ``None``
+        for flights that are only fitted and predicted.
     labels, family, yaw_mode
         (F,) names: flight label, family configuration, heading mode.
+    vehicle
+        The vehicle flown, where known.
     """
 
     t: Array

@@ -337,6 +337,8 @@ class KoopmanModel:
             entry.check(options, vehicle)
         except ConfigError as err:
             raise err.prefixed(f"controller.{name}") from err
+        except TypeError as err:  # an unknown or missing keyword of the settings
+            raise ConfigError(f"controller.{name}", str(err)) from err
         arrays = self.to_arrays()
         ctx = ControllerContext(vehicle, self.dt, self.control.lifting, arrays,
                                 self._design(design, q_diag, r_diag))
@@ -524,7 +526,7 @@ def fit(
     -------
     KoopmanModel
     """
-    vehicle = flights.vehicle or QuadrotorParams() if vehicle is None else vehicle
+    vehicle = (flights.vehicle or QuadrotorParams()) if vehicle is None else vehicle
     lifting = _lifting(lifting, seed, frame)
     x, u = np.asarray(flights.x, dtype=np.float64), np.asarray(flights.u, dtype=np.float64)
     if x.ndim != 3 or u.ndim != 3 or x.shape[:2] != (u.shape[0], u.shape[1] + 1):

@@ -7,7 +7,10 @@ alone (identity observables), whatever the lift stage's observables and ``identi
 ``identify.control_observables`` were. ``identify.bilinear`` adds input products to the prediction
 model (:mod:`pipeline.bilinear`), ``identify.input_quadratic`` the thrusts' own products; ``identify.predictor_observables`` and ``identify.control_observables`` pick
 the prediction model's and the controllers' (linear) model's coordinates out of the lifted ones
-(``null``: all of them; README, "Bilinear input terms").
+(``null``: all of them; README, "Bilinear input terms"). The fit is :func:`pipeline.model.fit_snapshots`;
+the model file also carries ``identify.relift_steps``, the sample time and the vehicle, so that it
+predicts as ``evaluate`` does (docs/api.md). A method registered outside the pipeline is selected
+with its own ``conf/identify/<method>.yaml`` naming its module (``identify.module``).
 """
 
 from __future__ import annotations
