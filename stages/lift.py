@@ -16,7 +16,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from pipeline.bilinear import hover_thrusts
-from pipeline.errors import ConfigError, DataError
+from pipeline.errors import DataError
 from pipeline.observables import Lifting, lift_snapshots
 from stages._runner import StageRun, config_section, hydra_entry, section
 from stages._settings import lifting as lifting_of
