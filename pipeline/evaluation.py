@@ -60,6 +60,12 @@ class Offsets:
     attitude: float
     angular_velocity: float
 
+    @classmethod
+    def from_config(cls, bounds: Mapping[str, float]) -> "Offsets":
+        """From a config's ``position`` (m), ``velocity`` (m/s), ``attitude_deg``, ``angular_velocity`` (rad/s)."""
+        return cls(bounds["position"], bounds["velocity"], np.radians(bounds["attitude_deg"]),
+                   bounds["angular_velocity"])
+
     def sample(self, rng: np.random.Generator, n: int) -> Array:
         """Error states (n, 12)."""
         return sample_offsets(rng, n, self.position, self.velocity, self.attitude, self.angular_velocity)
@@ -118,6 +124,20 @@ class EvaluationSettings:
     small_signal: Mapping[str, float] = field(default_factory=dict)
     relift_steps: int | None = None
     score_after: float = 0.0
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any], relift_steps: int | None = None) -> "EvaluationSettings":
+        """The settings of an ``evaluate`` config section; ``relift_steps`` is the model's."""
+        hover = cfg["hover_recovery"]
+        return cls(
+            horizons=tuple(int(h) for h in cfg["horizons"]), windows_per_flight=int(cfg["windows_per_flight"]),
+            max_horizon=int(cfg["max_horizon"]), closed_loop_duration=float(cfg["closed_loop_duration"]),
+            closed_loop_offset=Offsets.from_config(cfg["closed_loop_offset"]), hover_trials=int(hover["n_trials"]),
+            hover_duration=float(hover["duration"]), hover_offset=Offsets.from_config(hover["offset"]),
+            hover_random_heading=bool(hover["random_heading"]), success_position=float(hover["success_position"]),
+            success_attitude=float(np.radians(hover["success_attitude_deg"])), n_bootstrap=int(cfg["n_bootstrap"]),
+            confidence=float(cfg["confidence"]), small_signal=dict(cfg["small_signal"]),
+            relift_steps=relift_steps, score_after=float(cfg["score_after"]))
 
     def validate(self, n_steps: int, dt: float) -> None:
         """Raise ConfigError (key = field name) for values that do not fit flights of ``n_steps`` steps of ``dt`` s."""

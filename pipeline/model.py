@@ -59,6 +59,36 @@ def methods(module: str | None = None) -> tuple[str, ...]:
     return tuple(sorted((DMDC, *IDENTIFICATION_METHODS.names())))
 
 
+def fit_settings(cfg: Mapping[str, Any]) -> FitParams:
+    """The regression parameters of an ``identify`` config section, every value checked
+    (``dmdc`` fits by ``ls``; ``module`` is imported first, so that its method is known).
+
+    Raises
+    ------
+    ConfigError
+        Keyed within the section (``method``, ``module``, ``l1``, ``relift_steps``, ``rtol``, ...).
+    """
+    method = cfg["method"]
+    if method not in methods(cfg.get("module")):
+        raise ConfigError("method", f"unknown method {method!r}; valid: {', '.join(methods())}")
+    own = cfg.get(method) or {}
+    if method == "l1" and not own:
+        raise ConfigError("l1", "missing: select the method as identify=l1, whose config "
+                          "(conf/identify/l1.yaml) carries alpha, max_iter and tol")
+    params = FitParams(method="ls" if method == DMDC else method, rtol=cfg["rtol"], rank=cfg["rank"],
+                       chunk_size=cfg["chunk_size"], device=cfg["device"], accumulate=cfg["accumulate"],
+                       options=cfg.get("options") or {}, **own)
+    params.validate()
+    _check_relift(cfg["relift_steps"])
+    return params
+
+
+def _check_relift(relift_steps: Any) -> None:
+    if relift_steps is not None and (isinstance(relift_steps, bool) or not isinstance(relift_steps, (int, np.integer))
+                                     or relift_steps < 1):
+        raise ConfigError("relift_steps", f"must be null or an integer >= 1 (steps), got {relift_steps!r}")
+
+
 @dataclass(frozen=True)
 class LinearModel:
     """A lifted linear model ``z+ = A z + B u``, ``x = C z`` on the coordinates of ``lifting``.
@@ -456,9 +486,7 @@ def fit_snapshots(
     """
     if method not in methods():
         raise ConfigError("method", f"unknown method {method!r}; valid: {', '.join(methods())}")
-    if relift_steps is not None and (isinstance(relift_steps, bool) or not isinstance(relift_steps, (int, np.integer))
-                                     or relift_steps < 1):
-        raise ConfigError("relift_steps", f"must be null or an integer >= 1 (steps), got {relift_steps!r}")
+    _check_relift(relift_steps)
     params = FitParams() if params is None else params
     fit_kwargs = dict(asdict(params), method="ls" if method == DMDC else method, traj=traj, step=step)
     names = list(bilinear or [])

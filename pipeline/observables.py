@@ -765,3 +765,17 @@ def lift_snapshots(lifting: Lifting, x: np.ndarray, window: int,
         z[i] = lifting(frame_x[i])
         z_next[i] = lifting.lift(x[i, 1:], x[i, anchor])
     return z, z_next, anchor
+
+
+def lift_settings(cfg: Mapping[str, Any], seed: int) -> tuple[Lifting, int]:
+    """The (unfitted) lifting and the frame window (steps) of a ``lift`` config section, checked.
+
+    Raises
+    ------
+    ConfigError
+        Keyed within the section (``frame_window``, ``observables.1.coords``, ...).
+    """
+    window = cfg["frame_window"]
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        raise ConfigError("frame_window", f"must be an integer >= 1 (steps), got {window!r}")
+    return Lifting.from_config(cfg["observables"], dedup=cfg["dedup"], seed=int(seed), frame=cfg["frame"]), window

@@ -16,13 +16,13 @@ from omegaconf import DictConfig, OmegaConf
 from pipeline import plots, recording, tables
 from pipeline.controller_registry import ControllerContext, check_controllers, controller_builders
 from pipeline.errors import ConfigError
-from pipeline.evaluation import EvaluationResult, Flights, evaluate
+from pipeline.evaluation import EvaluationResult, EvaluationSettings, Flights, evaluate
 from pipeline.metrics import MEAN_ROW
 from pipeline.model import KoopmanModel
 from pipeline.simulation import DivergenceLimits
 from pipeline.trajectories import Reference
 from stages._runner import RUNTIME_KEYS, StageRun, config_section, hydra_entry, section
-from stages._settings import evaluation_settings, vehicle_params
+from stages._settings import vehicle_params
 
 #: Plot styles of the paper's comparison figure (reference red, PID blue, Koopman black).
 STYLES = {
@@ -144,7 +144,7 @@ def configure(run_cfg: DictConfig) -> None:
                 if not value >= 0:
                     raise ConfigError(f"{name}.{key}", f"must be >= 0, got {value}")
         # Bootstrap level and group names; the flights' length is checked once they are read.
-        evaluation_settings(cfg).validate(10**12, 1e-6)
+        EvaluationSettings.from_config(cfg).validate(10**12, 1e-6)
     check_controllers(section(run_cfg, "controller"), vehicle_params(run_cfg))
     with config_section("divergence"):
         DivergenceLimits.from_config(section(run_cfg, "divergence"))
@@ -199,7 +199,7 @@ def body(run: StageRun) -> str:
                                                          ControllerContext(params, dt, lifting, model, design)))
         pred = koopman.predictor
         result = evaluate(pred.A, pred.B, pred.C, pred.lifting, flights, params, dt,
-                          evaluation_settings(cfg, koopman.relift_steps), builders, int(run.cfg.seed), run.progress,
+                          EvaluationSettings.from_config(cfg, koopman.relift_steps), builders, int(run.cfg.seed), run.progress,
                           koopman.bilinear, DivergenceLimits.from_config(section(run.cfg, "divergence")))
 
     if cfg["mcap"]:

@@ -19,15 +19,16 @@ import numpy as np
 from omegaconf import DictConfig
 
 from pipeline import regression
-from pipeline.model import fit_snapshots
+from pipeline.model import fit_settings, fit_snapshots
 from pipeline.observables import Lifting
 from stages._runner import StageRun, config_section, hydra_entry, section
-from stages._settings import fit_params, vehicle_params
+from stages._settings import vehicle_params
 
 
 def configure(run_cfg: DictConfig) -> regression.FitParams:
     """The regression parameters of the config, every value checked (``dmdc`` fits by ``ls``)."""
-    return fit_params(run_cfg)
+    with config_section("identify"):
+        return fit_settings(section(run_cfg, "identify"))
 
 
 def body(run: StageRun) -> str:

@@ -17,9 +17,8 @@ from omegaconf import DictConfig
 
 from pipeline.bilinear import hover_thrusts
 from pipeline.errors import DataError
-from pipeline.observables import Lifting, lift_snapshots
+from pipeline.observables import Lifting, lift_settings, lift_snapshots
 from stages._runner import StageRun, config_section, hydra_entry, section
-from stages._settings import lifting as lifting_of
 
 def check_finite(x: np.ndarray, labels: np.ndarray, what: str) -> None:
     """Raise DataError naming the first flight and step where ``x`` (K, N, d) is NaN or inf."""
@@ -31,7 +30,8 @@ def check_finite(x: np.ndarray, labels: np.ndarray, what: str) -> None:
 
 def configure(run_cfg: DictConfig) -> Lifting:
     """The (unfitted) lifting of the config, every entry checked."""
-    return lifting_of(run_cfg)
+    with config_section("lift"):
+        return lift_settings(section(run_cfg, "lift"), int(run_cfg.seed))[0]
 
 
 def body(run: StageRun) -> str:

@@ -15,10 +15,10 @@ from omegaconf import DictConfig
 
 from pipeline import tables
 from pipeline.errors import ConfigError
-from pipeline.evaluation import Flights, leave_one_family_out, vehicle_from_params
-from pipeline.model import fit
+from pipeline.evaluation import EvaluationSettings, Flights, leave_one_family_out, vehicle_from_params
+from pipeline.model import fit, fit_settings
+from pipeline.observables import lift_settings
 from stages._runner import StageRun, config_section, hydra_entry, section
-from stages._settings import evaluation_settings, fit_params, lifting
 
 COLUMNS = ["left_out", "horizon", "group", "left_out_mean", "left_out_ci_low", "left_out_ci_high",
            "in_distribution_mean", "ratio", "n_train_flights", "n_flights"]
@@ -26,18 +26,20 @@ COLUMNS = ["left_out", "horizon", "group", "left_out_mean", "left_out_ci_low", "
 
 def configure(run_cfg: DictConfig) -> None:
     """The lifting, regression and evaluation settings this experiment uses, checked."""
-    lifting(run_cfg)
-    fit_params(run_cfg)
+    with config_section("lift"):
+        lift_settings(section(run_cfg, "lift"), int(run_cfg.seed))
+    with config_section("identify"):
+        fit_settings(section(run_cfg, "identify"))
     with config_section("evaluate"):
-        evaluation_settings(section(run_cfg, "evaluate")).validate(10**12, 1e-6)
+        EvaluationSettings.from_config(section(run_cfg, "evaluate")).validate(10**12, 1e-6)
     if section(run_cfg, "identify")["method"] == "dmdc":
         raise ConfigError("identify.method", "lofo fits the lifted model; dmdc is not supported")
 
 
 def body(run: StageRun) -> str:
     configure(run.cfg)
-    params = fit_params(run.cfg)
-    window = int(section(run.cfg, "lift")["frame_window"])
+    with config_section("identify"):
+        params = fit_settings(section(run.cfg, "identify"))
     identify = section(run.cfg, "identify")
     data, _ = run.load_npz("simulate/trajectories.npz")
     x, u, split = data["x"], data["u"], data["split"]
@@ -46,10 +48,12 @@ def body(run: StageRun) -> str:
     vehicle = vehicle_from_params(meta)
 
     def fit_on(train: np.ndarray):
+        with config_section("lift"):
+            lifting, window = lift_settings(section(run.cfg, "lift"), int(run.cfg.seed))
         with config_section("identify"):
             # Only the prediction model is scored: no controllers' model is fitted.
             model = fit(Flights.from_arrays(x[train], u[train], float(meta["dt"]), vehicle=vehicle),
-                        lifting(run.cfg), identify["method"], frame_window=window, params=params,
+                        lifting, identify["method"], frame_window=window, params=params,
                         bilinear=identify["bilinear"] or [], input_quadratic=identify["input_quadratic"],
                         predictor_observables=identify["predictor_observables"],
                         relift_steps=identify["relift_steps"])
@@ -59,7 +63,7 @@ def body(run: StageRun) -> str:
     with config_section("evaluate"):
         rows = leave_one_family_out(fit_on, x, u, np.asarray(family, dtype=str),
                                     split == "train", split == "test",
-                                    evaluation_settings(section(run.cfg, "evaluate"), identify["relift_steps"]),
+                                    EvaluationSettings.from_config(section(run.cfg, "evaluate"), identify["relift_steps"]),
                                     int(run.cfg.seed))
     run.write_text("lofo.csv", tables.to_csv(rows, COLUMNS))
     run.write_text("lofo.md", tables.to_markdown(rows, COLUMNS))
