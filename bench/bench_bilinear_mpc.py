@@ -29,7 +29,8 @@ sys.path.insert(0, str(REPO / "bench"))
 from bench_mpc import _artifacts, _fly, _scenario, _stats  # noqa: E402
 
 from pipeline.artifacts import load_npz  # noqa: E402
-from pipeline.bilinear import Predictor  # noqa: E402
+from pipeline.bilinear_mpc import BilinearPredictor  # noqa: E402
+from pipeline.model import KoopmanModel  # noqa: E402
 from pipeline.bilinear_mpc import BilinearMPC, BilinearMpcSettings  # noqa: E402
 from pipeline.dynamics import QuadrotorParams  # noqa: E402
 from pipeline.mpc import KoopmanMPC, MpcSettings  # noqa: E402
@@ -76,7 +77,7 @@ def main() -> None:
     d = design
     linear = _fly(lambda: KoopmanMPC(params, lifting, model["A"], model["B"], d["T"], d["A_design"], d["B_design"],
                                      d["Q"], d["R"], d["P"], d["K"], MpcSettings(horizon=HORIZON)), params, runs)
-    pred = Predictor.from_model(model)
+    pred = BilinearPredictor.of(KoopmanModel.from_arrays(model))
     bilinear = _fly(lambda: _AsKoopmanMpc(BilinearMPC(params, pred, d["Q_physical"], d["R"],
                                                       BilinearMpcSettings(horizon=HORIZON))), params, runs)
     rows = {"koopman_mpc": {"step": _stats(linear.step_times), "step_cpu": _stats(linear.step_cpu),

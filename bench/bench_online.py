@@ -57,7 +57,8 @@ import numpy as np  # noqa: E402
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from pipeline.bilinear import Predictor  # noqa: E402
+from pipeline.bilinear_mpc import BilinearPredictor  # noqa: E402
+from pipeline.model import KoopmanModel  # noqa: E402
 from pipeline.controllers import Excitation, GeometricPD  # noqa: E402
 from pipeline.dynamics import QuadrotorParams  # noqa: E402
 from pipeline.observables import Lifting  # noqa: E402
@@ -221,7 +222,7 @@ def main() -> None:
     x, u = _flights(params)
     forgetting = OnlineSettings().recursive.forgetting
     lifting = Lifting.from_json(str(model["lifting"]))
-    predictor = Predictor.from_model(model)
+    predictor = BilinearPredictor.of(KoopmanModel.from_arrays(model))
     sizes, phi_c, y_c = {}, None, None
     cases = (("controllers_model", lifting, None, np.hstack([model["A"], model["B"]])),
              ("predictor", predictor.lifting, predictor.bilinear,

@@ -58,13 +58,14 @@ import osqp
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from pipeline.bilinear import Bilinear, Predictor
+from pipeline.bilinear import Bilinear
 from pipeline.control_design import PHYSICAL_DIM, _psd_sqrt_factor, check_weight, design_lqr
 from pipeline.controller_registry import ControllerContext, register
 from pipeline.controllers import clip_thrusts
 from pipeline.dynamics import QuadrotorParams, hover_state
 from pipeline.errors import ConfigError
 from pipeline.lqr_control import align_quaternions
+from pipeline.model import KoopmanModel
 from pipeline.mpc import MpcStats
 from pipeline.observables import Lifting, to_frame
 from pipeline.rotation import quat_conjugate, quat_multiply
@@ -157,6 +158,27 @@ def error_factors(C: Array, Q_sqrt: Array, q_ref: Array) -> Array:
     return Q_sqrt @ G
 
 
+@dataclass(frozen=True)
+class BilinearPredictor:
+    """The model the RTI-MPC plans with: ``z+ = A z + B u + N [...]`` (the bilinear terms),
+    ``x = C z``, on ``lifting``'s coordinates, re-lifted every step.
+
+    ``A`` (p, p), ``B`` (p, 4) per N, ``C`` (13, p).
+    """
+
+    A: Array
+    B: Array
+    C: Array
+    lifting: Lifting
+    bilinear: Bilinear
+
+    @classmethod
+    def of(cls, model: KoopmanModel) -> "BilinearPredictor":
+        """The prediction model of ``model`` with its bilinear terms."""
+        p = model.predictor
+        return cls(p.A, p.B, p.C, p.lifting, model.bilinear)
+
+
 class BilinearMPC:
     """Real-time-iteration MPC on the bilinear lifted predictor, motor limits as hard constraints.
 
@@ -168,7 +190,7 @@ class BilinearMPC:
     params
         Vehicle parameters (the motor limits only).
     predictor
-        The bilinear predictor (:class:`pipeline.bilinear.Predictor`).
+        The bilinear predictor (:class:`BilinearPredictor`).
     Q_phys : (12, 12) array_like
         Weight on the physical error ``[dp, dv, dtheta, domega]``.
     R : (4, 4) array_like
@@ -177,7 +199,7 @@ class BilinearMPC:
         :class:`BilinearMpcSettings`.
     """
 
-    def __init__(self, params: QuadrotorParams, predictor: Predictor, Q_phys: ArrayLike, R: ArrayLike,
+    def __init__(self, params: QuadrotorParams, predictor: BilinearPredictor, Q_phys: ArrayLike, R: ArrayLike,
                  settings: BilinearMpcSettings) -> None:
         settings.validate()
         self.params, self.settings = params, settings
@@ -421,5 +443,5 @@ def _check(cfg: Mapping[str, Any], params: QuadrotorParams) -> None:
 @register("bilinear_mpc", check=_check)
 def _build(cfg: Mapping[str, Any], ctx: ControllerContext) -> BilinearMPC:
     d = ctx.design
-    return BilinearMPC(ctx.params, Predictor.from_model(dict(ctx.model)), d["Q_physical"], d["R"],
+    return BilinearMPC(ctx.params, BilinearPredictor.of(KoopmanModel.from_arrays(dict(ctx.model))), d["Q_physical"], d["R"],
                        BilinearMpcSettings(**cfg))

@@ -110,6 +110,11 @@ MODEL = {
     "bilinear_z_offset": real(None), "u_hover": real(4),
     # 1: N's last m (m + 1) / 2 columns are the thrusts' own products (identify.input_quadratic).
     "bilinear_input_quadratic": integer(minimum=0),
+    # How to predict with it (pipeline.model): format version, re-lift period (0: lift once),
+    # sample time (s), vehicle, and the names and units of the state and input coordinates.
+    "model_format": text(), "model_version": integer(minimum=1), "relift_steps": integer(minimum=0),
+    "dt": real(), "vehicle": json_text(required=("mass", "gravity")),
+    "state_names": text(13), "state_units": text(13), "input_names": text(4), "input_units": text(4),
 }
 LQR = {
     "K": real(4, "q"), "T": real("q", "p"), "K_lifted": real(4, "p"), "P": real("q", "q"),
@@ -123,6 +128,13 @@ WINDOWS = {
     "horizon": integer("W", minimum=1), "split": text(values=SPLITS),
 }
 NRMSE_HORIZON = {"steps": integer("H", minimum=1)}
+
+#: The columns the reports read from each of evaluate's CSV tables (``nrmse.csv``,
+#: ``closed_loop.csv``, ``hover_recovery.csv``), and their kinds.
+NRMSE_COLUMNS = {"horizon": "int", "group": "str", "mean": "float", "std": "float"}
+CLOSED_LOOP_COLUMNS = {"controller": "str", "group": "str", "rms_mean": "float", "n_flights": "int",
+                       "n_diverged": "int"}
+HOVER_COLUMNS = {"controller": "str", "n_trials": "int", "success_rate": "float", "n_diverged": "int"}
 
 #: Schema of each npz artifact, by its path relative to ``artifacts_dir``.
 ARTIFACTS: dict[str, dict[str, Spec]] = {

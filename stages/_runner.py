@@ -40,55 +40,16 @@ from pipeline.observables import Lifting
 from pipeline.schemas import Dims
 from stages._store import TREE_LOCK, FolderLock, StageCache, Staging, lock_path
 from stages import sweep
-from stages.config import Config, register
+from stages.config import FOLDERS, IMPORTED, STAGE_ORDER, STAGES, Config, register
 
 register()
+sweep.register_resolvers()  # the multirun default of artifacts_dir
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 #: Longest file name and path the runner writes (Linux limits; checked before anything is made).
 NAME_MAX = 255
 PATH_MAX = 4096
 
-#: Stage -> (config sections it depends on, inputs as relative path -> producing stage).
-STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
-    "simulate": (("seed", "vehicle", "simulate", "world"), {}),
-    "lift": (("seed", "lift"), {"simulate/trajectories.npz": "simulate"}),
-    "identify": (("identify",), {"lift/lifted.npz": "lift"}),
-    # The flights' vehicle and dt (their params record): the true vehicle's hover closed loop in
-    # design/modes.md.
-    "design": (("design",), {"identify/model.npz": "identify", "simulate/trajectories.npz": "simulate"}),
-    "evaluate": (
-        # Its report shows the whole config (but the runtime keys), so all of it decides it.
-        ("*",),
-        {
-            "simulate/trajectories.npz": "simulate",
-            "lift/lifted.npz": "lift",
-            "identify/model.npz": "identify",
-            "design/lqr.npz": "design",
-        },
-    ),
-    # Leave one family out (`make lofo`): its own experiment, not one of the five stages.
-    "lofo": (("seed", "lift", "identify", "evaluate"), {"simulate/trajectories.npz": "simulate"}),
-    # Flights recorded elsewhere, written where simulate writes its own (FOLDERS): lift, identify,
-    # design and evaluate read them as they read simulated ones. Its source files are hashed
-    # into its provenance (``body.sources``), not listed as inputs (they lie outside artifacts_dir).
-    "ingest": (("ingest",), {}),
-    # The flights as ROS 2 bags (export/{train,test}.mcap), the way back in being ingest.
-    "export": ((), {"simulate/trajectories.npz": "simulate"}),
-    # Our references flown in rotorpy's vehicle, as ROS 2 bags (rotorpy/{train,test}.mcap).
-    "rotorpy": (("seed", "simulate", "rotorpy"), {}),
-    # Where the motor limits bind (`make stress`): its own run, not one of the five stages either.
-    "stress": (
-        ("seed", "vehicle", "stress", "controller", "divergence"),
-        {"simulate/trajectories.npz": "simulate", "identify/model.npz": "identify", "design/lqr.npz": "design"},
-    ),
-}
-STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s not in ("lofo", "stress", "ingest", "export", "rotorpy"))
-#: Stage -> the stage folder it writes (and locks, and keeps its manifest in), where not its own.
-FOLDERS: dict[str, str] = {"ingest": "simulate"}
-#: Stages whose outputs hold data from outside the pipeline: another stage writing the same folder
-#: refuses to overwrite them without ``force=true``.
-IMPORTED: tuple[str, ...] = ("ingest",)
 
 
 @contextmanager

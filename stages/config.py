@@ -1,4 +1,4 @@
-"""Structured config schema (Hydra ConfigStore) for every stage.
+"""Structured config schema (Hydra ConfigStore) for every stage, and what each stage reads.
 
 The dataclasses here are the schema: a mistyped key or a wrong-typed value fails when Hydra
 composes the config, before any stage runs. Every value lives in ``conf/*.yaml`` and nowhere
@@ -16,6 +16,50 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 
+#: Stage -> (config sections it depends on, inputs as relative path -> producing stage).
+STAGES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
+    "simulate": (("seed", "vehicle", "simulate", "world"), {}),
+    "lift": (("seed", "lift"), {"simulate/trajectories.npz": "simulate"}),
+    # vehicle and simulate.dt: stored with the model (pipeline.model).
+    "identify": (("identify", "vehicle", "simulate"), {"lift/lifted.npz": "lift"}),
+    # The flights' vehicle and dt (their params record): the true vehicle's hover closed loop in
+    # design/modes.md.
+    "design": (("design",), {"identify/model.npz": "identify", "simulate/trajectories.npz": "simulate"}),
+    "evaluate": (
+        # Its report shows the whole config (but the runtime keys), so all of it decides it.
+        ("*",),
+        {
+            "simulate/trajectories.npz": "simulate",
+            "lift/lifted.npz": "lift",
+            "identify/model.npz": "identify",
+            "design/lqr.npz": "design",
+        },
+    ),
+    # Leave one family out (`make lofo`): its own experiment, not one of the five stages.
+    "lofo": (("seed", "lift", "identify", "evaluate"), {"simulate/trajectories.npz": "simulate"}),
+    # Flights recorded elsewhere, written where simulate writes its own (FOLDERS): lift, identify,
+    # design and evaluate read them as they read simulated ones. Its source files are hashed
+    # into its provenance (``body.sources``), not listed as inputs (they lie outside artifacts_dir).
+    "ingest": (("ingest",), {}),
+    # The flights as ROS 2 bags (export/{train,test}.mcap), the way back in being ingest.
+    "export": ((), {"simulate/trajectories.npz": "simulate"}),
+    # Our references flown in rotorpy's vehicle, as ROS 2 bags (rotorpy/{train,test}.mcap).
+    "rotorpy": (("seed", "simulate", "rotorpy"), {}),
+    # Where the motor limits bind (`make stress`): its own run, not one of the five stages either.
+    "stress": (
+        ("seed", "vehicle", "stress", "controller", "divergence"),
+        {"simulate/trajectories.npz": "simulate", "identify/model.npz": "identify", "design/lqr.npz": "design"},
+    ),
+}
+#: The five stages of ``make reproduce``, in order.
+STAGE_ORDER: tuple[str, ...] = tuple(s for s in STAGES if s not in ("lofo", "stress", "ingest", "export", "rotorpy"))
+#: Stage -> the stage folder it writes (and locks, and keeps its manifest in), where not its own.
+FOLDERS: dict[str, str] = {"ingest": "simulate"}
+#: Stages whose outputs hold data from outside the pipeline: another stage writing the same folder
+#: refuses to overwrite them without ``force=true``.
+IMPORTED: tuple[str, ...] = ("ingest",)
+
+
 @dataclass
 class VehicleConfig:
     mass: float = MISSING
@@ -31,6 +75,8 @@ class VehicleConfig:
 class FamilyConfig:
     family: str = MISSING
     params: dict[str, Any] = MISSING
+    # The module that registers a family defined outside the pipeline (pipeline.trajectories).
+    module: Optional[str] = None
 
 
 @dataclass
@@ -119,6 +165,11 @@ class IdentifyConfig:
     input_quadratic: bool = MISSING
     control_observables: Optional[list[Any]] = MISSING
     predictor_observables: Optional[list[Any]] = MISSING
+    relift_steps: Optional[int] = MISSING
+    # A method registered outside the pipeline: the module that registers it and its parameters
+    # (pipeline.regression.IDENTIFICATION_METHODS).
+    module: Optional[str] = None
+    options: Optional[dict[str, Any]] = None
     # Only conf/identify/l1.yaml carries this section: its hyperparameters belong to that method.
     l1: Optional[L1Config] = None
 
@@ -173,7 +224,6 @@ class EvaluateConfig:
     confidence: float = MISSING
     small_signal: dict[str, float] = MISSING
     mcap_flights: int = MISSING
-    relift_steps: Optional[int] = MISSING
     split: str = MISSING
     max_horizon: int = MISSING
     closed_loop_duration: float = MISSING
@@ -359,6 +409,3 @@ class Config:
 def register() -> None:
     """Register the schema as ``base_config`` (the first entry of ``conf/config.yaml``'s defaults)."""
     ConfigStore.instance().store(name="base_config", node=Config)
-    from stages.sweep import register_resolvers  # the multirun default of artifacts_dir
-
-    register_resolvers()

@@ -16,7 +16,6 @@ from omegaconf import DictConfig
 from pipeline.errors import DataError
 from pipeline.vehicle import VEHICLE_FIELDS
 from stages._runner import StageRun, hydra_entry
-from stages.lift import TRAJECTORIES_SCHEMA
 
 
 def configure(run_cfg: DictConfig) -> None:
@@ -32,7 +31,7 @@ def configure(run_cfg: DictConfig) -> None:
 def body(run: StageRun) -> str:
     from pipeline.ingest_ros2 import bag_bytes
 
-    data, _ = run.load_npz("simulate/trajectories.npz", TRAJECTORIES_SCHEMA)
+    data, _ = run.load_npz("simulate/trajectories.npz")
     record = json.loads(str(data["params"]))
     vehicle = {k: record.get(k) for k in VEHICLE_FIELDS}
     written = []

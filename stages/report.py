@@ -21,6 +21,7 @@ from pathlib import Path
 from pipeline import artifacts, tables
 from pipeline.errors import PipelineError
 from pipeline.inspect import OK, verify_artifact
+from pipeline.schemas import CLOSED_LOOP_COLUMNS, HOVER_COLUMNS, NRMSE_COLUMNS
 from pipeline.state import STATE_GROUPS
 
 #: The lines around the README's results block (the block between them is generated).
@@ -28,11 +29,6 @@ README_BEGIN = "<!-- results: written by `make reproduce` (stages.report --readm
 README_END = "<!-- end of results -->"
 
 GROUPS = tuple(STATE_GROUPS) + ("mean",)
-#: The columns read from each of evaluate's tables, and their kinds.
-NRMSE_COLUMNS = {"horizon": "int", "group": "str", "mean": "float", "std": "float"}
-CLOSED_LOOP_COLUMNS = {"controller": "str", "group": "str", "rms_mean": "float", "n_flights": "int",
-                       "n_diverged": "int"}
-HOVER_COLUMNS = {"controller": "str", "n_trials": "int", "success_rate": "float", "n_diverged": "int"}
 WIND_COLUMNS = {"controller": "str", "wind_force": "float", "n_trials": "int", "n_diverged": "int",
                 "position_rms": "float", "steady_offset": "float"}
 DISTURBANCE_COLUMNS = {"controller": "str", "event": "str", "n_trials": "int", "n_diverged": "int",

@@ -21,6 +21,7 @@ from pipeline.simulation import fly
 from pipeline.world import World
 from pipeline.trajectories import FlightCase, Reference, flight_cases, sample_flight_set, time_grid
 from stages._runner import StageRun, config_section, hydra_entry, section
+from stages._settings import vehicle_params, world_of
 
 
 # Seed streams of the training and held-out flights (sample_flight_set) and of the dither.
@@ -30,20 +31,6 @@ _NOISE_STREAM = 4
 _WORLD_STREAM = 5
 #: What ``simulate.record_input`` may name.
 RECORD_INPUTS = ("commanded", "rotor")
-
-
-def world_of(cfg: DictConfig) -> World:
-    """The validated world of the config (``world`` section)."""
-    with config_section("world"):
-        return World.from_config(section(cfg, "world"))
-
-
-def vehicle_params(cfg: DictConfig) -> QuadrotorParams:
-    """The validated vehicle parameters of the config."""
-    with config_section("vehicle"):
-        params = QuadrotorParams(**section(cfg, "vehicle"))
-        params.validate()
-    return params
 
 
 def _cases(cfg: dict, split: str) -> list[FlightCase]:
@@ -138,8 +125,11 @@ def body(run: StageRun) -> str:
     # held-out flights are scored noise-free).
     x[:n_train] = MeasurementNoise(**cfg["measurement_noise"]).apply(
         x[:n_train], np.random.default_rng(np.random.SeedSequence([seed, _NOISE_STREAM])))
+    # A family's ``module`` is recorded only where one was named (a family defined outside the pipeline).
+    families = {name: {k: v for k, v in spec.items() if not (k == "module" and v is None)}
+                for name, spec in cfg["families"].items()}
     meta = {
-        **params.to_dict(), "dt": cfg["dt"], "duration": cfg["duration"], "families": cfg["families"],
+        **params.to_dict(), "dt": cfg["dt"], "duration": cfg["duration"], "families": families,
         "train": cfg["train"], "test": cfg["test"], "yaw": cfg["yaw"],
         "controller": {"name": "geometric_pd", **controller.gains()},
         "excitation": cfg["excitation"], "flights": reference.describe,

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.bilinear import Bilinear, Predictor
-from pipeline.bilinear_mpc import BilinearMPC, BilinearMpcSettings, error_factors
+from pipeline.bilinear import Bilinear
+from pipeline.bilinear_mpc import BilinearMPC, BilinearMpcSettings, BilinearPredictor, error_factors
 from pipeline.control_design import design_lqr, physical_state_map
 from pipeline.controller_registry import ControllerContext, controller_builders
 from pipeline.dynamics import QuadrotorParams, hover_state
@@ -47,7 +47,7 @@ def linear():
     A[:, 0] += z_h - A @ z_h - B @ np.full(4, PARAMS.hover_thrust)
     C = np.zeros((STATE_DIM, p))
     C[:, 1:] = np.eye(STATE_DIM)
-    return Predictor(A, B, C, lifting, Bilinear.none())
+    return BilinearPredictor(A, B, C, lifting, Bilinear.none())
 
 
 def hover_sample(n: int) -> ReferenceSample:
@@ -55,7 +55,7 @@ def hover_sample(n: int) -> ReferenceSample:
                            np.full((n, 4), PARAMS.hover_thrust))
 
 
-def both(pred: Predictor, horizon: int, **osqp):
+def both(pred: BilinearPredictor, horizon: int, **osqp):
     # Linear in the state: no projection of the predicted quaternion onto the unit sphere.
     bmpc = BilinearMPC(PARAMS, pred, QP, np.eye(4), BilinearMpcSettings(horizon=horizon, feedforward="flatness",
                                                                         unit_quaternion=False, **osqp))
@@ -96,14 +96,14 @@ def test_first_move_equals_the_linear_mpc_where_the_limits_bind(linear):
     np.testing.assert_allclose(u_b, u_l, rtol=0, atol=1e-6)
 
 
-def _bilinear_predictor(linear: Predictor, scale: float) -> Predictor:
+def _bilinear_predictor(linear: BilinearPredictor, scale: float) -> BilinearPredictor:
     rng = np.random.default_rng(5)
     names = ["q_x", "q_y", "omega_x", "omega_y"]
     terms = Bilinear.from_names(linear.lifting, names, np.full(4, PARAMS.hover_thrust), input_quadratic=True)
     N = scale * rng.normal(size=(linear.lifting.dim, terms.n_columns))
     N[0] = 0.0  # the constant stays constant
     _, terms = terms.fitted(np.concatenate([linear.B, N], axis=1))
-    return Predictor(linear.A, linear.B, linear.C, linear.lifting, terms)
+    return BilinearPredictor(linear.A, linear.B, linear.C, linear.lifting, terms)
 
 
 def test_condensed_qp_is_the_gauss_newton_model_of_the_cost(linear):

@@ -23,6 +23,7 @@ identify:
   # 29-coordinate model recovers hover 1 / 100. The predictor's coordinates cannot be controlled at
   # all (input-free marginal modes, mostly q_w). docs/stages/identify.md.
   control_observables: [{name: const}, {name: x}]
+  relift_steps: 1        # steps: re-lift the predicted state every step
 simulate:
   train:
     families: [helix]
@@ -34,4 +35,3 @@ simulate:
     n_per_case: 5        # 20 held-out helices
 evaluate:
   figure_flight: test/helix/sweep/0   # the figures show a flight of their own (paper: the first helix)
-  relift_steps: 1        # steps: re-lift the predicted state every step

@@ -27,6 +27,6 @@ identify:
   # 29-coordinate model recovers hover 1 / 100. The predictor's coordinates cannot be controlled at
   # all (input-free marginal modes, mostly q_w). docs/stages/identify.md.
   control_observables: [{name: const}, {name: x}]
+  relift_steps: 1    # steps: open-loop prediction lifts its own predicted state again every step (docs/stages/identify.md)
 evaluate:
   figure_flight: test/fast_helix/tangent/0   # the figures show a flight of their own (paper: the first helix)
-  relift_steps: 1    # steps: open-loop prediction lifts its own predicted state again every step (docs/stages/identify.md)
