@@ -27,7 +27,10 @@ export MALLOC_MMAP_THRESHOLD_ ?= 1073741824
 export MALLOC_TRIM_THRESHOLD_ ?= 4294967296
 ARGS ?=
 # Experiments `make reproduce` runs (conf/experiment/*.yaml), each into artifacts/<name>/.
-EXPERIMENTS ?= paper paper_flying improved helix realistic
+EXPERIMENTS ?= paper paper_flying improved helix
+# `realistic` (conf/experiment/realistic.yaml, docs/world.md) flies every controller through wind,
+# drag, motor lag, latency and sensor noise; its evaluate alone takes minutes on two cores, so it
+# runs on request: `make reproduce EXPERIMENTS=realistic`.
 # The experiment a per-stage target (`make identify ARGS=...`) works on.
 EXPERIMENT ?= improved
 

@@ -214,7 +214,10 @@ def import_closure(root: str | os.PathLike[str], module: str, also: tuple[str, .
     lazy import inside a function counts as much as one at the top; so is every string constant
     that names a project module (``"pipeline.mpc"`` in a registry's list of modules it imports
     by name with ``importlib``). The packages' ``__init__`` files are included with their
-    modules. Empty when ``module`` is not a file under ``root``; ``also`` are followed too.
+    modules. A package's table of lazy exports (``_EXPORTS`` in ``pipeline/__init__.py``: public
+    name -> defining module) is no import of its own: ``from pipeline import KoopmanModel``
+    follows the one module that name loads from, and importing the package follows none of them.
+    Empty when ``module`` is not a file under ``root``; ``also`` are followed too.
     """
     root = Path(root)
     seen: set[str] = set()
@@ -224,7 +227,10 @@ def import_closure(root: str | os.PathLike[str], module: str, also: tuple[str, .
     while todo:
         name = todo.pop()
         rel = module_file(root, name)
-        if rel is None or rel in seen:
+        if rel is None:
+            todo += _lazy_export(root, name)
+            continue
+        if rel in seen:
             continue
         seen.add(rel)
         parts = name.split(".")
@@ -234,14 +240,51 @@ def import_closure(root: str | os.PathLike[str], module: str, also: tuple[str, .
     return seen
 
 
+def _lazy_export(root: Path, name: str) -> list[str]:
+    """The module that ``name`` (``pipeline.KoopmanModel``, a name and not a module) loads from
+    through its package's lazy-export table, as a one-element list; empty if none."""
+    package, _, attr = name.rpartition(".")
+    rel = module_file(root, package) if package else None
+    if rel is None or not rel.endswith("__init__.py"):
+        return []
+    stat = (root / rel).stat()
+    target = dict(_export_table(str(root / rel), stat.st_mtime_ns, stat.st_size)).get(attr)
+    return [target] if target else []
+
+
+def _export_nodes(tree: ast.AST) -> list[ast.Dict]:
+    """The dict literals assigned to ``_EXPORTS`` (a package's lazy exports) in ``tree``."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Assign, ast.AnnAssign)) and isinstance(node.value, ast.Dict):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            if any(isinstance(t, ast.Name) and t.id == "_EXPORTS" for t in targets):
+                found.append(node.value)
+    return found
+
+
+@functools.lru_cache(maxsize=64)
+def _export_table(path: str, mtime_ns: int, size: int) -> tuple[tuple[str, str], ...]:
+    """``(public name, module)`` pairs of the ``_EXPORTS`` table of a package's ``__init__``."""
+    with open(path, "rb") as fh:
+        tree = ast.parse(fh.read(), filename=path)
+    return tuple((k.value, v.value) for table in _export_nodes(tree) for k, v in zip(table.keys, table.values)
+                 if isinstance(k, ast.Constant) and isinstance(v, ast.Constant)
+                 and isinstance(k.value, str) and isinstance(v.value, str))
+
+
 @functools.lru_cache(maxsize=512)
 def _imported_names(path: str, mtime_ns: int, size: int) -> tuple[str, ...]:
     """Every name an ``import`` statement of the file mentions (cached while the file is unchanged:
-    the stages of one run share most of their modules)."""
+    the stages of one run share most of their modules). The modules of a lazy-export table are
+    left out (:func:`_lazy_export` follows them where a name is imported)."""
     names: list[str] = []
     with open(path, "rb") as fh:
         tree = ast.parse(fh.read(), filename=path)
+    exported = {id(v) for table in _export_nodes(tree) for v in table.values}
     for node in ast.walk(tree):
+        if id(node) in exported:
+            continue
         if isinstance(node, ast.Import):
             names += [alias.name for alias in node.names]
         elif isinstance(node, ast.ImportFrom) and node.module and not node.level:

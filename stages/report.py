@@ -59,13 +59,14 @@ def world_of(experiment: Path) -> str:
     return match.group(1) if match else "ideal"
 
 
-def _world_tables(experiments: list[Path]) -> list[str]:
-    """Wind levels and disturbances of the experiments flown in a non-ideal world, side by side."""
+def _world_tables(experiments: list[Path], names: list[str]) -> list[str]:
+    """Wind levels and disturbances of the experiments flown in a non-ideal world, side by side
+    (each experiment under its label ``names``)."""
     lines = []
     for stem, columns, keys, title in (
             ("wind_levels", WIND_COLUMNS, ["wind_force"], "Hover against mean wind (drag force at hover, N)"),
             ("disturbances", DISTURBANCE_COLUMNS, ["event"], "Hover through a payload step and a motor fault")):
-        table = [{"experiment": e.name, **r} for e in experiments if (e / "evaluate" / f"{stem}.csv").is_file()
+        table = [{"experiment": n, **r} for n, e in zip(names, experiments) if (e / "evaluate" / f"{stem}.csv").is_file()
                  for r in _rows(e / "evaluate" / f"{stem}.csv", columns)]
         if table:
             lines += [f"## {title}", "", tables.to_markdown(table, ["experiment", *columns])]
@@ -74,7 +75,10 @@ def _world_tables(experiments: list[Path]) -> list[str]:
 
 def stale(experiment: Path) -> str:
     """Why ``experiment``'s evaluation is out of date (an input changed after it ran), or ``""``."""
-    result = verify_artifact(experiment / "evaluate" / "windows.npz", experiment, deep=False)
+    windows = experiment / "evaluate" / "windows.npz"
+    if not windows.is_file():
+        return ""  # tables without their recording (written by hand, or copied alone): nothing to check
+    result = verify_artifact(windows, experiment, deep=False)
     return "" if result.status == OK else f"{result.status}: {result.detail}"
 
 
@@ -144,10 +148,10 @@ def build(experiments: list[Path], out: Path) -> str:
              "Worlds (docs/world.md): " + ", ".join(f"`{n}` in `{w}`" for n, w in worlds.items()) + ". In a "
              "non-ideal world the controllers fly on the measured state and every score is against the true one.",
              ""]
-    for e in experiments:
+    for name, e in zip(names, experiments):
         why = stale(e)
         if why:
-            lines += [f"**`{e.name}` is stale**: its evaluation ran before an input changed ({why}); "
+            lines += [f"**`{name}` is stale**: its evaluation ran before an input changed ({why}); "
                       f"its numbers below are the old ones. Rerun `make reproduce`.", ""]
     for h in horizons:
         table = []
@@ -168,7 +172,7 @@ def build(experiments: list[Path], out: Path) -> str:
               "## Hover recovery from random offsets", ""]
     table = [{"experiment": name, "world": worlds[name], **r} for name in names for r in hover[name]]
     lines += [tables.to_markdown(table, ["experiment", "world", "controller", "n_trials", "success_rate", "n_diverged"])]
-    lines += _world_tables(experiments)
+    lines += _world_tables(experiments, names)
     modes = [(name, e / "design" / "modes.md") for name, e in zip(names, experiments)]
     if any(path.is_file() for _, path in modes):
         lines += ["## Slowest closed-loop modes and the observables they live on", ""]

@@ -744,10 +744,11 @@ def test_the_memory_guard_counts_what_the_stages_make(built: Path):
     assert estimate("simulate").why == f"{written} flights x 400 steps"
     # lemniscate: 4 held-out flights at each of the 2 headings instead of 1.
     assert estimate("simulate", "+simulate.test.counts.lemniscate=4").why.startswith(f"{written + 6} flights")
-    one, three = estimate("evaluate", "controller=[pid]"), estimate("evaluate")
-    assert one.why.endswith("the flights of 1 controller") and three.why.endswith("of 3 controllers")
-    assert three.bytes > one.bytes
-    assert estimate("evaluate", "evaluate.windows_per_flight=30").bytes > three.bytes
+    # The default flies four: koopman_lqr, pid, local_lqr, koopman_mpc (conf/config.yaml).
+    one, four = estimate("evaluate", "controller=[pid]"), estimate("evaluate")
+    assert one.why.endswith("the flights of 1 controller") and four.why.endswith("of 4 controllers")
+    assert four.bytes > one.bytes
+    assert estimate("evaluate", "evaluate.windows_per_flight=30").bytes > four.bytes
     # lift and identify hold only the training flights' snapshots: held-out flights add only
     # lift's loaded trajectories (40 float64 channels per step), nothing to identify.
     more_test = "+simulate.test.counts.lemniscate=100"
@@ -1037,7 +1038,8 @@ def test_report_labels_two_folders_of_one_name_apart(evaluated: Path, tmp_path: 
     assert report_stage.main([str(a), str(b), "--out", str(out)]) == 0
     text = out.read_text()
     assert "a/exp" in text and "b/exp" in text
-    header = next(line for line in text.splitlines() if "a/exp" in line)
+    # The first table that names them (the worlds line above it names them too).
+    header = next(line for line in text.splitlines() if line.startswith("|") and "a/exp" in line)
     row = next(line for line in text.splitlines() if "77.77" in line)
     cells, names = [c.strip() for c in row.split("|")], [c.strip() for c in header.split("|")]
     assert "77.77" in cells[names.index("b/exp")] and "77.77" not in cells[names.index("a/exp")], (header, row)

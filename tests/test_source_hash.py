@@ -31,7 +31,10 @@ def test_editing_the_plots_reruns_only_the_stages_that_draw(tmp_path: Path):
     with open(root / "pipeline" / "regression.py", "a") as fh:
         fh.write("# a comment\n")
     again = hashes(root)
-    assert {s for s in STAGES if after[s] != again[s]} == {"identify", "evaluate"}
+    # The fit's module reaches every stage that flies a controller: the controller registry
+    # imports pipeline.bilinear_mpc, whose builder loads the model (pipeline.model, which fits
+    # with pipeline.regression). lift flies none and fits nothing.
+    assert {s for s in STAGES if after[s] != again[s]} == {"simulate", "identify", "design", "evaluate"}
     with open(root / "stages" / "_runner.py", "a") as fh:
         fh.write("# a comment\n")
     assert all(again[s] != h for s, h in hashes(root).items())  # every stage runs through it
