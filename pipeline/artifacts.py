@@ -324,15 +324,18 @@ def _npz_provenance(path: Path, members: Mapping[str, Any]) -> dict[str, Any]:
     return parse_provenance(members[PROVENANCE_KEY], path)
 
 
-def check_producer(path: PathLike, provenance: Mapping[str, Any], producer: str | None) -> None:
-    """Refuse an artifact whose provenance names another stage than ``producer`` (if given).
+def check_producer(path: PathLike, provenance: Mapping[str, Any], producer: str | None,
+                   writers: Sequence[str] = ()) -> None:
+    """Refuse an artifact whose provenance names another stage than ``producer`` (if given) or
+    one of ``writers``, the other stages that write ``producer``'s folder (``stages.config.FOLDERS``:
+    ingest writes where simulate writes).
 
     Raises
     ------
     ArtifactError
         The recorded stage differs: the file was copied or renamed from another stage's outputs.
     """
-    if producer is not None and provenance["stage"] != producer:
+    if producer is not None and provenance["stage"] != producer and provenance["stage"] not in writers:
         raise ArtifactError(path, f"its provenance says stage {provenance['stage']!r} wrote it, not "
                                   f"{producer!r}: not this stage's output")
 
@@ -361,6 +364,7 @@ def load_npz(
     schema: Mapping[str, Spec | Sequence[Dim]] | None = None,
     *,
     producer: str | None = None,
+    writers: Sequence[str] = (),
     dims: Dims | None = None,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Read an ``.npz`` artifact written by :func:`save_npz`.
@@ -375,6 +379,8 @@ def load_npz(
         Stage that writes the file; a missing file then says
         ``run `python -m stages.<producer>` first``, and one whose provenance names another
         stage is refused.
+    writers
+        Other stages that write ``producer``'s folder, whose files are accepted too.
     dims
         Dimension sizes bound by other files read by the same stage (cross-file shapes).
 
@@ -395,7 +401,7 @@ def load_npz(
     path = Path(path)
     arrays = _read_npz_members(path, producer)
     provenance = _npz_provenance(path, arrays)
-    check_producer(path, provenance, producer)
+    check_producer(path, provenance, producer, writers)
     del arrays[PROVENANCE_KEY]
     if schema:
         check_schema(path, arrays, schema, dims)

@@ -11,6 +11,7 @@ feedforward thrusts: ``u = u_ref - K (error)``, clipped to the motor limits.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -349,10 +350,39 @@ def disturbance_target(ctx: ControllerContext) -> DisturbanceTarget:
     return DisturbanceTarget(ctx.lifting, d["A_design"], d["B_design"], d["T"], ctx.model["C"], ctx.dt)
 
 
+#: Why an offset-free controller was built without its disturbance target, once per reason
+#: (a builder runs once per closed-loop batch; the warning line is written once).
+_FALLBACKS_SAID: set[str] = set()
+
+
+def offset_free_target(ctx: ControllerContext, offset_free: bool) -> tuple[DisturbanceTarget | None, str]:
+    """The controller's :class:`DisturbanceTarget` (``None`` where ``offset_free`` is false) and
+    why it has none although asked for (empty otherwise).
+
+    A model with no steady state that holds position and yaw under a constant disturbance
+    cannot be offset-free: the controller then regulates about the reference without the
+    target (plain Koopman control), and one ``warning:`` line on stderr says so. The reason
+    is kept on the controller (``offset_free_fallback``), where the report reads it.
+    """
+    if not offset_free:
+        return None, ""
+    try:
+        return disturbance_target(ctx), ""
+    except ModelError as exc:
+        reason = f"offset_free: {exc}; regulating about the reference without a disturbance target"
+        if reason not in _FALLBACKS_SAID:
+            _FALLBACKS_SAID.add(reason)
+            print(f"warning: {reason}", file=sys.stderr)
+        return None, reason
+
+
 @register("koopman_lqr", check=_check_koopman)
 def _build_koopman_lqr(cfg: Mapping[str, Any], ctx: ControllerContext) -> KoopmanLQR:
-    target = (disturbance_target(ctx), ctx.design["K"]) if cfg.get("offset_free", True) else None
-    return model_fed(KoopmanLQR(ctx.params, ctx.lifting, ctx.design["K_lifted"], target), cfg, ctx)
+    target, fallback = offset_free_target(ctx, cfg.get("offset_free", True))
+    lqr = KoopmanLQR(ctx.params, ctx.lifting, ctx.design["K_lifted"],
+                     None if target is None else (target, ctx.design["K"]))
+    lqr.offset_free_fallback = fallback
+    return model_fed(lqr, cfg, ctx)
 
 
 @register("local_lqr", check=no_parameters)

@@ -59,7 +59,7 @@ from pipeline.controller_registry import ControllerContext, register
 from pipeline.controllers import clip_thrusts
 from pipeline.dynamics import QuadrotorParams
 from pipeline.errors import ConfigError
-from pipeline.lqr_control import DisturbanceTarget, align_quaternions, disturbance_target
+from pipeline.lqr_control import DisturbanceTarget, align_quaternions, offset_free_target
 from pipeline.observables import Lifting
 from pipeline.state import INPUT_DIM
 from pipeline.targets import feedforward_only, model_fed
@@ -452,8 +452,9 @@ def _check_mpc(cfg: Mapping[str, Any], params: QuadrotorParams) -> None:
 @register("koopman_mpc", check=_check_mpc)
 def _build_mpc(cfg: Mapping[str, Any], ctx: ControllerContext) -> KoopmanMPC:
     d, cfg = ctx.design, dict(cfg)
-    target = disturbance_target(ctx) if cfg.pop("offset_free", True) else None
+    target, fallback = offset_free_target(ctx, cfg.pop("offset_free", True))
     mpc = KoopmanMPC(ctx.params, ctx.lifting, ctx.model["A"], ctx.model["B"], d["T"], d["A_design"],
                      d["B_design"], d["Q"], d["R"], d["P"], d["K"],
                      MpcSettings(**{k: v for k, v in cfg.items() if k != "feedforward"}), target)
+    mpc.offset_free_fallback = fallback
     return model_fed(mpc, cfg, ctx)

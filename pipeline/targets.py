@@ -244,8 +244,13 @@ def feedforward(A: ArrayLike, B: ArrayLike, lifting: Lifting, x_ref: ArrayLike, 
     K, n1 = x_ref.shape[:2]
     p, m = B.shape
     bilinear = Bilinear.none(m) if bilinear is None else bilinear
-    if n1 < 2:
-        raise ValueError(f"x_ref: needs at least 2 samples along axis 1, got shape {x_ref.shape}")
+    if n1 < 1:
+        raise ValueError(f"x_ref: needs at least 1 sample along axis 1, got shape {x_ref.shape}")
+    if n1 == 1:
+        # One sample is a reference held where it is (the controllers hold the last sample past
+        # the end): its one step goes from the sample to itself.
+        return feedforward(A, B, lifting, np.repeat(x_ref, 2, axis=1), weight, u_start, bilinear=bilinear,
+                           B_d=B_d, d=d)[:, :1]
     now = x_ref[:, :-1].reshape(-1, x_ref.shape[-1])
     nxt = align_quaternions(x_ref[:, 1:].reshape(-1, x_ref.shape[-1]), now)
     z_now, z_next = lifting.lift(now, now), lifting.lift(nxt, now)

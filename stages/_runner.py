@@ -111,7 +111,9 @@ class StageRun:
         dimensions must agree across the inputs of one run."""
         producer = STAGES[self.stage][1][rel]
         full = {**(schema or {}), **(schemas.schema_for(rel) or {})}
-        return artifacts.load_npz(self.inputs[rel], schema=full, producer=producer, dims=self.dims)
+        writers = tuple(stage for stage, folder in FOLDERS.items() if folder == producer)
+        return artifacts.load_npz(self.inputs[rel], schema=full, producer=producer, writers=writers,
+                                  dims=self.dims)
 
     def load_lifting(self, rel: str, arrays: dict) -> Lifting:
         """The lifting stored in the input ``rel`` (already loaded as ``arrays``)."""

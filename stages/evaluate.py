@@ -351,9 +351,11 @@ def body(run: StageRun) -> str:
     h_long = max(result.predictions)
     x_pred, x_true, _, _ = result.predictions[h_long]
     finite = finite_windows(x_pred)
+    with np.errstate(over="ignore", invalid="ignore"):  # a finite window blown up past float range: +inf, as _scores
+        long_errors = error_by_group(x_pred[finite], x_true[finite])
     save_figure(plots.plot_errors(
         np.arange(1, h_long + 1) * dt,
-        [("Koopman prediction", error_by_group(x_pred[finite], x_true[finite]), STYLES["koopman_lqr"])],
+        [("Koopman prediction", long_errors, STYLES["koopman_lqr"])],
         title=f"open-loop prediction error, {finite.size} finite windows of {h_long} steps on held-out flights "
               "(the paper's Table II as errors; RMS over each group's 3 components)",
         xlabel="time since the window's start (s)"), "figures/prediction_error")

@@ -3,6 +3,8 @@ against a direct rollout, limits held, fallbacks."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -13,8 +15,10 @@ from pipeline.controller_registry import ControllerContext, controller_builders
 from pipeline.dynamics import QuadrotorParams, hover_state
 from pipeline.errors import ConfigError
 from pipeline.lqr_control import perturb, sample_offsets
+from pipeline.model import KoopmanModel, LinearModel
 from pipeline.mpc import KoopmanMPC, MpcSettings
 from pipeline.observables import Lifting
+from pipeline.regression import FitResult
 from pipeline.simulation import simulate
 from pipeline.state import STATE_DIM
 from pipeline.trajectories import ReferenceSample, hover_reference
@@ -177,11 +181,13 @@ def test_bad_settings_name_their_key(key, value):
 
 def test_registered_under_its_name(linear):
     d = design_lqr(linear.A, linear.B, linear.C, QP, np.eye(4), linear.lifting.constant_column)
-    model = {"predictor_A": linear.A, "predictor_B": linear.B, "predictor_C": linear.C,
-             "predictor_lifting": linear.lifting.to_json(), "bilinear": np.array([], dtype=str),
-             "bilinear_columns": np.zeros(0, np.int64), "bilinear_z_offset": np.zeros(0),
-             "u_hover": np.full(4, PARAMS.hover_thrust), "N": np.zeros((linear.lifting.dim, 0)),
-             "bilinear_input_quadratic": np.bool_(False)}
+    # The builder reads the whole model file (ctx.model: the arrays of identify/model.npz).
+    p = linear.lifting.dim
+    fit = FitResult(linear.A, linear.B, "ls", np.ones(p + 4), 1.0, p + 4, np.zeros(p))
+    lin = LinearModel(linear.A, linear.B, linear.C, linear.lifting, fit)
+    none = replace(Bilinear.none(), u_offset=np.full(4, PARAMS.hover_thrust), N=np.zeros((p, 0)))
+    model = KoopmanModel(predictor=lin, bilinear=none, control=lin, method="ls", relift_steps=None,
+                         dt=DT, vehicle=PARAMS).to_arrays()
     ctx = ControllerContext(PARAMS, DT, linear.lifting, model, {"Q_physical": QP, "R": np.eye(4)})
     build = controller_builders({"bmpc": {"type": "bilinear_mpc", "horizon": 4}}, ctx)["bmpc"]
     assert isinstance(build(), BilinearMPC)

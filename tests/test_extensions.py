@@ -93,6 +93,7 @@ def test_a_method_and_an_observable_family_from_a_temporary_folder_run_through_i
     (conf / "lift").mkdir(parents=True)
     (conf / "identify").mkdir()
     (conf / "lift" / "speed2.yaml").write_text(textwrap.dedent("""\
+        defaults: [paper, _self_]  # the shipped lift settings (lift.smooth, ...) under our own
         observables: [{name: const}, {name: x}, {name: speed2, module: my_ext.speed2, scale: 2.0}]
         dedup: false
         frame: world

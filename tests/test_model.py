@@ -126,8 +126,12 @@ def test_spectrum_is_sorted_and_continuous_maps_back(model: KoopmanModel):
 
 
 def test_controller_by_name_holds_hover(model: KoopmanModel):
-    ctrl = model.controller("koopman_lqr", q_diag=[10.0] * 3 + [1.0] * 9, r_diag=[1.0] * 4)
+    # The default reference input is the model's (feedforward: model), a fitted hover input; the
+    # flatness one is the vehicle's exact hover thrust, so at hover that is what it commands.
+    default = model.controller("koopman_lqr", q_diag=[10.0] * 3 + [1.0] * 9, r_diag=[1.0] * 4)
     x = hover_reference(1, 0, DT, P).x[0, 0]
+    assert np.all(np.isfinite(default.command(0.0, x)))
+    ctrl = model.controller("koopman_lqr", q_diag=[10.0] * 3 + [1.0] * 9, r_diag=[1.0] * 4, feedforward="flatness")
     np.testing.assert_allclose(ctrl.command(0.0, x), np.full(4, P.mass * P.gravity / 4), atol=1e-9)
     # Displaced upwards, it commands less thrust; flown, it comes back.
     assert np.all(ctrl.command(0.0, x + np.r_[0, 0, 0.5, np.zeros(10)]) < P.mass * P.gravity / 4)
