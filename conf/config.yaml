@@ -8,7 +8,7 @@ defaults:
   - identify: ls
   - design: paper
   - evaluate: default
-  - controller: [koopman_lqr, pid, local_lqr, koopman_mpc]   # what evaluate flies, in this order
+  - controller: [koopman_lqr, pid, local_lqr]   # what evaluate flies, in this order; add koopman_mpc (docs/stages/evaluate.md#koopman-mpc): it doubles evaluate's time
   - estimator: [none, kalman]   # the estimators the controllers may name (controller.<name>.estimator; docs/estimation.md)
   - stress: default
   - rotorpy: null         # our references flown in rotorpy (stages.rotorpy, docs/ingest.md)

@@ -744,11 +744,11 @@ def test_the_memory_guard_counts_what_the_stages_make(built: Path):
     assert estimate("simulate").why == f"{written} flights x 400 steps"
     # lemniscate: 4 held-out flights at each of the 2 headings instead of 1.
     assert estimate("simulate", "+simulate.test.counts.lemniscate=4").why.startswith(f"{written + 6} flights")
-    # The default flies four: koopman_lqr, pid, local_lqr, koopman_mpc (conf/config.yaml).
-    one, four = estimate("evaluate", "controller=[pid]"), estimate("evaluate")
-    assert one.why.endswith("the flights of 1 controller") and four.why.endswith("of 4 controllers")
-    assert four.bytes > one.bytes
-    assert estimate("evaluate", "evaluate.windows_per_flight=30").bytes > four.bytes
+    # The default flies three: koopman_lqr, pid, local_lqr (conf/config.yaml).
+    one, three = estimate("evaluate", "controller=[pid]"), estimate("evaluate")
+    assert one.why.endswith("the flights of 1 controller") and three.why.endswith("of 3 controllers")
+    assert three.bytes > one.bytes
+    assert estimate("evaluate", "evaluate.windows_per_flight=30").bytes > three.bytes
     # lift and identify hold only the training flights' snapshots: held-out flights add only
     # lift's loaded trajectories (40 float64 channels per step), nothing to identify.
     more_test = "+simulate.test.counts.lemniscate=100"

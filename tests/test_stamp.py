@@ -95,7 +95,7 @@ def reproduce(repo: Path, root: Path, *extra: str, importtime: bool = False) -> 
     env.pop("HYDRA_FULL_ERROR", None)
     flags = ["-X", "importtime"] if importtime else []
     proc = subprocess.run([sys.executable, *flags, "-m", "stages.reproduce", f"artifacts_dir={root}", *TINY,
-                           "cache=false", *extra], cwd=repo, capture_output=True, text=True, env=env, timeout=300)
+                           "cache=false", "controller=[pid]", *extra], cwd=repo, capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     return proc
 
